@@ -1,0 +1,29 @@
+# Everything on a fresh machine with only Python 3.11: `make train` and `make test`.
+PYTHON ?= python3.11
+VENV ?= .venv
+BIN := $(VENV)/bin
+
+.PHONY: train test lint bench clean
+
+$(BIN)/.kgrl-installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	# CPU torch first: an unpinned torch would pull a multi-GB CUDA build.
+	$(BIN)/pip install --quiet torch==2.13.0
+	$(BIN)/pip install --quiet -e ".[test]"
+	# gymnasium-robotics 1.4.2 Fetch envs fail under mujoco>=3.12; 4.x leaves these behind.
+	-$(BIN)/pip uninstall --quiet --yes mujoco-core mujoco-studio 2>/dev/null
+	touch $@
+
+train: $(BIN)/.kgrl-installed
+	$(BIN)/kgrl train
+
+test: $(BIN)/.kgrl-installed
+	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/pytest -q
+
+bench: $(BIN)/.kgrl-installed
+	$(BIN)/python -m benchmarks
+
+clean:
+	rm -rf $(VENV) runs

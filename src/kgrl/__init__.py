@@ -1,0 +1,22 @@
+"""kgrl: knowledge-grounded reinforcement learning on stable-baselines3.
+
+An agent learns its own policy while attending over external knowledge (rules, controllers, networks,
+earlier agents); the knowledge set can change at training and evaluation time, and the attention
+weights say at every step which knowledge the agent follows.
+"""
+
+from kgrl.knowledge import Knowledge, combine, get_knowledge, knowledge, list_knowledge, register
+from kgrl.policies import KGRLActorCriticPolicy
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "KGRLActorCriticPolicy",
+    "Knowledge",
+    "__version__",
+    "combine",
+    "get_knowledge",
+    "knowledge",
+    "list_knowledge",
+    "register",
+]

@@ -1,0 +1,13 @@
+"""Environment factories: MiniGrid, Fetch and any Gymnasium id."""
+
+from kgrl.envs.factory import (
+    EnvSpec,
+    check_env_id,
+    ImageIndexObs,
+    is_fetch,
+    is_minigrid,
+    make_env,
+    make_single_env,
+)
+
+__all__ = ["EnvSpec", "check_env_id", "ImageIndexObs", "is_fetch", "is_minigrid", "make_env", "make_single_env"]

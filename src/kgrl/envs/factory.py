@@ -1,0 +1,177 @@
+"""Build single and vectorised environments for any Gymnasium id.
+
+- ``MiniGrid-*``: MiniGrid's egocentric partial view (default 7x7, as the authors' code; the paper's
+  text says 5x5, so the size is an option) as a channel-first ``uint8`` image of object / colour /
+  state indices, ``(3, V, V)`` (:class:`ImageIndexObs`). The mission string and direction are dropped.
+- ``Fetch*`` (Gymnasium-Robotics, MuJoCo): the dict observation, with an optional goal-range scale
+  (paper Figure 7) and kgrl's *modified Reach* (A.2.1), id ``FetchReachModified-v4``.
+- Anything else registered with Gymnasium: as it is, wrapped in a ``Monitor``.
+
+Vectorised envs are ``DummyVecEnv`` by default: on 2 cores it measured faster than ``SubprocVecEnv``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import importlib
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
+
+from kgrl.errors import EnvNotFoundError
+
+MODIFIED_REACH = "FetchReachModified-v4"
+_MODIFIED_REACH_BASE = "FetchReach-v4"
+
+
+def is_minigrid(env_id: str) -> bool:
+    return env_id.startswith("MiniGrid-") or env_id.startswith("BabyAI-")
+
+
+def is_fetch(env_id: str) -> bool:
+    return env_id.startswith("Fetch")
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvSpec:
+    """Everything needed to rebuild an environment, as recorded in a run's config.
+
+    :param env_id: Gymnasium id (``MiniGrid-*``, ``Fetch*``, ``FetchReachModified-v4`` or any other).
+    :param view_size: MiniGrid only: side of the agent's square view (odd, >= 3).
+    :param goal_scale: Fetch only: multiplies the goal sampling range (paper Figure 7).
+    :param max_episode_steps: override the time limit (None: the env's own).
+    """
+
+    env_id: str
+    view_size: int = 7
+    goal_scale: float = 1.0
+    max_episode_steps: int | None = None
+
+
+class ImageIndexObs(gym.ObservationWrapper):
+    """MiniGrid's ``image`` as a channel-first ``uint8`` array ``(3, V, V)`` of raw indices.
+
+    Channel-first so that SB3 neither transposes it (``VecTransposeImage``) nor guesses its layout;
+    policies built by kgrl pass ``normalize_images=False`` so that the network, like the rules, reads
+    indices rather than indices divided by 255.
+    """
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        image = env.observation_space["image"]
+        w, h, c = image.shape
+        self.observation_space = gym.spaces.Box(0, 255, (c, w, h), dtype=np.uint8)
+
+    def observation(self, observation: dict[str, Any]) -> np.ndarray:
+        return np.ascontiguousarray(np.transpose(observation["image"], (2, 0, 1)))
+
+
+class ModifiedReachObs(gym.ObservationWrapper):
+    """Reach with PickAndPlace's 25-dim observation layout (paper A.2.1).
+
+    Reach's ``[grip_pos(3), fingers(2), grip_velp(3), finger_vel(2)]`` is spread into PickAndPlace's
+    ``[grip_pos, object_pos, object_rel_pos, fingers, object_rot, object_velp, object_velr, grip_velp,
+    finger_vel]`` with every object entry zero: the object is "in hand", so policies and rules
+    trained on PickAndPlace transfer (Table 3).
+    """
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        spaces = dict(env.observation_space.spaces)
+        spaces["observation"] = gym.spaces.Box(-np.inf, np.inf, (25,), dtype=np.float64)
+        self.observation_space = gym.spaces.Dict(spaces)
+
+    def observation(self, observation: dict[str, Any]) -> dict[str, Any]:
+        o = observation["observation"]
+        full = np.zeros(25, dtype=o.dtype)
+        full[0:3] = o[0:3]
+        full[9:11] = o[3:5]
+        full[20:23] = o[5:8]
+        full[23:25] = o[8:10]
+        return {**observation, "observation": full}
+
+
+def _import_env_package(env_id: str) -> None:
+    if is_minigrid(env_id):
+        importlib.import_module("minigrid")
+    elif is_fetch(env_id):
+        try:
+            robotics = importlib.import_module("gymnasium_robotics")
+        except ImportError as e:
+            raise EnvNotFoundError(
+                f"env '{env_id}' needs gymnasium-robotics and mujoco<3.12: pip install 'kgrl[robotics]'"
+            ) from e
+        gym.register_envs(robotics)
+    elif ":" in env_id:  # "module:EnvId", as gym.make accepts
+        pass
+
+
+def check_env_id(env_id: str) -> None:
+    """Raise :class:`EnvNotFoundError` (with close matches) if Gymnasium does not know ``env_id``."""
+    _import_env_package(env_id)
+    base = _MODIFIED_REACH_BASE if env_id == MODIFIED_REACH else env_id
+    if ":" in base:
+        module, _, base = base.partition(":")
+        try:
+            importlib.import_module(module)
+        except ImportError as e:
+            raise EnvNotFoundError(f"env '{env_id}': cannot import module '{module}' ({e})") from e
+    if base not in gym.registry:
+        close = difflib.get_close_matches(base, [*gym.registry, MODIFIED_REACH], n=3, cutoff=0.6)
+        hint = f"; did you mean {', '.join(close)}?" if close else "; see `gymnasium.pprint_registry()`"
+        raise EnvNotFoundError(f"unknown env '{env_id}'{hint}")
+
+
+def make_single_env(spec: EnvSpec | str, render_mode: str | None = None) -> gym.Env:
+    """One environment, wrapped as kgrl's policies and rules expect."""
+    spec = EnvSpec(spec) if isinstance(spec, str) else spec
+    check_env_id(spec.env_id)
+    kwargs: dict[str, Any] = {"render_mode": render_mode}
+    if spec.max_episode_steps is not None:
+        kwargs["max_episode_steps"] = spec.max_episode_steps
+    if is_minigrid(spec.env_id):
+        if spec.view_size < 3 or spec.view_size % 2 == 0:
+            raise ValueError(f"MiniGrid view_size must be odd and >= 3, got {spec.view_size}")
+        env = gym.make(spec.env_id, agent_view_size=spec.view_size, **kwargs)
+        return ImageIndexObs(env)
+    if is_fetch(spec.env_id):
+        base = _MODIFIED_REACH_BASE if spec.env_id == MODIFIED_REACH else spec.env_id
+        env = gym.make(base, **kwargs)
+        if spec.goal_scale != 1.0:
+            unwrapped = env.unwrapped
+            if not hasattr(unwrapped, "target_range"):
+                raise ValueError(f"env '{spec.env_id}' has no goal range to scale")
+            unwrapped.target_range = unwrapped.target_range * spec.goal_scale
+        return ModifiedReachObs(env) if spec.env_id == MODIFIED_REACH else env
+    return gym.make(spec.env_id, **kwargs)
+
+
+def make_env(
+    spec: EnvSpec | str,
+    n_envs: int = 1,
+    seed: int | None = 0,
+    *,
+    vec_env: str = "dummy",
+    monitor_dir: str | None = None,
+    render_mode: str | None = None,
+) -> VecEnv:
+    """A vectorised, monitored env; env ``i`` is seeded ``seed + i``.
+
+    :param vec_env: ``"dummy"`` (default: faster on few cores) or ``"subproc"``.
+    """
+    spec = EnvSpec(spec) if isinstance(spec, str) else spec
+    check_env_id(spec.env_id)  # fail here, with a clear message, not inside a worker
+    if vec_env not in ("dummy", "subproc"):
+        raise ValueError(f"vec_env must be 'dummy' or 'subproc', got {vec_env!r}")
+    return make_vec_env(
+        make_single_env,
+        n_envs=n_envs,
+        seed=seed,
+        env_kwargs={"spec": spec, "render_mode": render_mode},
+        monitor_dir=monitor_dir,
+        vec_env_cls=DummyVecEnv if vec_env == "dummy" else SubprocVecEnv,
+    )

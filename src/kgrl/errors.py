@@ -1,0 +1,34 @@
+"""Errors that kgrl raises for bad input. Each message names the thing that was wrong and the fix."""
+
+from __future__ import annotations
+
+
+class KgrlError(Exception):
+    """Base class: the CLI prints these as one line, without a traceback."""
+
+
+class KnowledgeNotFoundError(KgrlError, KeyError):
+    """A knowledge name that is neither registered nor an importable ``module:attribute``."""
+
+    def __str__(self) -> str:  # KeyError would otherwise quote the message
+        return str(self.args[0]) if self.args else ""
+
+
+class KnowledgeOutputError(KgrlError, ValueError):
+    """A knowledge function returned something of the wrong shape, dtype or range."""
+
+
+class KnowledgeSpaceError(KgrlError, ValueError):
+    """A knowledge speaks for an action space other than the environment's."""
+
+
+class EnvNotFoundError(KgrlError, ValueError):
+    """An environment id that Gymnasium does not know."""
+
+
+class RunDirError(KgrlError, FileNotFoundError):
+    """A run directory (or the model inside it) that is missing or corrupt."""
+
+
+class ConfigError(KgrlError, ValueError):
+    """A preset or config file with an unknown key or a bad value."""

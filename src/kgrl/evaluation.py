@@ -1,0 +1,80 @@
+"""Evaluation over a fixed number of episodes: mean and minimum return, success rate."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.vec_env import VecEnv
+
+
+@dataclasses.dataclass
+class EvalResult:
+    """Returns and successes of ``episodes`` evaluation episodes."""
+
+    returns: list[float]
+    lengths: list[int]
+    successes: list[bool]
+    deterministic: bool
+    env: str = ""
+    knowledge: list[str] = dataclasses.field(default_factory=list)
+
+    @property
+    def mean_return(self) -> float:
+        return float(np.mean(self.returns))
+
+    @property
+    def min_return(self) -> float:
+        return float(np.min(self.returns))
+
+    @property
+    def success_rate(self) -> float:
+        return float(np.mean(self.successes))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "env": self.env,
+            "knowledge": self.knowledge,
+            "episodes": len(self.returns),
+            "deterministic": self.deterministic,
+            "mean_return": self.mean_return,
+            "std_return": float(np.std(self.returns)),
+            "min_return": self.min_return,
+            "success_rate": self.success_rate,
+            "mean_length": float(np.mean(self.lengths)),
+            "returns": self.returns,
+            "successes": self.successes,
+        }
+
+    def summary(self) -> str:
+        kg = ", ".join(self.knowledge) if self.knowledge else "none"
+        return (
+            f"{self.env}: mean return {self.mean_return:.3f}, min return {self.min_return:.3f}, "
+            f"success rate {self.success_rate:.2f} over {len(self.returns)} episodes "
+            f"({'greedy' if self.deterministic else 'sampled'} actions; knowledge: {kg})"
+        )
+
+
+def evaluate(model: BaseAlgorithm, env: VecEnv, episodes: int, deterministic: bool) -> EvalResult:
+    """Run ``episodes`` episodes. Success is the env's ``is_success`` info where it gives one (Fetch),
+    else a positive return (MiniGrid rewards only reaching the goal)."""
+    flags: list[float | None] = []
+
+    def record(locals_: dict[str, Any], _globals: dict[str, Any]) -> None:
+        i = locals_["i"]
+        if locals_["done"] and locals_["episode_counts"][i] < locals_["episode_count_targets"][i]:
+            flags.append(locals_["info"].get("is_success"))
+
+    returns, lengths = evaluate_policy(
+        model, env, n_eval_episodes=episodes, deterministic=deterministic, return_episode_rewards=True, callback=record
+    )
+    successes = [bool(f) if f is not None else r > 0 for f, r in zip(flags, returns)]
+    return EvalResult(
+        returns=[float(r) for r in returns],
+        lengths=[int(n) for n in lengths],
+        successes=successes,
+        deterministic=deterministic,
+    )

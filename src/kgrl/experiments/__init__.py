@@ -1,0 +1,1 @@
+"""Experiments: presets, run configuration, the training runner."""

@@ -1,0 +1,120 @@
+"""Run configuration: presets (YAML, keyed by env id) merged with a config file and flags."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+from fnmatch import fnmatch
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from kgrl.errors import ConfigError
+
+ALGOS = ("ppo", "a2c", "sac")
+METHODS = ("kgrl", "rl")
+
+
+@dataclasses.dataclass
+class RunConfig:
+    """Everything that defines a training run; saved as ``config.yaml`` in the run directory."""
+
+    env: str = dataclasses.field(default="MiniGrid-DoorKey-5x5-v0", metadata={"help": "Gymnasium env id"})
+    algo: str = dataclasses.field(default="ppo", metadata={"help": "ppo, a2c or sac"})
+    method: str = dataclasses.field(default="kgrl", metadata={"help": "kgrl (attend over knowledge) or rl (plain)"})
+    knowledge: list[str] = dataclasses.field(default_factory=list, metadata={"help": "knowledge names"})
+    timesteps: int = dataclasses.field(default=200_000, metadata={"help": "training frames"})
+    seed: int = dataclasses.field(default=0, metadata={"help": "random seed"})
+    n_envs: int = dataclasses.field(default=16, metadata={"help": "parallel envs"})
+    vec_env: str = dataclasses.field(default="dummy", metadata={"help": "dummy or subproc"})
+    view_size: int = dataclasses.field(default=7, metadata={"help": "MiniGrid view size"})
+    goal_scale: float = dataclasses.field(default=1.0, metadata={"help": "Fetch goal-range scale"})
+    eval_episodes: int = dataclasses.field(default=100, metadata={"help": "evaluation episodes"})
+    deterministic_eval: bool | None = dataclasses.field(
+        default=None, metadata={"help": "greedy evaluation (None: stochastic for discrete, greedy for continuous)"}
+    )
+    checkpoint_freq: int = dataclasses.field(default=0, metadata={"help": "save every N frames (0: only at the end)"})
+    device: str = dataclasses.field(default="auto", metadata={"help": "torch device"})
+    algo_kwargs: dict[str, Any] = dataclasses.field(default_factory=dict, metadata={"help": "SB3 algorithm kwargs"})
+    policy_kwargs: dict[str, Any] = dataclasses.field(default_factory=dict, metadata={"help": "policy kwargs"})
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], where: str = "config") -> RunConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ConfigError(f"{where}: unknown key(s) {', '.join(unknown)}; known keys: {', '.join(sorted(known))}")
+        cfg = cls(**copy.deepcopy(data))
+        cfg.validate(where)
+        return cfg
+
+    def validate(self, where: str = "config") -> None:
+        if self.algo not in ALGOS:
+            raise ConfigError(f"{where}: algo must be one of {', '.join(ALGOS)}, got '{self.algo}'")
+        if self.method not in METHODS:
+            raise ConfigError(f"{where}: method must be one of {', '.join(METHODS)}, got '{self.method}'")
+        for name in ("timesteps", "n_envs", "eval_episodes"):
+            if int(getattr(self, name)) <= 0:
+                raise ConfigError(f"{where}: {name} must be > 0, got {getattr(self, name)}")
+        if not isinstance(self.knowledge, list):
+            raise ConfigError(f"{where}: knowledge must be a list of names, got {self.knowledge!r}")
+
+
+def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _deep_merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def read_yaml(path: str | Path) -> dict[str, Any]:
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"config file '{path}' does not exist")
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as e:
+        raise ConfigError(f"config file '{path}' is not valid YAML: {e}") from e
+    if not isinstance(data, dict):
+        raise ConfigError(f"config file '{path}' must hold a mapping of keys to values")
+    return data
+
+
+def preset(algo: str, env_id: str) -> dict[str, Any]:
+    """The preset for ``algo`` on ``env_id``: ``default``, then matching glob patterns, then the env's own."""
+    if algo not in ALGOS:
+        raise ConfigError(f"algo must be one of {', '.join(ALGOS)}, got '{algo}'")
+    text = resources.files("kgrl.experiments").joinpath("presets").joinpath(f"{algo}.yml").read_text()
+    table = yaml.safe_load(text)
+    merged = dict(table.get("default", {}))
+    for pattern, entry in table.items():
+        if pattern not in ("default", env_id) and any(c in pattern for c in "*?[") and fnmatch(env_id, pattern):
+            merged = _deep_merge(merged, entry)
+    return _deep_merge(merged, table.get(env_id, {}))
+
+
+def resolve_config(
+    env: str | None = None,
+    algo: str | None = None,
+    config_file: str | Path | None = None,
+    overrides: dict[str, Any] | None = None,
+) -> RunConfig:
+    """Preset (by algo and env) <- config file <- overrides (flags); later wins."""
+    file_data = read_yaml(config_file) if config_file else {}
+    overrides = {k: v for k, v in (overrides or {}).items() if v is not None}
+    env_id = env or overrides.get("env") or file_data.get("env") or RunConfig.env
+    algo_name = algo or overrides.get("algo") or file_data.get("algo") or RunConfig.algo
+    merged = _deep_merge(preset(algo_name, env_id), file_data)
+    merged = _deep_merge(merged, overrides)
+    merged["env"], merged["algo"] = env_id, algo_name
+    if merged.get("method") == "rl":
+        merged["knowledge"] = []
+    return RunConfig.from_dict(merged, where=str(config_file or "preset"))

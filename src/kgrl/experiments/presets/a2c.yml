@@ -1,0 +1,35 @@
+# A2C presets, keyed by env id. rl-starter-files' A2C defaults: 16 envs x 5 steps, lr 1e-3, RMSprop
+# (alpha 0.99, eps 1e-8), gamma 0.99, lambda 0.95, entropy 0.01, value 0.5, grad-norm 0.5.
+default:
+  algo: a2c
+  method: kgrl
+  knowledge: []
+  timesteps: 300000
+  n_envs: 16
+  view_size: 7
+  eval_episodes: 100
+  algo_kwargs:
+    n_steps: 5
+    learning_rate: 0.001
+    gamma: 0.99
+    gae_lambda: 0.95
+    ent_coef: 0.01
+    vf_coef: 0.5
+    max_grad_norm: 0.5
+    rms_prop_eps: 1.0e-8
+  policy_kwargs:
+    d_k: 8
+    similarity: dot
+    temperature: 1.0
+    beta: one
+    activation_fn: tanh
+
+# Glob patterns apply after `default` and before an exact id.
+"MiniGrid-*":
+  knowledge: [get_key, open_door, go_to_goal]
+  policy_kwargs:
+    net_arch: {pi: [64], vf: [64]}
+
+MiniGrid-Empty-5x5-v0:
+  knowledge: [go_to_goal]
+  timesteps: 100000

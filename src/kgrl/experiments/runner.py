@@ -1,0 +1,215 @@
+"""Train and evaluate one run; a run directory holds everything it produced.
+
+``RUN_DIR/``: ``config.yaml`` (resolved), ``progress.csv`` (SB3 CSV log), ``tb/`` (TensorBoard),
+``model.zip``, ``eval.json``, ``learning_curve.png`` and, with ``checkpoint_freq``, ``checkpoints/``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import torch as th
+import yaml
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.policies import ActorCriticPolicy, MultiInputActorCriticPolicy
+from stable_baselines3.common.torch_layers import CombinedExtractor
+
+from kgrl.envs import EnvSpec, is_minigrid, make_env
+from kgrl.errors import ConfigError, RunDirError
+from kgrl.evaluation import EvalResult, evaluate
+from kgrl.experiments.config import RunConfig
+from kgrl.knowledge.base import resolve
+from kgrl.loading import ALGO_CLASSES, load
+from kgrl.nn.extractors import MiniGridCNN
+from kgrl.policies.actor_critic import KGRLActorCriticPolicy
+
+ACTIVATIONS = {"tanh": th.nn.Tanh, "relu": th.nn.ReLU, "elu": th.nn.ELU, "leaky_relu": th.nn.LeakyReLU}
+KGRL_POLICY_KEYS = ("d_k", "similarity", "temperature", "beta", "key_query_arch")
+EVAL_SEED_OFFSET = 10_000  # evaluation envs never share seeds with training envs
+
+
+def env_spec(cfg: RunConfig, env_id: str | None = None) -> EnvSpec:
+    return EnvSpec(env_id or cfg.env, view_size=cfg.view_size, goal_scale=cfg.goal_scale)
+
+
+def policy_kwargs_for(cfg: RunConfig, observation_space: gym.Space) -> dict[str, Any]:
+    """SB3 policy kwargs from the config: activation names to classes, the right extractor."""
+    pk = dict(cfg.policy_kwargs)
+    act = pk.get("activation_fn")
+    if isinstance(act, str):
+        if act not in ACTIVATIONS:
+            raise ConfigError(f"activation_fn must be one of {', '.join(ACTIVATIONS)}, got '{act}'")
+        pk["activation_fn"] = ACTIVATIONS[act]
+    if is_minigrid(cfg.env):
+        pk.setdefault("features_extractor_class", MiniGridCNN)
+        pk.setdefault("normalize_images", False)  # the CNN, like the rules, reads raw indices
+    elif isinstance(observation_space, gym.spaces.Dict) and cfg.algo != "sac":
+        pk.setdefault("features_extractor_class", CombinedExtractor)
+    if cfg.method == "kgrl":
+        pk["knowledge"] = list(cfg.knowledge)
+    else:
+        for key in (*KGRL_POLICY_KEYS, "knowledge"):
+            pk.pop(key, None)
+    return pk
+
+
+def policy_class_for(cfg: RunConfig, observation_space: gym.Space) -> Any:
+    if cfg.algo == "sac":
+        from kgrl.policies.sac import KGRLSACPolicy
+
+        return (
+            KGRLSACPolicy
+            if cfg.method == "kgrl"
+            else "MultiInputPolicy"
+            if isinstance(observation_space, gym.spaces.Dict)
+            else "MlpPolicy"
+        )
+    if cfg.method == "kgrl":
+        return KGRLActorCriticPolicy
+    return MultiInputActorCriticPolicy if isinstance(observation_space, gym.spaces.Dict) else ActorCriticPolicy
+
+
+def build_model(cfg: RunConfig, env: Any, tensorboard_log: str | None = None) -> BaseAlgorithm:
+    """An SB3 model for the config (PPO/A2C with the KGRL policy, or SAC with HER on dict envs)."""
+    if cfg.method == "kgrl":
+        resolve(cfg.knowledge)  # unknown names fail here, before any env work
+    algo_kwargs = dict(cfg.algo_kwargs)
+    if cfg.algo == "sac":
+        from kgrl.experiments.sac_setup import sac_algo_kwargs
+
+        algo_kwargs = sac_algo_kwargs(algo_kwargs, env)
+    cls = ALGO_CLASSES[cfg.algo]
+    return cls(
+        policy_class_for(cfg, env.observation_space),
+        env,
+        policy_kwargs=policy_kwargs_for(cfg, env.observation_space),
+        seed=cfg.seed,
+        device=cfg.device,
+        tensorboard_log=tensorboard_log,
+        verbose=0,
+        **algo_kwargs,
+    )
+
+
+def default_run_dir(cfg: RunConfig) -> Path:
+    return Path("runs") / f"{cfg.env}_{cfg.algo}-{cfg.method}_s{cfg.seed}"
+
+
+def train(cfg: RunConfig, run_dir: str | Path | None = None, progress_bar: bool = True) -> tuple[Path, EvalResult]:
+    """Train, save, evaluate and plot one run. Returns the run directory and the evaluation."""
+    run_dir = Path(run_dir) if run_dir else default_run_dir(cfg)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.yaml").write_text(yaml.safe_dump(cfg.to_dict(), sort_keys=False))
+    env = make_env(env_spec(cfg), n_envs=cfg.n_envs, seed=cfg.seed, vec_env=cfg.vec_env)
+    model = build_model(cfg, env)
+    model.set_logger(configure(str(run_dir), ["csv", "tensorboard"]))
+    callbacks = []
+    if cfg.checkpoint_freq > 0:
+        callbacks.append(
+            CheckpointCallback(
+                save_freq=max(cfg.checkpoint_freq // cfg.n_envs, 1),
+                save_path=str(run_dir / "checkpoints"),
+                name_prefix="model",
+                save_replay_buffer=cfg.algo == "sac",
+            )
+        )
+    start = time.perf_counter()
+    model.learn(cfg.timesteps, callback=CallbackList(callbacks), progress_bar=progress_bar)
+    train_seconds = time.perf_counter() - start
+    model.save(run_dir / "model.zip")
+    model.logger.close()
+    env.close()
+    (run_dir / "train.json").write_text(
+        json.dumps(
+            {
+                "timesteps": int(model.num_timesteps),
+                "seconds": train_seconds,
+                "fps": model.num_timesteps / train_seconds,
+            },
+            indent=2,
+        )
+    )
+    from kgrl.plots import plot_learning_curve
+
+    plot_learning_curve(
+        run_dir / "progress.csv", run_dir / "learning_curve.png", title=f"{cfg.env} {cfg.algo}-{cfg.method}"
+    )
+    result = evaluate_run(run_dir, model=model)
+    return run_dir, result
+
+
+def read_run_config(run_dir: str | Path) -> RunConfig:
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise RunDirError(f"run directory '{run_dir}' does not exist; pass a directory written by `kgrl train`")
+    path = run_dir / "config.yaml"
+    if not path.is_file():
+        raise RunDirError(f"'{run_dir}' has no config.yaml: it is not a kgrl run directory (or it is incomplete)")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as e:
+        raise RunDirError(f"'{path}' is corrupt ({e}); retrain or restore it") from e
+    if not isinstance(data, dict):
+        raise RunDirError(f"'{path}' is corrupt: expected a mapping; retrain or restore it")
+    try:
+        return RunConfig.from_dict(data, where=str(path))
+    except ConfigError as e:
+        raise RunDirError(str(e)) from e
+
+
+def evaluate_run(
+    run_dir: str | Path,
+    *,
+    env_id: str | None = None,
+    episodes: int | None = None,
+    knowledge: list[str] | None = None,
+    deterministic: bool | None = None,
+    seed: int | None = None,
+    goal_scale: float | None = None,
+    model: BaseAlgorithm | None = None,
+    save: bool = True,
+) -> EvalResult:
+    """Evaluate a run's model (optionally on another env, with another knowledge set)."""
+    run_dir = Path(run_dir)
+    cfg = read_run_config(run_dir)
+    if goal_scale is not None:
+        cfg.goal_scale = goal_scale
+    if model is None or knowledge is not None:
+        model = load(run_dir / "model.zip", cfg.algo, knowledge=knowledge, device=cfg.device)
+    n_episodes = episodes or cfg.eval_episodes
+    n_envs = min(n_episodes, 10)
+    eval_seed = (cfg.seed if seed is None else seed) + EVAL_SEED_OFFSET
+    env = make_env(env_spec(cfg, env_id), n_envs=n_envs, seed=eval_seed)
+    if deterministic is None:
+        deterministic = cfg.deterministic_eval
+    if deterministic is None:  # sampled for discrete (as rl-starter-files evaluates), greedy for continuous
+        deterministic = not isinstance(env.action_space, gym.spaces.Discrete)
+    result = evaluate(model, env, n_episodes, deterministic=deterministic)
+    env.close()
+    result.env = env_id or cfg.env
+    result.knowledge = model.policy.knowledge_names if hasattr(model.policy, "knowledge_names") else []
+    if save:
+        tag = (
+            "eval"
+            if env_id is None and knowledge is None and goal_scale is None
+            else _eval_tag(env_id, knowledge, goal_scale)
+        )
+        (run_dir / f"{tag}.json").write_text(json.dumps(result.to_dict(), indent=2))
+    return result
+
+
+def _eval_tag(env_id: str | None, knowledge: list[str] | None, goal_scale: float | None) -> str:
+    parts = ["eval"]
+    if env_id:
+        parts.append(env_id)
+    if knowledge is not None:
+        parts.append("kg-" + ("+".join(knowledge) if knowledge else "none"))
+    if goal_scale is not None:
+        parts.append(f"goal{goal_scale:g}")
+    return "_".join(p.replace(":", "-").replace("/", "-") for p in parts)

@@ -1,0 +1,385 @@
+"""External knowledge: named, batched, device-agnostic functions of the observation.
+
+A :class:`Knowledge` is the paper's knowledge mapping ``pi_g : S -> A`` (section 3). Its *name* is its
+identity: the policy stores one learnable key per name, a saved model records only names, and on load
+the names are bound again to code through the registry or ``module:attribute`` import. No code is
+ever pickled.
+
+Kinds of output (``B`` is the batch size, ``A`` the number of discrete actions, ``D`` the action dim):
+
+- ``"mask"``: a suggestion mask ``(B, A)`` with values in {0, 1} (bool, int or float). The policy turns
+  it into ``softmax(beta * mask)``; a row of zeros means "no suggestion" and becomes uniform.
+- ``"probs"``: a probability vector ``(B, A)``: non-negative, each row summing to 1.
+- ``"gaussian"``: a pair ``(mean, log_std)`` for continuous actions, ``mean`` of shape ``(B, D)`` in the
+  environment's action units and ``log_std`` broadcastable to ``(B, D)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+from collections.abc import Callable, Iterable, Sequence
+from typing import Any, Union
+
+import torch as th
+
+from kgrl.errors import KnowledgeNotFoundError, KnowledgeOutputError, KnowledgeSpaceError
+
+Obs = Union[th.Tensor, dict[str, th.Tensor]]
+KnowledgeOutput = Union[th.Tensor, tuple[th.Tensor, th.Tensor]]
+
+DISCRETE_KINDS = ("mask", "probs")
+CONTINUOUS_KINDS = ("gaussian",)
+KINDS = DISCRETE_KINDS + CONTINUOUS_KINDS
+# Rows of a probability output must sum to one within this tolerance (float32 rounding).
+_PROB_ATOL = 1e-4
+
+
+def batch_size_of(obs: Obs) -> int:
+    """Batch size of an observation as the policy receives it (a tensor or a dict of tensors)."""
+    if isinstance(obs, dict):
+        return int(next(iter(obs.values())).shape[0])
+    return int(obs.shape[0])
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Knowledge:
+    """One external knowledge mapping.
+
+    :param name: identity of the knowledge; keys, saved models and weights refer to it by this name.
+    :param fn: batched function of the observation, as the policy receives it (a tensor, or a dict of
+        tensors for dict observations), before any normalisation. It must run on the tensors' device.
+    :param kind: ``"mask"``, ``"probs"`` or ``"gaussian"`` (see the module docstring).
+    :param n_actions: for discrete kinds, the number of actions it speaks for (None: any).
+    :param action_dim: for ``"gaussian"``, the action dimension it speaks for (None: any).
+    :param description: one line shown by ``kgrl knowledge list``.
+    :param validate: check every output (shape, dtype, finite, range); turn off only for speed once a
+        function is trusted.
+    """
+
+    name: str
+    fn: Callable[[Obs], KnowledgeOutput]
+    kind: str = "probs"
+    n_actions: int | None = None
+    action_dim: int | None = None
+    description: str = ""
+    validate: bool = True
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"a knowledge name must be a non-empty string, got {self.name!r}")
+        if self.kind not in KINDS:
+            raise ValueError(f"knowledge '{self.name}': kind must be one of {KINDS}, got {self.kind!r}")
+
+    @property
+    def is_discrete(self) -> bool:
+        return self.kind in DISCRETE_KINDS
+
+    def check_action_space(self, n_actions: int | None = None, action_dim: int | None = None) -> None:
+        """Raise :class:`KnowledgeSpaceError` if this knowledge cannot speak for the given action space."""
+        if n_actions is not None:
+            if not self.is_discrete:
+                raise KnowledgeSpaceError(
+                    f"knowledge '{self.name}' is continuous ({self.kind}) but the action space is discrete "
+                    f"with {n_actions} actions; give it discrete knowledge (kind 'mask' or 'probs')"
+                )
+            if self.n_actions is not None and self.n_actions != n_actions:
+                raise KnowledgeSpaceError(
+                    f"knowledge '{self.name}' speaks for {self.n_actions} actions but the environment has "
+                    f"{n_actions}; use knowledge written for this environment"
+                )
+        if action_dim is not None:
+            if self.is_discrete:
+                raise KnowledgeSpaceError(
+                    f"knowledge '{self.name}' is discrete ({self.kind}) but the action space is continuous "
+                    f"with {action_dim} dims; give it continuous knowledge (kind 'gaussian')"
+                )
+            if self.action_dim is not None and self.action_dim != action_dim:
+                raise KnowledgeSpaceError(
+                    f"knowledge '{self.name}' speaks for {self.action_dim}-dim actions but the environment's "
+                    f"are {action_dim}-dim; use knowledge written for this environment"
+                )
+
+    def __call__(self, obs: Obs, size: int | None = None) -> KnowledgeOutput:
+        """Evaluate on a batch; ``size`` is the expected action count / dim (checked if given)."""
+        out = self.fn(obs)
+        if self.validate:
+            out = validate_output(self, out, batch_size_of(obs), size)
+        elif self.kind == "mask":
+            out = out.to(th.get_default_dtype()) if not th.is_floating_point(out) else out
+        return out
+
+    def __repr__(self) -> str:
+        return f"Knowledge({self.name!r}, kind={self.kind!r})"
+
+    # A Knowledge pickles as its name and unpickles through the registry or its ``module:attribute``:
+    # saved models (SB3 pickles ``policy_kwargs``) never carry code.
+    def __reduce__(self) -> tuple[Any, tuple[str]]:
+        return get_knowledge, (self.name,)
+
+    def __copy__(self) -> Knowledge:
+        return self
+
+    def __deepcopy__(self, memo: dict) -> Knowledge:
+        return self
+
+
+def _fail(k: Knowledge, problem: str, expected: str) -> KnowledgeOutputError:
+    return KnowledgeOutputError(f"knowledge '{k.name}' returned {problem}; {expected}")
+
+
+def _check_tensor(k: Knowledge, x: Any, what: str, shape: tuple[int, ...]) -> th.Tensor:
+    if not isinstance(x, th.Tensor):
+        raise _fail(k, f"{what} of type {type(x).__name__}", f"return a torch.Tensor of shape {shape}")
+    if tuple(x.shape) != shape and not (what == "log_std" and _broadcastable(x.shape, shape)):
+        raise _fail(k, f"{what} of shape {tuple(x.shape)}", f"expected shape {shape} (batch, actions)")
+    return x
+
+
+def _broadcastable(a: Sequence[int], b: tuple[int, ...]) -> bool:
+    try:
+        return tuple(th.broadcast_shapes(tuple(a), b)) == b
+    except RuntimeError:
+        return False
+
+
+def validate_output(k: Knowledge, out: Any, batch: int, size: int | None) -> KnowledgeOutput:
+    """Check one knowledge output and return it in canonical form (float masks)."""
+    if k.kind == "gaussian":
+        if not (isinstance(out, tuple) and len(out) == 2):
+            raise _fail(k, f"a {type(out).__name__}", "a 'gaussian' knowledge must return (mean, log_std)")
+        mean, log_std = out
+        dim = size if size is not None else (mean.shape[-1] if isinstance(mean, th.Tensor) else 0)
+        mean = _check_tensor(k, mean, "mean", (batch, dim))
+        log_std = _check_tensor(k, log_std, "log_std", (batch, dim))
+        for what, x in (("mean", mean), ("log_std", log_std)):
+            if not th.is_floating_point(x):
+                raise _fail(k, f"{what} of dtype {x.dtype}", "return floating-point tensors")
+            if not bool(th.isfinite(x).all()):
+                raise _fail(k, f"a non-finite {what} (NaN or inf)", "return finite values")
+        return mean, log_std
+
+    n = size if size is not None else (out.shape[-1] if isinstance(out, th.Tensor) and out.ndim else 0)
+    out = _check_tensor(k, out, "output", (batch, n))
+    if k.kind == "mask":
+        if out.dtype == th.bool:
+            return out.to(th.get_default_dtype())
+        if out.is_complex():
+            raise _fail(k, f"a mask of dtype {out.dtype}", "return bool, int or float values in {0, 1}")
+        if not bool(((out == 0) | (out == 1)).all()):
+            bad = out[(out != 0) & (out != 1)].flatten()[0].item()
+            raise _fail(k, f"a mask value {bad}", "a 'mask' knowledge must return values in {0, 1}")
+        return out if th.is_floating_point(out) else out.to(th.get_default_dtype())
+    # probs
+    if not th.is_floating_point(out):
+        raise _fail(k, f"probabilities of dtype {out.dtype}", "return a floating-point tensor")
+    if not bool(th.isfinite(out).all()):
+        raise _fail(k, "non-finite probabilities (NaN or inf)", "return finite values")
+    if bool((out < 0).any()):
+        raise _fail(k, f"a negative probability {out.min().item():.4g}", "probabilities must be >= 0")
+    sums = out.sum(dim=-1)
+    if not bool(th.allclose(sums, th.ones_like(sums), atol=_PROB_ATOL)):
+        worst = sums[(sums - 1).abs().argmax()].item()
+        raise _fail(
+            k, f"a row summing to {worst:.4g}", "each row of a 'probs' knowledge must sum to 1 (or use kind='mask')"
+        )
+    return out
+
+
+# --------------------------------------------------------------------------------------------------
+# Registry
+# --------------------------------------------------------------------------------------------------
+_REGISTRY: dict[str, Knowledge] = {}
+
+
+def register(k: Knowledge, *, overwrite: bool = False) -> Knowledge:
+    """Add ``k`` to the registry under ``k.name``."""
+    if k.name in _REGISTRY and not overwrite and _REGISTRY[k.name] is not k:
+        raise ValueError(f"knowledge '{k.name}' is already registered; pass overwrite=True to replace it")
+    _REGISTRY[k.name] = k
+    return k
+
+
+def knowledge(
+    name: str | None = None,
+    *,
+    kind: str = "probs",
+    n_actions: int | None = None,
+    action_dim: int | None = None,
+    description: str | None = None,
+    registered: bool = True,
+) -> Callable[[Callable[[Obs], KnowledgeOutput]], Knowledge]:
+    """Decorator turning a batched function into a :class:`Knowledge` (registered by default).
+
+    Example::
+
+        @kgrl.knowledge("always_forward", kind="mask", n_actions=7)
+        def always_forward(obs):
+            mask = torch.zeros(obs.shape[0], 7, device=obs.device)
+            mask[:, 2] = 1
+            return mask
+    """
+
+    def wrap(fn: Callable[[Obs], KnowledgeOutput]) -> Knowledge:
+        doc = (fn.__doc__ or "").strip().splitlines()
+        k = Knowledge(
+            name=name or fn.__name__,
+            fn=fn,
+            kind=kind,
+            n_actions=n_actions,
+            action_dim=action_dim,
+            description=description if description is not None else (doc[0] if doc else ""),
+        )
+        return register(k) if registered else k
+
+    return wrap
+
+
+def list_knowledge() -> list[Knowledge]:
+    """Registered knowledge, sorted by name."""
+    _load_builtins()
+    return [_REGISTRY[n] for n in sorted(_REGISTRY)]
+
+
+def _load_builtins() -> None:
+    # Imported for their registrations; they depend on torch alone.
+    from kgrl.knowledge import fetch, minigrid  # noqa: F401
+
+
+def get_knowledge(spec: str | Knowledge) -> Knowledge:
+    """Resolve a registered name or ``module:attribute`` to a :class:`Knowledge`.
+
+    ``module:attribute`` may name a :class:`Knowledge` or a plain function; either way the returned
+    knowledge is named by the spec string itself, so that a saved model can import it again.
+    A plain function's kind is read from its ``kgrl_kind`` attribute (default ``"probs"``).
+    """
+    if isinstance(spec, Knowledge):
+        return spec
+    if not isinstance(spec, str):
+        raise TypeError(f"knowledge must be given as a name or a Knowledge, got {type(spec).__name__}")
+    _load_builtins()
+    if spec in _REGISTRY:
+        return _REGISTRY[spec]
+    if ":" not in spec:
+        known = ", ".join(sorted(_REGISTRY)) or "none"
+        raise KnowledgeNotFoundError(
+            f"unknown knowledge '{spec}'; registered: {known}. "
+            "Register it with @kgrl.knowledge or give it as 'module:function'"
+        )
+    module_name, _, attr = spec.partition(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as e:
+        raise KnowledgeNotFoundError(
+            f"knowledge '{spec}': cannot import module '{module_name}' ({e}); "
+            "check the name and that the module is on PYTHONPATH"
+        ) from e
+    try:
+        obj = getattr(module, attr)
+    except AttributeError as e:
+        raise KnowledgeNotFoundError(f"knowledge '{spec}': module '{module_name}' has no attribute '{attr}'") from e
+    if isinstance(obj, Knowledge):
+        return dataclasses.replace(obj, name=spec)
+    if callable(obj):
+        doc = (getattr(obj, "__doc__", None) or "").strip().splitlines()
+        return Knowledge(
+            name=spec,
+            fn=obj,
+            kind=getattr(obj, "kgrl_kind", "probs"),
+            n_actions=getattr(obj, "kgrl_n_actions", None),
+            action_dim=getattr(obj, "kgrl_action_dim", None),
+            description=doc[0] if doc else "",
+        )
+    raise KnowledgeNotFoundError(f"knowledge '{spec}' is a {type(obj).__name__}, not a Knowledge or a function")
+
+
+def resolve(specs: Iterable[str | Knowledge]) -> list[Knowledge]:
+    """Resolve several specs; names must be unique."""
+    out = [get_knowledge(s) for s in specs]
+    names = [k.name for k in out]
+    dupes = sorted({n for n in names if names.count(n) > 1})
+    if dupes:
+        raise KnowledgeSpaceError(f"knowledge given twice: {', '.join(dupes)}; each name may appear once")
+    return out
+
+
+def unbound(name: str, reason: str) -> Knowledge:
+    """A placeholder for a saved knowledge whose code cannot be found; calling it raises."""
+
+    def missing(obs: Obs) -> KnowledgeOutput:
+        raise KnowledgeNotFoundError(
+            f"knowledge '{name}' of this model is not available ({reason}); "
+            "install or register it, or remove it from the knowledge set"
+        )
+
+    return Knowledge(name=name, fn=missing, kind="probs", description="(unbound)", validate=False)
+
+
+# --------------------------------------------------------------------------------------------------
+# Combining knowledge (the paper's KG1+KG2+KG3, used by the BC baselines)
+# --------------------------------------------------------------------------------------------------
+def _as_probs(kind: str, out: th.Tensor) -> th.Tensor:
+    if kind == "probs":
+        return out
+    total = out.sum(dim=-1, keepdim=True)
+    uniform = th.full_like(out, 1.0 / out.shape[-1])
+    return th.where(total > 0, out / total.clamp_min(1), uniform)
+
+
+def _has_suggestion(kind: str, out: th.Tensor) -> th.Tensor:
+    if kind == "mask":
+        return out.any(dim=-1) if out.dtype == th.bool else (out > 0).any(dim=-1)
+    return (out.amax(dim=-1) - out.amin(dim=-1)) > 1e-6  # a uniform row suggests nothing
+
+
+def combine(*parts: str | Knowledge, name: str | None = None, mode: str = "first") -> Knowledge:
+    """Merge non-conflicting knowledge into one (paper A.1.4: KG1+KG2+KG3).
+
+    :param parts: the knowledge to merge, in priority order.
+    :param name: name of the result (default: the parts' names joined by ``+``).
+    :param mode: discrete knowledge: ``"first"`` (per state, the first part that suggests anything;
+        the default) or ``"union"`` (masks only: every action any part suggests). Continuous
+        knowledge: ``"sum"`` of the means (parts that are zero where the others act, as the paper's
+        Fetch rules), with the log-std of the first part.
+    """
+    ks = resolve(parts)
+    if not ks:
+        raise ValueError("combine needs at least one knowledge")
+    kinds = {k.kind for k in ks}
+    cname = name or "+".join(k.name for k in ks)
+    if kinds == {"gaussian"}:
+        if mode != "sum":
+            raise ValueError(f"continuous knowledge combines with mode='sum', not {mode!r}")
+
+        def summed(obs: Obs) -> KnowledgeOutput:
+            outs = [k(obs) for k in ks]
+            mean = th.stack([o[0] for o in outs]).sum(dim=0)
+            return mean, outs[0][1].expand_as(mean)
+
+        return Knowledge(cname, summed, "gaussian", action_dim=ks[0].action_dim, description=f"combined: {cname}")
+    if "gaussian" in kinds:
+        raise ValueError("cannot combine discrete and continuous knowledge")
+    n_actions = next((k.n_actions for k in ks if k.n_actions is not None), None)
+    if mode == "union":
+        if kinds != {"mask"}:
+            raise ValueError("mode='union' combines masks only; use mode='first'")
+
+        def union(obs: Obs) -> th.Tensor:
+            return th.stack([k(obs) for k in ks]).amax(dim=0)
+
+        return Knowledge(cname, union, "mask", n_actions=n_actions, description=f"union of {cname}")
+    if mode != "first":
+        raise ValueError(f"unknown combine mode {mode!r}; use 'first' or 'union'")
+    out_kind = "mask" if kinds == {"mask"} else "probs"
+
+    def first(obs: Obs) -> th.Tensor:
+        outs = [k(obs) for k in ks]
+        if out_kind == "probs":
+            outs = [_as_probs(k.kind, o) for k, o in zip(ks, outs)]
+        result = outs[-1]
+        # Walk from the lowest priority up so the first suggesting part wins.
+        for k, o in zip(ks[-2::-1], outs[-2::-1]):
+            result = th.where(_has_suggestion(k.kind if out_kind == "mask" else "probs", o)[:, None], o, result)
+        return result
+
+    return Knowledge(cname, first, out_kind, n_actions=n_actions, description=f"first suggestion of {cname}")

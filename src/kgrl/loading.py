@@ -1,0 +1,81 @@
+"""Load a saved model, re-binding its knowledge by name, optionally with another knowledge set."""
+
+from __future__ import annotations
+
+import warnings
+import zipfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from stable_baselines3 import A2C, PPO, SAC
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.save_util import load_from_zip_file
+
+from kgrl.errors import KnowledgeNotFoundError, RunDirError
+from kgrl.knowledge.base import Knowledge, get_knowledge, unbound
+
+ALGO_CLASSES: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "a2c": A2C, "sac": SAC}
+
+
+def _bind(name: str) -> Knowledge:
+    try:
+        return get_knowledge(name)
+    except KnowledgeNotFoundError as e:
+        return unbound(name, str(e))
+
+
+def load(
+    path: str | Path,
+    algo: str | type[BaseAlgorithm] = "ppo",
+    *,
+    knowledge: Sequence[str | Knowledge] | None = None,
+    env: Any = None,
+    device: str = "auto",
+    **kwargs: Any,
+) -> BaseAlgorithm:
+    """Load ``path`` (an SB3 ``.zip``) with its knowledge re-bound by name.
+
+    :param algo: ``"ppo"``, ``"a2c"``, ``"sac"`` or an SB3 algorithm class.
+    :param knowledge: a new knowledge set (None: the saved one). Names in both keep their learned
+        keys; new names get fresh keys (a warning says so); names left out are dropped. A saved name
+        whose code cannot be found is fine as long as the new set leaves it out.
+    :param env: passed to SB3's ``load``.
+    """
+    path = Path(path)
+    cls = ALGO_CLASSES[algo] if isinstance(algo, str) else algo
+    if not path.is_file():
+        raise RunDirError(f"model file '{path}' does not exist; train one with `kgrl train` first")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            data, _, _ = load_from_zip_file(path, device="cpu", load_data=True)
+    except (zipfile.BadZipFile, KeyError, ValueError, EOFError, RuntimeError) as e:
+        raise RunDirError(f"model file '{path}' is corrupt ({type(e).__name__}: {e}); retrain or restore it") from e
+    if not data or "policy_kwargs" not in data:
+        raise RunDirError(f"model file '{path}' holds no SB3 model data; retrain or restore it")
+    policy_kwargs = dict(data["policy_kwargs"])
+    custom: dict[str, Any] = {}
+    saved_names = policy_kwargs.get("knowledge")
+    if saved_names is not None:
+        policy_kwargs["knowledge"] = [_bind(n if isinstance(n, str) else n.name) for n in saved_names]
+        custom["policy_kwargs"] = policy_kwargs
+    elif knowledge:
+        raise ValueError(f"'{path}' is a plain SB3 model without knowledge; it cannot take knowledge at load")
+    try:
+        model = cls.load(path, env=env, device=device, custom_objects=custom, **kwargs)
+    except (zipfile.BadZipFile, EOFError) as e:
+        raise RunDirError(f"model file '{path}' is corrupt ({type(e).__name__}: {e}); retrain or restore it") from e
+    policy = model.policy
+    if saved_names is not None:
+        if knowledge is not None:
+            policy.set_knowledge(knowledge)
+        missing = [k.name for k in policy.kgrl.knowledge if k.description == "(unbound)"]
+        if missing:
+            raise KnowledgeNotFoundError(
+                f"model '{path}' uses knowledge {', '.join(missing)} that cannot be found; register or install "
+                "it, or load with a knowledge set that leaves it out"
+            )
+        # Keep names, not code, in what a later model.save() pickles.
+        model.policy_kwargs = {**model.policy_kwargs, "knowledge": policy.knowledge_names}
+    return model

@@ -1,0 +1,164 @@
+"""Mixture distributions of the KGRL actor (paper section 4.2).
+
+Discrete (eq. 3): ``pi = w_in pi_in + sum_g w_g pi_g``, a categorical with exact ``log_prob`` and
+``entropy``, computed in log space (``logsumexp``) so that knowledge probabilities of exactly zero are
+fine.
+
+Continuous (eq. 4): pick one component with a hard, straight-through Gumbel-softmax over the weights,
+sample that component by reparameterisation and squash with tanh. The log-probability is the exact
+density of the mixture of squashed Gaussians at the action taken::
+
+    log pi(a) = logsumexp_j (log w_j + log N_j(u)) - sum_d log(1 - tanh(u_d)^2 + eps),   a = tanh(u)
+
+The authors' released code uses an inexact log-probability and samples in deterministic mode; we do
+neither. Deterministic actions are the mean of the highest-weight component.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch as th
+from stable_baselines3.common.distributions import Distribution
+from torch import nn
+from torch.distributions import Categorical
+from torch.nn import functional as F
+
+# SB3's TanhBijector uses the same epsilon in its log-det-Jacobian.
+TANH_EPS = 1e-6
+# Suggested actions on the bounds would sit at atanh(+-1) = inf in pre-tanh space.
+ATANH_CLIP = 1.0 - 1e-6
+_LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
+
+
+def mixture_log_probs(log_weights: th.Tensor, component_log_probs: th.Tensor) -> th.Tensor:
+    """``log sum_j w_j p_j(a)`` over the component axis 1: ``(B, J)`` and ``(B, J, A)`` -> ``(B, A)``."""
+    return th.logsumexp(log_weights.unsqueeze(-1) + component_log_probs, dim=1)
+
+
+class KGRLCategoricalDistribution(Distribution):
+    """Mixture of categoricals over the inner policy and the knowledge (eq. 3)."""
+
+    def __init__(self, action_dim: int):
+        super().__init__()
+        self.action_dim = action_dim
+
+    def proba_distribution_net(self, latent_dim: int) -> nn.Module:
+        """The inner policy's logits head."""
+        return nn.Linear(latent_dim, self.action_dim)
+
+    def proba_distribution(  # type: ignore[override]
+        self, inner_logits: th.Tensor, log_weights: th.Tensor, knowledge_log_probs: th.Tensor
+    ) -> KGRLCategoricalDistribution:
+        """
+        :param inner_logits: ``(B, A)`` logits of the inner policy.
+        :param log_weights: ``(B, 1 + n)`` log attention weights, inner first.
+        :param knowledge_log_probs: ``(B, n, A)`` log-probabilities of each knowledge.
+        """
+        components = th.cat([F.log_softmax(inner_logits, dim=-1).unsqueeze(1), knowledge_log_probs], dim=1)
+        self.log_weights = log_weights
+        self.distribution = Categorical(logits=mixture_log_probs(log_weights, components))
+        return self
+
+    @property
+    def probs(self) -> th.Tensor:
+        return self.distribution.probs
+
+    def log_prob(self, actions: th.Tensor) -> th.Tensor:
+        return self.distribution.log_prob(actions)
+
+    def entropy(self) -> th.Tensor:
+        return self.distribution.entropy()
+
+    def sample(self) -> th.Tensor:
+        return self.distribution.sample()
+
+    def mode(self) -> th.Tensor:
+        return th.argmax(self.distribution.probs, dim=1)
+
+    def actions_from_params(self, *args: th.Tensor, deterministic: bool = False) -> th.Tensor:
+        self.proba_distribution(*args)
+        return self.get_actions(deterministic=deterministic)
+
+    def log_prob_from_params(self, *args: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        actions = self.actions_from_params(*args)
+        return actions, self.log_prob(actions)
+
+
+def gaussian_log_prob(x: th.Tensor, mean: th.Tensor, log_std: th.Tensor) -> th.Tensor:
+    """Diagonal Gaussian log-density summed over the last axis."""
+    return (-0.5 * ((x - mean) / log_std.exp()) ** 2 - log_std - _LOG_SQRT_2PI).sum(dim=-1)
+
+
+def knowledge_pre_tanh_mean(suggested: th.Tensor) -> th.Tensor:
+    """A suggested action in [-1, 1] as the mean of its pre-tanh Gaussian: ``atanh(clip(a))``."""
+    return th.atanh(suggested.clamp(-ATANH_CLIP, ATANH_CLIP))
+
+
+class KGRLSquashedMixtureDistribution(Distribution):
+    """Mixture of tanh-squashed diagonal Gaussians; one component is selected per sample (eq. 4).
+
+    Components are given in pre-tanh space: ``means`` and ``log_stds`` of shape ``(B, J, D)``, the
+    inner policy first. Actions lie in (-1, 1); the policy rescales them to the action space.
+    """
+
+    def __init__(self, action_dim: int, gumbel_tau: float = 1.0):
+        super().__init__()
+        self.action_dim = action_dim
+        self.gumbel_tau = gumbel_tau
+        self._pre_tanh: th.Tensor | None = None
+        self._actions: th.Tensor | None = None
+
+    def proba_distribution_net(self, latent_dim: int) -> nn.Module:
+        return nn.Linear(latent_dim, self.action_dim)
+
+    def proba_distribution(  # type: ignore[override]
+        self, log_weights: th.Tensor, means: th.Tensor, log_stds: th.Tensor
+    ) -> KGRLSquashedMixtureDistribution:
+        self.log_weights = log_weights
+        self.means = means
+        self.log_stds = log_stds.expand_as(means)
+        self._pre_tanh = self._actions = None
+        return self
+
+    def _pre_tanh_log_prob(self, u: th.Tensor) -> th.Tensor:
+        comp = gaussian_log_prob(u.unsqueeze(1), self.means, self.log_stds)  # (B, J)
+        log_mix = th.logsumexp(self.log_weights + comp, dim=1)
+        return log_mix - th.log(1.0 - th.tanh(u) ** 2 + TANH_EPS).sum(dim=-1)
+
+    def log_prob(self, actions: th.Tensor) -> th.Tensor:
+        # Reuse the pre-tanh sample when scoring the action just sampled: atanh loses precision near +-1.
+        if self._actions is not None and actions is self._actions:
+            u = self._pre_tanh
+        else:
+            u = th.atanh(actions.clamp(-ATANH_CLIP, ATANH_CLIP))
+        return self._pre_tanh_log_prob(u)
+
+    def entropy(self) -> th.Tensor | None:
+        return None  # no closed form; SB3 falls back to -log_prob
+
+    def sample(self) -> th.Tensor:
+        # Hard Gumbel-softmax: a one-hot choice in the forward pass, soft gradients in the backward pass.
+        choice = F.gumbel_softmax(self.log_weights, tau=self.gumbel_tau, hard=True)  # (B, J)
+        noise = th.randn_like(self.means)
+        components = self.means + noise * self.log_stds.exp()  # (B, J, D), reparameterised
+        u = (choice.unsqueeze(-1) * components).sum(dim=1)
+        return self._remember(u)
+
+    def mode(self) -> th.Tensor:
+        best = self.log_weights.argmax(dim=1)
+        u = self.means[th.arange(self.means.shape[0], device=self.means.device), best]
+        return self._remember(u)
+
+    def _remember(self, u: th.Tensor) -> th.Tensor:
+        self._pre_tanh = u
+        self._actions = th.tanh(u)
+        return self._actions
+
+    def actions_from_params(self, *args: th.Tensor, deterministic: bool = False) -> th.Tensor:
+        self.proba_distribution(*args)
+        return self.get_actions(deterministic=deterministic)
+
+    def log_prob_from_params(self, *args: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        actions = self.actions_from_params(*args)
+        return actions, self.log_prob(actions)

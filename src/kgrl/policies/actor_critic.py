@@ -1,0 +1,178 @@
+"""``KGRLActorCriticPolicy``: the KGRL actor for unmodified SB3 ``PPO`` and ``A2C``.
+
+It is SB3's ``ActorCriticPolicy`` with the action distribution replaced by the KGRL mixture: the
+feature extractor, the actor/critic MLPs and the value head are SB3's own. The inner policy is the
+usual action head; the query and inner-key heads read the actor's latent code (MiniGrid, A.1.3) or
+the features through MLPs of their own (``key_query_arch``, as for Fetch in A.2.4).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+
+from kgrl.knowledge.base import Knowledge
+from kgrl.nn.distributions import KGRLCategoricalDistribution, KGRLSquashedMixtureDistribution
+from kgrl.policies.core import KGRLHead, action_size
+
+
+class KGRLActorCriticPolicy(ActorCriticPolicy):
+    """Actor-critic policy whose actor attends over external knowledge (paper section 4).
+
+    :param knowledge: external knowledge: registered names, ``module:function`` specs or
+        :class:`~kgrl.knowledge.Knowledge` objects. Saved models record the names only.
+    :param d_k: key dimension (paper: 8 for MiniGrid, 4 for Fetch).
+    :param similarity: ``"dot"`` (paper, eq. 1) or ``"cosine"``.
+    :param temperature: softmax temperature of the attention.
+    :param beta: ``"one"`` (paper) or ``"norm"`` (``|u| |k_g|``, KIAN) for mask knowledge.
+    :param key_query_arch: hidden sizes of separate query / inner-key MLPs reading the features;
+        None (default) puts single linear heads on the actor's latent code.
+    :param kwargs: everything else goes to SB3's ``ActorCriticPolicy``. For ``Box`` actions the
+        inner policy's log-std is SB3's state-independent ``log_std`` (``log_std_init``), and actions
+        are tanh-squashed (``squash_output`` is set).
+    """
+
+    def __init__(
+        self,
+        observation_space: gym.Space,
+        action_space: gym.Space,
+        lr_schedule: Schedule,
+        *args: Any,
+        knowledge: Sequence[str | Knowledge] = (),
+        d_k: int = 8,
+        similarity: str = "dot",
+        temperature: float = 1.0,
+        beta: str = "one",
+        key_query_arch: Sequence[int] | None = None,
+        **kwargs: Any,
+    ):
+        action_size(action_space)  # fail early on unsupported spaces
+        if kwargs.get("use_sde"):
+            raise ValueError("KGRLActorCriticPolicy does not support gSDE (use_sde=True)")
+        self._kgrl_kwargs = dict(
+            knowledge=list(knowledge),
+            d_k=d_k,
+            similarity=similarity,
+            temperature=temperature,
+            beta=beta,
+            key_query_arch=None if key_query_arch is None else list(key_query_arch),
+        )
+        if isinstance(action_space, gym.spaces.Box):
+            # Actions come out of tanh in [-1, 1]; SB3 then rescales them to the bounds.
+            kwargs["squash_output"] = True
+        super().__init__(observation_space, action_space, lr_schedule, *args, **kwargs)
+
+    # -- building -----------------------------------------------------------------------------------
+    def _build(self, lr_schedule: Schedule) -> None:
+        super()._build(lr_schedule)
+        kw = dict(self._kgrl_kwargs)
+        self.kgrl = KGRLHead(
+            kw.pop("knowledge"),
+            self.action_space,
+            latent_dim=self.mlp_extractor.latent_dim_pi,
+            features_dim=self.features_dim,
+            **kw,
+        )
+        if self.discrete:
+            self.action_dist = KGRLCategoricalDistribution(self.kgrl.n_actions)
+        else:
+            self.action_dist = KGRLSquashedMixtureDistribution(self.kgrl.action_dim)
+        # SB3 built the optimizer before the KGRL head existed; build it again over every parameter.
+        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+
+    @property
+    def discrete(self) -> bool:
+        return isinstance(self.action_space, gym.spaces.Discrete)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        kw = dict(self._kgrl_kwargs)
+        kw["knowledge"] = self.kgrl.names  # names only: re-bound by name on load
+        data.update(kw)
+        return data
+
+    # -- knowledge set --------------------------------------------------------------------------------
+    @property
+    def knowledge_names(self) -> list[str]:
+        return self.kgrl.names
+
+    def set_knowledge(self, knowledge: Sequence[str | Knowledge]) -> tuple[list[str], list[str]]:
+        """Add or remove knowledge in place (training or evaluation).
+
+        Names already present keep their learned keys, new names get fresh keys (with a warning),
+        removed names are dropped. The optimizer is rebuilt; surviving parameters keep their state.
+
+        :return: ``(added, removed)`` names.
+        """
+        old_params = {id(p): p for p in self.parameters()}
+        added, removed = self.kgrl.set_knowledge(knowledge)
+        self._kgrl_kwargs["knowledge"] = list(self.kgrl.names)
+        state = self.optimizer.state
+        lr = self.optimizer.param_groups[0]["lr"]
+        self.optimizer = self.optimizer_class(self.parameters(), lr=lr, **self.optimizer_kwargs)
+        for p in self.parameters():
+            if id(p) in old_params and p in state:
+                self.optimizer.state[p] = state[p]
+        return added, removed
+
+    # -- forward passes ---------------------------------------------------------------------------------
+    def _actor_inputs(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor, th.Tensor | None]:
+        """``(latent_pi, key/query input, latent_vf)``; latent_vf is None when not shared."""
+        features = self.extract_features(obs)
+        if self.share_features_extractor:
+            latent_pi, latent_vf = self.mlp_extractor(features)
+            pi_features = features
+        else:
+            pi_features, vf_features = features
+            latent_pi = self.mlp_extractor.forward_actor(pi_features)
+            latent_vf = self.mlp_extractor.forward_critic(vf_features)
+        kq = pi_features if self.kgrl.reads_features else latent_pi
+        return latent_pi, kq, latent_vf
+
+    def _kgrl_distribution(self, obs: PyTorchObs, latent_pi: th.Tensor, kq: th.Tensor):
+        inner = self.action_net(latent_pi)
+        log_std = None if self.discrete else self.log_std
+        return self.kgrl.distribution(obs, kq, inner, log_std, dist=self.action_dist)
+
+    def forward(self, obs: PyTorchObs, deterministic: bool = False) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        latent_pi, kq, latent_vf = self._actor_inputs(obs)
+        values = self.value_net(latent_vf)
+        distribution = self._kgrl_distribution(obs, latent_pi, kq)
+        actions = distribution.get_actions(deterministic=deterministic)
+        log_prob = distribution.log_prob(actions)
+        actions = actions.reshape((-1, *self.action_space.shape))
+        return actions, values, log_prob
+
+    def evaluate_actions(self, obs: PyTorchObs, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor | None]:
+        latent_pi, kq, latent_vf = self._actor_inputs(obs)
+        distribution = self._kgrl_distribution(obs, latent_pi, kq)
+        log_prob = distribution.log_prob(actions if not self.discrete else actions.flatten())
+        values = self.value_net(latent_vf)
+        return values, log_prob, distribution.entropy()
+
+    def _pi_inputs(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
+        features = super(ActorCriticPolicy, self).extract_features(obs, self.pi_features_extractor)
+        latent_pi = self.mlp_extractor.forward_actor(features)
+        return latent_pi, (features if self.kgrl.reads_features else latent_pi)
+
+    def get_distribution(self, obs: PyTorchObs):  # type: ignore[override]
+        latent_pi, kq = self._pi_inputs(obs)
+        return self._kgrl_distribution(obs, latent_pi, kq)
+
+    def knowledge_weights(self, obs: np.ndarray | dict | th.Tensor) -> dict[str, np.ndarray]:
+        """Attention weight of the inner policy (``"inner"``) and of each knowledge, by name.
+
+        :param obs: a batch of observations (numpy or tensor), as the vec env returns them.
+        :return: ``{name: weights of shape (B,)}``.
+        """
+        if not isinstance(obs, th.Tensor):
+            obs, _ = self.obs_to_tensor(obs)
+        with th.no_grad():
+            _, kq = self._pi_inputs(obs)
+            return {n: w.cpu().numpy() for n, w in self.kgrl.weights(kq).items()}

@@ -1,0 +1,191 @@
+"""The part of the KGRL actor that every policy shares: query, inner key, knowledge keys, knowledge.
+
+:class:`KGRLHead` turns a batch of observations plus the actor's latent code into the mixture
+distribution of :mod:`kgrl.nn.distributions`. Policies for SB3's algorithms own one and call it
+wherever SB3 would build its action distribution.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Sequence
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from stable_baselines3.common.torch_layers import create_mlp
+from torch import nn
+from torch.nn import functional as F
+
+from kgrl.knowledge.base import Knowledge, Obs, resolve
+from kgrl.nn.attention import KnowledgeKeys
+from kgrl.nn.distributions import (
+    KGRLCategoricalDistribution,
+    KGRLSquashedMixtureDistribution,
+    knowledge_pre_tanh_mean,
+)
+
+BETAS = ("one", "norm")
+
+
+def action_size(space: gym.Space) -> tuple[int | None, int | None]:
+    """``(n_actions, action_dim)`` of a Discrete or 1-D Box space; raise for others."""
+    if isinstance(space, gym.spaces.Discrete):
+        return int(space.n), None
+    if isinstance(space, gym.spaces.Box) and len(space.shape) == 1:
+        return None, int(space.shape[0])
+    raise TypeError(f"KGRL policies support Discrete and 1-D Box action spaces, got {space}")
+
+
+class KGRLHead(nn.Module):
+    """Query, inner key and knowledge keys, and the knowledge themselves.
+
+    :param knowledge: the external knowledge (names, ``module:function`` or :class:`Knowledge`).
+    :param action_space: the policy's action space (Discrete or 1-D Box).
+    :param latent_dim: size of the actor's latent code; the query and inner-key heads read it when
+        ``key_query_arch`` is None (MiniGrid, A.1.3: they share the actor's hidden layer).
+    :param features_dim: size of the features; read by separate query / key MLPs when
+        ``key_query_arch`` is a list of hidden sizes (Fetch, A.2.4).
+    :param d_k: key dimension.
+    :param similarity: ``"dot"`` (paper) or ``"cosine"``.
+    :param temperature: softmax temperature of the attention.
+    :param beta: for mask knowledge, ``pi_g = softmax(beta * mask)`` with ``beta = 1`` (``"one"``,
+        paper) or ``beta = |u| |k_g|`` (``"norm"``, the later KIAN version).
+    :param key_query_arch: hidden sizes of separate query and inner-key MLPs (ReLU), or None.
+    """
+
+    def __init__(
+        self,
+        knowledge: Sequence[str | Knowledge],
+        action_space: gym.Space,
+        *,
+        latent_dim: int,
+        features_dim: int,
+        d_k: int,
+        similarity: str = "dot",
+        temperature: float = 1.0,
+        beta: str = "one",
+        key_query_arch: Sequence[int] | None = None,
+    ):
+        super().__init__()
+        if beta not in BETAS:
+            raise ValueError(f"beta must be one of {BETAS}, got {beta!r}")
+        self.action_space = action_space
+        self.n_actions, self.action_dim = action_size(action_space)
+        self.discrete = self.n_actions is not None
+        self.beta = beta
+        self.reads_features = key_query_arch is not None
+        in_dim = features_dim if self.reads_features else latent_dim
+        arch = list(key_query_arch or [])
+        self.query_net = nn.Sequential(*create_mlp(in_dim, d_k, arch, nn.ReLU))
+        self.inner_key_net = nn.Sequential(*create_mlp(in_dim, d_k, arch, nn.ReLU))
+        self.knowledge: list[Knowledge] = []
+        self.keys = KnowledgeKeys([], d_k, similarity, temperature)
+        self.set_knowledge(knowledge, warn_new=False)
+        if not self.discrete:
+            low = th.as_tensor(np.asarray(action_space.low), dtype=th.float32)
+            high = th.as_tensor(np.asarray(action_space.high), dtype=th.float32)
+            self.register_buffer("_low", low, persistent=False)
+            self.register_buffer("_span", high - low, persistent=False)
+
+    @property
+    def names(self) -> list[str]:
+        return [k.name for k in self.knowledge]
+
+    def set_knowledge(self, knowledge: Sequence[str | Knowledge], warn_new: bool = True) -> tuple[list, list]:
+        """Replace the knowledge set. Remaining names keep their keys; new names get fresh keys.
+
+        :return: ``(added, removed)`` names.
+        """
+        ks = resolve(knowledge)
+        for k in ks:
+            if k.name == "inner":
+                raise ValueError("'inner' names the inner policy; give the knowledge another name")
+            k.check_action_space(self.n_actions, self.action_dim)
+        old, new = set(self.names), {k.name for k in ks}
+        added = [k.name for k in ks if k.name not in old]
+        removed = [n for n in self.names if n not in new]
+        for name in removed:
+            self.keys.remove(name)
+        for name in added:
+            self.keys.add(name)
+        if added and warn_new:
+            warnings.warn(
+                f"knowledge {', '.join(added)} had no learned key; they start with fresh random keys",
+                stacklevel=3,
+            )
+        self.knowledge = ks
+        return added, removed
+
+    # ----------------------------------------------------------------------------------------------
+    def attention(self, kq_input: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """``(log_weights (B, 1+n), query (B, d_k))`` for the query/key input."""
+        query = self.query_net(kq_input)
+        inner_key = self.inner_key_net(kq_input)
+        return self.keys.log_weights(query, inner_key, self.names), query
+
+    def _discrete_log_probs(self, obs: Obs, query: th.Tensor) -> th.Tensor:
+        """``(B, n, A)`` log-probabilities of each knowledge, each computed once for the batch."""
+        batch = query.shape[0]
+        if not self.knowledge:
+            return query.new_zeros(batch, 0, self.n_actions)
+        outs = []
+        beta = None
+        if self.beta == "norm":
+            beta = query.norm(dim=-1, keepdim=True) * self.keys.matrix(self.names).norm(dim=-1)  # (B, n)
+        for j, k in enumerate(self.knowledge):
+            out = k(obs, self.n_actions).to(query.dtype)
+            if k.kind == "mask":
+                scale = 1.0 if beta is None else beta[:, j : j + 1]
+                outs.append(F.log_softmax(scale * out, dim=-1))
+            else:
+                outs.append(th.log(out))
+        return th.stack(outs, dim=1)
+
+    def _gaussians(self, obs: Obs, like: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """Knowledge components in pre-tanh space: means and log-stds ``(B, n, D)``."""
+        batch = like.shape[0]
+        if not self.knowledge:
+            empty = like.new_zeros(batch, 0, self.action_dim)
+            return empty, empty
+        means, log_stds = [], []
+        for k in self.knowledge:
+            mean, log_std = k(obs, self.action_dim)
+            scaled = 2.0 * (mean.to(like.dtype) - self._low) / self._span - 1.0
+            means.append(knowledge_pre_tanh_mean(scaled))
+            log_stds.append(log_std.to(like.dtype).expand_as(mean))
+        return th.stack(means, dim=1), th.stack(log_stds, dim=1)
+
+    def distribution(
+        self,
+        obs: Obs,
+        kq_input: th.Tensor,
+        inner: th.Tensor,
+        inner_log_std: th.Tensor | None = None,
+        dist: KGRLCategoricalDistribution | KGRLSquashedMixtureDistribution | None = None,
+    ) -> KGRLCategoricalDistribution | KGRLSquashedMixtureDistribution:
+        """Build the mixture for one batch.
+
+        :param inner: the inner policy's logits (discrete) or pre-tanh mean (continuous), ``(B, A|D)``.
+        :param inner_log_std: continuous only: the inner policy's log-std, broadcastable to ``(B, D)``.
+        """
+        log_w, query = self.attention(kq_input)
+        if self.discrete:
+            d = dist if isinstance(dist, KGRLCategoricalDistribution) else KGRLCategoricalDistribution(self.n_actions)
+            return d.proba_distribution(inner, log_w, self._discrete_log_probs(obs, query))
+        assert inner_log_std is not None
+        k_means, k_log_stds = self._gaussians(obs, inner)
+        means = th.cat([inner.unsqueeze(1), k_means], dim=1)
+        log_stds = th.cat([inner_log_std.expand_as(inner).unsqueeze(1), k_log_stds], dim=1)
+        d = (
+            dist
+            if isinstance(dist, KGRLSquashedMixtureDistribution)
+            else KGRLSquashedMixtureDistribution(self.action_dim)
+        )
+        return d.proba_distribution(log_w, means, log_stds)
+
+    def weights(self, kq_input: th.Tensor) -> dict[str, th.Tensor]:
+        """Attention weights by name (``"inner"`` first), each ``(B,)``."""
+        log_w, _ = self.attention(kq_input)
+        w = log_w.exp()
+        return {name: w[:, j] for j, name in enumerate(["inner", *self.names])}
