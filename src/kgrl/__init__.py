@@ -6,6 +6,7 @@ weights say at every step which knowledge the agent follows.
 """
 
 from kgrl.knowledge import Knowledge, combine, get_knowledge, knowledge, list_knowledge, register
+from kgrl.loading import load
 from kgrl.policies import KGRLActorCriticPolicy
 
 __version__ = "0.1.0"
@@ -18,5 +19,6 @@ __all__ = [
     "get_knowledge",
     "knowledge",
     "list_knowledge",
+    "load",
     "register",
 ]

@@ -102,8 +102,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    from kgrl.envs import check_env_id
     from kgrl.experiments.config import resolve_config
     from kgrl.experiments.runner import train
+    from kgrl.knowledge.base import resolve
 
     overrides: dict[str, Any] = {
         "method": args.method,

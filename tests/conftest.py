@@ -1,0 +1,82 @@
+"""Shared fixtures: real MiniGrid states with objects placed where a test wants them."""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Sequence
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from minigrid.core.grid import Grid
+from minigrid.core.mission import MissionSpace
+from minigrid.core.world_object import Door, Goal, Key
+from minigrid.minigrid_env import MiniGridEnv
+
+th.set_num_threads(1)  # small nets on 2 cores: threads only add overhead
+
+_ids = itertools.count()
+
+
+class PlacedEnv(MiniGridEnv):
+    """A walled room with the agent and objects exactly where a test puts them.
+
+    :param objects: ``(kind, (x, y), state)`` with kind ``key``, ``door`` or ``goal``; a door's state is
+        ``open``, ``closed`` or ``locked``.
+    """
+
+    def __init__(
+        self,
+        objects: Sequence[tuple[str, tuple[int, int], str | None]] = (),
+        agent: tuple[int, int] = (4, 7),
+        agent_dir: int = 3,
+        carrying: str | None = None,
+        size: int = 9,
+        **kwargs,
+    ):
+        self.placed = list(objects)
+        self.start = (agent, agent_dir)
+        self.start_carrying = carrying
+        super().__init__(
+            mission_space=MissionSpace(mission_func=lambda: "test"), grid_size=size, max_steps=50, **kwargs
+        )
+
+    def _gen_grid(self, width: int, height: int) -> None:
+        self.grid = Grid(width, height)
+        self.grid.wall_rect(0, 0, width, height)
+        for kind, (x, y), state in self.placed:
+            if kind == "key":
+                self.grid.set(x, y, Key("yellow"))
+            elif kind == "goal":
+                self.grid.set(x, y, Goal())
+            elif kind == "door":
+                self.grid.set(x, y, Door("yellow", is_open=state == "open", is_locked=state == "locked"))
+            else:
+                raise ValueError(kind)
+        self.agent_pos, self.agent_dir = np.array(self.start[0]), self.start[1]
+        self.mission = "test"
+
+    def reset(self, **kwargs):
+        # MiniGridEnv.reset empties the agent's hands after building the grid.
+        out = super().reset(**kwargs)
+        if self.start_carrying == "key":
+            self.carrying = Key("yellow")
+            out = (self.gen_obs(), out[1])
+        return out
+
+
+def placed_env_id(objects=(), agent=(4, 7), agent_dir=3, carrying=None) -> str:
+    """Register a MiniGrid id for one placed scenario, so the real env factory can build it."""
+    env_id = f"MiniGrid-KgrlPlaced{next(_ids)}-v0"
+    gym.register(
+        env_id,
+        entry_point=PlacedEnv,
+        kwargs=dict(objects=objects, agent=agent, agent_dir=agent_dir, carrying=carrying),
+    )
+    return env_id
+
+
+@pytest.fixture
+def placed():
+    return placed_env_id

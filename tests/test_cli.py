@@ -1,0 +1,149 @@
+"""The `kgrl` command line: help, one-line errors, a tiny train + eval, user knowledge on a new env."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+
+import pytest
+import yaml
+
+from kgrl.cli import main
+
+TINY = ["--timesteps", "256", "--n-envs", "2", "--eval-episodes", "4", "--no-progress"]
+
+
+@pytest.mark.parametrize("argv", [[], ["train"], ["eval"], ["knowledge"], ["knowledge", "list"]])
+def test_help_for_every_command(argv, capsys):
+    with pytest.raises(SystemExit) as e:
+        main([*argv, "--help"])
+    assert e.value.code == 0
+    assert "usage: kgrl" in capsys.readouterr().out
+
+
+def test_knowledge_list(capsys):
+    assert main(["knowledge", "list"]) == 0
+    out = capsys.readouterr().out
+    for name in ("get_key", "open_door", "go_to_goal", "move_to_goal", "move_to_object"):
+        assert name in out
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["train", "--env", "MiniGrid-DoorKey-5x5-v9"], "unknown env 'MiniGrid-DoorKey-5x5-v9'; did you mean"),
+        (["train", "--knowledge", "get_key,nope"], "unknown knowledge 'nope'"),
+        (["train", "--env", "CartPole-v1", "--knowledge", "get_key"], "speaks for 7 actions but the environment has 2"),
+        (["eval", "does/not/exist"], "does not exist"),
+        (["train", "--config", "no-such.yml"], "config file 'no-such.yml' does not exist"),
+    ],
+)
+def test_one_line_errors(argv, message, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err
+    assert "Traceback" not in err and err.count("\n") == 1
+
+
+def test_train_eval_and_corrupt_run_dir(tmp_path, capsys):
+    run = tmp_path / "run"
+    assert main(["train", "--env", "MiniGrid-Empty-5x5-v0", "--out", str(run), *TINY]) == 0
+    out = capsys.readouterr().out
+    assert "mean return" in out and "success rate" in out
+    for name in ("config.yaml", "model.zip", "eval.json", "progress.csv", "learning_curve.png", "train.json"):
+        assert (run / name).is_file(), name
+    assert list(run.glob("events.out.tfevents*"))
+    cfg = yaml.safe_load((run / "config.yaml").read_text())
+    assert cfg["env"] == "MiniGrid-Empty-5x5-v0" and cfg["knowledge"] == ["go_to_goal"]
+    assert json.loads((run / "eval.json").read_text())["episodes"] == 4
+
+    assert main(["eval", str(run), "--episodes", "3", "--knowledge", "go_to_goal,get_key"]) == 0
+    captured = capsys.readouterr()
+    assert "knowledge: go_to_goal, get_key" in captured.out
+    assert "get_key had no learned key" in captured.err
+    assert (run / "eval_kg-go_to_goal+get_key.json").is_file()
+    assert (
+        main(["eval", str(run), "--episodes", "3", "--knowledge", "none", "--env", "MiniGrid-Empty-Random-5x5-v0"]) == 0
+    )
+    assert "knowledge: none" in capsys.readouterr().out
+
+    (run / "model.zip").write_bytes(b"garbage")
+    assert main(["eval", str(run)]) == 2
+    assert "corrupt" in capsys.readouterr().err
+    (run / "model.zip").unlink()
+    assert main(["eval", str(run)]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    (run / "config.yaml").write_text("{unclosed: [")
+    assert main(["eval", str(run)]) == 2
+    assert "corrupt" in capsys.readouterr().err
+
+
+def test_config_file_and_flags_override_the_preset(tmp_path, capsys):
+    cfg_file = tmp_path / "c.yml"
+    cfg_file.write_text(yaml.safe_dump({"env": "MiniGrid-Empty-5x5-v0", "algo_kwargs": {"n_steps": 16}, "seed": 3}))
+    run = tmp_path / "run"
+    assert main(["train", "--config", str(cfg_file), "--seed", "4", "--algo", "a2c", "--out", str(run), *TINY]) == 0
+    cfg = yaml.safe_load((run / "config.yaml").read_text())
+    assert cfg["seed"] == 4 and cfg["algo"] == "a2c" and cfg["algo_kwargs"]["n_steps"] == 16
+    assert cfg["algo_kwargs"]["rms_prop_eps"] == 1e-8  # from the a2c preset
+    (tmp_path / "bad.yml").write_text(yaml.safe_dump({"learning_rate": 1}))
+    assert main(["train", "--config", str(tmp_path / "bad.yml")]) == 2
+    assert "unknown key(s) learning_rate" in capsys.readouterr().err
+
+
+def test_user_knowledge_for_a_new_env_trains_from_the_command_line(tmp_path):
+    """Knowledge from a module outside the package, for a non-MiniGrid env, nothing changed in kgrl."""
+    (tmp_path / "cartpole_rules.py").write_text(
+        textwrap.dedent(
+            '''
+            import torch
+            import kgrl
+
+            @kgrl.knowledge("push_towards_pole", kind="mask", n_actions=2, registered=False)
+            def push_towards_pole(obs):
+                """Push the cart the way the pole leans."""
+                mask = torch.zeros(obs.shape[0], 2, device=obs.device)
+                right = obs[:, 2] > 0
+                mask[right, 1] = 1
+                mask[~right, 0] = 1
+                return mask
+            '''
+        )
+    )
+    run = tmp_path / "run"
+    cmd = [
+        sys.executable,
+        "-m",
+        "kgrl.cli",
+        "train",
+        "--env",
+        "CartPole-v1",
+        "--knowledge",
+        "cartpole_rules:push_towards_pole",
+        "--out",
+        str(run),
+        *TINY,
+    ]
+    done = subprocess.run(
+        cmd,
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        env={"PYTHONPATH": str(tmp_path), "PATH": "/usr/bin:/bin"},
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr
+    assert "CartPole-v1: mean return" in done.stdout
+    cmd = [sys.executable, "-m", "kgrl.cli", "eval", str(run), "--episodes", "2"]
+    done = subprocess.run(
+        cmd,
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        env={"PYTHONPATH": str(tmp_path), "PATH": "/usr/bin:/bin"},
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr
+    assert "knowledge: cartpole_rules:push_towards_pole" in done.stdout

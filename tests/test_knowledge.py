@@ -1,0 +1,141 @@
+"""The Knowledge API: validation, registry, module:function loading, combine."""
+
+from __future__ import annotations
+
+import pickle
+import sys
+import textwrap
+
+import pytest
+import torch as th
+
+import kgrl
+from kgrl.errors import KnowledgeNotFoundError, KnowledgeOutputError, KnowledgeSpaceError
+from kgrl.knowledge import Knowledge, combine, get_knowledge, resolve, unbound
+
+OBS = th.zeros(4, 3)
+
+
+def returning(value, kind="probs", name="bad") -> Knowledge:
+    return Knowledge(name, lambda obs: value, kind=kind)
+
+
+@pytest.mark.parametrize(
+    ("value", "kind", "message"),
+    [
+        (th.full((4, 3), float("nan")), "probs", "non-finite"),
+        (th.tensor([[0.5, 0.5, float("inf")]] * 4), "probs", "non-finite"),
+        (th.ones(4, 2) / 2, "probs", r"shape \(4, 2\)"),
+        (th.ones(3, 3) / 3, "probs", r"shape \(3, 3\)"),
+        (th.tensor([[1.5, -0.5, 0.0]] * 4), "probs", "negative probability"),
+        (th.tensor([[0.5, 0.2, 0.0]] * 4), "probs", "summing to 0.7"),
+        (th.ones(4, 3, dtype=th.long), "probs", "dtype"),
+        (th.tensor([[0.0, 2.0, 1.0]] * 4), "mask", "mask value 2"),
+        (th.full((4, 3), float("nan")), "mask", "mask value nan"),
+        ([[1, 0, 0]] * 4, "mask", "type list"),
+        (th.zeros(4, 3), "gaussian", "mean, log_std"),
+        ((th.zeros(4, 3), th.full((4, 3), float("nan"))), "gaussian", "non-finite log_std"),
+        ((th.zeros(4, 2), th.zeros(4, 3)), "gaussian", r"mean of shape \(4, 2\)"),
+    ],
+)
+def test_invalid_outputs_raise_an_error_naming_the_knowledge(value, kind, message):
+    k = returning(value, kind)
+    with pytest.raises(KnowledgeOutputError, match=rf"knowledge 'bad' returned .*{message}"):
+        k(OBS, 3)
+
+
+def test_valid_outputs_pass_and_masks_become_float():
+    assert returning(th.ones(4, 3) / 3)(OBS, 3).shape == (4, 3)
+    mask = returning(th.tensor([[True, False, False]] * 4), "mask")(OBS, 3)
+    assert mask.dtype == th.float32 and mask[0].tolist() == [1, 0, 0]
+    _mean, log_std = returning((th.zeros(4, 3), th.tensor(-1.0)), "gaussian")(OBS, 3)
+    assert log_std.shape == ()
+
+
+def test_action_space_checks():
+    k = get_knowledge("get_key")
+    k.check_action_space(n_actions=7)
+    with pytest.raises(KnowledgeSpaceError, match="speaks for 7 actions but the environment has 3"):
+        k.check_action_space(n_actions=3)
+    with pytest.raises(KnowledgeSpaceError, match="discrete"):
+        k.check_action_space(action_dim=4)
+    with pytest.raises(KnowledgeSpaceError, match="continuous"):
+        get_knowledge("move_to_goal").check_action_space(n_actions=7)
+
+
+def test_registry_and_decorator():
+    @kgrl.knowledge("test_always_first", kind="mask", n_actions=3)
+    def always_first(obs):
+        """Always suggest action 0."""
+        out = th.zeros(obs.shape[0], 3)
+        out[:, 0] = 1
+        return out
+
+    assert get_knowledge("test_always_first") is always_first
+    assert always_first.description == "Always suggest action 0."
+    assert "test_always_first" in [k.name for k in kgrl.list_knowledge()]
+    with pytest.raises(ValueError, match="already registered"):
+        kgrl.register(Knowledge("test_always_first", lambda o: o))
+
+
+def test_unknown_names_say_what_exists():
+    with pytest.raises(KnowledgeNotFoundError, match=r"unknown knowledge .nope.; registered: .*get_key"):
+        get_knowledge("nope")
+    with pytest.raises(KnowledgeNotFoundError, match="cannot import module 'no_such_module_xyz'"):
+        get_knowledge("no_such_module_xyz:f")
+    with pytest.raises(KnowledgeNotFoundError, match="has no attribute 'nope'"):
+        get_knowledge("kgrl.knowledge.minigrid:nope")
+    with pytest.raises(KnowledgeSpaceError, match="given twice"):
+        resolve(["get_key", "get_key"])
+
+
+def test_module_function_loading(tmp_path, monkeypatch):
+    (tmp_path / "user_rules_mod.py").write_text(
+        textwrap.dedent(
+            """
+            import torch
+            import kgrl
+
+            def plain(obs):
+                return torch.full((obs.shape[0], 2), 0.5)
+
+            def masky(obs):
+                return torch.ones(obs.shape[0], 2)
+            masky.kgrl_kind = "mask"
+
+            decorated = kgrl.knowledge("ignored_name", kind="mask", registered=False)(masky)
+            """
+        )
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    plain = get_knowledge("user_rules_mod:plain")
+    assert plain.name == "user_rules_mod:plain" and plain.kind == "probs"
+    assert get_knowledge("user_rules_mod:masky").kind == "mask"
+    decorated = get_knowledge("user_rules_mod:decorated")
+    assert decorated.name == "user_rules_mod:decorated" and decorated.kind == "mask"
+    # Pickling stores the name only; unpickling imports the code again.
+    restored = pickle.loads(pickle.dumps(plain))
+    assert restored.name == plain.name and restored.fn is plain.fn
+    sys.modules.pop("user_rules_mod", None)
+
+
+def test_unbound_knowledge_raises_when_called():
+    k = unbound("gone:rule", "module gone not found")
+    with pytest.raises(KnowledgeNotFoundError, match="'gone:rule' of this model is not available"):
+        k(OBS)
+
+
+def test_combine_first_and_union():
+    a = returning(th.tensor([[1.0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0]]), "mask", "ka")
+    b = returning(th.tensor([[0.0, 1, 0], [0, 1, 1], [0, 0, 0], [0, 0, 1]]), "mask", "kb")
+    first = combine(a, b)(OBS, 3)
+    assert first.tolist() == [[1, 0, 0], [0, 1, 1], [0, 0, 0], [0, 0, 1]]
+    union = combine(a, b, mode="union", name="ab")
+    assert union.name == "ab"
+    assert union(OBS, 3).tolist() == [[1, 1, 0], [0, 1, 1], [0, 0, 0], [0, 0, 1]]
+    p = returning(th.tensor([[0.2, 0.3, 0.5]] * 4), "probs", "kp")
+    mixed = combine(a, p)(OBS, 3)  # masks become probabilities; first suggestion wins
+    assert th.allclose(mixed[0], th.tensor([1.0, 0, 0])) and th.allclose(mixed[1], th.tensor([0.2, 0.3, 0.5]))
+    with pytest.raises(ValueError, match="masks only"):
+        combine(a, p, mode="union")
+    assert combine("get_key", "open_door", "go_to_goal").name == "get_key+open_door+go_to_goal"

@@ -1,0 +1,188 @@
+"""KGRLActorCriticPolicy under unmodified SB3: save/load, knowledge sets at load, determinism."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
+
+from kgrl import KGRLActorCriticPolicy
+from kgrl.envs import make_env
+from kgrl.errors import KnowledgeNotFoundError, RunDirError
+from kgrl.experiments.config import resolve_config
+from kgrl.experiments.runner import build_model
+from kgrl.loading import load
+from kgrl.nn.attention import param_name
+
+ENV = "MiniGrid-DoorKey-5x5-v0"
+ABC = ["get_key", "open_door", "go_to_goal"]
+
+
+def tiny_model(knowledge=ABC, algo="ppo", seed=0, env=ENV):
+    cfg = resolve_config(env, algo, overrides={"knowledge": knowledge, "seed": seed, "n_envs": 4})
+    cfg.algo_kwargs.update({"n_steps": 32, "batch_size": 64} if algo == "ppo" else {"n_steps": 8})
+    return build_model(cfg, make_env(cfg.env, n_envs=4, seed=seed))
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    model = tiny_model()
+    model.learn(256)
+    path = tmp_path_factory.mktemp("model") / "model.zip"
+    model.save(path)
+    obs = model.env.reset()
+    return model, path, obs
+
+
+def probs(model, obs) -> th.Tensor:
+    t, _ = model.policy.obs_to_tensor(obs)
+    with th.no_grad():
+        return model.policy.get_distribution(t).probs
+
+
+def test_save_load_round_trip(trained):
+    model, path, obs = trained
+    loaded = PPO.load(path)  # plain SB3 load re-binds knowledge by name
+    assert isinstance(loaded.policy, KGRLActorCriticPolicy)
+    assert loaded.policy.knowledge_names == ABC
+    for (name, a), b in zip(model.policy.state_dict().items(), loaded.policy.state_dict().values()):
+        assert th.equal(a, b), name
+    assert np.array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
+    assert th.allclose(probs(model, obs), probs(loaded, obs))
+    assert loaded.policy_kwargs["knowledge"] == ABC  # names, not code
+
+
+def test_saved_file_holds_names_not_code(trained):
+    import zipfile
+
+    _, path, _ = trained
+    data = zipfile.ZipFile(path).read("data").decode()
+    assert "get_key" in data and "direction_mask" not in data
+
+
+@pytest.mark.parametrize(
+    "new_set",
+    [["go_to_goal", "get_key"], ["get_key", "open_door", "go_to_goal", "test_extra"], []],
+    ids=["subset-reordered", "superset", "empty"],
+)
+def test_load_with_other_knowledge_sets(trained, new_set):
+    import kgrl
+    from kgrl.knowledge.minigrid import _go_to_goal
+
+    if "test_extra" not in [k.name for k in kgrl.list_knowledge()]:
+        kgrl.register(kgrl.Knowledge("test_extra", _go_to_goal, kind="mask", n_actions=7))
+    model, path, obs = trained
+    if "test_extra" in new_set:
+        with pytest.warns(UserWarning, match="test_extra had no learned key"):
+            loaded = load(path, "ppo", knowledge=new_set)
+    else:
+        loaded = load(path, "ppo", knowledge=new_set)
+    assert loaded.policy.knowledge_names == new_set
+    for name in set(new_set) & set(ABC):  # kept names keep their learned keys
+        key = param_name(name)
+        assert th.equal(loaded.policy.kgrl.keys.keys[key], model.policy.kgrl.keys.keys[key])
+    weights = loaded.policy.knowledge_weights(obs)
+    assert set(weights) == {"inner", *new_set}
+    assert np.allclose(sum(weights.values()), 1.0, atol=1e-5)
+    p = probs(loaded, obs)
+    assert th.allclose(p.sum(-1), th.ones(len(p)), atol=1e-5)
+    loaded.set_env(make_env(ENV, n_envs=4, seed=1))
+    loaded.learn(64)  # and it trains on
+
+
+def test_order_of_the_set_never_changes_the_policy(trained):
+    model, path, obs = trained
+    reordered = load(path, "ppo", knowledge=["go_to_goal", "open_door", "get_key"])
+    assert th.allclose(probs(model, obs), probs(reordered, obs), atol=1e-6)
+
+
+def test_empty_set_equals_renormalised_inner_policy(trained):
+    _, path, obs = trained
+    empty = load(path, "ppo", knowledge=[])
+    t, _ = empty.policy.obs_to_tensor(obs)
+    with th.no_grad():
+        latent = empty.policy.mlp_extractor.forward_actor(empty.policy.extract_features(t))
+        inner = th.softmax(empty.policy.action_net(latent), -1)
+    assert th.allclose(probs(empty, obs), inner, atol=1e-6)
+
+
+def test_set_knowledge_keeps_optimizer_state_of_surviving_parameters(trained):
+    _, path, _ = trained
+    loaded = load(path, "ppo")
+    w = loaded.policy.action_net.weight
+    before = loaded.policy.optimizer.state[w]["exp_avg"].clone()
+    loaded.policy.set_knowledge(["get_key"])
+    assert th.equal(loaded.policy.optimizer.state[w]["exp_avg"], before)
+    assert len(loaded.policy.optimizer.param_groups[0]["params"]) == len(list(loaded.policy.parameters()))
+
+
+def test_missing_knowledge_code_only_matters_if_kept(tmp_path):
+    import sys
+    import textwrap
+
+    (tmp_path / "vanishing_rules.py").write_text(
+        textwrap.dedent(
+            """
+            import torch
+            def rule(obs):
+                return torch.full((obs.shape[0], 7), 1 / 7)
+            """
+        )
+    )
+    sys.path.insert(0, str(tmp_path))
+    try:
+        model = tiny_model(knowledge=["get_key", "vanishing_rules:rule"])
+        model.save(tmp_path / "m.zip")
+    finally:
+        sys.path.remove(str(tmp_path))
+        sys.modules.pop("vanishing_rules", None)
+    (tmp_path / "vanishing_rules.py").unlink()
+    with pytest.raises(KnowledgeNotFoundError, match="vanishing_rules:rule"):
+        load(tmp_path / "m.zip", "ppo")
+    loaded = load(tmp_path / "m.zip", "ppo", knowledge=["get_key"])
+    assert loaded.policy.knowledge_names == ["get_key"]
+
+
+def test_missing_and_corrupt_model_files(tmp_path):
+    with pytest.raises(RunDirError, match="does not exist"):
+        load(tmp_path / "none.zip")
+    (tmp_path / "bad.zip").write_bytes(b"not a zip at all")
+    with pytest.raises(RunDirError, match="corrupt"):
+        load(tmp_path / "bad.zip")
+
+
+class Trace(BaseCallback):
+    """Actions, values and log-probs of every rollout: the whole training trajectory."""
+
+    def __init__(self):
+        super().__init__()
+        self.rollouts: list[np.ndarray] = []
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        buf = self.model.rollout_buffer
+        self.rollouts.append(np.concatenate([buf.actions.ravel(), buf.values.ravel(), buf.log_probs.ravel()]))
+
+
+def trace(algo: str) -> tuple[list[np.ndarray], list[float]]:
+    model = tiny_model(algo=algo, seed=7)
+    cb = Trace()
+    model.learn(512, callback=cb)
+    return cb.rollouts, [float(p.detach().double().sum()) for p in model.policy.parameters()]
+
+
+@pytest.mark.parametrize("algo", ["ppo", "a2c"])
+def test_same_seed_same_training(algo):
+    (rollouts_a, params_a), (rollouts_b, params_b) = trace(algo), trace(algo)
+    assert len(rollouts_a) >= 2
+    for a, b in zip(rollouts_a, rollouts_b, strict=True):
+        assert np.array_equal(a, b)
+    assert params_a == params_b
+    model = tiny_model(algo=algo, seed=8)
+    cb = Trace()
+    model.learn(512, callback=cb)
+    assert not np.array_equal(cb.rollouts[-1], rollouts_a[-1])  # the seed matters
