@@ -15,7 +15,7 @@ from kgrl.cli import main
 TINY = ["--timesteps", "256", "--n-envs", "2", "--eval-episodes", "4", "--no-progress"]
 
 
-@pytest.mark.parametrize("argv", [[], ["train"], ["eval"], ["knowledge"], ["knowledge", "list"]])
+@pytest.mark.parametrize("argv", [[], ["train"], ["eval"], ["explain"], ["knowledge"], ["knowledge", "list"]])
 def test_help_for_every_command(argv, capsys):
     with pytest.raises(SystemExit) as e:
         main([*argv, "--help"])
@@ -68,6 +68,14 @@ def test_train_eval_and_corrupt_run_dir(tmp_path, capsys):
         main(["eval", str(run), "--episodes", "3", "--knowledge", "none", "--env", "MiniGrid-Empty-Random-5x5-v0"]) == 0
     )
     assert "knowledge: none" in capsys.readouterr().out
+
+    assert main(["explain", str(run)]) == 0
+    trace = json.loads((run / "attention.json").read_text())
+    assert set(trace["weights"]) == {"inner", "go_to_goal"}
+    steps = len(trace["actions"])
+    assert steps > 0 and all(len(w) == steps for w in trace["weights"].values())
+    assert all(abs(a + b - 1) < 1e-5 for a, b in zip(trace["weights"]["inner"], trace["weights"]["go_to_goal"]))
+    assert (run / "attention.png").is_file()
 
     (run / "model.zip").write_bytes(b"garbage")
     assert main(["eval", str(run)]) == 2

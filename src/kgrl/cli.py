@@ -2,7 +2,9 @@
 
 kgrl train                       # PPO-KGRL on MiniGrid-DoorKey-5x5-v0 with the paper's three rules
 kgrl train --env MiniGrid-Unlock-v0 --knowledge open_door --timesteps 300000
-kgrl eval runs/MiniGrid-DoorKey-5x5-v0_ppo-kgrl_s0 --knowledge go_to_goal,open_door
+kgrl eval runs/MiniGrid-DoorKey-5x5-v0_ppo-kgrl_s0 --knowledge go_to_goal,open_door   # knowledge changed
+kgrl eval runs/MiniGrid-DoorKey-5x5-v0_ppo-kgrl_s0 --env MiniGrid-Unlock-v0             # zero-shot
+kgrl explain runs/MiniGrid-DoorKey-5x5-v0_ppo-kgrl_s0    # attention weights over one episode (Fig. 4)
 kgrl knowledge list
 """
 
@@ -78,6 +80,20 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     mode.add_argument("--stochastic", dest="deterministic", action="store_false", help="sampled actions")
 
 
+def _add_explain(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "explain",
+        help="plot which knowledge the agent follows over one episode",
+        description="Play one episode with RUN_DIR/model.zip and record the attention weight of the inner policy "
+        "and of each knowledge at every step (paper Figure 4). Writes RUN_DIR/attention.json and attention.png.",
+    )
+    p.add_argument("run_dir", help="a directory written by `kgrl train`")
+    p.add_argument("--env", default=None, help="play on another env")
+    p.add_argument("--knowledge", type=_knowledge_list, default=None, help="explain with another knowledge set")
+    p.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
+    p.add_argument("--deterministic", action="store_true", help="greedy actions")
+
+
 def _add_knowledge(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("knowledge", help="list the registered knowledge", description="Inspect knowledge.")
     ksub = p.add_subparsers(dest="knowledge_cmd", metavar="COMMAND")
@@ -97,6 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     _add_train(sub)
     _add_eval(sub)
+    _add_explain(sub)
     _add_knowledge(sub)
     return parser
 
@@ -154,6 +171,31 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_explain(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    import numpy as np
+
+    from kgrl.envs import make_env
+    from kgrl.experiments.runner import EVAL_SEED_OFFSET, env_spec, read_run_config
+    from kgrl.explain import attention_trace, plot_trace, save_trace
+    from kgrl.loading import load
+
+    run_dir = Path(args.run_dir)
+    cfg = read_run_config(run_dir)
+    model = load(run_dir / "model.zip", cfg.algo, knowledge=args.knowledge, device=cfg.device)
+    env = make_env(env_spec(cfg, args.env), n_envs=1, seed=args.seed + EVAL_SEED_OFFSET)
+    trace = attention_trace(model, env, deterministic=args.deterministic)
+    env.close()
+    save_trace(trace, run_dir / "attention.json")
+    png = plot_trace(trace, run_dir / "attention.png", title=f"{args.env or cfg.env}: attention over one episode")
+    print(f"{len(trace.actions)} steps, return {trace.episode_return:.3f}")
+    for name, w in trace.weights.items():
+        print(f"  {name:<20} mean weight {np.mean(w):.3f}  max {np.max(w):.3f}")
+    print(f"wrote {png} and {run_dir / 'attention.json'}")
+    return 0
+
+
 def cmd_knowledge(args: argparse.Namespace) -> int:
     from kgrl.knowledge import list_knowledge
 
@@ -172,7 +214,7 @@ def _one_line_warning(message: Warning | str, category: type[Warning], *_: Any, 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    handlers = {"train": cmd_train, "eval": cmd_eval, "knowledge": cmd_knowledge}
+    handlers = {"train": cmd_train, "eval": cmd_eval, "explain": cmd_explain, "knowledge": cmd_knowledge}
     try:
         with warnings.catch_warnings():
             warnings.showwarning = _one_line_warning

@@ -8,11 +8,12 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from stable_baselines3 import A2C, PPO, SAC
+from stable_baselines3 import A2C, PPO, SAC, HerReplayBuffer
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.buffers import DictReplayBuffer
 from stable_baselines3.common.save_util import load_from_zip_file
 
-from kgrl.errors import KnowledgeNotFoundError, RunDirError
+from kgrl.errors import ConfigError, KnowledgeNotFoundError, RunDirError
 from kgrl.knowledge.base import Knowledge, get_knowledge, unbound
 
 ALGO_CLASSES: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "a2c": A2C, "sac": SAC}
@@ -61,7 +62,15 @@ def load(
         policy_kwargs["knowledge"] = [_bind(n if isinstance(n, str) else n.name) for n in saved_names]
         custom["policy_kwargs"] = policy_kwargs
     elif knowledge:
-        raise ValueError(f"'{path}' is a plain SB3 model without knowledge; it cannot take knowledge at load")
+        raise ConfigError(
+            f"'{path}' is a plain SB3 model (trained with method 'rl'); it has no knowledge keys, so it cannot "
+            "take knowledge at load: train with method 'kgrl'"
+        )
+    if env is None and data.get("replay_buffer_class") is HerReplayBuffer:
+        # SB3 builds a HerReplayBuffer only with an env (it needs compute_reward). Without one the
+        # model can still predict and be evaluated: give it a plain dict buffer. Pass env= to go
+        # on training with HER.
+        custom.update(replay_buffer_class=DictReplayBuffer, replay_buffer_kwargs={})
     try:
         model = cls.load(path, env=env, device=device, custom_objects=custom, **kwargs)
     except (zipfile.BadZipFile, EOFError) as e:
