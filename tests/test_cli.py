@@ -121,37 +121,21 @@ def test_user_knowledge_for_a_new_env_trains_from_the_command_line(tmp_path):
         )
     )
     run = tmp_path / "run"
-    cmd = [
-        sys.executable,
-        "-m",
-        "kgrl.cli",
-        "train",
-        "--env",
-        "CartPole-v1",
-        "--knowledge",
-        "cartpole_rules:push_towards_pole",
-        "--out",
-        str(run),
-        *TINY,
-    ]
-    done = subprocess.run(
-        cmd,
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        env={"PYTHONPATH": str(tmp_path), "PATH": "/usr/bin:/bin"},
-        timeout=300,
-    )
-    assert done.returncode == 0, done.stderr
-    assert "CartPole-v1: mean return" in done.stdout
-    cmd = [sys.executable, "-m", "kgrl.cli", "eval", str(run), "--episodes", "2"]
-    done = subprocess.run(
-        cmd,
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        env={"PYTHONPATH": str(tmp_path), "PATH": "/usr/bin:/bin"},
-        timeout=300,
-    )
-    assert done.returncode == 0, done.stderr
-    assert "knowledge: cartpole_rules:push_towards_pole" in done.stdout
+
+    def kgrl(*args: str) -> str:
+        # A fresh interpreter that sees the user's module only through PYTHONPATH.
+        done = subprocess.run(
+            [sys.executable, "-m", "kgrl.cli", *args],
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+            env={"PYTHONPATH": str(tmp_path), "PATH": "/usr/bin:/bin"},
+            timeout=300,
+        )
+        assert done.returncode == 0, done.stderr
+        return done.stdout
+
+    spec = "cartpole_rules:push_towards_pole"
+    out = kgrl("train", "--env", "CartPole-v1", "--knowledge", spec, "--out", str(run), *TINY)
+    assert "CartPole-v1: mean return" in out
+    assert f"knowledge: {spec}" in kgrl("eval", str(run), "--episodes", "2")

@@ -36,7 +36,19 @@ def mixture_log_probs(log_weights: th.Tensor, component_log_probs: th.Tensor) ->
     return th.logsumexp(log_weights.unsqueeze(-1) + component_log_probs, dim=1)
 
 
-class KGRLCategoricalDistribution(Distribution):
+class _FromParams(Distribution):
+    """SB3's one-call helpers, for distributions whose parameters are all tensors."""
+
+    def actions_from_params(self, *args: th.Tensor, deterministic: bool = False) -> th.Tensor:
+        self.proba_distribution(*args)
+        return self.get_actions(deterministic=deterministic)
+
+    def log_prob_from_params(self, *args: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        actions = self.actions_from_params(*args)
+        return actions, self.log_prob(actions)
+
+
+class KGRLCategoricalDistribution(_FromParams):
     """Mixture of categoricals over the inner policy and the knowledge (eq. 3)."""
 
     def __init__(self, action_dim: int):
@@ -76,14 +88,6 @@ class KGRLCategoricalDistribution(Distribution):
     def mode(self) -> th.Tensor:
         return th.argmax(self.distribution.probs, dim=1)
 
-    def actions_from_params(self, *args: th.Tensor, deterministic: bool = False) -> th.Tensor:
-        self.proba_distribution(*args)
-        return self.get_actions(deterministic=deterministic)
-
-    def log_prob_from_params(self, *args: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        actions = self.actions_from_params(*args)
-        return actions, self.log_prob(actions)
-
 
 def gaussian_log_prob(x: th.Tensor, mean: th.Tensor, log_std: th.Tensor) -> th.Tensor:
     """Diagonal Gaussian log-density summed over the last axis."""
@@ -95,7 +99,7 @@ def knowledge_pre_tanh_mean(suggested: th.Tensor) -> th.Tensor:
     return th.atanh(suggested.clamp(-ATANH_CLIP, ATANH_CLIP))
 
 
-class KGRLSquashedMixtureDistribution(Distribution):
+class KGRLSquashedMixtureDistribution(_FromParams):
     """Mixture of tanh-squashed diagonal Gaussians; one component is selected per sample (eq. 4).
 
     Components are given in pre-tanh space: ``means`` and ``log_stds`` of shape ``(B, J, D)``, the
@@ -154,11 +158,3 @@ class KGRLSquashedMixtureDistribution(Distribution):
         self._pre_tanh = u
         self._actions = th.tanh(u)
         return self._actions
-
-    def actions_from_params(self, *args: th.Tensor, deterministic: bool = False) -> th.Tensor:
-        self.proba_distribution(*args)
-        return self.get_actions(deterministic=deterministic)
-
-    def log_prob_from_params(self, *args: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        actions = self.actions_from_params(*args)
-        return actions, self.log_prob(actions)
