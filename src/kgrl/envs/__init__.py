@@ -2,12 +2,12 @@
 
 from kgrl.envs.factory import (
     EnvSpec,
-    check_env_id,
     ImageIndexObs,
+    check_env_id,
     is_fetch,
     is_minigrid,
     make_env,
     make_single_env,
 )
 
-__all__ = ["EnvSpec", "check_env_id", "ImageIndexObs", "is_fetch", "is_minigrid", "make_env", "make_single_env"]
+__all__ = ["EnvSpec", "ImageIndexObs", "check_env_id", "is_fetch", "is_minigrid", "make_env", "make_single_env"]

@@ -33,6 +33,7 @@ CONTINUOUS_KINDS = ("gaussian",)
 KINDS = DISCRETE_KINDS + CONTINUOUS_KINDS
 # Rows of a probability output must sum to one within this tolerance (float32 rounding).
 _PROB_ATOL = 1e-4
+_PROB_RTOL = 1e-5  # torch.allclose's default, as the check used before
 
 
 def batch_size_of(obs: Obs) -> int:
@@ -144,7 +145,12 @@ def _broadcastable(a: Sequence[int], b: tuple[int, ...]) -> bool:
 
 
 def validate_output(k: Knowledge, out: Any, batch: int, size: int | None) -> KnowledgeOutput:
-    """Check one knowledge output and return it in canonical form (float masks)."""
+    """Check one knowledge output and return it in canonical form (float masks).
+
+    Types, shapes and dtypes are checked in Python. Values are checked with one combined reduction and
+    a single read of its result (one host sync per call); only when that check fails are the values
+    examined one property at a time, to name what is wrong.
+    """
     if k.kind == "gaussian":
         if not (isinstance(out, tuple) and len(out) == 2):
             raise _fail(k, f"a {type(out).__name__}", "a 'gaussian' knowledge must return (mean, log_std)")
@@ -155,14 +161,16 @@ def validate_output(k: Knowledge, out: Any, batch: int, size: int | None) -> Kno
         for what, x in (("mean", mean), ("log_std", log_std)):
             if not th.is_floating_point(x):
                 raise _fail(k, f"{what} of dtype {x.dtype}", "return floating-point tensors")
-            if not bool(th.isfinite(x).all()):
-                raise _fail(k, f"a non-finite {what} (NaN or inf)", "return finite values")
+        if not bool(th.isfinite(mean).all() & th.isfinite(log_std).all()):
+            for what, x in (("mean", mean), ("log_std", log_std)):
+                if not bool(th.isfinite(x).all()):
+                    raise _fail(k, f"a non-finite {what} (NaN or inf)", "return finite values")
         return mean, log_std
 
     n = size if size is not None else (out.shape[-1] if isinstance(out, th.Tensor) and out.ndim else 0)
     out = _check_tensor(k, out, "output", (batch, n))
     if k.kind == "mask":
-        if out.dtype == th.bool:
+        if out.dtype == th.bool:  # in {0, 1} by construction: nothing to check
             return out.to(th.get_default_dtype())
         if out.is_complex():
             raise _fail(k, f"a mask of dtype {out.dtype}", "return bool, int or float values in {0, 1}")
@@ -173,12 +181,14 @@ def validate_output(k: Knowledge, out: Any, batch: int, size: int | None) -> Kno
     # probs
     if not th.is_floating_point(out):
         raise _fail(k, f"probabilities of dtype {out.dtype}", "return a floating-point tensor")
-    if not bool(th.isfinite(out).all()):
-        raise _fail(k, "non-finite probabilities (NaN or inf)", "return finite values")
-    if bool((out < 0).any()):
-        raise _fail(k, f"a negative probability {out.min().item():.4g}", "probabilities must be >= 0")
     sums = out.sum(dim=-1)
-    if not bool(th.allclose(sums, th.ones_like(sums), atol=_PROB_ATOL)):
+    # NaN fails every comparison, so this is False for non-finite values too (inf sums to inf or NaN).
+    ok = (out >= 0).all() & ((sums - 1).abs() <= _PROB_ATOL + _PROB_RTOL).all()
+    if not bool(ok):
+        if not bool(th.isfinite(out).all()):
+            raise _fail(k, "non-finite probabilities (NaN or inf)", "return finite values")
+        if bool((out < 0).any()):
+            raise _fail(k, f"a negative probability {out.min().item():.4g}", "probabilities must be >= 0")
         worst = sums[(sums - 1).abs().argmax()].item()
         raise _fail(
             k, f"a row summing to {worst:.4g}", "each row of a 'probs' knowledge must sum to 1 (or use kind='mask')"

@@ -43,26 +43,47 @@ def _image(obs: Obs, who: str) -> th.Tensor:
     return img
 
 
+def _direction_weights(v: int, act_in_front: int | None, device: th.device) -> th.Tensor:
+    """The constant ``(V * V, A)`` matrix of :func:`direction_mask` for a ``V x V`` view, cached per device.
+
+    Row ``c`` (a view cell, flattened ``[x, y]``) adds 1 to LEFT if the cell lies to the agent's left, to
+    RIGHT if to its right, to FORWARD if ahead of it; the cell right in front of the agent adds 1 to
+    ``act_in_front`` and ``-V * V`` to the three directions, more than all the other cells can add. So a
+    target-cell count times this matrix exceeds 1/2 exactly at the suggested actions.
+    """
+    key = (v, act_in_front, str(device))
+    weights = _WEIGHTS.get(key)
+    if weights is None:
+        ax, ay = v // 2, v - 1
+        x = th.arange(v).view(v, 1).expand(v, v)
+        y = th.arange(v).view(1, v).expand(v, v)
+        w = th.zeros(v, v, N_ACTIONS)
+        w[..., LEFT] = (x < ax).float()
+        w[..., RIGHT] = (x > ax).float()
+        w[..., FORWARD] = (y < ay).float()
+        if act_in_front is not None:
+            w[ax, ay - 1, [LEFT, RIGHT, FORWARD]] = -float(v * v)  # a target in front replaces the directions
+            w[ax, ay - 1, act_in_front] = 1.0
+        weights = w.reshape(v * v, N_ACTIONS).to(device)
+        _WEIGHTS[key] = weights
+    return weights
+
+
+_WEIGHTS: dict[tuple[int, int | None, str], th.Tensor] = {}
+
+
 def direction_mask(target: th.Tensor, act_in_front: int | None) -> th.Tensor:
-    """Suggestion mask for going towards any cell of ``target`` ``(B, V, V)`` in ``[x, y]`` order.
+    """Suggestion mask (bool) for going towards any cell of ``target`` ``(B, V, V)`` in ``[x, y]`` order.
+
+    A target to the agent's left suggests LEFT, to its right RIGHT, ahead of it FORWARD (several may
+    hold). One matrix product of the flattened view with a constant matrix does it for the whole batch.
 
     :param act_in_front: action to take when a target is right in front of the agent (which then
         replaces the direction suggestions, as in the paper's code), or None.
     """
     b, v, _ = target.shape
-    ax, ay = v // 2, v - 1
-    idx = th.arange(v, device=target.device)
-    cols = target.any(dim=2)  # (B, V): a target in column x
-    rows = target.any(dim=1)  # (B, V): a target in row y
-    mask = th.zeros(b, N_ACTIONS, device=target.device)
-    mask[:, RIGHT] = (cols & (idx > ax)).any(dim=1).float()
-    mask[:, LEFT] = (cols & (idx < ax)).any(dim=1).float()
-    mask[:, FORWARD] = (rows & (idx < ay)).any(dim=1).float()
-    if act_in_front is not None:
-        front = target[:, ax, ay - 1]
-        mask[front] = 0.0
-        mask[:, act_in_front] = front.float()
-    return mask
+    weights = _direction_weights(v, act_in_front, target.device)
+    return (target.reshape(b, v * v).to(weights.dtype) @ weights) > 0.5
 
 
 def _get_key(obs: Obs) -> th.Tensor:

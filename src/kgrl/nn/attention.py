@@ -9,6 +9,7 @@ keys; the others keep theirs).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from urllib.parse import quote, unquote
 
@@ -19,8 +20,10 @@ from torch.nn import functional as F
 SIMILARITIES = ("dot", "cosine")
 
 
+@functools.lru_cache(maxsize=4096)
 def param_name(name: str) -> str:
-    """A knowledge name as a ``ParameterDict`` key (which may not contain dots)."""
+    """A knowledge name as a ``ParameterDict`` key (which may not contain dots); memoised, as every
+    forward pass looks the keys up by name."""
     return quote(name, safe="").replace(".", "%2E")
 
 
@@ -81,7 +84,8 @@ class KnowledgeKeys(nn.Module):
             keys = F.normalize(keys, dim=-1)
         s_in = (query * inner_key).sum(dim=-1, keepdim=True)
         s_g = query @ keys.T
-        return th.cat([s_in, s_g], dim=-1) / self.temperature
+        scores = th.cat([s_in, s_g], dim=-1)
+        return scores if self.temperature == 1.0 else scores / self.temperature
 
     def log_weights(self, query: th.Tensor, inner_key: th.Tensor, names: Sequence[str]) -> th.Tensor:
         """``log softmax`` of :meth:`scores`."""

@@ -129,10 +129,16 @@ class KGRLHead(nn.Module):
         batch = query.shape[0]
         if not self.knowledge:
             return query.new_zeros(batch, 0, self.n_actions)
-        outs = []
         beta = None
         if self.beta == "norm":
             beta = query.norm(dim=-1, keepdim=True) * self.keys.matrix(self.names).norm(dim=-1)  # (B, n)
+        kinds = {k.kind for k in self.knowledge}
+        if len(kinds) == 1:  # one kind (the usual case): one stack and one log_softmax / log for all
+            stacked = th.stack([k(obs, self.n_actions).to(query.dtype) for k in self.knowledge], dim=1)
+            if kinds == {"probs"}:
+                return th.log(stacked)
+            return F.log_softmax(stacked if beta is None else beta.unsqueeze(-1) * stacked, dim=-1)
+        outs = []
         for j, k in enumerate(self.knowledge):
             out = k(obs, self.n_actions).to(query.dtype)
             if k.kind == "mask":

@@ -1,0 +1,118 @@
+"""Helpers shared by the benchmarks: machine description, JSON output, tables, model building."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import platform
+import statistics
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+
+RESULTS_DIR = Path("bench-results")
+DOORKEY_8 = "MiniGrid-DoorKey-8x8-v0"
+
+
+def cpu_model() -> str:
+    """The CPU's model name from ``/proc/cpuinfo`` (or the platform's processor string)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def machine_info() -> dict[str, Any]:
+    """Date, CPU, core count, load and library versions, recorded with every result."""
+    import os
+
+    import stable_baselines3
+
+    import kgrl
+
+    try:
+        load = [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        load = []
+    return {
+        "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "cpu": cpu_model(),
+        "cpu_count": os.cpu_count(),
+        "load_average": load,  # 1, 5 and 15 min, when the result is written
+        "torch_threads": th.get_num_threads(),
+        "python": platform.python_version(),
+        "torch": th.__version__,
+        "stable_baselines3": stable_baselines3.__version__,
+        "kgrl": kgrl.__version__,
+    }
+
+
+def write_result(name: str, data: dict[str, Any], out_dir: Path | str = RESULTS_DIR) -> Path:
+    """Write ``data`` (with the machine info) to ``out_dir/<name>-<timestamp>.json``; return the path."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    path = out_dir / f"{name}-{stamp}.json"
+    path.write_text(json.dumps({"benchmark": name, "machine": machine_info(), **data}, indent=2))
+    return path
+
+
+def median(xs: Sequence[float]) -> float:
+    return float(statistics.median(xs))
+
+
+def print_table(title: str, header: Sequence[str], rows: Sequence[Sequence[Any]]) -> None:
+    """Print a plain-text table with right-aligned columns."""
+    cells = [[str(h) for h in header]] + [[_fmt(c) for c in r] for r in rows]
+    widths = [max(len(r[i]) for r in cells) for i in range(len(header))]
+    print(f"\n{title}")
+    for i, r in enumerate(cells):
+        print("  ".join(c.rjust(w) for c, w in zip(r, widths)))
+        if i == 0:
+            print("  ".join("-" * w for w in widths))
+
+
+def _fmt(x: Any) -> str:
+    if isinstance(x, float):
+        return f"{x:.3g}" if abs(x) < 100 else f"{x:.0f}"
+    return str(x)
+
+
+def set_threads(n: int | None) -> None:
+    """Set torch's intra-op thread count (None: leave torch's default)."""
+    if n:
+        th.set_num_threads(n)
+
+
+def build(env_id: str, method: str, n_envs: int = 16, seed: int = 0, algo: str = "ppo") -> Any:
+    """An SB3 model exactly as ``kgrl train`` builds it: preset config, kgrl's env factory, build_model."""
+    from kgrl.envs import make_env
+    from kgrl.experiments.config import resolve_config
+    from kgrl.experiments.runner import build_model, env_spec
+
+    cfg = resolve_config(env_id, algo, overrides={"method": method, "seed": seed, "n_envs": n_envs, "device": "cpu"})
+    env = make_env(env_spec(cfg), n_envs=cfg.n_envs, seed=cfg.seed, vec_env=cfg.vec_env)
+    return build_model(cfg, env)
+
+
+def collect_observations(env_id: str, n: int, seed: int = 0, n_envs: int = 16) -> th.Tensor:
+    """``n`` real observations (as the policy receives them) from random play in kgrl's vec env."""
+    from kgrl.envs import make_env
+
+    env = make_env(env_id, n_envs=n_envs, seed=seed)
+    rng = np.random.default_rng(seed)
+    obs = env.reset()
+    chunks = []
+    total = 0
+    while total < n:
+        chunks.append(obs.copy())
+        total += len(obs)
+        obs, *_ = env.step(rng.integers(0, env.action_space.n, size=n_envs))
+    env.close()
+    return th.as_tensor(np.concatenate(chunks)[:n])

@@ -1,0 +1,121 @@
+"""Throughput of SAC-KGRL on FetchPickAndPlace-v4 with the paper's networks (512x3, batch 2048).
+
+Runs the real pipeline (``kgrl.experiments.runner.train``: CSV/TensorBoard logs, checkpoints with
+the replay buffer, final evaluation) for ``learning_starts`` random steps plus a few hundred
+training steps, times the training steps alone, and projects the wall-clock time of the paper's
+1M-step protocol on this machine.
+
+Usage::
+
+    python benchmarks/pickandplace_throughput.py --train-steps 300
+
+Writes ``bench-results/pickandplace_throughput.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
+
+from kgrl.experiments import runner
+from kgrl.experiments.config import resolve_config
+
+ENV_ID = "FetchPickAndPlace-v4"
+PAPER_STEPS = 1_000_000
+
+
+class StepClock(BaseCallback):
+    """Wall-clock time at which the run passes ``learning_starts`` and at its last step.
+
+    :param learning_starts: steps of random actions before SAC starts its gradient steps.
+    """
+
+    def __init__(self, learning_starts: int):
+        super().__init__()
+        self.learning_starts = learning_starts
+        self.start: tuple[int, float] | None = None
+        self.end: tuple[int, float] | None = None
+
+    def _on_step(self) -> bool:
+        now = time.perf_counter()
+        if self.start is None and self.num_timesteps >= self.learning_starts:
+            self.start = (self.num_timesteps, now)
+        self.end = (self.num_timesteps, now)
+        return True
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--train-steps", type=int, default=300, help="steps after learning_starts")
+    parser.add_argument("--learning-starts", type=int, default=None, help="override the preset's")
+    parser.add_argument("--eval-episodes", type=int, default=10, help="evaluation episodes at the end")
+    parser.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    parser.add_argument(
+        "--buffer-size",
+        type=int,
+        default=100_000,
+        help="replay buffer slots (paper: 1M; the checkpoint pickles the buffer, ~0.5 GB at 1M, and the "
+        "per-step cost barely depends on it)",
+    )
+    parser.add_argument("--run-dir", default="bench-results/pickandplace_run", help="run directory")
+    parser.add_argument("--out", default="bench-results/pickandplace_throughput.json", help="JSON output")
+    args = parser.parse_args(argv)
+    th.set_num_threads(args.threads)
+
+    cfg = resolve_config(env=ENV_ID, algo="sac", overrides={"eval_episodes": args.eval_episodes})
+    if args.learning_starts is not None:
+        cfg.algo_kwargs["learning_starts"] = args.learning_starts
+    cfg.algo_kwargs["buffer_size"] = args.buffer_size
+    starts = int(cfg.algo_kwargs.get("learning_starts", 100))
+    cfg.timesteps = starts + args.train_steps
+    cfg.checkpoint_freq = cfg.timesteps  # one checkpoint (with the replay buffer) at the end
+    clock = StepClock(starts)
+
+    # The runner builds its own callbacks; slip the clock into its CallbackList. (Patching
+    # model.learn instead would put a closure into the model's __dict__, which the checkpoint
+    # then fails to pickle.)
+    original = runner.CallbackList
+    runner.CallbackList = lambda callbacks: original([*callbacks, clock])  # type: ignore[assignment,misc]
+    try:
+        wall = time.perf_counter()
+        run_dir, result = runner.train(cfg, args.run_dir, progress_bar=False)
+        wall = time.perf_counter() - wall
+    finally:
+        runner.CallbackList = original  # type: ignore[misc]
+    assert clock.start is not None and clock.end is not None
+    steps = clock.end[0] - clock.start[0]
+    train_sps = steps / (clock.end[1] - clock.start[1])
+    record = {
+        "env": ENV_ID,
+        "net_arch": cfg.policy_kwargs.get("net_arch"),
+        "key_query_arch": cfg.policy_kwargs.get("key_query_arch"),
+        "batch_size": cfg.algo_kwargs.get("batch_size"),
+        "buffer_size": args.buffer_size,
+        "knowledge": cfg.knowledge,
+        "learning_starts": starts,
+        "train_steps_timed": steps,
+        "train_steps_per_second": train_sps,
+        "projected_hours_1M_steps": PAPER_STEPS / train_sps / 3600,
+        "run_wall_seconds": wall,
+        "torch_threads": args.threads,
+        "run_dir": str(run_dir),
+        "eval_success_rate": result.success_rate,
+    }
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(record, indent=2))
+    print(
+        f"{ENV_ID} SAC-KGRL {record['net_arch']} batch {record['batch_size']}: "
+        f"{train_sps:.2f} training steps/s over {steps} steps -> "
+        f"{record['projected_hours_1M_steps']:.1f} h for 1M steps (run dir {run_dir}, written {out})"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,40 @@
+"""The benchmarks' code runs (tiny sizes, no timing assertions: speed goals live in benchmarks/)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import torch as th
+from benchmarks import knowledge_cost
+from benchmarks.common import collect_observations, machine_info, print_table, write_result
+from benchmarks.throughput import raw_env_fps
+
+
+def test_knowledge_cost_functions_run_on_a_tiny_batch():
+    obs = collect_observations("MiniGrid-DoorKey-8x8-v0", 8, n_envs=4)
+    assert obs.shape == (8, 3, 7, 7) and obs.dtype == th.uint8
+    head = knowledge_cost.make_head(knowledge_cost.copies(4))
+    assert head.names == ["get_key_0", "open_door_1", "go_to_goal_2", "get_key_3"]
+    fns = knowledge_cost.batch_variants(knowledge_cost.make_head(list(knowledge_cost.RULES)), obs)
+    times = knowledge_cost.time_interleaved(fns, repeats=2, min_time=0.001)
+    assert set(times) == {"get_key", "open_door", "go_to_goal", "3 rules", "attention+mixture", "KGRLHead.distribution"}
+    assert all(t > 0 for t in times.values())
+
+
+def test_rules_and_head_tables(capsys):
+    obs = collect_observations("MiniGrid-DoorKey-8x8-v0", 8, n_envs=4)
+    args = argparse.Namespace(repeats=1, min_time=0.001, n_knowledge=[1, 3], forward_batch=8)
+    rows, scaling = knowledge_cost.rules_and_head({8: obs}, args)
+    assert len(rows) == 6 and [r[0] for r in scaling] == [1, 3]
+    print_table("t", ["a", "b"], [[1, 2.5]])
+    assert "2.5" in capsys.readouterr().out
+
+
+def test_raw_env_rate_and_result_file(tmp_path):
+    assert raw_env_fps("MiniGrid-DoorKey-5x5-v0", frames=32, n_envs=4) > 0
+    info = machine_info()
+    assert {"date", "cpu", "torch", "stable_baselines3", "kgrl"} <= set(info)
+    path = write_result("smoke", {"x": 1}, out_dir=tmp_path)
+    data = json.loads(path.read_text())
+    assert data["x"] == 1 and data["machine"]["kgrl"] == info["kgrl"]
