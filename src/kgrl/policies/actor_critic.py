@@ -63,10 +63,14 @@ class KGRLActorCriticPolicy(ActorCriticPolicy):
             beta=beta,
             key_query_arch=None if key_query_arch is None else list(key_query_arch),
         )
-        if isinstance(action_space, gym.spaces.Box):
-            # Actions come out of tanh in [-1, 1]; SB3 then rescales them to the bounds.
-            kwargs["squash_output"] = True
+        # SB3's ActorCriticPolicy accepts squash_output only with gSDE, so it is set after building
+        # (a saved model records None here).
+        kwargs.pop("squash_output", None)
         super().__init__(observation_space, action_space, lr_schedule, *args, **kwargs)
+        if isinstance(action_space, gym.spaces.Box):
+            # Actions come out of tanh in [-1, 1]; SB3 then rescales them to the bounds (predict and
+            # PPO/A2C's rollouts read this flag), and stores the [-1, 1] action in its buffer.
+            self._squash_output = True
 
     # -- building -----------------------------------------------------------------------------------
     def _build(self, lr_schedule: Schedule) -> None:

@@ -1,0 +1,70 @@
+# SAC presets, keyed by env id (rl-zoo3 style), in the format of ppo.yml: `default` applies to every
+# env, then matching glob patterns, then an env's own entry; a --config file and flags override all.
+#
+# Paper A.2.4-A.2.5 (SAC as implemented by SB3, with HER): Reach 20k steps, lr 1e-3, batch 256,
+# actor and critic MLPs 64x2, key/query MLPs 32x1; PickAndPlace 1M steps, lr 5e-4, batch 2048,
+# MLPs 512x3, key/query 64x2. Both: replay buffer 1M, gamma 0.95, entropy coefficient learned
+# ("auto"), HER "future" with 4 sampled goals, d_k 4, ReLU everywhere, one env, 100 eval episodes.
+# learning_starts (not given in the paper) is 1000 random-action steps, 20 Fetch episodes.
+default:
+  algo: sac
+  method: kgrl
+  knowledge: []
+  timesteps: 100000
+  n_envs: 1
+  eval_episodes: 100
+  algo_kwargs:
+    learning_rate: 0.001
+    buffer_size: 1000000
+    batch_size: 256
+    gamma: 0.95
+    tau: 0.005
+    ent_coef: auto
+    learning_starts: 1000
+    train_freq: 1
+    gradient_steps: 1
+  policy_kwargs:
+    d_k: 4
+    similarity: dot
+    temperature: 1.0
+    activation_fn: relu
+    net_arch: [256, 256]
+    key_query_arch: [32]
+
+# Fetch tasks: goal dicts, so HER relabels the desired goal (the knowledge reads the relabelled one).
+"Fetch*":
+  algo_kwargs:
+    replay_buffer_class: her
+    replay_buffer_kwargs:
+      n_sampled_goal: 4
+      goal_selection_strategy: future
+
+FetchReach-v4:
+  knowledge: [move_to_goal]
+  timesteps: 20000
+  algo_kwargs:
+    learning_rate: 0.001
+    batch_size: 256
+  policy_kwargs:
+    net_arch: [64, 64]
+    key_query_arch: [32]
+
+FetchReachModified-v4:
+  knowledge: [move_to_goal]
+  timesteps: 20000
+  algo_kwargs:
+    learning_rate: 0.001
+    batch_size: 256
+  policy_kwargs:
+    net_arch: [64, 64]
+    key_query_arch: [32]
+
+FetchPickAndPlace-v4:
+  knowledge: [move_to_goal, move_to_object]
+  timesteps: 1000000
+  algo_kwargs:
+    learning_rate: 0.0005
+    batch_size: 2048
+  policy_kwargs:
+    net_arch: [512, 512, 512]
+    key_query_arch: [64, 64]

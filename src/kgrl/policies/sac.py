@@ -1,0 +1,264 @@
+"""``KGRLSACPolicy``: the KGRL actor for unmodified SB3 ``SAC`` (with or without ``HerReplayBuffer``).
+
+It is SB3's ``SACPolicy`` with the actor replaced by :class:`KGRLActor`: SB3's own latent MLP, mean
+and log-std heads form the inner policy, and a :class:`~kgrl.policies.core.KGRLHead` adds the
+query, the inner key and the knowledge keys (paper section 5.2: "we add the learnable inner key,
+knowledge keys, and query on top of the actor model of SAC"). The critics are SB3's, untouched.
+
+The knowledge is evaluated inside the actor on the very observations SAC hands it, so a batch that
+``HerReplayBuffer`` relabelled with a new ``desired_goal`` gets suggestions for that new goal.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, CombinedExtractor, FlattenExtractor
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from stable_baselines3.sac.policies import LOG_STD_MAX, LOG_STD_MIN, Actor, SACPolicy
+from torch import nn
+
+from kgrl.knowledge.base import Knowledge
+from kgrl.nn.distributions import KGRLSquashedMixtureDistribution
+from kgrl.policies.core import KGRLHead
+
+DEFAULT_KEY_QUERY_ARCH = (32,)  # A.2.4, Reach: one hidden layer of 32 units
+
+
+class KGRLActor(Actor):
+    """SB3's SAC actor whose Gaussian is replaced by the KGRL mixture (eq. 4).
+
+    :param observation_space: observation space (a Box, or a Dict such as Fetch's goal dict).
+    :param action_space: 1-D Box action space.
+    :param net_arch: hidden sizes of the inner actor's MLP.
+    :param features_extractor: network turning observations into features.
+    :param features_dim: size of the features.
+    :param knowledge: external knowledge (names, ``module:function`` or :class:`Knowledge`).
+    :param d_k: key dimension (paper: 4 for Fetch).
+    :param similarity: ``"dot"`` (paper, eq. 1) or ``"cosine"``.
+    :param temperature: softmax temperature of the attention.
+    :param key_query_arch: hidden sizes of the query and inner-key MLPs reading the features (A.2.4);
+        None puts single linear heads on the inner actor's last hidden layer instead.
+    :param activation_fn: activation of the inner actor's MLP.
+    :param use_sde: must be False: gSDE has no place in a mixture of knowledge Gaussians.
+    :param log_std_init: unused without gSDE (kept for SB3's signature).
+    :param full_std: unused without gSDE.
+    :param use_expln: unused without gSDE.
+    :param clip_mean: unused without gSDE.
+    :param normalize_images: whether SB3 divides image observations by 255.
+    """
+
+    def __init__(
+        self,
+        observation_space: gym.Space,
+        action_space: gym.spaces.Box,
+        net_arch: list[int],
+        features_extractor: nn.Module,
+        features_dim: int,
+        knowledge: Sequence[str | Knowledge] = (),
+        d_k: int = 4,
+        similarity: str = "dot",
+        temperature: float = 1.0,
+        key_query_arch: Sequence[int] | None = DEFAULT_KEY_QUERY_ARCH,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        use_sde: bool = False,
+        log_std_init: float = -3,
+        full_std: bool = True,
+        use_expln: bool = False,
+        clip_mean: float = 2.0,
+        normalize_images: bool = True,
+    ):
+        if use_sde:
+            raise ValueError("KGRLSACPolicy does not support gSDE (use_sde=True)")
+        super().__init__(
+            observation_space,
+            action_space,
+            net_arch,
+            features_extractor,
+            features_dim,
+            activation_fn=activation_fn,
+            use_sde=False,
+            log_std_init=log_std_init,
+            full_std=full_std,
+            use_expln=use_expln,
+            clip_mean=clip_mean,
+            normalize_images=normalize_images,
+        )
+        self.d_k = d_k
+        self.similarity = similarity
+        self.temperature = temperature
+        self.key_query_arch = None if key_query_arch is None else list(key_query_arch)
+        latent_dim = net_arch[-1] if len(net_arch) > 0 else features_dim
+        self.kgrl = KGRLHead(
+            knowledge,
+            action_space,
+            latent_dim=latent_dim,
+            features_dim=features_dim,
+            d_k=d_k,
+            similarity=similarity,
+            temperature=temperature,
+            key_query_arch=self.key_query_arch,
+        )
+        self.action_dist = KGRLSquashedMixtureDistribution(self.kgrl.action_dim)  # type: ignore[assignment]
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            knowledge=self.kgrl.names,
+            d_k=self.d_k,
+            similarity=self.similarity,
+            temperature=self.temperature,
+            key_query_arch=self.key_query_arch,
+        )
+        return data
+
+    def _inputs(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
+        """``(inner pre-tanh mean, inner log-std, key/query input, features)``."""
+        features = self.extract_features(obs, self.features_extractor)
+        latent_pi = self.latent_pi(features)
+        mean = self.mu(latent_pi)
+        # Same cap as SB3's SAC actor: keeps exp(log_std) finite early in training.
+        log_std = th.clamp(self.log_std(latent_pi), LOG_STD_MIN, LOG_STD_MAX)  # type: ignore[operator]
+        kq = features if self.kgrl.reads_features else latent_pi
+        return mean, log_std, kq, features
+
+    def get_distribution(self, obs: PyTorchObs) -> KGRLSquashedMixtureDistribution:
+        """The mixture for a batch; the knowledge reads ``obs`` itself (HER-relabelled goals included)."""
+        mean, log_std, kq, _ = self._inputs(obs)
+        dist = self.kgrl.distribution(obs, kq_input=kq, inner=mean, inner_log_std=log_std, dist=self.action_dist)
+        assert isinstance(dist, KGRLSquashedMixtureDistribution)
+        return dist
+
+    def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        """Actions in [-1, 1] (SB3 rescales them to the action space)."""
+        return self.get_distribution(obs).get_actions(deterministic=deterministic)
+
+    def action_log_prob(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
+        """Reparameterised actions and the exact mixture log-density at them, ``(B, D)`` and ``(B,)``."""
+        dist = self.get_distribution(obs)
+        actions = dist.sample()
+        return actions, dist.log_prob(actions)
+
+    def knowledge_weights(self, obs: PyTorchObs) -> dict[str, th.Tensor]:
+        """Attention weights by name (``"inner"`` first), each ``(B,)``."""
+        _, _, kq, _ = self._inputs(obs)
+        return self.kgrl.weights(kq)
+
+
+class KGRLSACPolicy(SACPolicy):
+    """SAC policy whose actor attends over external knowledge (paper sections 4.2 and 5.2).
+
+    :param observation_space: observation space; a Dict (Fetch's goal dict, as ``HerReplayBuffer``
+        needs) gets SB3's ``CombinedExtractor`` unless ``features_extractor_class`` says otherwise.
+    :param action_space: 1-D Box action space.
+    :param lr_schedule: learning-rate schedule.
+    :param knowledge: external knowledge: registered names, ``module:function`` specs or
+        :class:`~kgrl.knowledge.Knowledge` objects. Saved models record the names only.
+    :param d_k: key dimension (paper: 4 for Fetch).
+    :param similarity: ``"dot"`` (paper, eq. 1) or ``"cosine"``.
+    :param temperature: softmax temperature of the attention.
+    :param key_query_arch: hidden sizes of the query and inner-key MLPs, which read the features and
+        share no layer with the inner actor (A.2.4: ``[32]`` for Reach, ``[64, 64]`` for
+        PickAndPlace); None puts linear heads on the inner actor's last hidden layer.
+    :param features_extractor_class: SB3 features extractor (None: by observation space).
+    :param kwargs: everything else goes to SB3's ``SACPolicy`` (``net_arch``, ``activation_fn``,
+        ``n_critics``, ``share_features_extractor``, optimizer settings, ...).
+    """
+
+    actor: KGRLActor
+
+    def __init__(
+        self,
+        observation_space: gym.Space,
+        action_space: gym.spaces.Box,
+        lr_schedule: Schedule,
+        *args: Any,
+        knowledge: Sequence[str | Knowledge] = (),
+        d_k: int = 4,
+        similarity: str = "dot",
+        temperature: float = 1.0,
+        key_query_arch: Sequence[int] | None = DEFAULT_KEY_QUERY_ARCH,
+        features_extractor_class: type[BaseFeaturesExtractor] | None = None,
+        **kwargs: Any,
+    ):
+        if kwargs.get("use_sde"):
+            raise ValueError("KGRLSACPolicy does not support gSDE (use_sde=True)")
+        if features_extractor_class is None:
+            dict_obs = isinstance(observation_space, gym.spaces.Dict)
+            features_extractor_class = CombinedExtractor if dict_obs else FlattenExtractor
+        # Read by make_actor, which SACPolicy.__init__ calls through _build.
+        self._kgrl_kwargs: dict[str, Any] = dict(
+            knowledge=list(knowledge),
+            d_k=d_k,
+            similarity=similarity,
+            temperature=temperature,
+            key_query_arch=None if key_query_arch is None else list(key_query_arch),
+        )
+        super().__init__(
+            observation_space,
+            action_space,
+            lr_schedule,
+            *args,
+            features_extractor_class=features_extractor_class,
+            **kwargs,
+        )
+
+    def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> KGRLActor:
+        actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
+        return KGRLActor(**actor_kwargs, **self._kgrl_kwargs).to(self.device)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        kw = dict(self._kgrl_kwargs)
+        kw["knowledge"] = self.kgrl.names  # names only: re-bound by name on load
+        data.update(kw)
+        data["share_features_extractor"] = self.share_features_extractor  # SB3 leaves it out
+        return data
+
+    # -- knowledge set --------------------------------------------------------------------------------
+    @property
+    def kgrl(self) -> KGRLHead:
+        """The actor's KGRL head (query, keys, knowledge), as :class:`KGRLActorCriticPolicy` exposes it."""
+        return self.actor.kgrl
+
+    @property
+    def knowledge_names(self) -> list[str]:
+        return self.kgrl.names
+
+    def set_knowledge(self, knowledge: Sequence[str | Knowledge]) -> tuple[list[str], list[str]]:
+        """Add or remove knowledge in place (training or evaluation).
+
+        Names already present keep their learned keys, new names get fresh keys (with a warning),
+        removed names are dropped. The actor's optimizer is rebuilt; surviving parameters keep their
+        Adam state. The critics are not touched: they read observations and actions only.
+
+        :param knowledge: the new knowledge set.
+        :return: ``(added, removed)`` names.
+        """
+        old = self.actor.optimizer
+        old_ids = {id(p) for p in self.actor.parameters()}
+        added, removed = self.kgrl.set_knowledge(knowledge)
+        self._kgrl_kwargs["knowledge"] = list(self.kgrl.names)
+        lr = old.param_groups[0]["lr"]
+        self.actor.optimizer = self.optimizer_class(self.actor.parameters(), lr=lr, **self.optimizer_kwargs)
+        for p in self.actor.parameters():
+            if id(p) in old_ids and p in old.state:
+                self.actor.optimizer.state[p] = old.state[p]
+        return added, removed
+
+    def knowledge_weights(self, obs: np.ndarray | dict | th.Tensor) -> dict[str, np.ndarray]:
+        """Attention weight of the inner policy (``"inner"``) and of each knowledge, by name.
+
+        :param obs: a batch of observations (numpy or tensor), as the vec env returns them.
+        :return: ``{name: weights of shape (B,)}``.
+        """
+        if not isinstance(obs, th.Tensor) and not (
+            isinstance(obs, dict) and all(isinstance(v, th.Tensor) for v in obs.values())
+        ):
+            obs, _ = self.obs_to_tensor(obs)
+        with th.no_grad():
+            return {n: w.cpu().numpy() for n, w in self.actor.knowledge_weights(obs).items()}

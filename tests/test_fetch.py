@@ -1,0 +1,364 @@
+"""Fetch: the paper's rules on real simulator states, modified Reach, goal range, and SAC-KGRL.
+
+States come from Gymnasium-Robotics' MuJoCo Fetch envs built by :func:`kgrl.envs.make_single_env`
+(the same factory training uses); PickAndPlace's "object in hand" state is reached by a scripted
+grasp in the simulator, not written by hand.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3 import SAC, HerReplayBuffer
+
+from kgrl.envs import EnvSpec, make_env, make_single_env
+from kgrl.evaluation import evaluate
+from kgrl.knowledge.base import Knowledge
+from kgrl.knowledge.fetch import EPSILON, move_to_goal, move_to_object
+from kgrl.loading import load
+from kgrl.nn.distributions import knowledge_pre_tanh_mean
+from kgrl.policies.sac import KGRLSACPolicy
+
+pytest.importorskip("gymnasium_robotics")
+
+REACH, PICK, MODIFIED = "FetchReach-v4", "FetchPickAndPlace-v4", "FetchReachModified-v4"
+HER_KWARGS = {"n_sampled_goal": 4, "goal_selection_strategy": "future"}
+FINGER = 3  # last action dim: +1 opens, -1 closes
+
+
+def batch(obs: dict[str, np.ndarray]) -> dict[str, th.Tensor]:
+    """One env observation as the policy receives it: a batch of one, float tensors."""
+    return {k: th.as_tensor(v, dtype=th.float32).unsqueeze(0) for k, v in obs.items()}
+
+
+def cosine(a: np.ndarray, b: np.ndarray) -> float:
+    return float(a @ b / (np.linalg.norm(a) * np.linalg.norm(b)))
+
+
+def grasp(env: Any, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Scripted pick: approach the object from above with open fingers, descend, close, lift a bit."""
+    for _ in range(40):
+        rel = obs["observation"][6:9]
+        if np.linalg.norm(rel) < 0.01:
+            break
+        target = rel + np.array([0.0, 0.0, 0.05 if np.linalg.norm(rel[:2]) > 0.01 else 0.0])
+        obs, *_ = env.step(np.r_[np.clip(10 * target, -1, 1), 1.0])
+    for _ in range(10):
+        obs, *_ = env.step(np.array([0.0, 0.0, 0.0, -1.0]))
+    for _ in range(3):
+        obs, *_ = env.step(np.array([0.0, 0.0, 1.0, -1.0]))
+    return obs
+
+
+# --------------------------------------------------------------------------------------------------
+# The rules on real states
+# --------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_move_to_goal_in_reach_points_at_the_goal_and_reaches_it(seed: int):
+    env = make_single_env(REACH)
+    obs, _ = env.reset(seed=seed)
+    mean, log_std = move_to_goal(batch(obs))
+    o = obs["observation"]
+    np.testing.assert_allclose(mean[0, :3].numpy(), obs["desired_goal"] - o[:3], atol=1e-6)
+    assert cosine(mean[0, :3].numpy(), obs["desired_goal"] - o[:3]) > 0.999
+    assert float(mean[0, FINGER]) == 0.0  # Reach's fingers are blocked; the rule leaves them alone
+    assert bool((log_std == -1.0).all())
+    # Following the rule's mean in the simulator gets the gripper to the goal within the episode.
+    success = False
+    for _ in range(50):
+        action = move_to_goal(batch(obs))[0][0].clamp(-1, 1).numpy()
+        obs, _, terminated, truncated, info = env.step(action)
+        success = bool(info["is_success"])
+        if terminated or truncated:
+            break
+    assert success
+    env.close()
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_pick_and_place_rules_away_from_the_object(seed: int):
+    env = make_single_env(PICK)
+    obs, _ = env.reset(seed=seed)
+    o = obs["observation"]
+    to_object = o[3:6] - o[0:3]
+    assert np.linalg.norm(to_object) >= EPSILON  # the object starts on the table, out of hand
+    obj_mean, _ = move_to_object(batch(obs))
+    goal_mean, _ = move_to_goal(batch(obs))
+    assert cosine(obj_mean[0, :3].numpy(), to_object) > 0.999
+    np.testing.assert_allclose(obj_mean[0, :3].numpy(), to_object, atol=1e-5)
+    assert float(obj_mean[0, FINGER]) == 1.0  # open to take the object
+    # KG1 waits: no motion, fingers held where they are.
+    np.testing.assert_allclose(goal_mean[0, :3].numpy(), 0.0)
+    assert float(goal_mean[0, FINGER]) == pytest.approx(float(o[9]), abs=1e-6)
+    env.close()
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_pick_and_place_rules_with_the_object_grasped(seed: int):
+    env = make_single_env(EnvSpec(PICK, max_episode_steps=200))
+    obs, _ = env.reset(seed=seed)
+    z0 = obs["observation"][5]
+    obs = grasp(env, obs)
+    o = obs["observation"]
+    assert o[5] > z0 + 0.01, "the scripted grasp should have lifted the object"
+    assert np.linalg.norm(o[6:9]) < EPSILON
+    goal_mean, _ = move_to_goal(batch(obs))
+    obj_mean, _ = move_to_object(batch(obs))
+    assert cosine(goal_mean[0, :3].numpy(), obs["desired_goal"] - o[0:3]) > 0.999
+    assert float(goal_mean[0, FINGER]) == -1.0  # keep the object held
+    np.testing.assert_allclose(obj_mean[0, :3].numpy(), 0.0)  # KG2 waits with the object in hand
+    assert float(obj_mean[0, FINGER]) == pytest.approx(float(o[9]), abs=1e-6)
+    env.close()
+
+
+# --------------------------------------------------------------------------------------------------
+# Modified Reach and goal range
+# --------------------------------------------------------------------------------------------------
+def test_modified_reach_has_pick_and_place_layout_with_reachs_gripper():
+    plain, modified = make_single_env(REACH), make_single_env(MODIFIED)
+    assert modified.observation_space["observation"].shape == (25,)
+    assert (
+        modified.observation_space["observation"].shape == make_single_env(PICK).observation_space["observation"].shape
+    )
+    p, _ = plain.reset(seed=3)
+    m, _ = modified.reset(seed=3)
+    rng = np.random.default_rng(0)
+    for step in range(6):
+        po, mo = p["observation"], m["observation"]
+        assert mo.shape == (25,)
+        np.testing.assert_array_equal(mo[0:3], po[0:3])  # gripper position
+        np.testing.assert_array_equal(mo[9:11], po[3:5])  # finger displacement
+        np.testing.assert_array_equal(mo[20:23], po[5:8])  # gripper velocity
+        np.testing.assert_array_equal(mo[23:25], po[8:10])  # finger velocity
+        np.testing.assert_array_equal(mo[3:9], 0.0)  # object position and relative position
+        np.testing.assert_array_equal(mo[11:20], 0.0)  # object rotation and velocities
+        np.testing.assert_array_equal(m["desired_goal"], p["desired_goal"])
+        if step:  # the gripper moved, so the comparison above was not between zeros
+            assert np.linalg.norm(po[5:8]) > 0
+        action = rng.uniform(-1, 1, 4)
+        p, *_ = plain.step(action)
+        m, *_ = modified.step(action)
+    # KG1 moves the same way in both (the object counts as in hand in modified Reach).
+    th.testing.assert_close(move_to_goal(batch(m))[0][0, :3], move_to_goal(batch(p))[0][0, :3])
+
+
+def _goal_offsets(scale: float, n: int = 60) -> np.ndarray:
+    env = make_single_env(EnvSpec(REACH, goal_scale=scale))
+    offsets = []
+    for seed in range(n):
+        obs, _ = env.reset(seed=seed)
+        offsets.append(obs["desired_goal"] - env.unwrapped.initial_gripper_xpos[:3])
+    env.close()
+    return np.array(offsets)
+
+
+def test_goal_scale_shrinks_the_goal_distribution():
+    full, small = _goal_offsets(1.0), _goal_offsets(0.1)
+    target_range = make_single_env(REACH).unwrapped.target_range
+    assert np.abs(small).max() <= 0.1 * target_range + 1e-9
+    assert np.abs(full).max() > 0.5 * target_range  # the unscaled range is really used
+    # Uniform ranges: the spread shrinks with the range (0.1x, within sampling noise).
+    assert small.std(axis=0) == pytest.approx(0.1 * full.std(axis=0), rel=0.25)
+
+
+# --------------------------------------------------------------------------------------------------
+# SAC-KGRL with HER
+# --------------------------------------------------------------------------------------------------
+def tiny_sac(knowledge: list[Any], env_id: str = REACH, seed: int = 0, **kw: Any) -> SAC:
+    env = make_env(env_id, seed=seed)
+    params: dict[str, Any] = dict(
+        learning_starts=60,
+        batch_size=64,
+        gamma=0.95,
+        buffer_size=5_000,
+        replay_buffer_class=HerReplayBuffer,
+        replay_buffer_kwargs=HER_KWARGS,
+        seed=seed,
+        policy_kwargs=dict(net_arch=[32, 32], knowledge=knowledge, key_query_arch=[16], d_k=4),
+    )
+    params.update(kw)
+    return SAC(KGRLSACPolicy, env, **params)
+
+
+@pytest.fixture(scope="module")
+def saved_sac(tmp_path_factory: pytest.TempPathFactory) -> tuple[SAC, Any, dict[str, np.ndarray]]:
+    model = tiny_sac(["move_to_goal"])
+    model.learn(160)
+    path = tmp_path_factory.mktemp("sac") / "model.zip"
+    model.save(path)
+    env = make_env(REACH, n_envs=4, seed=77)
+    return model, path, env.reset()
+
+
+def test_sac_kgrl_save_load_round_trip_predicts_the_same(saved_sac):
+    model, path, obs = saved_sac
+    loaded = load(path, "sac")
+    assert isinstance(loaded.policy, KGRLSACPolicy)
+    assert loaded.policy.knowledge_names == ["move_to_goal"]
+    np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
+    for name, w in model.policy.knowledge_weights(obs).items():
+        np.testing.assert_array_equal(w, loaded.policy.knowledge_weights(obs)[name])
+    assert loaded.num_timesteps == 160
+    # The actor's query / key MLPs and the knowledge key came back, not fresh initialisations.
+    for name, p in model.policy.actor.kgrl.state_dict().items():
+        th.testing.assert_close(loaded.policy.actor.kgrl.state_dict()[name], p, rtol=0, atol=0)
+
+
+def test_sac_kgrl_loads_with_other_knowledge_sets(saved_sac):
+    model, path, obs = saved_sac
+    key = model.policy.kgrl.keys.keys["move_to_goal"].detach().clone()
+    with pytest.warns(UserWarning, match="move_to_object"):
+        both = load(path, "sac", knowledge=["move_to_goal", "move_to_object"])
+    assert both.policy.knowledge_names == ["move_to_goal", "move_to_object"]
+    th.testing.assert_close(both.policy.kgrl.keys.keys["move_to_goal"].detach(), key)
+    assert set(both.policy.knowledge_weights(obs)) == {"inner", "move_to_goal", "move_to_object"}
+    # The actor's optimizer covers the new key, so training goes on with it.
+    opt_params = {id(p) for g in both.actor.optimizer.param_groups for p in g["params"]}
+    assert id(both.policy.kgrl.keys.keys["move_to_object"]) in opt_params
+    assert opt_params == {id(p) for p in both.actor.parameters()}
+
+    inner_only = load(path, "sac", knowledge=[])
+    assert inner_only.policy.knowledge_names == []
+    w = inner_only.policy.knowledge_weights(obs)
+    np.testing.assert_allclose(w["inner"], 1.0)
+    actions, _ = inner_only.predict(obs, deterministic=True)
+    # With the inner policy alone, the greedy action is tanh of the inner actor's mean.
+    with th.no_grad():
+        o, _ = inner_only.policy.obs_to_tensor(obs)
+        mean = inner_only.actor._inputs(o)[0]
+    np.testing.assert_allclose(actions, th.tanh(mean).numpy(), atol=1e-6)
+    # With an env, the loaded model has its HER buffer again and trains on without the knowledge.
+    again = load(path, "sac", knowledge=[], env=make_env(REACH, seed=1))
+    assert isinstance(again.replay_buffer, HerReplayBuffer)
+    again.learn(120)  # the replay buffer is not saved, so collect from scratch
+    assert again.policy.knowledge_names == []
+
+
+def test_sac_kgrl_log_prob_is_the_exact_mixture_density(saved_sac):
+    model, _, obs = saved_sac
+    o, _ = model.policy.obs_to_tensor(obs)
+    th.manual_seed(0)
+    actions, log_prob = model.actor.action_log_prob(o)
+    assert actions.shape == (4, 4) and log_prob.shape == (4,)
+    assert bool(((actions >= -1) & (actions <= 1)).all())
+    d = model.actor.get_distribution(o)
+    # Re-scoring the same actions through atanh gives the same mixture density.
+    th.testing.assert_close(d.log_prob(actions.detach().clone()), log_prob.detach(), rtol=1e-3, atol=1e-3)
+
+
+def test_her_relabelled_goals_reach_the_knowledge_inside_the_actor():
+    seen: list[th.Tensor] = []
+
+    def recording(obs: dict[str, th.Tensor]) -> tuple[th.Tensor, th.Tensor]:
+        if obs["desired_goal"].shape[0] > 1:  # training batches, not the single-env rollout
+            seen.append(obs["desired_goal"].detach().clone())
+        return move_to_goal.fn(obs)
+
+    kg = Knowledge("recording_move_to_goal", recording, "gaussian", action_dim=4)
+    model = tiny_sac([kg])
+    model.learn(200)
+    assert seen, "the knowledge was never called on a training batch"
+    buf = model.replay_buffer
+    assert isinstance(buf, HerReplayBuffer)
+    n = buf.pos
+    stored_goals = buf.observations["desired_goal"][:n, 0]
+    achieved = buf.next_observations["achieved_goal"][:n, 0]
+    goals = th.cat(seen).numpy()
+
+    def matches(rows: np.ndarray, table: np.ndarray) -> np.ndarray:
+        return (np.abs(rows[:, None, :] - table[None, :, :]).max(-1) < 1e-6).any(1)
+
+    relabelled = ~matches(goals, stored_goals)
+    # HER "future" with 4 sampled goals relabels 80% of a batch: the knowledge saw those new goals,
+    # and each one is a goal the gripper actually achieved later in its episode.
+    assert 0.6 < relabelled.mean() < 0.95
+    assert matches(goals[relabelled], achieved).all()
+
+    # And the knowledge component inside the actor is the rule applied to the sampled batch.
+    data = buf.sample(32, env=model._vec_normalize_env)
+    d = model.actor.get_distribution(data.observations)
+    expected = knowledge_pre_tanh_mean(move_to_goal.fn(data.observations)[0].clamp(-1, 1))
+    th.testing.assert_close(d.means[:, 1], expected.to(d.means.dtype))
+
+
+def test_kgrl_sac_runs_with_dict_obs_through_the_runner(tmp_path):
+    from kgrl.experiments.config import resolve_config
+    from kgrl.experiments.runner import train
+
+    cfg = resolve_config(
+        env=MODIFIED,
+        algo="sac",
+        overrides={"timesteps": 120, "eval_episodes": 2, "checkpoint_freq": 100},
+    )
+    cfg.algo_kwargs.update(learning_starts=60, batch_size=32, buffer_size=2_000)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        run_dir, result = train(cfg, tmp_path / "run", progress_bar=False)
+    assert (run_dir / "model.zip").is_file() and (run_dir / "eval.json").is_file()
+    assert list((run_dir / "checkpoints").glob("*replay_buffer*.pkl"))
+    assert result.knowledge == ["move_to_goal"]
+    # Without an env (as `kgrl eval` loads) a HER model still loads, for prediction.
+    model = load(run_dir / "model.zip", "sac")
+    assert model.policy.knowledge_names == ["move_to_goal"]
+    obs = make_env(MODIFIED, seed=5).reset()
+    assert model.predict(obs, deterministic=True)[0].shape == (1, 4)
+
+
+@pytest.mark.expensive
+def test_sac_kgrl_learns_fetch_reach():
+    # Seed 0 is one where the untrained agent's random keys favour the (untrained) inner policy in
+    # many states, so it mostly fails at first; measured: 0.27 before, 1.0 after 500-2000 steps
+    # (learning_starts 300), on the 30 evaluation episodes below.
+    model = tiny_sac(
+        ["move_to_goal"],
+        seed=0,
+        learning_starts=300,
+        batch_size=256,
+        learning_rate=1e-3,
+        buffer_size=100_000,
+        policy_kwargs=dict(net_arch=[64, 64], knowledge=["move_to_goal"], key_query_arch=[32], d_k=4),
+    )
+    eval_env = make_env(REACH, n_envs=10, seed=10_000)
+    first_obs = eval_env.reset()
+    weight_before = float(model.policy.knowledge_weights(first_obs)["move_to_goal"].mean())
+    before = evaluate(model, eval_env, 30, deterministic=True).success_rate
+    assert before < 0.5, f"seed 0 no longer starts out failing ({before:.2f}); pick a seed that does"
+    model.learn(1_000)
+    after = evaluate(model, eval_env, 30, deterministic=True).success_rate
+    weight_after = float(model.policy.knowledge_weights(first_obs)["move_to_goal"].mean())
+    assert after >= 0.9, f"success rate {after:.2f} after 1k steps (before: {before:.2f})"
+    # It got there by learning to attend to the rule, as the paper's agent does early in training.
+    assert weight_after > weight_before
+
+
+def test_ppo_kgrl_on_fetch_reach_with_move_to_goal():
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.torch_layers import CombinedExtractor
+
+    from kgrl.policies.actor_critic import KGRLActorCriticPolicy
+
+    env = make_env(REACH, n_envs=2, seed=0)
+    model = PPO(
+        KGRLActorCriticPolicy,
+        env,
+        n_steps=64,
+        batch_size=64,
+        n_epochs=2,
+        seed=0,
+        policy_kwargs=dict(
+            knowledge=["move_to_goal"], d_k=4, key_query_arch=[32], features_extractor_class=CombinedExtractor
+        ),
+    )
+    model.learn(256)
+    obs = env.reset()
+    actions, _ = model.predict(obs, deterministic=True)
+    assert actions.shape == (2, 4) and bool(np.all(np.abs(actions) <= 1.0))
+    o, _ = model.policy.obs_to_tensor(obs)
+    with th.no_grad():
+        log_prob = model.policy.evaluate_actions(o, th.as_tensor(actions))[1]
+    assert log_prob.shape == (2,) and bool(th.isfinite(log_prob).all())
+    assert set(model.policy.knowledge_weights(obs)) == {"inner", "move_to_goal"}
