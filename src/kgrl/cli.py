@@ -53,6 +53,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--eval-episodes", type=int, default=None, help="evaluation episodes after training (100)")
     p.add_argument("--out", default=None, help="run directory (default runs/ENV_ALGO-METHOD_sSEED)")
     p.add_argument("--device", default=None, help="torch device (default auto)")
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default 1; 0: torch's default)")
     p.add_argument("--config", default=None, help="YAML file of settings (same keys as config.yaml)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -135,6 +136,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         "checkpoint_freq": args.checkpoint_freq,
         "eval_episodes": args.eval_episodes,
         "device": args.device,
+        "threads": args.threads,
     }
     cfg = resolve_config(
         env=args.env or (None if args.config else DEFAULT_ENV),

@@ -37,6 +37,9 @@ class RunConfig:
     )
     checkpoint_freq: int = dataclasses.field(default=0, metadata={"help": "save every N frames (0: only at the end)"})
     device: str = dataclasses.field(default="auto", metadata={"help": "torch device"})
+    threads: int = dataclasses.field(
+        default=1, metadata={"help": "torch intra-op threads (0: torch's default); 1 is fastest for these small nets"}
+    )
     algo_kwargs: dict[str, Any] = dataclasses.field(default_factory=dict, metadata={"help": "SB3 algorithm kwargs"})
     policy_kwargs: dict[str, Any] = dataclasses.field(default_factory=dict, metadata={"help": "policy kwargs"})
 

@@ -34,6 +34,13 @@ KGRL_POLICY_KEYS = ("d_k", "similarity", "temperature", "beta", "key_query_arch"
 EVAL_SEED_OFFSET = 10_000  # evaluation envs never share seeds with training envs
 
 
+def set_threads(threads: int) -> None:
+    """Torch intra-op threads. With envs stepping in the same process and nets this small, extra
+    threads mostly spin: one thread measured several times faster per forward pass on 2 busy cores."""
+    if threads > 0:
+        th.set_num_threads(threads)
+
+
 def env_spec(cfg: RunConfig, env_id: str | None = None) -> EnvSpec:
     return EnvSpec(env_id or cfg.env, view_size=cfg.view_size, goal_scale=cfg.goal_scale)
 
@@ -105,6 +112,7 @@ def train(cfg: RunConfig, run_dir: str | Path | None = None, progress_bar: bool 
     """Train, save, evaluate and plot one run. Returns the run directory and the evaluation."""
     run_dir = Path(run_dir) if run_dir else default_run_dir(cfg)
     run_dir.mkdir(parents=True, exist_ok=True)
+    set_threads(cfg.threads)
     (run_dir / "config.yaml").write_text(yaml.safe_dump(cfg.to_dict(), sort_keys=False))
     env = make_env(env_spec(cfg), n_envs=cfg.n_envs, seed=cfg.seed, vec_env=cfg.vec_env)
     model = build_model(cfg, env)
@@ -180,6 +188,7 @@ def evaluate_run(
     cfg = read_run_config(run_dir)
     if goal_scale is not None:
         cfg.goal_scale = goal_scale
+    set_threads(cfg.threads)
     if model is None or knowledge is not None:
         model = load(run_dir / "model.zip", cfg.algo, knowledge=knowledge, device=cfg.device)
     n_episodes = episodes or cfg.eval_episodes

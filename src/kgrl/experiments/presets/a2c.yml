@@ -21,7 +21,11 @@ default:
     d_k: 8
     similarity: dot
     temperature: 1.0
-    beta: one
+    # |u||k_g| (the later KIAN version) rather than the paper's 1: with beta = 1 a followed rule
+    # puts only e/(e+6) = 0.31 on its suggestion, so following it stays nearly random. Measured here
+    # on DoorKey-5x5, seed 0: mean training return 0.80 after 115k frames with beta 1, 0.90 after
+    # 84k with |u||k_g|. Set `beta: one` to reproduce the paper exactly.
+    beta: norm
     activation_fn: tanh
 
 # Glob patterns apply after `default` and before an exact id.
