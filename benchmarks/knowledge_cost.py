@@ -79,11 +79,13 @@ def batch_variants(head: KGRLHead, obs: th.Tensor) -> dict[str, Callable[[], Any
     b = obs.shape[0]
     latent, inner = th.randn(b, 64), th.randn(b, 7)
     with th.no_grad():
-        klp = head._discrete_log_probs(obs, head.attention(latent)[1])  # knowledge outputs, given
+        klp = head._discrete_probs(obs, head.attention(latent)[1])  # knowledge outputs, given
     dist = KGRLCategoricalDistribution(7)
     fns: dict[str, Callable[[], Any]] = {k.name: (lambda k=k: k(obs, 7)) for k in RULES}
     fns["3 rules"] = lambda: [k(obs, 7) for k in RULES]
-    fns["attention+mixture"] = lambda: dist.proba_distribution(inner, head.attention(latent)[0], klp)
+    fns["attention+mixture"] = lambda: dist.proba_distribution(
+        inner, th.softmax(head.attention(latent)[0], dim=-1), klp
+    )
     fns["KGRLHead.distribution"] = lambda: head.distribution(obs, latent, inner)
     return fns
 

@@ -101,24 +101,24 @@ def _head(knowledge, beta: str = "one") -> KGRLHead:
 
 
 @pytest.mark.parametrize("beta", ["one", "norm"])
-def test_stacked_log_softmax_matches_one_per_knowledge(beta):
+def test_stacked_softmax_matches_one_per_knowledge(beta):
     masks = [th.tensor([[1.0, 0, 0], [0, 0, 0]]), th.tensor([[0, 1.0, 1.0], [1.0, 1.0, 1.0]])]
     ks = [Knowledge(f"m{i}", lambda obs, m=m: m, kind="mask") for i, m in enumerate(masks)]
     head = _head(ks, beta)
     query = th.randn(2, 2)
-    got = head._discrete_log_probs(th.zeros(2, 4), query)
+    got = head._discrete_probs(th.zeros(2, 4), query)
     scale = [1.0, 1.0]
     if beta == "norm":
         norms = query.norm(dim=-1, keepdim=True) * head.keys.matrix(head.names).norm(dim=-1)
         scale = [norms[:, j : j + 1] for j in range(2)]
-    expected = th.stack([F.log_softmax(s * m, dim=-1) for s, m in zip(scale, masks)], dim=1)
+    expected = th.stack([F.softmax(s * m, dim=-1) for s, m in zip(scale, masks)], dim=1)
     assert th.allclose(got, expected)
 
 
 def test_mixed_kinds_still_work():
     probs = Knowledge("p", lambda obs: th.tensor([[0.2, 0.3, 0.5]] * obs.shape[0]), kind="probs")
     mask = Knowledge("m", lambda obs: th.tensor([[True, False, False]] * obs.shape[0]), kind="mask")
-    out = _head([probs, mask])._discrete_log_probs(th.zeros(2, 4), th.randn(2, 2))
+    out = _head([probs, mask])._discrete_probs(th.zeros(2, 4), th.randn(2, 2))
     assert out.shape == (2, 2, 3)
-    assert th.allclose(out[:, 0], th.log(th.tensor([0.2, 0.3, 0.5])))
-    assert th.allclose(out[:, 1], F.log_softmax(th.tensor([1.0, 0.0, 0.0]), dim=-1))
+    assert th.allclose(out[:, 0], th.tensor([0.2, 0.3, 0.5]))
+    assert th.allclose(out[:, 1], F.softmax(th.tensor([1.0, 0.0, 0.0]), dim=-1))

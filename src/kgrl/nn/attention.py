@@ -86,7 +86,3 @@ class KnowledgeKeys(nn.Module):
         s_g = query @ keys.T
         scores = th.cat([s_in, s_g], dim=-1)
         return scores if self.temperature == 1.0 else scores / self.temperature
-
-    def log_weights(self, query: th.Tensor, inner_key: th.Tensor, names: Sequence[str]) -> th.Tensor:
-        """``log softmax`` of :meth:`scores`."""
-        return th.log_softmax(self.scores(query, inner_key, names), dim=-1)

@@ -1,8 +1,7 @@
 """Mixture distributions of the KGRL actor (paper section 4.2).
 
 Discrete (eq. 3): ``pi = w_in pi_in + sum_g w_g pi_g``, a categorical with exact ``log_prob`` and
-``entropy``, computed in log space (``logsumexp``) so that knowledge probabilities of exactly zero are
-fine.
+``entropy``.
 
 Continuous (eq. 4): pick one component with a hard, straight-through Gumbel-softmax over the weights,
 sample that component by reparameterisation and squash with tanh. The log-probability is the exact
@@ -21,7 +20,6 @@ import math
 import torch as th
 from stable_baselines3.common.distributions import Distribution
 from torch import nn
-from torch.distributions import Categorical
 from torch.nn import functional as F
 
 # SB3's TanhBijector uses the same epsilon in its log-det-Jacobian.
@@ -29,11 +27,6 @@ TANH_EPS = 1e-6
 # Suggested actions on the bounds would sit at atanh(+-1) = inf in pre-tanh space.
 ATANH_CLIP = 1.0 - 1e-6
 _LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
-
-
-def mixture_log_probs(log_weights: th.Tensor, component_log_probs: th.Tensor) -> th.Tensor:
-    """``log sum_j w_j p_j(a)`` over the component axis 1: ``(B, J)`` and ``(B, J, A)`` -> ``(B, A)``."""
-    return th.logsumexp(log_weights.unsqueeze(-1) + component_log_probs, dim=1)
 
 
 class _FromParams(Distribution):
@@ -49,7 +42,13 @@ class _FromParams(Distribution):
 
 
 class KGRLCategoricalDistribution(_FromParams):
-    """Mixture of categoricals over the inner policy and the knowledge (eq. 3)."""
+    """Mixture of categoricals over the inner policy and the knowledge (eq. 3).
+
+    Computed in probability space, as eq. 3 is written: one batched product of the weights with the
+    component probabilities. Knowledge probabilities of exactly zero need no special care there, and it
+    costs a fraction of a log-space ``logsumexp`` plus ``torch.distributions.Categorical`` (which would
+    normalise and validate the logits again) on every step.
+    """
 
     def __init__(self, action_dim: int):
         super().__init__()
@@ -60,33 +59,34 @@ class KGRLCategoricalDistribution(_FromParams):
         return nn.Linear(latent_dim, self.action_dim)
 
     def proba_distribution(  # type: ignore[override]
-        self, inner_logits: th.Tensor, log_weights: th.Tensor, knowledge_log_probs: th.Tensor
+        self, inner_logits: th.Tensor, weights: th.Tensor, knowledge_probs: th.Tensor
     ) -> KGRLCategoricalDistribution:
         """
         :param inner_logits: ``(B, A)`` logits of the inner policy.
-        :param log_weights: ``(B, 1 + n)`` log attention weights, inner first.
-        :param knowledge_log_probs: ``(B, n, A)`` log-probabilities of each knowledge.
+        :param weights: ``(B, 1 + n)`` attention weights (rows sum to 1), inner first.
+        :param knowledge_probs: ``(B, n, A)`` probabilities of each knowledge.
         """
-        components = th.cat([F.log_softmax(inner_logits, dim=-1).unsqueeze(1), knowledge_log_probs], dim=1)
-        self.log_weights = log_weights
-        self.distribution = Categorical(logits=mixture_log_probs(log_weights, components))
+        components = th.cat([F.softmax(inner_logits, dim=-1).unsqueeze(1), knowledge_probs], dim=1)
+        self.weights = weights
+        self.probs = th.bmm(weights.unsqueeze(1), components).squeeze(1)  # (B, A)
+        # A probability can underflow to 0 only where every component does; keep its log finite.
+        self.log_probs = th.log(self.probs.clamp_min(th.finfo(self.probs.dtype).tiny))
         return self
 
-    @property
-    def probs(self) -> th.Tensor:
-        return self.distribution.probs
-
     def log_prob(self, actions: th.Tensor) -> th.Tensor:
-        return self.distribution.log_prob(actions)
+        """Log-probability of ``actions`` of shape ``(B,)``, or ``(N, B)`` for N samples per state."""
+        actions = actions.long()
+        log_probs = self.log_probs.expand(*actions.shape[:-1], *self.log_probs.shape)
+        return log_probs.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
 
     def entropy(self) -> th.Tensor:
-        return self.distribution.entropy()
+        return -(self.probs * self.log_probs).sum(dim=-1)
 
     def sample(self) -> th.Tensor:
-        return self.distribution.sample()
+        return th.multinomial(self.probs, 1).squeeze(-1)
 
     def mode(self) -> th.Tensor:
-        return th.argmax(self.distribution.probs, dim=1)
+        return th.argmax(self.probs, dim=1)
 
 
 def gaussian_log_prob(x: th.Tensor, mean: th.Tensor, log_std: th.Tensor) -> th.Tensor:

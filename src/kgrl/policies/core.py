@@ -119,13 +119,12 @@ class KGRLHead(nn.Module):
 
     # ----------------------------------------------------------------------------------------------
     def attention(self, kq_input: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        """``(log_weights (B, 1+n), query (B, d_k))`` for the query/key input."""
+        """``(scores (B, 1+n), query (B, d_k))``: unnormalised attention, inner first (eq. 1)."""
         query = self.query_net(kq_input)
-        inner_key = self.inner_key_net(kq_input)
-        return self.keys.log_weights(query, inner_key, self.names), query
+        return self.keys.scores(query, self.inner_key_net(kq_input), self.names), query
 
-    def _discrete_log_probs(self, obs: Obs, query: th.Tensor) -> th.Tensor:
-        """``(B, n, A)`` log-probabilities of each knowledge, each computed once for the batch."""
+    def _discrete_probs(self, obs: Obs, query: th.Tensor) -> th.Tensor:
+        """``(B, n, A)`` probabilities of each knowledge, each knowledge called once for the batch."""
         batch = query.shape[0]
         if not self.knowledge:
             return query.new_zeros(batch, 0, self.n_actions)
@@ -133,19 +132,19 @@ class KGRLHead(nn.Module):
         if self.beta == "norm":
             beta = query.norm(dim=-1, keepdim=True) * self.keys.matrix(self.names).norm(dim=-1)  # (B, n)
         kinds = {k.kind for k in self.knowledge}
-        if len(kinds) == 1:  # one kind (the usual case): one stack and one log_softmax / log for all
+        if len(kinds) == 1:  # one kind (the usual case): one stack and at most one softmax for all
             stacked = th.stack([k(obs, self.n_actions).to(query.dtype) for k in self.knowledge], dim=1)
             if kinds == {"probs"}:
-                return th.log(stacked)
-            return F.log_softmax(stacked if beta is None else beta.unsqueeze(-1) * stacked, dim=-1)
+                return stacked
+            return F.softmax(stacked if beta is None else beta.unsqueeze(-1) * stacked, dim=-1)
         outs = []
         for j, k in enumerate(self.knowledge):
             out = k(obs, self.n_actions).to(query.dtype)
             if k.kind == "mask":
                 scale = 1.0 if beta is None else beta[:, j : j + 1]
-                outs.append(F.log_softmax(scale * out, dim=-1))
+                outs.append(F.softmax(scale * out, dim=-1))
             else:
-                outs.append(th.log(out))
+                outs.append(out)
         return th.stack(outs, dim=1)
 
     def _gaussians(self, obs: Obs, like: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
@@ -175,11 +174,13 @@ class KGRLHead(nn.Module):
         :param inner: the inner policy's logits (discrete) or pre-tanh mean (continuous), ``(B, A|D)``.
         :param inner_log_std: continuous only: the inner policy's log-std, broadcastable to ``(B, D)``.
         """
-        log_w, query = self.attention(kq_input)
+        scores, query = self.attention(kq_input)
         if self.discrete:
+            w = F.softmax(scores, dim=-1)
             d = dist if isinstance(dist, KGRLCategoricalDistribution) else KGRLCategoricalDistribution(self.n_actions)
-            return d.proba_distribution(inner, log_w, self._discrete_log_probs(obs, query))
+            return d.proba_distribution(inner, w, self._discrete_probs(obs, query))
         assert inner_log_std is not None
+        log_w = F.log_softmax(scores, dim=-1)
         k_means, k_log_stds = self._gaussians(obs, inner)
         means = th.cat([inner.unsqueeze(1), k_means], dim=1)
         log_stds = th.cat([inner_log_std.expand_as(inner).unsqueeze(1), k_log_stds], dim=1)
@@ -192,6 +193,5 @@ class KGRLHead(nn.Module):
 
     def weights(self, kq_input: th.Tensor) -> dict[str, th.Tensor]:
         """Attention weights by name (``"inner"`` first), each ``(B,)``."""
-        log_w, _ = self.attention(kq_input)
-        w = log_w.exp()
+        w = F.softmax(self.attention(kq_input)[0], dim=-1)
         return {name: w[:, j] for j, name in enumerate(["inner", *self.names])}
