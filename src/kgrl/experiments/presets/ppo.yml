@@ -54,7 +54,9 @@ MiniGrid-Empty-16x16-v0:
 MiniGrid-Unlock-v0:
   knowledge: [get_key, open_door]
   timesteps: 500000
+# `kgrl train`'s default run. Measured here (seed 0, 100 sampled-action episodes): mean return 0.875
+# at 200k frames, 0.941 at 300k, 0.940 at 400k.
 MiniGrid-DoorKey-5x5-v0:
-  timesteps: 200000
+  timesteps: 300000
 MiniGrid-DoorKey-8x8-v0:
   timesteps: 1000000
