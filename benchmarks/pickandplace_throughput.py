@@ -83,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     runner.CallbackList = lambda callbacks: original([*callbacks, clock])  # type: ignore[assignment,misc]
     try:
         wall = time.perf_counter()
-        run_dir, result = runner.train(cfg, args.run_dir, progress_bar=False)
+        run_dir, result = runner.train(cfg, args.run_dir, progress_bar=False, overwrite=True)
         wall = time.perf_counter() - wall
     finally:
         runner.CallbackList = original  # type: ignore[misc]

@@ -69,6 +69,9 @@ def test_train_eval_and_corrupt_run_dir(tmp_path, capsys):
     )
     assert "knowledge: none" in capsys.readouterr().out
 
+    assert main(["train", "--env", "MiniGrid-Empty-5x5-v0", "--out", str(run), *TINY]) == 2
+    assert "already holds a trained model" in capsys.readouterr().err
+
     assert main(["explain", str(run)]) == 0
     trace = json.loads((run / "attention.json").read_text())
     assert set(trace["weights"]) == {"inner", "go_to_goal"}

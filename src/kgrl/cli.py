@@ -56,6 +56,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--threads", type=int, default=None, help="torch threads (default 1; 0: torch's default)")
     p.add_argument("--config", default=None, help="YAML file of settings (same keys as config.yaml)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--overwrite", action="store_true", help="replace an earlier run in the same run directory")
 
 
 def _add_eval(sub: argparse._SubParsersAction) -> None:
@@ -151,7 +152,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         f"training {cfg.algo.upper()}-{cfg.method.upper()} on {cfg.env} for {cfg.timesteps} frames "
         f"(seed {cfg.seed}, {cfg.n_envs} envs, knowledge: {kg})"
     )
-    run_dir, result = train(cfg, args.out, progress_bar=not args.no_progress)
+    run_dir, result = train(cfg, args.out, progress_bar=not args.no_progress, overwrite=args.overwrite)
     print(f"run directory: {run_dir}")
     print(result.summary())
     return 0

@@ -108,9 +108,18 @@ def default_run_dir(cfg: RunConfig) -> Path:
     return Path("runs") / f"{cfg.env}_{cfg.algo}-{cfg.method}_s{cfg.seed}"
 
 
-def train(cfg: RunConfig, run_dir: str | Path | None = None, progress_bar: bool = True) -> tuple[Path, EvalResult]:
-    """Train, save, evaluate and plot one run. Returns the run directory and the evaluation."""
+def train(
+    cfg: RunConfig, run_dir: str | Path | None = None, progress_bar: bool = True, overwrite: bool = False
+) -> tuple[Path, EvalResult]:
+    """Train, save, evaluate and plot one run. Returns the run directory and the evaluation.
+
+    :param overwrite: replace the results of an earlier run in ``run_dir`` (otherwise an error).
+    """
     run_dir = Path(run_dir) if run_dir else default_run_dir(cfg)
+    if (run_dir / "model.zip").exists() and not overwrite:
+        raise RunDirError(
+            f"run directory '{run_dir}' already holds a trained model; choose another --out, or pass --overwrite"
+        )
     run_dir.mkdir(parents=True, exist_ok=True)
     set_threads(cfg.threads)
     (run_dir / "config.yaml").write_text(yaml.safe_dump(cfg.to_dict(), sort_keys=False))
