@@ -19,7 +19,7 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 
 from kgrl.knowledge.base import Knowledge
 from kgrl.nn.distributions import KGRLCategoricalDistribution, KGRLSquashedMixtureDistribution
-from kgrl.policies.core import KGRLHead, action_size
+from kgrl.policies.core import KGRLHead, action_size, rebuild_optimizer
 
 
 class KGRLActorCriticPolicy(ActorCriticPolicy):
@@ -114,15 +114,10 @@ class KGRLActorCriticPolicy(ActorCriticPolicy):
 
         :return: ``(added, removed)`` names.
         """
-        old_params = {id(p): p for p in self.parameters()}
+        old = self.optimizer
         added, removed = self.kgrl.set_knowledge(knowledge)
         self._kgrl_kwargs["knowledge"] = list(self.kgrl.names)
-        state = self.optimizer.state
-        lr = self.optimizer.param_groups[0]["lr"]
-        self.optimizer = self.optimizer_class(self.parameters(), lr=lr, **self.optimizer_kwargs)
-        for p in self.parameters():
-            if id(p) in old_params and p in state:
-                self.optimizer.state[p] = state[p]
+        self.optimizer = rebuild_optimizer(old, list(self.parameters()), self.optimizer_class, self.optimizer_kwargs)
         return added, removed
 
     # -- forward passes ---------------------------------------------------------------------------------

@@ -28,6 +28,16 @@ from kgrl.nn.distributions import (
 BETAS = ("one", "norm")
 
 
+def rebuild_optimizer(old: th.optim.Optimizer, params: list[nn.Parameter], optimizer_class: type, kwargs: dict):
+    """A new optimizer over ``params`` (after the knowledge set changed) at the old learning rate;
+    parameters that survive keep their state (Adam's moments), new ones start fresh."""
+    new = optimizer_class(params, lr=old.param_groups[0]["lr"], **kwargs)
+    for p in params:
+        if p in old.state:
+            new.state[p] = old.state[p]
+    return new
+
+
 def action_size(space: gym.Space) -> tuple[int | None, int | None]:
     """``(n_actions, action_dim)`` of a Discrete or 1-D Box space; raise for others."""
     if isinstance(space, gym.spaces.Discrete):

@@ -24,7 +24,7 @@ from torch import nn
 
 from kgrl.knowledge.base import Knowledge
 from kgrl.nn.distributions import KGRLSquashedMixtureDistribution
-from kgrl.policies.core import KGRLHead
+from kgrl.policies.core import KGRLHead, rebuild_optimizer
 
 DEFAULT_KEY_QUERY_ARCH = (32,)  # A.2.4, Reach: one hidden layer of 32 units
 
@@ -240,14 +240,11 @@ class KGRLSACPolicy(SACPolicy):
         :return: ``(added, removed)`` names.
         """
         old = self.actor.optimizer
-        old_ids = {id(p) for p in self.actor.parameters()}
         added, removed = self.kgrl.set_knowledge(knowledge)
         self._kgrl_kwargs["knowledge"] = list(self.kgrl.names)
-        lr = old.param_groups[0]["lr"]
-        self.actor.optimizer = self.optimizer_class(self.actor.parameters(), lr=lr, **self.optimizer_kwargs)
-        for p in self.actor.parameters():
-            if id(p) in old_ids and p in old.state:
-                self.actor.optimizer.state[p] = old.state[p]
+        self.actor.optimizer = rebuild_optimizer(
+            old, list(self.actor.parameters()), self.optimizer_class, self.optimizer_kwargs
+        )
         return added, removed
 
     def knowledge_weights(self, obs: np.ndarray | dict | th.Tensor) -> dict[str, np.ndarray]:
