@@ -57,7 +57,11 @@ def test_train_eval_and_corrupt_run_dir(tmp_path, capsys):
     assert list(run.glob("events.out.tfevents*"))
     cfg = yaml.safe_load((run / "config.yaml").read_text())
     assert cfg["env"] == "MiniGrid-Empty-5x5-v0" and cfg["knowledge"] == ["go_to_goal"]
-    assert json.loads((run / "eval.json").read_text())["episodes"] == 4
+    first = json.loads((run / "eval.json").read_text())
+    assert first["episodes"] == 4
+    assert main(["eval", str(run)]) == 0  # the same evaluation again, from the saved model
+    assert json.loads((run / "eval.json").read_text())["returns"] == first["returns"]
+    capsys.readouterr()
 
     assert main(["eval", str(run), "--episodes", "3", "--knowledge", "go_to_goal,get_key"]) == 0
     captured = capsys.readouterr()

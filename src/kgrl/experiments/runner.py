@@ -208,6 +208,8 @@ def evaluate_run(
         deterministic = cfg.deterministic_eval
     if deterministic is None:  # sampled for discrete (as rl-starter-files evaluates), greedy for continuous
         deterministic = not isinstance(env.action_space, gym.spaces.Discrete)
+    # Seed the policy's sampling too, so that `kgrl eval` reproduces the evaluation printed after training.
+    model.set_random_seed(eval_seed)
     result = evaluate(model, env, n_episodes, deterministic=deterministic)
     env.close()
     result.env = env_id or cfg.env
