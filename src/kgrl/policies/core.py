@@ -121,7 +121,8 @@ class KGRLHead(nn.Module):
             self.keys.add(name)
         if added and warn_new:
             warnings.warn(
-                f"knowledge {', '.join(added)} had no learned key; they start with fresh random keys",
+                f"knowledge {', '.join(added)} had no learned key; "
+                f"{'they start with fresh random keys' if len(added) > 1 else 'it starts with a fresh random key'}",
                 stacklevel=3,
             )
         self.knowledge = ks
