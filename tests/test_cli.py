@@ -37,6 +37,7 @@ def test_knowledge_list(capsys):
         (["train", "--knowledge", "get_key,nope"], "unknown knowledge 'nope'"),
         (["train", "--env", "CartPole-v1", "--knowledge", "get_key"], "speaks for 7 actions but the environment has 2"),
         (["eval", "does/not/exist"], "does not exist"),
+        (["train", "--algo", "sac", "--timesteps", "100"], "SAC needs continuous (Box) actions"),
         (["train", "--config", "no-such.yml"], "config file 'no-such.yml' does not exist"),
     ],
 )

@@ -86,6 +86,10 @@ def build_model(cfg: RunConfig, env: Any, tensorboard_log: str | None = None) ->
     """An SB3 model for the config (PPO/A2C with the KGRL policy, or SAC with HER on dict envs)."""
     if cfg.method == "kgrl":
         resolve(cfg.knowledge)  # unknown names fail here, before any env work
+    if cfg.algo == "sac" and not isinstance(env.action_space, gym.spaces.Box):
+        raise ConfigError(
+            f"SAC needs continuous (Box) actions but '{cfg.env}' has {env.action_space}; use --algo ppo or a2c"
+        )
     algo_kwargs = dict(cfg.algo_kwargs)
     if cfg.algo == "sac":
         from kgrl.experiments.sac_setup import sac_algo_kwargs
