@@ -88,6 +88,13 @@ def run_one(env_id: str, method: str, seed: int, args: argparse.Namespace, log: 
     }
 
 
+def _median_frames(runs: list[dict[str, Any]], cap: int) -> int | str:
+    """Median over all seeds, a seed that never reached the threshold counting as past the cap."""
+    frames = sorted(float("inf") if r["frames_to_threshold"] is None else r["frames_to_threshold"] for r in runs)
+    mid = median(frames)
+    return f"> {cap}" if mid == float("inf") else int(mid)
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     set_threads(args.threads)
     log = args.log or Path(args.results_dir) / f"sample-efficiency-{time.strftime('%Y%m%d-%H%M%S')}.jsonl"
@@ -111,7 +118,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                     env_id,
                     "PPO-KGRL" if method == "kgrl" else "PPO",
                     f"{len(hits)}/{len(mine)}",
-                    int(median(hits)) if hits else f"> {args.max_frames}",
+                    _median_frames(mine, args.max_frames),
                     " ".join(str(r["frames_to_threshold"] or "-") for r in mine),
                 ]
             )

@@ -38,3 +38,12 @@ def test_raw_env_rate_and_result_file(tmp_path):
     path = write_result("smoke", {"x": 1}, out_dir=tmp_path)
     data = json.loads(path.read_text())
     assert data["x"] == 1 and data["machine"]["kgrl"] == info["kgrl"]
+
+
+def test_median_frames_counts_unreached_seeds_past_the_cap():
+    from benchmarks.sample_efficiency import _median_frames
+
+    runs = [{"frames_to_threshold": f} for f in (401_408, None, 870_400)]
+    assert _median_frames(runs, 1_000_000) == 870_400
+    assert _median_frames(runs[1:], 1_000_000) == "> 1000000"
+    assert _median_frames(runs[:1], 1_000_000) == 401_408
