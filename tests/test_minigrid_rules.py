@@ -121,3 +121,16 @@ def test_combined_rules_on_doorkey():
     has_key_hint = first.sum(-1) > 0
     assert th.equal(both[has_key_hint], first[has_key_hint])
     venv.close()
+
+
+def test_memoised_masks_follow_in_place_changes(placed):
+    env_id = placed(objects=[("key", (4, 6), None)])
+    obs, _ = pipeline_observations(env_id)
+    k = get_knowledge("get_key")
+    assert k(obs, 7)[0, PICKUP] == 1
+    obs[0, 0, 3, 5] = 1  # erase the key in place: the memo must not answer for the old image
+    assert k(obs, 7).sum() == 0
+    assert get_knowledge("go_to_goal")(obs.clone(), 7).sum() == 0
+    with th.inference_mode():  # no version counter there: computed afresh every call
+        fresh = th.as_tensor(pipeline_observations(env_id)[0])
+        assert k(fresh, 7)[0, PICKUP] == 1

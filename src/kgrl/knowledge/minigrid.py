@@ -86,19 +86,58 @@ def direction_mask(target: th.Tensor, act_in_front: int | None) -> th.Tensor:
     return (target.reshape(b, v * v).to(weights.dtype) @ weights) > 0.5
 
 
+# The three rules read the same image; a policy calls them one after the other on the same tensor.
+# Their masks are computed together (one batched product) and kept for that tensor until it changes.
+_RULE_ACTIONS = (PICKUP, TOGGLE, None)  # in front of a key, a closed door, a goal
+_last: tuple[th.Tensor, int, th.Tensor] | None = None
+
+
+def _version(t: th.Tensor) -> int | None:
+    try:
+        return t._version
+    except RuntimeError:  # inference-mode tensors keep no version counter: do not memoise
+        return None
+
+
+def _rule_weights(v: int, device: th.device) -> th.Tensor:
+    key = (v, -1, str(device))  # -1: the stack of all three rules' matrices
+    weights = _WEIGHTS.get(key)
+    if weights is None:
+        weights = th.stack([_direction_weights(v, act, device) for act in _RULE_ACTIONS])
+        _WEIGHTS[key] = weights
+    return weights
+
+
+def rule_masks(obs: Obs, who: str) -> th.Tensor:
+    """Masks of ``get_key``, ``open_door`` and ``go_to_goal`` for a batch, ``(3, B, A)`` bool.
+
+    Memoised for the most recent image tensor (held, so its memory cannot be reused, and checked
+    against its version counter, so an in-place change recomputes).
+    """
+    global _last
+    img = _image(obs, who)
+    version = _version(img)
+    if _last is not None and _last[0] is img and _last[1] == version and version is not None:
+        return _last[2]
+    obj, state = img[:, 0], img[:, 2]
+    targets = th.stack([obj == KEY, (obj == DOOR) & (state != DOOR_OPEN), obj == GOAL])  # (3, B, V, V)
+    b, v = img.shape[0], img.shape[-1]
+    weights = _rule_weights(v, img.device)  # (3, V*V, A)
+    masks = th.bmm(targets.reshape(3, b, v * v).to(weights.dtype), weights) > 0.5
+    _last = (img, version, masks) if version is not None else None
+    return masks
+
+
 def _get_key(obs: Obs) -> th.Tensor:
-    img = _image(obs, "get_key")
-    return direction_mask(img[:, 0] == KEY, PICKUP)
+    return rule_masks(obs, "get_key")[0]
 
 
 def _open_door(obs: Obs) -> th.Tensor:
-    img = _image(obs, "open_door")
-    return direction_mask((img[:, 0] == DOOR) & (img[:, 2] != DOOR_OPEN), TOGGLE)
+    return rule_masks(obs, "open_door")[1]
 
 
 def _go_to_goal(obs: Obs) -> th.Tensor:
-    img = _image(obs, "go_to_goal")
-    return direction_mask(img[:, 0] == GOAL, None)
+    return rule_masks(obs, "go_to_goal")[2]
 
 
 get_key: Knowledge = knowledge(
