@@ -59,7 +59,7 @@ def test_saved_file_holds_names_not_code(trained):
 
     _, path, _ = trained
     data = zipfile.ZipFile(path).read("data").decode()
-    assert "get_key" in data and "direction_mask" not in data
+    assert "get_key" in data and "rule_masks" not in data
 
 
 @pytest.mark.parametrize(

@@ -44,7 +44,7 @@ def _image(obs: Obs, who: str) -> th.Tensor:
 
 
 def _direction_weights(v: int, act_in_front: int | None, device: th.device) -> th.Tensor:
-    """The constant ``(V * V, A)`` matrix of :func:`direction_mask` for a ``V x V`` view, cached per device.
+    """The constant ``(V * V, A)`` matrix of one rule for a ``V x V`` view, cached per device.
 
     Row ``c`` (a view cell, flattened ``[x, y]``) adds 1 to LEFT if the cell lies to the agent's left, to
     RIGHT if to its right, to FORWARD if ahead of it; the cell right in front of the agent adds 1 to
@@ -72,20 +72,6 @@ def _direction_weights(v: int, act_in_front: int | None, device: th.device) -> t
 _WEIGHTS: dict[tuple[int, int | None, str], th.Tensor] = {}
 
 
-def direction_mask(target: th.Tensor, act_in_front: int | None) -> th.Tensor:
-    """Suggestion mask (bool) for going towards any cell of ``target`` ``(B, V, V)`` in ``[x, y]`` order.
-
-    A target to the agent's left suggests LEFT, to its right RIGHT, ahead of it FORWARD (several may
-    hold). One matrix product of the flattened view with a constant matrix does it for the whole batch.
-
-    :param act_in_front: action to take when a target is right in front of the agent (which then
-        replaces the direction suggestions, as in the paper's code), or None.
-    """
-    b, v, _ = target.shape
-    weights = _direction_weights(v, act_in_front, target.device)
-    return (target.reshape(b, v * v).to(weights.dtype) @ weights) > 0.5
-
-
 # The three rules read the same image; a policy calls them one after the other on the same tensor.
 # Their masks are computed together (one batched product) and kept for that tensor until it changes.
 _RULE_ACTIONS = (PICKUP, TOGGLE, None)  # in front of a key, a closed door, a goal
@@ -110,6 +96,10 @@ def _rule_weights(v: int, device: th.device) -> th.Tensor:
 
 def rule_masks(obs: Obs, who: str) -> th.Tensor:
     """Masks of ``get_key``, ``open_door`` and ``go_to_goal`` for a batch, ``(3, B, A)`` bool.
+
+    A target cell to the agent's left suggests LEFT, to its right RIGHT, ahead of it FORWARD (several
+    may hold); a target right in front replaces those by the rule's own action (pickup, toggle; none for
+    the goal), as in the paper's code. One batched product of the target cells with constant matrices.
 
     Memoised for the most recent image tensor (held, so its memory cannot be reused, and checked
     against its version counter, so an in-place change recomputes).
