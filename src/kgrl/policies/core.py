@@ -142,21 +142,15 @@ class KGRLHead(nn.Module):
         beta = None
         if self.beta == "norm":
             beta = query.norm(dim=-1, keepdim=True) * self.keys.matrix(self.names).norm(dim=-1)  # (B, n)
-        kinds = {k.kind for k in self.knowledge}
-        if len(kinds) == 1:  # one kind (the usual case): one stack and at most one softmax for all
-            stacked = th.stack([k(obs, self.n_actions).to(query.dtype) for k in self.knowledge], dim=1)
-            if kinds == {"probs"}:
-                return stacked
-            return F.softmax(stacked if beta is None else beta.unsqueeze(-1) * stacked, dim=-1)
-        outs = []
-        for j, k in enumerate(self.knowledge):
-            out = k(obs, self.n_actions).to(query.dtype)
-            if k.kind == "mask":
-                scale = 1.0 if beta is None else beta[:, j : j + 1]
-                outs.append(F.softmax(scale * out, dim=-1))
-            else:
-                outs.append(out)
-        return th.stack(outs, dim=1)
+        stacked = th.stack([k(obs, self.n_actions).to(query.dtype) for k in self.knowledge], dim=1)
+        if all(k.kind == "probs" for k in self.knowledge):
+            return stacked
+        # Masks become softmax(beta * mask); probability outputs pass through as they are.
+        soft = F.softmax(stacked if beta is None else beta.unsqueeze(-1) * stacked, dim=-1)
+        if all(k.kind == "mask" for k in self.knowledge):
+            return soft
+        is_mask = th.tensor([k.kind == "mask" for k in self.knowledge], device=stacked.device)
+        return th.where(is_mask[None, :, None], soft, stacked)
 
     def _gaussians(self, obs: Obs, like: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """Knowledge components in pre-tanh space: means and log-stds ``(B, n, D)``."""
