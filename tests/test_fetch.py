@@ -362,3 +362,67 @@ def test_ppo_kgrl_on_fetch_reach_with_move_to_goal():
         log_prob = model.policy.evaluate_actions(o, th.as_tensor(actions))[1]
     assert log_prob.shape == (2,) and bool(th.isfinite(log_prob).all())
     assert set(model.policy.knowledge_weights(obs)) == {"inner", "move_to_goal"}
+
+
+# --------------------------------------------------------------------------------------------------
+# inner_sac: the inner policy trained as a SAC actor of its own
+# --------------------------------------------------------------------------------------------------
+def _inner_and_attention(model: SAC) -> tuple[dict[str, th.Tensor], dict[str, th.Tensor]]:
+    inner, attention = {}, {}
+    for name, p in model.policy.actor.named_parameters():
+        (attention if name.startswith("kgrl.") else inner)[name] = p.detach().clone()
+    return inner, attention
+
+
+def test_inner_sac_step_moves_only_the_inner_policy():
+    from kgrl.callbacks import InnerPolicySAC
+
+    model = tiny_sac(["move_to_goal"], learning_starts=60)
+    model.learn(80)  # fill the buffer; SAC itself has trained 20 steps
+    callback = InnerPolicySAC()
+    callback.init_callback(model)
+    inner_before, attention_before = _inner_and_attention(model)
+    critic_before = {n: p.detach().clone() for n, p in model.policy.critic.named_parameters()}
+    alpha_before = callback.log_alpha.item()
+    callback._update()
+    inner_after, attention_after = _inner_and_attention(model)
+    assert any(not th.equal(inner_before[n], inner_after[n]) for n in inner_before), "the inner policy did not move"
+    for name in ("latent_pi.0.weight", "mu.weight", "log_std.weight"):
+        assert not th.equal(inner_before[name], inner_after[name]), name
+    for name, value in attention_before.items():
+        th.testing.assert_close(attention_after[name], value, rtol=0, atol=0, msg=f"{name} moved")
+    for name, p in model.policy.critic.named_parameters():
+        th.testing.assert_close(p.detach(), critic_before[name], rtol=0, atol=0)
+        assert p.grad is None or not p.grad.any(), f"gradient left on critic parameter {name}"
+    assert callback.log_alpha.item() != alpha_before  # its own temperature is tuned
+
+
+def test_inner_sac_runs_through_learn_and_the_runner_config():
+    from kgrl.callbacks import InnerPolicySAC
+    from kgrl.experiments.config import resolve_config
+    from kgrl.experiments.runner import training_callbacks
+
+    model = tiny_sac(["move_to_goal"], learning_starts=60)
+    callback = InnerPolicySAC()
+    model.learn(100, callback=callback)
+    assert callback._updates == 100 - 60
+
+    fetch = resolve_config(env=REACH, algo="sac")
+    assert fetch.inner_sac  # the Fetch presets turn it on
+    assert [type(c).__name__ for c in training_callbacks(fetch)] == ["InnerPolicySAC"]
+    paper = resolve_config(env=REACH, algo="sac", overrides={"inner_sac": False})
+    assert training_callbacks(paper) == []
+    plain = resolve_config(env=REACH, algo="sac", overrides={"method": "rl"})
+    assert training_callbacks(plain) == []  # plain SAC has no inner policy to train apart
+
+
+def test_inner_sac_refuses_models_without_a_kgrl_sac_policy():
+    from kgrl.callbacks import InnerPolicySAC
+    from kgrl.errors import ConfigError
+    from kgrl.experiments.config import resolve_config
+
+    plain = SAC("MultiInputPolicy", make_env(REACH, seed=0), learning_starts=10, buffer_size=100)
+    with pytest.raises(TypeError, match="KGRLSACPolicy"):
+        InnerPolicySAC().init_callback(plain)
+    with pytest.raises(ConfigError, match=r"inner_sac.*algo sac"):
+        resolve_config(env="MiniGrid-Empty-5x5-v0", algo="ppo", overrides={"inner_sac": True})

@@ -49,6 +49,13 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--n-envs", type=int, default=None, help="parallel envs (default: the preset's)")
     p.add_argument("--view-size", type=int, default=None, help="MiniGrid agent view size (default 7)")
     p.add_argument("--goal-scale", type=float, default=None, help="Fetch goal-range scale (default 1)")
+    p.add_argument(
+        "--inner-sac",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="SAC-KGRL: also train the inner policy as its own SAC actor on every replay batch "
+        "(kgrl's addition; the Fetch presets turn it on; --no-inner-sac is the paper's method)",
+    )
     p.add_argument("--checkpoint-freq", type=int, default=None, help="save a checkpoint every N frames")
     p.add_argument("--eval-episodes", type=int, default=None, help="evaluation episodes after training (100)")
     p.add_argument("--out", default=None, help="run directory (default runs/ENV_ALGO-METHOD_sSEED)")
@@ -138,6 +145,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         "eval_episodes": args.eval_episodes,
         "device": args.device,
         "threads": args.threads,
+        "inner_sac": args.inner_sac,
     }
     cfg = resolve_config(
         env=args.env or (None if args.config else DEFAULT_ENV),

@@ -35,6 +35,13 @@ class RunConfig:
     deterministic_eval: bool | None = dataclasses.field(
         default=None, metadata={"help": "greedy evaluation (None: stochastic for discrete, greedy for continuous)"}
     )
+    inner_sac: bool = dataclasses.field(
+        default=False,
+        metadata={
+            "help": "SAC-KGRL: also train the inner policy as a SAC actor of its own on every replay batch "
+            "(kgrl's addition, not in the paper; see kgrl.callbacks.InnerPolicySAC)"
+        },
+    )
     checkpoint_freq: int = dataclasses.field(default=0, metadata={"help": "save every N frames (0: only at the end)"})
     device: str = dataclasses.field(default="auto", metadata={"help": "torch device"})
     threads: int = dataclasses.field(
@@ -64,6 +71,8 @@ class RunConfig:
         for name in ("timesteps", "n_envs", "eval_episodes"):
             if int(getattr(self, name)) <= 0:
                 raise ConfigError(f"{where}: {name} must be > 0, got {getattr(self, name)}")
+        if self.inner_sac and self.algo != "sac":
+            raise ConfigError(f"{where}: inner_sac trains SAC-KGRL's inner policy; it needs algo sac, not {self.algo}")
         if not isinstance(self.knowledge, list):
             raise ConfigError(f"{where}: knowledge must be a list of names, got {self.knowledge!r}")
 

@@ -15,7 +15,7 @@ import gymnasium as gym
 import torch as th
 import yaml
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.policies import ActorCriticPolicy, MultiInputActorCriticPolicy
 from stable_baselines3.common.torch_layers import CombinedExtractor
@@ -108,6 +108,15 @@ def build_model(cfg: RunConfig, env: Any, tensorboard_log: str | None = None) ->
     )
 
 
+def training_callbacks(cfg: RunConfig) -> list[BaseCallback]:
+    """Callbacks that are part of the method itself (not logging): ``inner_sac`` for SAC-KGRL."""
+    if cfg.algo == "sac" and cfg.method == "kgrl" and cfg.inner_sac:
+        from kgrl.callbacks import InnerPolicySAC
+
+        return [InnerPolicySAC()]
+    return []
+
+
 def default_run_dir(cfg: RunConfig) -> Path:
     return Path("runs") / f"{cfg.env}_{cfg.algo}-{cfg.method}_s{cfg.seed}"
 
@@ -130,7 +139,7 @@ def train(
     env = make_env(env_spec(cfg), n_envs=cfg.n_envs, seed=cfg.seed, vec_env=cfg.vec_env)
     model = build_model(cfg, env)
     model.set_logger(configure(str(run_dir), ["csv", "tensorboard"]))
-    callbacks = []
+    callbacks = training_callbacks(cfg)
     if cfg.checkpoint_freq > 0:
         callbacks.append(
             CheckpointCallback(

@@ -32,7 +32,11 @@ default:
     key_query_arch: [32]
 
 # Fetch tasks: goal dicts, so HER relabels the desired goal (the knowledge reads the relabelled one).
+# inner_sac (kgrl's addition, not in the paper): the inner policy is also trained as a SAC actor of its
+# own on every replay batch, so it learns while the agent follows the rule (BENCHMARKS.md, FetchReach);
+# `inner_sac: false` or `kgrl train --no-inner-sac` is the paper's method.
 "Fetch*":
+  inner_sac: true
   algo_kwargs:
     replay_buffer_class: her
     replay_buffer_kwargs:

@@ -1,0 +1,73 @@
+"""Training callbacks for KGRL agents on SB3's off-policy algorithms."""
+
+from __future__ import annotations
+
+import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+
+from kgrl.nn.distributions import TANH_EPS, gaussian_log_prob
+
+
+class InnerPolicySAC(BaseCallback):
+    """Train a SAC-KGRL agent's inner policy as a SAC actor of its own, on every replayed state.
+
+    In the mixture of eq. 4 the inner policy only gets a gradient on the samples where it is the
+    component chosen, so while the agent follows its knowledge the inner policy barely learns. This
+    callback adds, after each of SAC's gradient steps, one step on the inner policy alone: the SAC actor
+    loss ``alpha_in log pi_in(a) - min_k Q_k(s, a)`` with ``a`` sampled from the inner policy, on a fresh
+    replay batch (HER-relabelled where the buffer does that), using SAC's current critics. The inner
+    policy has its own entropy temperature ``alpha_in``, tuned as SAC tunes its own (target entropy
+    ``-dim(A)``), because the mixture's temperature collapses while a fixed-variance knowledge is
+    followed. Attention, keys and critics are not touched by this step.
+
+    :param target_entropy: the inner policy's target entropy (None: ``-dim(A)``, SAC's default).
+    """
+
+    def __init__(self, target_entropy: float | None = None, verbose: int = 0):
+        super().__init__(verbose)
+        self.target_entropy = target_entropy
+
+    def _init_callback(self) -> None:
+        model = self.model
+        if not isinstance(model, OffPolicyAlgorithm) or not hasattr(model.policy, "kgrl"):
+            raise TypeError("InnerPolicySAC needs SB3's SAC with kgrl's KGRLSACPolicy")
+        dim = int(model.action_space.shape[0])  # type: ignore[index]
+        self._target = -float(dim) if self.target_entropy is None else float(self.target_entropy)
+        self.log_alpha = th.zeros(1, device=model.device, requires_grad=True)
+        self.alpha_optimizer = th.optim.Adam([self.log_alpha], lr=model.lr_schedule(1))
+        self._updates = 0
+
+    def _on_step(self) -> bool:
+        model = self.model
+        if model.num_timesteps <= model.learning_starts:  # type: ignore[attr-defined]
+            return True
+        freq = model.train_freq.frequency  # type: ignore[attr-defined]
+        if self.n_calls % freq == 0:
+            for _ in range(max(int(model.gradient_steps), 1)):  # type: ignore[attr-defined]
+                self._update()
+        return True
+
+    def _update(self) -> None:
+        model = self.model
+        actor, critic = model.policy.actor, model.policy.critic  # type: ignore[attr-defined]
+        batch = model.replay_buffer.sample(model.batch_size, env=model._vec_normalize_env)  # type: ignore[attr-defined]
+        mean, log_std, _, _ = actor._inputs(batch.observations)
+        u = mean + th.randn_like(mean) * log_std.exp()
+        action = th.tanh(u)
+        log_prob = gaussian_log_prob(u, mean, log_std) - th.log(1.0 - action**2 + TANH_EPS).sum(dim=-1)
+        alpha_loss = -(self.log_alpha * (log_prob.detach() + self._target)).mean()
+        self.alpha_optimizer.zero_grad()
+        alpha_loss.backward()
+        self.alpha_optimizer.step()
+        alpha = self.log_alpha.detach().exp()
+        q = th.cat(critic(batch.observations, action), dim=1).min(dim=1).values
+        loss = (alpha * log_prob - q).mean()
+        actor.optimizer.zero_grad()
+        loss.backward()
+        actor.optimizer.step()
+        critic.optimizer.zero_grad()  # the loss reached the critics' parameters; SAC's next step must not see it
+        self._updates += 1
+        if self._updates % 1000 == 0:
+            self.logger.record("train/inner_ent_coef", alpha.item())
+            self.logger.record("train/inner_actor_loss", loss.item())
