@@ -5,16 +5,22 @@ batch 256, gamma 0.95, HER ``future``), the same seed and the same number of ste
 evaluated greedily on 100 episodes with seeds disjoint from training. The paper's target
 (Figure 6): SAC-KGRL succeeds >= 0.9 within 20k steps.
 
+Every ``--curve-every`` steps a learning curve point is taken on ``--curve-episodes`` greedy episodes
+(their own seeds): the success rate of the agent, for SAC-KGRL also that of its inner policy alone
+(a copy of the policy with the knowledge removed) and the inner policy's mean attention weight over
+those episodes. ``--config`` takes a run config file (as ``kgrl train --config``), for ablations.
+
 Usage::
 
-    python benchmarks/fetch_reach.py --seeds 1 --steps 20000
+    python benchmarks/fetch_reach.py --seeds 3 --steps 20000
 
-Writes ``bench-results/fetch_reach.json`` and prints a table.
+Writes ``bench-results/fetch_reach.json`` and a plot beside it (``.png``), and prints a table.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import time
 from pathlib import Path
@@ -22,31 +28,78 @@ from typing import Any
 
 import numpy as np
 import torch as th
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
 from kgrl.envs import make_env
 from kgrl.evaluation import evaluate
 from kgrl.experiments.config import resolve_config
-from kgrl.experiments.runner import EVAL_SEED_OFFSET, build_model, env_spec
+from kgrl.experiments.runner import EVAL_SEED_OFFSET, build_model, env_spec, training_callbacks
 
 ENV_ID = "FetchReach-v4"
 METHODS = ("kgrl", "rl")
+CURVE_SEED_OFFSET = 20_000  # learning-curve episodes: seeds apart from training and final evaluation
 
 
-def run_one(method: str, seed: int, steps: int, episodes: int) -> dict[str, Any]:
+class LearningCurve(BaseCallback):
+    """Greedy success every ``every`` steps: the agent, and (SAC-KGRL) its inner policy alone."""
+
+    def __init__(self, env: Any, every: int, episodes: int):
+        super().__init__()
+        self.env, self.every, self.episodes = env, every, episodes
+        self.points: list[dict[str, Any]] = []
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps % self.every == 0:
+            self.points.append(self.measure())
+        return True
+
+    def measure(self) -> dict[str, Any]:
+        policy = self.model.policy
+        point: dict[str, Any] = {"steps": self.num_timesteps}
+        self.env.seed(self.env_seed)
+        point["success"] = evaluate(policy, self.env, self.episodes, deterministic=True).success_rate
+        if hasattr(policy, "set_knowledge"):
+            self.env.seed(self.env_seed)
+            weights = policy.knowledge_weights(self.env.reset())
+            point["inner_weight"] = float(weights["inner"].mean())
+            inner_only = copy.deepcopy(policy)
+            inner_only.set_knowledge([])
+            self.env.seed(self.env_seed)
+            point["inner_success"] = evaluate(inner_only, self.env, self.episodes, deterministic=True).success_rate
+        return point
+
+    env_seed = 0
+
+
+def run_one(
+    method: str, seed: int, steps: int, episodes: int, curve_every: int, curve_episodes: int, config: str | None
+) -> dict[str, Any]:
     """Train one method from the preset, evaluate it, and time the training.
 
     :param method: ``"kgrl"`` (with ``move_to_goal``) or ``"rl"`` (plain SAC).
     :param seed: training seed; evaluation uses ``seed + EVAL_SEED_OFFSET``.
     :param steps: environment steps to train.
     :param episodes: evaluation episodes.
+    :param curve_every: steps between learning-curve points (0: none).
+    :param curve_episodes: episodes per learning-curve point.
+    :param config: optional run config file merged over the preset.
     :return: a JSON-ready record.
     """
-    cfg = resolve_config(env=ENV_ID, algo="sac", overrides={"method": method, "seed": seed, "timesteps": steps})
+    cfg = resolve_config(
+        env=ENV_ID, algo="sac", config_file=config, overrides={"method": method, "seed": seed, "timesteps": steps}
+    )
     env = make_env(env_spec(cfg), n_envs=cfg.n_envs, seed=seed)
     model = build_model(cfg, env)
+    callbacks: list[BaseCallback] = training_callbacks(cfg)  # inner_sac, as `kgrl train` does
+    curve = None
+    if curve_every > 0:
+        curve_env = make_env(env_spec(cfg), n_envs=min(curve_episodes, 10), seed=seed + CURVE_SEED_OFFSET)
+        curve = LearningCurve(curve_env, curve_every, curve_episodes)
+        curve.env_seed = seed + CURVE_SEED_OFFSET
+        callbacks.append(curve)
     start = time.perf_counter()
-    model.learn(steps)
-    seconds = time.perf_counter() - start
+    model.learn(steps, callback=CallbackList(callbacks))
+    seconds = time.perf_counter() - start  # includes the learning-curve evaluations
     env.close()
     eval_env = make_env(env_spec(cfg), n_envs=10, seed=seed + EVAL_SEED_OFFSET)
     result = evaluate(model, eval_env, episodes, deterministic=True)
@@ -55,71 +108,146 @@ def run_one(method: str, seed: int, steps: int, episodes: int) -> dict[str, Any]
         # How much the trained agent still follows the rule at the start of fresh episodes.
         weights = {k: float(v.mean()) for k, v in model.policy.knowledge_weights(eval_env.reset()).items()}
     eval_env.close()
-    record: dict[str, Any] = {
-        "method": f"sac-{method}",
+    variant = "sac-rl" if method == "rl" else "sac-kgrl" if cfg.inner_sac else "sac-kgrl-paper"
+    return {
+        "method": variant,
         "seed": seed,
         "steps": steps,
         "knowledge": list(cfg.knowledge),
+        "inner_sac": bool(cfg.inner_sac and method == "kgrl"),
+        "policy_kwargs": {k: str(v) for k, v in cfg.policy_kwargs.items()},
         "success_rate": result.success_rate,
         "mean_return": result.mean_return,
         "train_seconds": seconds,
         "steps_per_second": steps / seconds,
         "initial_attention": weights,
+        "curve": curve.points if curve else [],
     }
-    return record
+
+
+VARIANTS = {  # label and colour of each variant in the plot
+    "sac-rl": ("SAC", "tab:gray"),
+    "sac-kgrl": ("SAC-KGRL (inner_sac)", "tab:blue"),
+    "sac-kgrl-paper": ("SAC-KGRL (paper: no inner_sac)", "tab:green"),
+}
+
+
+def plot_curves(records: list[dict[str, Any]], out: Path) -> Path | None:
+    """Success against steps: one thin line per seed, the mean over seeds in bold; for SAC-KGRL also
+    its inner policy alone (dotted) and the attention to it (dashed)."""
+    if not any(r["curve"] for r in records):
+        return None
+    from kgrl.plots import plt
+
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for variant, (label, color) in VARIANTS.items():
+        for key, suffix, style in (
+            ("success", "", "-"),
+            ("inner_success", ", inner policy alone", ":"),
+            ("inner_weight", ", attention to inner", "--"),
+        ):
+            rows = [r["curve"] for r in records if r["method"] == variant and r["curve"] and key in r["curve"][0]]
+            if not rows:
+                continue
+            steps = [p["steps"] for p in rows[0]]
+            values = np.array([[p[key] for p in c[: len(steps)]] for c in rows])
+            for v in values:
+                ax.plot(steps, v, color=color, linestyle=style, alpha=0.2, linewidth=1)
+            ax.plot(steps, values.mean(axis=0), color=color, linestyle=style, linewidth=2, label=label + suffix)
+    ax.axhline(0.9, color="black", linewidth=0.8, alpha=0.5)
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("greedy success rate / attention weight")
+    ax.set_ylim(-0.02, 1.02)
+    seeds = len({r["seed"] for r in records})
+    ax.set_title(f"{ENV_ID}: mean of {seeds} seed(s) (thin: each seed)")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="center right", fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def report(records: list[dict[str, Any]], meta: dict[str, Any], out: Path) -> None:
+    """Summarise by variant, write the JSON and the plot, print a table."""
+    summary = {}
+    for variant in dict.fromkeys(r["method"] for r in records):
+        rows = [r for r in records if r["method"] == variant]
+        summary[variant] = {
+            "seeds": [r["seed"] for r in rows],
+            "success_rate": [r["success_rate"] for r in rows],
+            "success_rate_mean": float(np.mean([r["success_rate"] for r in rows])),
+            "success_rate_min": float(np.min([r["success_rate"] for r in rows])),
+            "steps_per_second_mean": float(np.mean([r["steps_per_second"] for r in rows])),
+        }
+    out.parent.mkdir(parents=True, exist_ok=True)
+    payload = {"env": ENV_ID, **meta, "paper_target": "SAC-KGRL success >= 0.9 within 20k steps"}
+    out.write_text(json.dumps({**payload, "summary": summary, "runs": records}, indent=2))
+    steps = sorted({r["steps"] for r in records})
+    print(f"\n{ENV_ID}, {'/'.join(map(str, steps))} steps, {meta.get('episodes', '?')} greedy eval episodes per run")
+    print(f"{'variant':<16} {'seeds':>5} {'success (mean)':>15} {'success (min)':>14} {'steps/s':>9}")
+    for name, row in summary.items():
+        rates = f"{row['success_rate_mean']:>15.2f} {row['success_rate_min']:>14.2f}"
+        print(f"{name:<16} {len(row['seeds']):>5} {rates} {row['steps_per_second_mean']:>9.1f}")
+    print(f"written {out}")
+    plot = plot_curves(records, out.with_suffix(".png"))
+    if plot:
+        print(f"written {plot}")
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=1, help="number of seeds (0, 1, ...)")
+    parser.add_argument("--first-seed", type=int, default=0, help="first seed")
     parser.add_argument("--steps", type=int, default=20_000, help="training steps per run")
-    parser.add_argument("--episodes", type=int, default=100, help="evaluation episodes")
+    parser.add_argument("--episodes", type=int, default=100, help="final evaluation episodes")
+    parser.add_argument("--methods", default="kgrl,rl", help="comma-separated: kgrl (SAC-KGRL), rl (plain SAC)")
+    parser.add_argument("--curve-every", type=int, default=2000, help="steps between learning-curve points (0: off)")
+    parser.add_argument("--curve-episodes", type=int, default=20, help="greedy episodes per learning-curve point")
+    parser.add_argument("--config", default=None, help="run config file merged over the preset (ablations)")
     parser.add_argument(
         "--threads", type=int, default=1, help="torch CPU threads (1 is fastest on a shared 2-core box)"
     )
     parser.add_argument("--out", default="bench-results/fetch_reach.json", help="JSON output path")
+    parser.add_argument(
+        "--merge",
+        nargs="+",
+        default=None,
+        metavar="JSON",
+        help="train nothing: combine the runs of earlier result files into --out (table and plot)",
+    )
     args = parser.parse_args(argv)
+    if args.merge:
+        files = [json.loads(Path(f).read_text()) for f in args.merge]
+        records = [r for f in files for r in f["runs"]]
+        runs = [(r["method"], r["seed"], r["steps"]) for r in records]
+        if len(set(runs)) < len(runs):
+            parser.error("the files hold the same run (variant, seed, steps) more than once")
+        meta = {"date": " / ".join(dict.fromkeys(f["date"] for f in files)), "episodes": files[0]["episodes"]}
+        report(records, {**meta, "merged_from": args.merge}, Path(args.out))
+        return 0
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    unknown = sorted(set(methods) - set(METHODS))
+    if unknown:
+        parser.error(f"unknown method(s) {', '.join(unknown)}; choose from {', '.join(METHODS)}")
     th.set_num_threads(args.threads)
 
     records = []
-    for seed in range(args.seeds):
-        for method in METHODS:
-            rec = run_one(method, seed, args.steps, args.episodes)
+    for seed in range(args.first_seed, args.first_seed + args.seeds):
+        for method in methods:
+            rec = run_one(method, seed, args.steps, args.episodes, args.curve_every, args.curve_episodes, args.config)
             line = f"seed {seed} {rec['method']}: success {rec['success_rate']:.2f}"
-            print(f"{line}, {rec['steps_per_second']:.1f} steps/s", flush=True)
+            curve = " ".join(f"{p['steps'] / 1000:g}k:{p['success']:.2f}" for p in rec["curve"])
+            print(f"{line}, {rec['steps_per_second']:.1f} steps/s" + (f"; curve {curve}" if curve else ""), flush=True)
             records.append(rec)
 
-    summary = {}
-    for method in METHODS:
-        rows = [r for r in records if r["method"] == f"sac-{method}"]
-        summary[f"sac-{method}"] = {
-            "success_rate_mean": float(np.mean([r["success_rate"] for r in rows])),
-            "success_rate_min": float(np.min([r["success_rate"] for r in rows])),
-            "steps_per_second_mean": float(np.mean([r["steps_per_second"] for r in rows])),
-        }
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(
-        json.dumps(
-            {
-                "env": ENV_ID,
-                "steps": args.steps,
-                "seeds": args.seeds,
-                "episodes": args.episodes,
-                "torch_threads": args.threads,
-                "paper_target": "SAC-KGRL success >= 0.9 within 20k steps",
-                "summary": summary,
-                "runs": records,
-            },
-            indent=2,
-        )
-    )
-    print(f"\n{ENV_ID}, {args.steps} steps, {args.seeds} seed(s), {args.episodes} greedy eval episodes")
-    print(f"{'method':<10} {'success (mean)':>15} {'success (min)':>14} {'steps/s':>9}")
-    for name, s in summary.items():
-        rates = f"{s['success_rate_mean']:>15.2f} {s['success_rate_min']:>14.2f}"
-        print(f"{name:<10} {rates} {s['steps_per_second_mean']:>9.1f}")
-    print(f"written {out}")
+    meta = {
+        "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
+        "episodes": args.episodes,
+        "config": args.config,
+        "torch_threads": args.threads,
+    }
+    report(records, meta, Path(args.out))
     return 0
 
 
