@@ -47,3 +47,26 @@ def test_median_frames_counts_unreached_seeds_past_the_cap():
     assert _median_frames(runs, 1_000_000) == 870_400
     assert _median_frames(runs[1:], 1_000_000) == "> 1000000"
     assert _median_frames(runs[:1], 1_000_000) == 401_408
+
+
+def test_fetch_reach_benchmark_records_curves_and_merges(tmp_path, capsys):
+    import pytest
+
+    pytest.importorskip("gymnasium_robotics")
+    from benchmarks import fetch_reach
+
+    first, second, merged = tmp_path / "kgrl.json", tmp_path / "rl.json", tmp_path / "both.json"
+    tiny = ["--steps", "60", "--episodes", "2", "--curve-every", "30", "--curve-episodes", "2"]
+    assert fetch_reach.main([*tiny, "--methods", "kgrl", "--out", str(first)]) == 0
+    assert fetch_reach.main([*tiny, "--methods", "rl", "--out", str(second)]) == 0
+    run = json.loads(first.read_text())["runs"][0]
+    assert run["method"] == "sac-kgrl" and run["inner_sac"]  # the preset's default
+    assert [p["steps"] for p in run["curve"]] == [30, 60]
+    assert {"success", "inner_success", "inner_weight"} <= set(run["curve"][0])
+    assert "inner_success" not in json.loads(second.read_text())["runs"][0]["curve"][0]
+    assert fetch_reach.main(["--merge", str(first), str(second), "--out", str(merged)]) == 0
+    data = json.loads(merged.read_text())
+    assert set(data["summary"]) == {"sac-kgrl", "sac-rl"} and merged.with_suffix(".png").is_file()
+    with pytest.raises(SystemExit):  # the same run twice
+        fetch_reach.main(["--merge", str(first), str(first), "--out", str(merged)])
+    assert "more than once" in capsys.readouterr().err
