@@ -383,6 +383,8 @@ def test_inner_sac_step_moves_only_the_inner_policy():
     callback.init_callback(model)
     inner_before, attention_before = _inner_and_attention(model)
     critic_before = {n: p.detach().clone() for n, p in model.policy.critic.named_parameters()}
+    # SAC's own actor loss leaves gradients on the critics until its next critic step; ours adds none.
+    grads_before = {n: None if p.grad is None else p.grad.clone() for n, p in model.policy.critic.named_parameters()}
     alpha_before = callback.log_alpha.item()
     callback._update()
     inner_after, attention_after = _inner_and_attention(model)
@@ -393,7 +395,10 @@ def test_inner_sac_step_moves_only_the_inner_policy():
         th.testing.assert_close(attention_after[name], value, rtol=0, atol=0, msg=f"{name} moved")
     for name, p in model.policy.critic.named_parameters():
         th.testing.assert_close(p.detach(), critic_before[name], rtol=0, atol=0)
-        assert p.grad is None or not p.grad.any(), f"gradient left on critic parameter {name}"
+        if grads_before[name] is None:
+            assert p.grad is None, f"gradient left on critic parameter {name}"
+        else:
+            th.testing.assert_close(p.grad, grads_before[name], rtol=0, atol=0, msg=f"{name}'s gradient changed")
     assert callback.log_alpha.item() != alpha_before  # its own temperature is tuned
 
 

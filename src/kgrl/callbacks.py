@@ -21,6 +21,10 @@ class InnerPolicySAC(BaseCallback):
     ``-dim(A)``), because the mixture's temperature collapses while a fixed-variance knowledge is
     followed. Attention, keys and critics are not touched by this step.
 
+    It takes SAC's ``gradient_steps`` updates every ``train_freq`` environment steps once
+    ``learning_starts`` have passed, on batches of SAC's ``batch_size``. Its temperature is not saved
+    with the model: training resumed from a saved model starts it again at 1.
+
     :param target_entropy: the inner policy's target entropy (None: ``-dim(A)``, SAC's default).
     """
 
@@ -61,12 +65,15 @@ class InnerPolicySAC(BaseCallback):
         alpha_loss.backward()
         self.alpha_optimizer.step()
         alpha = self.log_alpha.detach().exp()
-        q = th.cat(critic(batch.observations, action), dim=1).min(dim=1).values
+        critic.requires_grad_(False)  # the gradient is for the actor only: skip the critics' parameters
+        try:
+            q = th.cat(critic(batch.observations, action), dim=1).min(dim=1).values
+        finally:
+            critic.requires_grad_(True)
         loss = (alpha * log_prob - q).mean()
         actor.optimizer.zero_grad()
         loss.backward()
         actor.optimizer.step()
-        critic.optimizer.zero_grad()  # the loss reached the critics' parameters; SAC's next step must not see it
         self._updates += 1
         if self._updates % 1000 == 0:
             self.logger.record("train/inner_ent_coef", alpha.item())
