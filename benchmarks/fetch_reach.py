@@ -47,10 +47,13 @@ class LearningCurve(BaseCallback):
         super().__init__()
         self.env, self.every, self.episodes = env, every, episodes
         self.points: list[dict[str, Any]] = []
+        self.seconds = 0.0  # spent evaluating, to leave out of the training speed
 
     def _on_step(self) -> bool:
         if self.num_timesteps % self.every == 0:
+            start = time.perf_counter()
             self.points.append(self.measure())
+            self.seconds += time.perf_counter() - start
         return True
 
     def measure(self) -> dict[str, Any]:
@@ -99,7 +102,7 @@ def run_one(
         callbacks.append(curve)
     start = time.perf_counter()
     model.learn(steps, callback=CallbackList(callbacks))
-    seconds = time.perf_counter() - start  # includes the learning-curve evaluations
+    seconds = time.perf_counter() - start - (curve.seconds if curve else 0.0)  # training alone
     env.close()
     eval_env = make_env(env_spec(cfg), n_envs=10, seed=seed + EVAL_SEED_OFFSET)
     result = evaluate(model, eval_env, episodes, deterministic=True)

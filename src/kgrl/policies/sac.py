@@ -7,6 +7,10 @@ knowledge keys, and query on top of the actor model of SAC"). The critics are SB
 
 The knowledge is evaluated inside the actor on the very observations SAC hands it, so a batch that
 ``HerReplayBuffer`` relabelled with a new ``desired_goal`` gets suggestions for that new goal.
+
+In the mixture the inner policy learns only from the samples where it is the component chosen; while
+the agent follows its knowledge that is almost none. :class:`kgrl.callbacks.InnerPolicySAC` (the
+``inner_sac`` setting, on in the Fetch presets) also trains it as a SAC actor of its own.
 """
 
 from __future__ import annotations
