@@ -1,6 +1,8 @@
 """SAC-KGRL (``move_to_goal``) against plain SAC on FetchReach-v4 with the paper's Reach preset.
 
-Both methods use the same preset (``src/kgrl/experiments/presets/sac.yml``: 64x2 nets, lr 1e-3,
+Methods (``--methods``): ``kgrl`` is SAC-KGRL as the preset trains it (``inner_sac`` on: the inner
+policy is also trained as a SAC actor of its own), ``kgrl-paper`` the same with ``inner_sac`` off (the
+paper's method), ``rl`` plain SAC. All use the same preset (``src/kgrl/experiments/presets/sac.yml``: 64x2 nets, lr 1e-3,
 batch 256, gamma 0.95, HER ``future``), the same seed and the same number of steps; each is then
 evaluated greedily on 100 episodes with seeds disjoint from training. The paper's target
 (Figure 6): SAC-KGRL succeeds >= 0.9 within 20k steps.
@@ -36,7 +38,8 @@ from kgrl.experiments.config import resolve_config
 from kgrl.experiments.runner import EVAL_SEED_OFFSET, build_model, env_spec, training_callbacks
 
 ENV_ID = "FetchReach-v4"
-METHODS = ("kgrl", "rl")
+# kgrl: the preset (inner_sac on); kgrl-paper: the same without inner_sac (the paper's method); rl: plain SAC
+METHODS = ("kgrl", "kgrl-paper", "rl")
 CURVE_SEED_OFFSET = 20_000  # learning-curve episodes: seeds apart from training and final evaluation
 
 
@@ -79,7 +82,8 @@ def run_one(
 ) -> dict[str, Any]:
     """Train one method from the preset, evaluate it, and time the training.
 
-    :param method: ``"kgrl"`` (with ``move_to_goal``) or ``"rl"`` (plain SAC).
+    :param method: ``"kgrl"`` (SAC-KGRL with ``move_to_goal``, as the preset: ``inner_sac`` on),
+        ``"kgrl-paper"`` (the same with ``inner_sac`` off) or ``"rl"`` (plain SAC).
     :param seed: training seed; evaluation uses ``seed + EVAL_SEED_OFFSET``.
     :param steps: environment steps to train.
     :param episodes: evaluation episodes.
@@ -88,9 +92,10 @@ def run_one(
     :param config: optional run config file merged over the preset.
     :return: a JSON-ready record.
     """
-    cfg = resolve_config(
-        env=ENV_ID, algo="sac", config_file=config, overrides={"method": method, "seed": seed, "timesteps": steps}
-    )
+    overrides: dict[str, Any] = {"method": "rl" if method == "rl" else "kgrl", "seed": seed, "timesteps": steps}
+    if method == "kgrl-paper":
+        overrides["inner_sac"] = False
+    cfg = resolve_config(env=ENV_ID, algo="sac", config_file=config, overrides=overrides)
     env = make_env(env_spec(cfg), n_envs=cfg.n_envs, seed=seed)
     model = build_model(cfg, env)
     callbacks: list[BaseCallback] = training_callbacks(cfg)  # inner_sac, as `kgrl train` does
@@ -107,7 +112,7 @@ def run_one(
     eval_env = make_env(env_spec(cfg), n_envs=10, seed=seed + EVAL_SEED_OFFSET)
     result = evaluate(model, eval_env, episodes, deterministic=True)
     weights: dict[str, float] = {}
-    if method == "kgrl":
+    if method != "rl":
         # How much the trained agent still follows the rule at the start of fresh episodes.
         weights = {k: float(v.mean()) for k, v in model.policy.knowledge_weights(eval_env.reset()).items()}
     eval_env.close()
@@ -117,7 +122,7 @@ def run_one(
         "seed": seed,
         "steps": steps,
         "knowledge": list(cfg.knowledge),
-        "inner_sac": bool(cfg.inner_sac and method == "kgrl"),
+        "inner_sac": bool(cfg.inner_sac and method != "rl"),
         "policy_kwargs": {k: str(v) for k, v in cfg.policy_kwargs.items()},
         "success_rate": result.success_rate,
         "mean_return": result.mean_return,
@@ -204,7 +209,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--first-seed", type=int, default=0, help="first seed")
     parser.add_argument("--steps", type=int, default=20_000, help="training steps per run")
     parser.add_argument("--episodes", type=int, default=100, help="final evaluation episodes")
-    parser.add_argument("--methods", default="kgrl,rl", help="comma-separated: kgrl (SAC-KGRL), rl (plain SAC)")
+    parser.add_argument(
+        "--methods",
+        default="kgrl,rl",
+        help="comma-separated: kgrl (SAC-KGRL as the preset, inner_sac on), kgrl-paper (inner_sac off), rl (plain SAC)",
+    )
     parser.add_argument("--curve-every", type=int, default=2000, help="steps between learning-curve points (0: off)")
     parser.add_argument("--curve-episodes", type=int, default=20, help="greedy episodes per learning-curve point")
     parser.add_argument("--config", default=None, help="run config file merged over the preset (ablations)")
