@@ -2,9 +2,9 @@
 
 Methods (``--methods``): ``kgrl`` is SAC-KGRL as the preset trains it (``inner_sac`` on: the inner
 policy is also trained as a SAC actor of its own), ``kgrl-paper`` the same with ``inner_sac`` off (the
-paper's method), ``rl`` plain SAC. All use the same preset (``src/kgrl/experiments/presets/sac.yml``: 64x2 nets, lr 1e-3,
-batch 256, gamma 0.95, HER ``future``), the same seed and the same number of steps; each is then
-evaluated greedily on 100 episodes with seeds disjoint from training. The paper's target
+paper's method), ``rl`` plain SAC. All use the same preset (``src/kgrl/experiments/presets/sac.yml``:
+64x2 nets, lr 1e-3, batch 256, gamma 0.95, HER ``future``), the same seed and the same number of
+steps; each is then evaluated greedily on 100 episodes with seeds disjoint from training. The paper's target
 (Figure 6): SAC-KGRL succeeds >= 0.9 within 20k steps.
 
 Every ``--curve-every`` steps a learning curve point is taken on ``--curve-episodes`` greedy episodes
