@@ -62,12 +62,19 @@ def main(argv: list[str] | None = None) -> int:
         help="replay buffer slots (paper: 1M; the checkpoint pickles the buffer, ~0.5 GB at 1M, and the "
         "per-step cost barely depends on it)",
     )
+    parser.add_argument(
+        "--inner-sac",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="train the inner policy as its own SAC actor too (default: the preset's, on)",
+    )
     parser.add_argument("--run-dir", default="bench-results/pickandplace_run", help="run directory")
     parser.add_argument("--out", default="bench-results/pickandplace_throughput.json", help="JSON output")
     args = parser.parse_args(argv)
     th.set_num_threads(args.threads)
 
-    cfg = resolve_config(env=ENV_ID, algo="sac", overrides={"eval_episodes": args.eval_episodes})
+    overrides = {"eval_episodes": args.eval_episodes, "inner_sac": args.inner_sac}
+    cfg = resolve_config(env=ENV_ID, algo="sac", overrides=overrides)
     if args.learning_starts is not None:
         cfg.algo_kwargs["learning_starts"] = args.learning_starts
     cfg.algo_kwargs["buffer_size"] = args.buffer_size
@@ -97,6 +104,7 @@ def main(argv: list[str] | None = None) -> int:
         "batch_size": cfg.algo_kwargs.get("batch_size"),
         "buffer_size": args.buffer_size,
         "knowledge": cfg.knowledge,
+        "inner_sac": cfg.inner_sac,
         "learning_starts": starts,
         "train_steps_timed": steps,
         "train_steps_per_second": train_sps,
@@ -110,7 +118,8 @@ def main(argv: list[str] | None = None) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(record, indent=2))
     print(
-        f"{ENV_ID} SAC-KGRL {record['net_arch']} batch {record['batch_size']}: "
+        f"{ENV_ID} SAC-KGRL{' + inner_sac' if cfg.inner_sac else ''} {record['net_arch']} "
+        f"batch {record['batch_size']}: "
         f"{train_sps:.2f} training steps/s over {steps} steps -> "
         f"{record['projected_hours_1M_steps']:.1f} h for 1M steps (run dir {run_dir}, written {out})"
     )
