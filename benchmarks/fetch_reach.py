@@ -176,14 +176,28 @@ def plot_curves(records: list[dict[str, Any]], out: Path) -> Path | None:
     return out
 
 
+def steps_to_target(curve: list[dict[str, Any]], target: float = 0.9) -> tuple[int | None, int | None]:
+    """``(first curve point at >= target, first point from which every later one is >= target)``."""
+    hits = [p["steps"] for p in curve if p["success"] >= target]
+    stable = None
+    for i, p in enumerate(curve):
+        if all(q["success"] >= target for q in curve[i:]):
+            stable = p["steps"]
+            break
+    return (hits[0] if hits else None), stable
+
+
 def report(records: list[dict[str, Any]], meta: dict[str, Any], out: Path) -> None:
     """Summarise by variant, write the JSON and the plot, print a table."""
     summary = {}
     for variant in dict.fromkeys(r["method"] for r in records):
         rows = [r for r in records if r["method"] == variant]
+        targets = [steps_to_target(r["curve"]) for r in rows]
         summary[variant] = {
             "seeds": [r["seed"] for r in rows],
             "success_rate": [r["success_rate"] for r in rows],
+            "curve_first_at_0.9": [t[0] for t in targets],
+            "curve_stays_at_0.9_from": [t[1] for t in targets],
             "success_rate_mean": float(np.mean([r["success_rate"] for r in rows])),
             "success_rate_min": float(np.min([r["success_rate"] for r in rows])),
             "steps_per_second_mean": float(np.mean([r["steps_per_second"] for r in rows])),
@@ -197,6 +211,13 @@ def report(records: list[dict[str, Any]], meta: dict[str, Any], out: Path) -> No
     for name, row in summary.items():
         rates = f"{row['success_rate_mean']:>15.2f} {row['success_rate_min']:>14.2f}"
         print(f"{name:<16} {len(row['seeds']):>5} {rates} {row['steps_per_second_mean']:>9.1f}")
+    if any(r["curve"] for r in records):
+        print("\nlearning curve (greedy success on the curve episodes), steps per seed:")
+        for name, row in summary.items():
+            print(
+                f"  {name:<16} first >= 0.9: {row['curve_first_at_0.9']}; >= 0.9 from then on: "
+                f"{row['curve_stays_at_0.9_from']}"
+            )
     print(f"written {out}")
     plot = plot_curves(records, out.with_suffix(".png"))
     if plot:
