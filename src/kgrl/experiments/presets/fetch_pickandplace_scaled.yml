@@ -4,7 +4,7 @@
 #
 # The paper (A.2.4-A.2.5) trains 1M steps with 512x3 actor/critic MLPs, key/query MLPs 64x2 and
 # batch 2048 (that is the `FetchPickAndPlace-v4` entry of sac.yml). On a 2-core CPU machine that
-# protocol runs at a few steps per second, i.e. days (measure it with
+# protocol runs at under one step per second, i.e. weeks (measure it with
 # benchmarks/pickandplace_throughput.py). This file keeps everything that defines the method --
 # both rules (KG1 move_to_goal, KG2 move_to_object), HER "future" x4, gamma 0.95, learned entropy
 # coefficient, d_k 4, key/query MLPs separate from the actor -- and scales down what costs time:
