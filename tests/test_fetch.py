@@ -431,3 +431,19 @@ def test_inner_sac_refuses_models_without_a_kgrl_sac_policy():
         InnerPolicySAC().init_callback(plain)
     with pytest.raises(ConfigError, match=r"inner_sac.*algo sac"):
         resolve_config(env="MiniGrid-Empty-5x5-v0", algo="ppo", overrides={"inner_sac": True})
+
+
+def test_inner_sac_follows_sacs_schedule_in_episodes_and_gradient_steps():
+    from kgrl.callbacks import InnerPolicySAC
+
+    # Fetch episodes are 50 steps, so episodes end at steps 50, 100, 150 and 200; the first comes before
+    # learning_starts, so 3 rounds of 3 updates.
+    model = tiny_sac(["move_to_goal"], learning_starts=60, train_freq=(1, "episode"), gradient_steps=3)
+    callback = InnerPolicySAC()
+    model.learn(200, callback=callback)
+    assert callback._updates == 9
+    # gradient_steps=-1: as many updates as environment steps since the last round.
+    model = tiny_sac(["move_to_goal"], learning_starts=60, train_freq=5, gradient_steps=-1)
+    callback = InnerPolicySAC()
+    model.learn(100, callback=callback)
+    assert callback._updates == 100 - 60

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.type_aliases import TrainFrequencyUnit
 
 from kgrl.nn.distributions import TANH_EPS, gaussian_log_prob
 
@@ -21,8 +23,9 @@ class InnerPolicySAC(BaseCallback):
     ``-dim(A)``), because the mixture's temperature collapses while a fixed-variance knowledge is
     followed. Attention, keys and critics are not touched by this step.
 
-    It takes SAC's ``gradient_steps`` updates every ``train_freq`` environment steps once
-    ``learning_starts`` have passed, on batches of SAC's ``batch_size``. Its temperature is not saved
+    It follows SAC's schedule: ``gradient_steps`` updates (``-1``: as many as the environment steps
+    collected) every ``train_freq`` steps or episodes once ``learning_starts`` have passed, on batches
+    of SAC's ``batch_size``. Its temperature is not saved
     with the model: training resumed from a saved model starts it again at 1.
 
     :param target_entropy: the inner policy's target entropy (None: ``-dim(A)``, SAC's default).
@@ -41,22 +44,34 @@ class InnerPolicySAC(BaseCallback):
         self.log_alpha = th.zeros(1, device=model.device, requires_grad=True)
         self.alpha_optimizer = th.optim.Adam([self.log_alpha], lr=model.lr_schedule(1))
         self._updates = 0
+        self._since = 0  # environment steps (or episodes) since the last update round
+        self._steps = 0  # environment steps since the last update round (for gradient_steps=-1)
 
     def _on_step(self) -> bool:
         model = self.model
+        self._steps += model.n_envs
+        train_freq = model.train_freq  # type: ignore[attr-defined]
+        if train_freq.unit == TrainFrequencyUnit.STEP:
+            self._since += 1
+        else:
+            self._since += int(np.sum(self.locals.get("dones", 0)))
+        if self._since < train_freq.frequency:
+            return True
+        self._since = 0
+        steps, self._steps = self._steps, 0
         if model.num_timesteps <= model.learning_starts:  # type: ignore[attr-defined]
             return True
-        freq = model.train_freq.frequency  # type: ignore[attr-defined]
-        if self.n_calls % freq == 0:
-            for _ in range(max(int(model.gradient_steps), 1)):  # type: ignore[attr-defined]
-                self._update()
+        # As SAC: gradient_steps per rollout, or -1 for as many as the environment steps collected.
+        updates = model.gradient_steps if model.gradient_steps >= 0 else steps  # type: ignore[attr-defined]
+        for _ in range(int(updates)):
+            self._update()
         return True
 
     def _update(self) -> None:
         model = self.model
         actor, critic = model.policy.actor, model.policy.critic  # type: ignore[attr-defined]
         batch = model.replay_buffer.sample(model.batch_size, env=model._vec_normalize_env)  # type: ignore[attr-defined]
-        mean, log_std, _, _ = actor._inputs(batch.observations)
+        mean, log_std = actor.inner_params(batch.observations)
         u = mean + th.randn_like(mean) * log_std.exp()
         action = th.tanh(u)
         log_prob = gaussian_log_prob(u, mean, log_std) - th.log(1.0 - action**2 + TANH_EPS).sum(dim=-1)
@@ -65,11 +80,17 @@ class InnerPolicySAC(BaseCallback):
         alpha_loss.backward()
         self.alpha_optimizer.step()
         alpha = self.log_alpha.detach().exp()
-        critic.requires_grad_(False)  # the gradient is for the actor only: skip the critics' parameters
+        # The gradient is for the actor only: skip the critics' own parameters (a features extractor
+        # shared with the actor keeps its gradient).
+        shared = {id(p) for p in actor.parameters()}
+        frozen = [p for p in critic.parameters() if p.requires_grad and id(p) not in shared]
+        for p in frozen:
+            p.requires_grad_(False)
         try:
             q = th.cat(critic(batch.observations, action), dim=1).min(dim=1).values
         finally:
-            critic.requires_grad_(True)
+            for p in frozen:
+                p.requires_grad_(True)
         loss = (alpha * log_prob - q).mean()
         actor.optimizer.zero_grad()
         loss.backward()

@@ -130,6 +130,11 @@ class KGRLActor(Actor):
         kq = features if self.kgrl.reads_features else latent_pi
         return mean, log_std, kq, features
 
+    def inner_params(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
+        """The inner policy alone: its pre-tanh mean and log-std, each ``(B, D)``."""
+        mean, log_std, _, _ = self._inputs(obs)
+        return mean, log_std
+
     def get_distribution(self, obs: PyTorchObs) -> KGRLSquashedMixtureDistribution:
         """The mixture for a batch; the knowledge reads ``obs`` itself (HER-relabelled goals included)."""
         mean, log_std, kq, _ = self._inputs(obs)
