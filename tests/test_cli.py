@@ -147,3 +147,15 @@ def test_user_knowledge_for_a_new_env_trains_from_the_command_line(tmp_path):
     out = kgrl("train", "--env", "CartPole-v1", "--knowledge", spec, "--out", str(run), *TINY)
     assert "CartPole-v1: mean return" in out
     assert f"knowledge: {spec}" in kgrl("eval", str(run), "--episodes", "2")
+
+
+@pytest.mark.parametrize(("flag", "on"), [([], True), (["--no-inner-sac"], False)])
+def test_train_sac_kgrl_on_fetch_says_whether_inner_sac_is_on(tmp_path, capsys, flag, on):
+    pytest.importorskip("gymnasium_robotics")
+    small = tmp_path / "small.yml"
+    small.write_text(yaml.safe_dump({"algo_kwargs": {"learning_starts": 60, "batch_size": 16, "buffer_size": 500}}))
+    run = tmp_path / "run"
+    argv = ["train", "--env", "FetchReach-v4", "--algo", "sac", "--timesteps", "80", "--eval-episodes", "1"]
+    assert main([*argv, "--no-progress", "--config", str(small), "--out", str(run), *flag]) == 0
+    assert ("+ inner_sac" in capsys.readouterr().out) is on
+    assert yaml.safe_load((run / "config.yaml").read_text())["inner_sac"] is on
