@@ -73,6 +73,11 @@ def test_train_eval_and_corrupt_run_dir(tmp_path, capsys):
         main(["eval", str(run), "--episodes", "3", "--knowledge", "none", "--env", "MiniGrid-Empty-Random-5x5-v0"]) == 0
     )
     assert "knowledge: none" in capsys.readouterr().out
+    for command in ("eval", "explain"):  # an env whose observations the model cannot read: one line, no traceback
+        assert main([command, str(run), "--env", "CartPole-v1"]) == 2
+        err = capsys.readouterr().err
+        assert "trained on MiniGrid-Empty-5x5-v0, whose observations are (3, 7, 7), but CartPole-v1 gives (4,)" in err
+        assert "Traceback" not in err
 
     assert main(["train", "--env", "MiniGrid-Empty-5x5-v0", "--out", str(run), *TINY]) == 2
     assert "already holds a trained model" in capsys.readouterr().err

@@ -189,7 +189,7 @@ def cmd_explain(args: argparse.Namespace) -> int:
     import numpy as np
 
     from kgrl.envs import make_env
-    from kgrl.experiments.runner import EVAL_SEED_OFFSET, env_spec, read_run_config
+    from kgrl.experiments.runner import EVAL_SEED_OFFSET, check_observation_space, env_spec, read_run_config
     from kgrl.explain import attention_trace, plot_trace, save_trace
     from kgrl.loading import load
 
@@ -197,6 +197,7 @@ def cmd_explain(args: argparse.Namespace) -> int:
     cfg = read_run_config(run_dir)
     model = load(run_dir / "model.zip", cfg.algo, knowledge=args.knowledge, device=cfg.device)
     env = make_env(env_spec(cfg, args.env), n_envs=1, seed=args.seed + EVAL_SEED_OFFSET)
+    check_observation_space(model.observation_space, env.observation_space, cfg.env, args.env or cfg.env)
     trace = attention_trace(model, env, deterministic=args.deterministic)
     env.close()
     save_trace(trace, run_dir / "attention.json")

@@ -32,3 +32,7 @@ class RunDirError(KgrlError, FileNotFoundError):
 
 class ConfigError(KgrlError, ValueError):
     """A preset or config file with an unknown key or a bad value."""
+
+
+class ObservationSpaceError(KgrlError, ValueError):
+    """A model asked to act in an environment whose observations it cannot read."""

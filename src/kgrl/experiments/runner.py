@@ -21,7 +21,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy, MultiInputActor
 from stable_baselines3.common.torch_layers import CombinedExtractor
 
 from kgrl.envs import EnvSpec, is_minigrid, make_env
-from kgrl.errors import ConfigError, RunDirError
+from kgrl.errors import ConfigError, ObservationSpaceError, RunDirError
 from kgrl.evaluation import EvalResult, evaluate
 from kgrl.experiments.config import RunConfig
 from kgrl.knowledge.base import resolve
@@ -217,6 +217,11 @@ def evaluate_run(
     n_envs = min(n_episodes, 10)
     eval_seed = (cfg.seed if seed is None else seed) + EVAL_SEED_OFFSET
     env = make_env(env_spec(cfg, env_id), n_envs=n_envs, seed=eval_seed)
+    try:
+        check_observation_space(model.observation_space, env.observation_space, cfg.env, env_id or cfg.env)
+    except ObservationSpaceError:
+        env.close()
+        raise
     if deterministic is None:
         deterministic = cfg.deterministic_eval
     if deterministic is None:  # sampled for discrete (as rl-starter-files evaluates), greedy for continuous
@@ -235,6 +240,26 @@ def evaluate_run(
         )
         (run_dir / f"{tag}.json").write_text(json.dumps(result.to_dict(), indent=2))
     return result
+
+
+def _shapes(space: gym.Space) -> dict[str, tuple[int, ...]] | tuple[int, ...] | None:
+    if isinstance(space, gym.spaces.Dict):
+        return {k: tuple(v.shape or ()) for k, v in space.spaces.items()}
+    return None if space.shape is None else tuple(space.shape)
+
+
+def check_observation_space(trained: gym.Space, env_space: gym.Space, trained_env: str, env_id: str) -> None:
+    """Raise :class:`ObservationSpaceError` if a model trained on ``trained`` cannot read ``env_space``."""
+    if _shapes(trained) != _shapes(env_space) or type(trained) is not type(env_space):
+        hint = (
+            " (FetchReachModified-v4 is Reach with PickAndPlace's 25-dim layout, for transfer between the two)"
+            if "Fetch" in trained_env and "Fetch" in env_id
+            else ""
+        )
+        raise ObservationSpaceError(
+            f"the model was trained on {trained_env}, whose observations are {_shapes(trained)}, but {env_id} gives "
+            f"{_shapes(env_space)}; evaluate it on an env with the same observation layout{hint}"
+        )
 
 
 def _eval_tag(env_id: str | None, knowledge: list[str] | None, goal_scale: float | None) -> str:
