@@ -8,7 +8,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.type_aliases import TrainFrequencyUnit
 
-from kgrl.nn.distributions import TANH_EPS, gaussian_log_prob
+from kgrl.nn.distributions import gaussian_log_prob, tanh_log_det
 
 
 class InnerPolicySAC(BaseCallback):
@@ -44,6 +44,11 @@ class InnerPolicySAC(BaseCallback):
         self.log_alpha = th.zeros(1, device=model.device, requires_grad=True)
         self.alpha_optimizer = th.optim.Adam([self.log_alpha], lr=model.lr_schedule(1))
         self._updates = 0
+        # The step's gradient is for the actor only: the critics' own parameters are skipped (a features
+        # extractor shared with the actor keeps its gradient). Knowledge changes touch the actor's keys only.
+        shared = {id(p) for p in model.policy.actor.parameters()}  # type: ignore[attr-defined]
+        critic = model.policy.critic  # type: ignore[attr-defined]
+        self._critic_only = [p for p in critic.parameters() if p.requires_grad and id(p) not in shared]
         self._since = 0  # environment steps (or episodes) since the last update round
         self._steps = 0  # environment steps since the last update round (for gradient_steps=-1)
 
@@ -74,22 +79,18 @@ class InnerPolicySAC(BaseCallback):
         mean, log_std = actor.inner_params(batch.observations)
         u = mean + th.randn_like(mean) * log_std.exp()
         action = th.tanh(u)
-        log_prob = gaussian_log_prob(u, mean, log_std) - th.log(1.0 - action**2 + TANH_EPS).sum(dim=-1)
+        log_prob = gaussian_log_prob(u, mean, log_std) - tanh_log_det(u)
         alpha_loss = -(self.log_alpha * (log_prob.detach() + self._target)).mean()
         self.alpha_optimizer.zero_grad()
         alpha_loss.backward()
         self.alpha_optimizer.step()
         alpha = self.log_alpha.detach().exp()
-        # The gradient is for the actor only: skip the critics' own parameters (a features extractor
-        # shared with the actor keeps its gradient).
-        shared = {id(p) for p in actor.parameters()}
-        frozen = [p for p in critic.parameters() if p.requires_grad and id(p) not in shared]
-        for p in frozen:
+        for p in self._critic_only:
             p.requires_grad_(False)
         try:
             q = th.cat(critic(batch.observations, action), dim=1).min(dim=1).values
         finally:
-            for p in frozen:
+            for p in self._critic_only:
                 p.requires_grad_(True)
         loss = (alpha * log_prob - q).mean()
         actor.optimizer.zero_grad()

@@ -94,6 +94,11 @@ def gaussian_log_prob(x: th.Tensor, mean: th.Tensor, log_std: th.Tensor) -> th.T
     return (-0.5 * ((x - mean) / log_std.exp()) ** 2 - log_std - _LOG_SQRT_2PI).sum(dim=-1)
 
 
+def tanh_log_det(u: th.Tensor) -> th.Tensor:
+    """``sum_d log(1 - tanh(u_d)^2 + eps)``: what squashing by tanh subtracts from a pre-tanh log-density."""
+    return th.log(1.0 - th.tanh(u) ** 2 + TANH_EPS).sum(dim=-1)
+
+
 def knowledge_pre_tanh_mean(suggested: th.Tensor) -> th.Tensor:
     """A suggested action in [-1, 1] as the mean of its pre-tanh Gaussian: ``atanh(clip(a))``."""
     return th.atanh(suggested.clamp(-ATANH_CLIP, ATANH_CLIP))
@@ -128,7 +133,7 @@ class KGRLSquashedMixtureDistribution(_FromParams):
     def _pre_tanh_log_prob(self, u: th.Tensor) -> th.Tensor:
         comp = gaussian_log_prob(u.unsqueeze(1), self.means, self.log_stds)  # (B, J)
         log_mix = th.logsumexp(self.log_weights + comp, dim=1)
-        return log_mix - th.log(1.0 - th.tanh(u) ** 2 + TANH_EPS).sum(dim=-1)
+        return log_mix - tanh_log_det(u)
 
     def log_prob(self, actions: th.Tensor) -> th.Tensor:
         # Reuse the pre-tanh sample when scoring the action just sampled: atanh loses precision near +-1.
