@@ -35,7 +35,7 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from kgrl.envs import make_env
 from kgrl.evaluation import evaluate
 from kgrl.experiments.config import resolve_config
-from kgrl.experiments.runner import EVAL_SEED_OFFSET, build_model, env_spec, training_callbacks
+from kgrl.experiments.runner import EVAL_SEED_OFFSET, build_model, env_spec, training_callbacks, uses_inner_sac
 
 ENV_ID = "FetchReach-v4"
 # kgrl: the preset (inner_sac on); kgrl-paper: the same without inner_sac (the paper's method); rl: plain SAC
@@ -46,9 +46,9 @@ CURVE_SEED_OFFSET = 20_000  # learning-curve episodes: seeds apart from training
 class LearningCurve(BaseCallback):
     """Greedy success every ``every`` steps: the agent, and (SAC-KGRL) its inner policy alone."""
 
-    def __init__(self, env: Any, every: int, episodes: int):
+    def __init__(self, env: Any, env_seed: int, every: int, episodes: int):
         super().__init__()
-        self.env, self.every, self.episodes = env, every, episodes
+        self.env, self.env_seed, self.every, self.episodes = env, env_seed, every, episodes
         self.points: list[dict[str, Any]] = []
         self.seconds = 0.0  # spent evaluating, to leave out of the training speed
 
@@ -73,8 +73,6 @@ class LearningCurve(BaseCallback):
             self.env.seed(self.env_seed)
             point["inner_success"] = evaluate(inner_only, self.env, self.episodes, deterministic=True).success_rate
         return point
-
-    env_seed = 0
 
 
 def run_one(
@@ -101,9 +99,9 @@ def run_one(
     callbacks: list[BaseCallback] = training_callbacks(cfg)  # inner_sac, as `kgrl train` does
     curve = None
     if curve_every > 0:
-        curve_env = make_env(env_spec(cfg), n_envs=min(curve_episodes, 10), seed=seed + CURVE_SEED_OFFSET)
-        curve = LearningCurve(curve_env, curve_every, curve_episodes)
-        curve.env_seed = seed + CURVE_SEED_OFFSET
+        curve_seed = seed + CURVE_SEED_OFFSET
+        curve_env = make_env(env_spec(cfg), n_envs=min(curve_episodes, 10), seed=curve_seed)
+        curve = LearningCurve(curve_env, curve_seed, curve_every, curve_episodes)
         callbacks.append(curve)
     start = time.perf_counter()
     model.learn(steps, callback=CallbackList(callbacks))
@@ -116,13 +114,13 @@ def run_one(
         # How much the trained agent still follows the rule at the start of fresh episodes.
         weights = {k: float(v.mean()) for k, v in model.policy.knowledge_weights(eval_env.reset()).items()}
     eval_env.close()
-    variant = "sac-rl" if method == "rl" else "sac-kgrl" if cfg.inner_sac else "sac-kgrl-paper"
+    variant = "sac-rl" if method == "rl" else "sac-kgrl" if uses_inner_sac(cfg) else "sac-kgrl-paper"
     return {
         "method": variant,
         "seed": seed,
         "steps": steps,
         "knowledge": list(cfg.knowledge),
-        "inner_sac": bool(cfg.inner_sac and method != "rl"),
+        "inner_sac": uses_inner_sac(cfg),
         "policy_kwargs": {k: str(v) for k, v in cfg.policy_kwargs.items()},
         "success_rate": result.success_rate,
         "mean_return": result.mean_return,

@@ -130,7 +130,7 @@ def build_parser() -> argparse.ArgumentParser:
 def cmd_train(args: argparse.Namespace) -> int:
     from kgrl.envs import check_env_id
     from kgrl.experiments.config import resolve_config
-    from kgrl.experiments.runner import train, training_callbacks
+    from kgrl.experiments.runner import train, uses_inner_sac
     from kgrl.knowledge.base import resolve
 
     overrides: dict[str, Any] = {
@@ -156,7 +156,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     check_env_id(cfg.env)
     resolve(cfg.knowledge)
     kg = ", ".join(cfg.knowledge) if cfg.knowledge else "none"
-    extra = " + inner_sac (--no-inner-sac for the paper's method)" if training_callbacks(cfg) else ""
+    extra = " + inner_sac (--no-inner-sac for the paper's method)" if uses_inner_sac(cfg) else ""
     print(
         f"training {cfg.algo.upper()}-{cfg.method.upper()}{extra} on {cfg.env} for {cfg.timesteps} frames "
         f"(seed {cfg.seed}, {cfg.n_envs} envs, knowledge: {kg})"

@@ -108,9 +108,14 @@ def build_model(cfg: RunConfig, env: Any, tensorboard_log: str | None = None) ->
     )
 
 
+def uses_inner_sac(cfg: RunConfig) -> bool:
+    """Whether the run trains SAC-KGRL's inner policy apart too (``inner_sac``; plain SAC has no inner policy)."""
+    return cfg.algo == "sac" and cfg.method == "kgrl" and cfg.inner_sac
+
+
 def training_callbacks(cfg: RunConfig) -> list[BaseCallback]:
     """Callbacks that are part of the method itself (not logging): ``inner_sac`` for SAC-KGRL."""
-    if cfg.algo == "sac" and cfg.method == "kgrl" and cfg.inner_sac:
+    if uses_inner_sac(cfg):
         from kgrl.callbacks import InnerPolicySAC
 
         return [InnerPolicySAC()]
