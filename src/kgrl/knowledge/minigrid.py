@@ -43,38 +43,31 @@ def _image(obs: Obs, who: str) -> th.Tensor:
     return img
 
 
-def _direction_weights(v: int, act_in_front: int | None, device: th.device) -> th.Tensor:
-    """The constant ``(V * V, A)`` matrix of one rule for a ``V x V`` view, cached per device.
+def _direction_weights(v: int, act_in_front: int | None) -> th.Tensor:
+    """The constant ``(V * V, A)`` matrix of one rule for a ``V x V`` view.
 
     Row ``c`` (a view cell, flattened ``[x, y]``) adds 1 to LEFT if the cell lies to the agent's left, to
     RIGHT if to its right, to FORWARD if ahead of it; the cell right in front of the agent adds 1 to
     ``act_in_front`` and ``-V * V`` to the three directions, more than all the other cells can add. So a
     target-cell count times this matrix exceeds 1/2 exactly at the suggested actions.
     """
-    key = (v, act_in_front, str(device))
-    weights = _WEIGHTS.get(key)
-    if weights is None:
-        ax, ay = v // 2, v - 1
-        x = th.arange(v).view(v, 1).expand(v, v)
-        y = th.arange(v).view(1, v).expand(v, v)
-        w = th.zeros(v, v, N_ACTIONS)
-        w[..., LEFT] = (x < ax).float()
-        w[..., RIGHT] = (x > ax).float()
-        w[..., FORWARD] = (y < ay).float()
-        if act_in_front is not None:
-            w[ax, ay - 1, [LEFT, RIGHT, FORWARD]] = -float(v * v)  # a target in front replaces the directions
-            w[ax, ay - 1, act_in_front] = 1.0
-        weights = w.reshape(v * v, N_ACTIONS).to(device)
-        _WEIGHTS[key] = weights
-    return weights
-
-
-_WEIGHTS: dict[tuple[int, int | None, str], th.Tensor] = {}
+    ax, ay = v // 2, v - 1
+    x = th.arange(v).view(v, 1).expand(v, v)
+    y = th.arange(v).view(1, v).expand(v, v)
+    w = th.zeros(v, v, N_ACTIONS)
+    w[..., LEFT] = (x < ax).float()
+    w[..., RIGHT] = (x > ax).float()
+    w[..., FORWARD] = (y < ay).float()
+    if act_in_front is not None:
+        w[ax, ay - 1, [LEFT, RIGHT, FORWARD]] = -float(v * v)  # a target in front replaces the directions
+        w[ax, ay - 1, act_in_front] = 1.0
+    return w.reshape(v * v, N_ACTIONS)
 
 
 # The three rules read the same image; a policy calls them one after the other on the same tensor.
 # Their masks are computed together (one batched product) and kept for that tensor until it changes.
 _RULE_ACTIONS = (PICKUP, TOGGLE, None)  # in front of a key, a closed door, a goal
+_WEIGHTS: dict[tuple[int, str], th.Tensor] = {}  # the three rules' matrices by (view size, device)
 _last: tuple[th.Tensor, int, th.Tensor] | None = None
 
 
@@ -86,10 +79,11 @@ def _version(t: th.Tensor) -> int | None:
 
 
 def _rule_weights(v: int, device: th.device) -> th.Tensor:
-    key = (v, -1, str(device))  # -1: the stack of all three rules' matrices
+    """The three rules' matrices stacked, ``(3, V * V, A)``, built once per view size and device."""
+    key = (v, str(device))
     weights = _WEIGHTS.get(key)
     if weights is None:
-        weights = th.stack([_direction_weights(v, act, device) for act in _RULE_ACTIONS])
+        weights = th.stack([_direction_weights(v, act) for act in _RULE_ACTIONS]).to(device)
         _WEIGHTS[key] = weights
     return weights
 
