@@ -75,9 +75,14 @@ class KnowledgeKeys(nn.Module):
     def _device(self) -> th.device:
         return next((p.device for p in self.keys.values()), th.device("cpu"))
 
-    def scores(self, query: th.Tensor, inner_key: th.Tensor, names: Sequence[str]) -> th.Tensor:
-        """Unnormalised attention ``(B, 1 + n)``: column 0 is the inner policy, then ``names`` in order."""
-        keys = self.matrix(names)  # (n, d_k)
+    def scores(
+        self, query: th.Tensor, inner_key: th.Tensor, names: Sequence[str], keys: th.Tensor | None = None
+    ) -> th.Tensor:
+        """Unnormalised attention ``(B, 1 + n)``: column 0 is the inner policy, then ``names`` in order.
+
+        :param keys: ``matrix(names)`` if the caller has it already.
+        """
+        keys = self.matrix(names) if keys is None else keys  # (n, d_k)
         if self.similarity == "cosine":
             query = F.normalize(query, dim=-1)
             inner_key = F.normalize(inner_key, dim=-1)

@@ -131,17 +131,27 @@ class KGRLHead(nn.Module):
     # ----------------------------------------------------------------------------------------------
     def attention(self, kq_input: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """``(scores (B, 1+n), query (B, d_k))``: unnormalised attention, inner first (eq. 1)."""
-        query = self.query_net(kq_input)
-        return self.keys.scores(query, self.inner_key_net(kq_input), self.names), query
+        scores, query, _ = self._attend(kq_input)
+        return scores, query
 
-    def _discrete_probs(self, obs: Obs, query: th.Tensor) -> th.Tensor:
-        """``(B, n, A)`` probabilities of each knowledge, each knowledge called once for the batch."""
+    def _attend(self, kq_input: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """:meth:`attention` plus the knowledge keys it stacked, ``(n, d_k)``."""
+        query = self.query_net(kq_input)
+        keys = self.keys.matrix(self.names)
+        return self.keys.scores(query, self.inner_key_net(kq_input), self.names, keys), query, keys
+
+    def _discrete_probs(self, obs: Obs, query: th.Tensor, keys: th.Tensor | None = None) -> th.Tensor:
+        """``(B, n, A)`` probabilities of each knowledge, each knowledge called once for the batch.
+
+        :param keys: the knowledge keys stacked (``beta="norm"`` reads their norms), if already at hand.
+        """
         batch = query.shape[0]
         if not self.knowledge:
             return query.new_zeros(batch, 0, self.n_actions)
         beta = None
         if self.beta == "norm":
-            beta = query.norm(dim=-1, keepdim=True) * self.keys.matrix(self.names).norm(dim=-1)  # (B, n)
+            keys = self.keys.matrix(self.names) if keys is None else keys
+            beta = query.norm(dim=-1, keepdim=True) * keys.norm(dim=-1)  # (B, n)
         stacked = th.stack([k(obs, self.n_actions).to(query.dtype) for k in self.knowledge], dim=1)
         if all(k.kind == "probs" for k in self.knowledge):
             return stacked
@@ -179,11 +189,11 @@ class KGRLHead(nn.Module):
         :param inner: the inner policy's logits (discrete) or pre-tanh mean (continuous), ``(B, A|D)``.
         :param inner_log_std: continuous only: the inner policy's log-std, broadcastable to ``(B, D)``.
         """
-        scores, query = self.attention(kq_input)
+        scores, query, keys = self._attend(kq_input)
         if self.discrete:
             w = F.softmax(scores, dim=-1)
             d = dist if isinstance(dist, KGRLCategoricalDistribution) else KGRLCategoricalDistribution(self.n_actions)
-            return d.proba_distribution(inner, w, self._discrete_probs(obs, query))
+            return d.proba_distribution(inner, w, self._discrete_probs(obs, query, keys))
         assert inner_log_std is not None
         log_w = F.log_softmax(scores, dim=-1)
         k_means, k_log_stds = self._gaussians(obs, inner)
