@@ -80,3 +80,4 @@ def placed_env_id(objects=(), agent=(4, 7), agent_dir=3, carrying=None) -> str:
 @pytest.fixture
 def placed():
     return placed_env_id
+

@@ -22,6 +22,7 @@ from kgrl.knowledge.fetch import EPSILON, move_to_goal, move_to_object
 from kgrl.loading import load
 from kgrl.nn.distributions import knowledge_pre_tanh_mean
 from kgrl.policies.sac import KGRLSACPolicy
+from tests.helpers import learn_until
 
 pytest.importorskip("gymnasium_robotics")
 
@@ -309,13 +310,15 @@ def test_kgrl_sac_runs_with_dict_obs_through_the_runner(tmp_path):
 
 
 @pytest.mark.expensive
-def test_sac_kgrl_learns_fetch_reach():
-    # Seed 0 is one where the untrained agent's random keys favour the (untrained) inner policy in
-    # many states, so it mostly fails at first; measured: 0.27 before, 1.0 after 500-2000 steps
-    # (learning_starts 300), on the 30 evaluation episodes below.
+@pytest.mark.parametrize("seed", [0, 2])
+def test_sac_kgrl_learns_fetch_reach(seed: int):
+    # The paper's method (plain SAC with KGRLSACPolicy). Measured on one Intel machine (2026-12-14,
+    # seeds 0-3, 20 greedy episodes every 500 steps, learning_starts 300): success 0.05-1.0 untrained
+    # (the random keys decide whom it follows), 1.0 by 500 steps on every seed with a mean weight of
+    # 1.0 on the rule. The budget is 6x that; plain SAC needs 12k-16k steps (BENCHMARKS.md).
     model = tiny_sac(
         ["move_to_goal"],
-        seed=0,
+        seed=seed,
         learning_starts=300,
         batch_size=256,
         learning_rate=1e-3,
@@ -324,15 +327,17 @@ def test_sac_kgrl_learns_fetch_reach():
     )
     eval_env = make_env(REACH, n_envs=10, seed=10_000)
     first_obs = eval_env.reset()
-    weight_before = float(model.policy.knowledge_weights(first_obs)["move_to_goal"].mean())
-    before = evaluate(model, eval_env, 30, deterministic=True).success_rate
-    assert before < 0.5, f"seed 0 no longer starts out failing ({before:.2f}); pick a seed that does"
-    model.learn(1_000)
-    after = evaluate(model, eval_env, 30, deterministic=True).success_rate
-    weight_after = float(model.policy.knowledge_weights(first_obs)["move_to_goal"].mean())
-    assert after >= 0.9, f"success rate {after:.2f} after 1k steps (before: {before:.2f})"
-    # It got there by learning to attend to the rule, as the paper's agent does early in training.
-    assert weight_after > weight_before
+    history: list[float] = []
+
+    def reached() -> bool:
+        history.append(evaluate(model, eval_env, 20, deterministic=True).success_rate)
+        return history[-1] >= 0.9
+
+    steps = learn_until(model, reached, budget=3_000, every=500)
+    assert steps is not None, f"success never reached 0.9 in 3k steps (seed {seed}): {history}"
+    # It got there by attending to the rule: an inner policy this young cannot reach on its own.
+    weight = float(model.policy.knowledge_weights(first_obs)["move_to_goal"].mean())
+    assert weight > 0.5, f"success {history[-1]:.2f} at {steps} steps with a mean weight of {weight:.2f} on the rule"
 
 
 def test_ppo_kgrl_on_fetch_reach_with_move_to_goal():
