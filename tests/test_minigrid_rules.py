@@ -105,7 +105,7 @@ def test_view_size_option_changes_the_layout_the_rules_read(placed):
 
 def test_rules_reject_other_layouts():
     with pytest.raises(
-        KnowledgeOutputError, match=r"knowledge 'get_key' reads MiniGrid images of shape \(B, 3, V, V\)"
+        KnowledgeOutputError, match=r"knowledge 'get_key', .* read MiniGrid images of shape \(B, 3, V, V\)"
     ):
         get_knowledge("get_key")(th.zeros(2, 7, 7, 3), 7)
 
@@ -123,14 +123,14 @@ def test_combined_rules_on_doorkey():
     venv.close()
 
 
-def test_memoised_masks_follow_in_place_changes(placed):
+def test_masks_follow_in_place_changes(placed):
     env_id = placed(objects=[("key", (4, 6), None)])
     obs, _ = pipeline_observations(env_id)
     k = get_knowledge("get_key")
     assert k(obs, 7)[0, PICKUP] == 1
-    obs[0, 0, 3, 5] = 1  # erase the key in place: the memo must not answer for the old image
+    obs[0, 0, 3, 5] = 1  # erase the key in place: nothing answers for the old image
     assert k(obs, 7).sum() == 0
     assert get_knowledge("go_to_goal")(obs.clone(), 7).sum() == 0
-    with th.inference_mode():  # no version counter there: computed afresh every call
+    with th.inference_mode():  # inference tensors (no version counter) work the same
         fresh = th.as_tensor(pipeline_observations(env_id)[0])
         assert k(fresh, 7)[0, PICKUP] == 1

@@ -69,10 +69,10 @@ def test_saved_file_holds_names_not_code(trained):
 )
 def test_load_with_other_knowledge_sets(trained, new_set):
     import kgrl
-    from kgrl.knowledge.minigrid import _go_to_goal
+    from kgrl.knowledge.minigrid import go_to_goal
 
     if "test_extra" not in [k.name for k in kgrl.list_knowledge()]:
-        kgrl.register(kgrl.Knowledge("test_extra", _go_to_goal, kind="mask", n_actions=7))
+        kgrl.register(kgrl.Knowledge("test_extra", go_to_goal.fn, kind="mask", n_actions=7))
     model, path, obs = trained
     if "test_extra" in new_set:
         with pytest.warns(UserWarning, match="test_extra had no learned key"):

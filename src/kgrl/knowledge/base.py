@@ -12,11 +12,17 @@ Kinds of output (``B`` is the batch size, ``A`` the number of discrete actions, 
 - ``"probs"``: a probability vector ``(B, A)``: non-negative, each row summing to 1.
 - ``"gaussian"``: a pair ``(mean, log_std)`` for continuous actions, ``mean`` of shape ``(B, D)`` in the
   environment's action units and ``log_std`` broadcastable to ``(B, D)``.
+
+Knowledge computed together is declared together: :func:`knowledge_group` makes several named
+knowledge from one function that returns all their outputs, and a policy holding several members calls
+that function once per forward pass (:func:`evaluate_knowledge`), the way MaskablePPO hands its
+``action_masks`` down explicitly. Nothing is memoised between calls.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import importlib
 from collections.abc import Callable, Iterable, Sequence
 from typing import Any, Union
@@ -56,6 +62,9 @@ class Knowledge:
     :param description: one line shown by ``kgrl knowledge list``.
     :param validate: check every output (shape, dtype, finite, range); turn off only for speed once a
         function is trusted.
+    :param group: the :class:`KnowledgeGroup` that computes this knowledge together with others (set
+        by :func:`knowledge_group`); ``fn`` then picks this member's output from the group's.
+    :param group_index: this member's position in the group's outputs.
     """
 
     name: str
@@ -65,6 +74,8 @@ class Knowledge:
     action_dim: int | None = None
     description: str = ""
     validate: bool = True
+    group: KnowledgeGroup | None = None
+    group_index: int = 0
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -103,11 +114,14 @@ class Knowledge:
 
     def __call__(self, obs: Obs, size: int | None = None) -> KnowledgeOutput:
         """Evaluate on a batch; ``size`` is the expected action count / dim (checked if given)."""
-        out = self.fn(obs)
+        return self.finish(self.fn(obs), obs, size)
+
+    def finish(self, out: Any, obs: Obs, size: int | None = None) -> KnowledgeOutput:
+        """Validate a raw output of this knowledge for ``obs`` and return it in canonical form."""
         if self.validate:
-            out = validate_output(self, out, batch_size_of(obs), size)
-        elif self.kind == "mask":
-            out = out.to(th.get_default_dtype()) if not th.is_floating_point(out) else out
+            return validate_output(self, out, batch_size_of(obs), size)
+        if self.kind == "mask" and not th.is_floating_point(out):
+            return out.to(th.get_default_dtype())
         return out
 
     def __repr__(self) -> str:
@@ -194,6 +208,103 @@ def validate_output(k: Knowledge, out: Any, batch: int, size: int | None) -> Kno
             k, f"a row summing to {worst:.4g}", "each row of a 'probs' knowledge must sum to 1 (or use kind='mask')"
         )
     return out
+
+
+# --------------------------------------------------------------------------------------------------
+# Knowledge computed together
+# --------------------------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True, eq=False)
+class KnowledgeGroup:
+    """Several knowledge computed by one function of the observation (for example from one product).
+
+    :param name: the group's name (for messages; its members keep their own names and keys).
+    :param fn: batched function of the observation returning one output per member, in
+        ``members`` order (a sequence, or a tensor whose first axis runs over the members).
+    :param members: the members' names.
+    """
+
+    name: str
+    fn: Callable[[Obs], Sequence[KnowledgeOutput]]
+    members: tuple[str, ...]
+
+    def outputs(self, obs: Obs) -> Sequence[KnowledgeOutput]:
+        out = self.fn(obs)
+        if len(out) != len(self.members):
+            raise KnowledgeOutputError(
+                f"knowledge group '{self.name}' returned {len(out)} outputs for its {len(self.members)} members "
+                f"({', '.join(self.members)}); return one output per member, in that order"
+            )
+        return out
+
+
+def _member_output(group: KnowledgeGroup, index: int, obs: Obs) -> KnowledgeOutput:
+    return group.outputs(obs)[index]
+
+
+def knowledge_group(
+    name: str,
+    fn: Callable[[Obs], Sequence[KnowledgeOutput]],
+    members: Sequence[str | tuple[str, str]],
+    *,
+    kind: str = "probs",
+    n_actions: int | None = None,
+    action_dim: int | None = None,
+    registered: bool = True,
+) -> tuple[Knowledge, ...]:
+    """Declare knowledge that is computed together; returns the members, registered by default.
+
+    Each member is an ordinary :class:`Knowledge` (its own name, key and validation; called alone it
+    runs the group's function and picks its output). A policy that holds several members of one group
+    calls the function once per batch (:func:`evaluate_knowledge`).
+
+    Example::
+
+        def both(obs):
+            near = obs[:, 0] < 0.5
+            return th.stack([near, ~near]).float()  # (2, B, A): one mask per member
+
+        left, right = kgrl.knowledge_group("sides", both, ["go_left", "go_right"], kind="mask", n_actions=2)
+
+    :param members: names, or ``(name, description)`` pairs, in the order ``fn`` returns them.
+    """
+    pairs = [(m, "") if isinstance(m, str) else (m[0], m[1]) for m in members]
+    names = tuple(n for n, _ in pairs)
+    if len(set(names)) != len(names) or not names:
+        raise ValueError(f"knowledge group '{name}' needs distinct member names, got {list(names)}")
+    group = KnowledgeGroup(name, fn, names)
+    out = []
+    for i, (member, description) in enumerate(pairs):
+        k = Knowledge(
+            name=member,
+            fn=functools.partial(_member_output, group, i),
+            kind=kind,
+            n_actions=n_actions,
+            action_dim=action_dim,
+            description=description,
+            group=group,
+            group_index=i,
+        )
+        out.append(register(k) if registered else k)
+    return tuple(out)
+
+
+def evaluate_knowledge(knowledge: Sequence[Knowledge], obs: Obs, size: int | None = None) -> list[KnowledgeOutput]:
+    """The outputs of ``knowledge`` on one batch, validated, in order.
+
+    A group with several members here runs once: its outputs are handed to each member explicitly
+    (nothing is cached between calls, so an in-place change to ``obs`` is always seen).
+    """
+    by_group: dict[int, Sequence[KnowledgeOutput]] = {}
+    outs = []
+    for k in knowledge:
+        if k.group is None:
+            outs.append(k(obs, size))
+            continue
+        raw = by_group.get(id(k.group))
+        if raw is None:
+            raw = by_group[id(k.group)] = k.group.outputs(obs)
+        outs.append(k.finish(raw[k.group_index], obs, size))
+    return outs
 
 
 # --------------------------------------------------------------------------------------------------

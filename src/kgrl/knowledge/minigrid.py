@@ -20,10 +20,12 @@ Difference from the authors' code: ``open_door`` targets doors that are not open
 
 from __future__ import annotations
 
+from types import MappingProxyType
+
 import torch as th
 
 from kgrl.errors import KnowledgeOutputError
-from kgrl.knowledge.base import Knowledge, Obs, knowledge
+from kgrl.knowledge.base import Obs, knowledge_group
 
 # minigrid.core.constants / minigrid.core.actions, copied as plain numbers so that the rules need
 # torch alone.
@@ -33,12 +35,16 @@ LEFT, RIGHT, FORWARD, PICKUP, DROP, TOGGLE, DONE = range(7)
 N_ACTIONS = 7
 
 
-def _image(obs: Obs, who: str) -> th.Tensor:
+RULES = ("get_key", "open_door", "go_to_goal")
+
+
+def _image(obs: Obs) -> th.Tensor:
     img = obs["image"] if isinstance(obs, dict) else obs
     if img.ndim != 4 or img.shape[1] != 3 or img.shape[2] != img.shape[3]:
         raise KnowledgeOutputError(
-            f"knowledge '{who}' reads MiniGrid images of shape (B, 3, V, V) (channel-first object/colour/state "
-            f"indices) but got {tuple(img.shape)}; build the env with kgrl.envs.make_env"
+            f"knowledge {', '.join(repr(n) for n in RULES)} read MiniGrid images of shape (B, 3, V, V) "
+            f"(channel-first object/colour/state indices) but got {tuple(img.shape)}; build the env with "
+            "kgrl.envs.make_env"
         )
     return img
 
@@ -64,81 +70,45 @@ def _direction_weights(v: int, act_in_front: int | None) -> th.Tensor:
     return w.reshape(v * v, N_ACTIONS)
 
 
-# The three rules read the same image; a policy calls them one after the other on the same tensor.
-# Their masks are computed together (one batched product) and kept for that tensor until it changes.
 _RULE_ACTIONS = (PICKUP, TOGGLE, None)  # in front of a key, a closed door, a goal
-_WEIGHTS: dict[tuple[int, str], th.Tensor] = {}  # the three rules' matrices by (view size, device)
-_last: tuple[th.Tensor, int, th.Tensor] | None = None
 
 
-def _version(t: th.Tensor) -> int | None:
-    try:
-        return t._version
-    except RuntimeError:  # inference-mode tensors keep no version counter: do not memoise
-        return None
+def rule_weights(v: int) -> th.Tensor:
+    """The three rules' matrices stacked, ``(3, V * V, A)``, on the CPU."""
+    return th.stack([_direction_weights(v, act) for act in _RULE_ACTIONS])
 
 
-def _rule_weights(v: int, device: th.device) -> th.Tensor:
-    """The three rules' matrices stacked, ``(3, V * V, A)``, built once per view size and device."""
-    key = (v, str(device))
-    weights = _WEIGHTS.get(key)
-    if weights is None:
-        weights = th.stack([_direction_weights(v, act) for act in _RULE_ACTIONS]).to(device)
-        _WEIGHTS[key] = weights
-    return weights
+# Built once, at import, for every view size MiniGrid allows up to 25 (odd, >= 3); never written to.
+# Building them costs about four times the product itself, so other sizes still work, only slower.
+_WEIGHTS = MappingProxyType({v: rule_weights(v) for v in range(3, 26, 2)})
 
 
-def rule_masks(obs: Obs, who: str) -> th.Tensor:
+def rule_masks(obs: Obs) -> th.Tensor:
     """Masks of ``get_key``, ``open_door`` and ``go_to_goal`` for a batch, ``(3, B, A)`` bool.
 
     A target cell to the agent's left suggests LEFT, to its right RIGHT, ahead of it FORWARD (several
     may hold); a target right in front replaces those by the rule's own action (pickup, toggle; none for
     the goal), as in the paper's code. One batched product of the target cells with constant matrices.
-
-    Memoised for the most recent image tensor (held, so its memory cannot be reused, and checked
-    against its version counter, so an in-place change recomputes).
+    This is the function of the ``minigrid_rules`` group: a policy holding several of the three calls
+    it once per batch.
     """
-    global _last
-    img = _image(obs, who)
-    version = _version(img)
-    if _last is not None and _last[0] is img and _last[1] == version and version is not None:
-        return _last[2]
+    img = _image(obs)
     obj, state = img[:, 0], img[:, 2]
     targets = th.stack([obj == KEY, (obj == DOOR) & (state != DOOR_OPEN), obj == GOAL])  # (3, B, V, V)
     b, v = img.shape[0], img.shape[-1]
-    weights = _rule_weights(v, img.device)  # (3, V*V, A)
-    masks = th.bmm(targets.reshape(3, b, v * v).to(weights.dtype), weights) > 0.5
-    _last = (img, version, masks) if version is not None else None
-    return masks
+    weights = _WEIGHTS.get(v)
+    weights = (rule_weights(v) if weights is None else weights).to(img.device)  # (3, V*V, A)
+    return th.bmm(targets.reshape(3, b, v * v).to(weights.dtype), weights) > 0.5
 
 
-def _get_key(obs: Obs) -> th.Tensor:
-    return rule_masks(obs, "get_key")[0]
-
-
-def _open_door(obs: Obs) -> th.Tensor:
-    return rule_masks(obs, "open_door")[1]
-
-
-def _go_to_goal(obs: Obs) -> th.Tensor:
-    return rule_masks(obs, "go_to_goal")[2]
-
-
-get_key: Knowledge = knowledge(
-    "get_key",
+get_key, open_door, go_to_goal = knowledge_group(
+    "minigrid_rules",
+    rule_masks,
+    [
+        ("get_key", "MiniGrid KG1: go towards a visible key; pick it up when it is right in front"),
+        ("open_door", "MiniGrid KG2: go towards a visible closed door; toggle it when it is right in front"),
+        ("go_to_goal", "MiniGrid KG3: go towards a visible goal"),
+    ],
     kind="mask",
     n_actions=N_ACTIONS,
-    description="MiniGrid KG1: go towards a visible key; pick it up when it is right in front",
-)(_get_key)
-open_door: Knowledge = knowledge(
-    "open_door",
-    kind="mask",
-    n_actions=N_ACTIONS,
-    description="MiniGrid KG2: go towards a visible closed door; toggle it when it is right in front",
-)(_open_door)
-go_to_goal: Knowledge = knowledge(
-    "go_to_goal",
-    kind="mask",
-    n_actions=N_ACTIONS,
-    description="MiniGrid KG3: go towards a visible goal",
-)(_go_to_goal)
+)

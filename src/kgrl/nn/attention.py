@@ -9,7 +9,6 @@ keys; the others keep theirs).
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Sequence
 from urllib.parse import quote, unquote
 
@@ -20,10 +19,8 @@ from torch.nn import functional as F
 SIMILARITIES = ("dot", "cosine")
 
 
-@functools.lru_cache(maxsize=4096)
 def param_name(name: str) -> str:
-    """A knowledge name as a ``ParameterDict`` key (which may not contain dots); memoised, as every
-    forward pass looks the keys up by name."""
+    """A knowledge name as a ``ParameterDict`` key (which may not contain dots)."""
     return quote(name, safe="").replace(".", "%2E")
 
 
@@ -51,6 +48,8 @@ class KnowledgeKeys(nn.Module):
         self.similarity = similarity
         self.temperature = float(temperature)
         self.keys = nn.ParameterDict()
+        # Every forward pass looks the keys up by knowledge name: keep each name's parameter key at hand.
+        self._param_names: dict[str, str] = {}
         for name in names:
             self.add(name)
 
@@ -61,16 +60,17 @@ class KnowledgeKeys(nn.Module):
     def add(self, name: str) -> None:
         # nn.Embedding's initialisation, N(0, 1), as the paper's keys (A.1.3, A.2.4)
         device = next((p.device for p in self.keys.values()), None)
-        self.keys[param_name(name)] = nn.Parameter(th.randn(self.d_k, device=device))
+        self._param_names[name] = param_name(name)
+        self.keys[self._param_names[name]] = nn.Parameter(th.randn(self.d_k, device=device))
 
     def remove(self, name: str) -> None:
-        del self.keys[param_name(name)]
+        del self.keys[self._param_names.pop(name)]
 
     def matrix(self, names: Sequence[str]) -> th.Tensor:
         """Keys of ``names`` stacked as ``(n, d_k)``."""
         if not names:
             return th.zeros(0, self.d_k, device=self._device())
-        return th.stack([self.keys[param_name(n)] for n in names])
+        return th.stack([self.keys[self._param_names[n]] for n in names])
 
     def _device(self) -> th.device:
         return next((p.device for p in self.keys.values()), th.device("cpu"))
