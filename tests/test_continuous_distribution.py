@@ -43,7 +43,8 @@ def test_one_component_has_the_log_prob_of_sb3_squashed_gaussian():
     th.testing.assert_close(ours.log_prob(actions), sb3.log_prob(actions), rtol=1e-5, atol=1e-5)
     # The log-prob of its own sample uses the exact pre-tanh value, as SB3's log_prob_from_params.
     sampled = ours.sample()
-    th.testing.assert_close(ours.log_prob(sampled), sb3.log_prob(sampled, ours._pre_tanh), rtol=1e-5, atol=1e-5)
+    u = ours.gaussian_actions
+    th.testing.assert_close(ours.log_prob(sampled, u), sb3.log_prob(sampled, u), rtol=1e-5, atol=1e-5)
     th.testing.assert_close(ours.mode(), sb3.mode())
 
 

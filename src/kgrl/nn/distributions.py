@@ -18,12 +18,10 @@ from __future__ import annotations
 import math
 
 import torch as th
-from stable_baselines3.common.distributions import Distribution
+from stable_baselines3.common.distributions import Distribution, TanhBijector
 from torch import nn
 from torch.nn import functional as F
 
-# SB3's TanhBijector uses the same epsilon in its log-det-Jacobian.
-TANH_EPS = 1e-6
 # Suggested actions on the bounds would sit at atanh(+-1) = inf in pre-tanh space.
 ATANH_CLIP = 1.0 - 1e-6
 _LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
@@ -94,11 +92,6 @@ def gaussian_log_prob(x: th.Tensor, mean: th.Tensor, log_std: th.Tensor) -> th.T
     return (-0.5 * ((x - mean) / log_std.exp()) ** 2 - log_std - _LOG_SQRT_2PI).sum(dim=-1)
 
 
-def tanh_log_det(u: th.Tensor) -> th.Tensor:
-    """``sum_d log(1 - tanh(u_d)^2 + eps)``: what squashing by tanh subtracts from a pre-tanh log-density."""
-    return th.log(1.0 - th.tanh(u) ** 2 + TANH_EPS).sum(dim=-1)
-
-
 def knowledge_pre_tanh_mean(suggested: th.Tensor) -> th.Tensor:
     """A suggested action in [-1, 1] as the mean of its pre-tanh Gaussian: ``atanh(clip(a))``."""
     return th.atanh(suggested.clamp(-ATANH_CLIP, ATANH_CLIP))
@@ -109,14 +102,19 @@ class KGRLSquashedMixtureDistribution(_FromParams):
 
     Components are given in pre-tanh space: ``means`` and ``log_stds`` of shape ``(B, J, D)``, the
     inner policy first. Actions lie in (-1, 1); the policy rescales them to the action space.
+
+    As SB3's ``SquashedDiagGaussianDistribution``, :meth:`sample` and :meth:`mode` keep the pre-tanh
+    action they squashed in ``gaussian_actions``, and :meth:`log_prob` takes it as an explicit second
+    argument: ``atanh`` of an action near the bounds loses the precision that the pre-tanh sample has.
     """
 
     def __init__(self, action_dim: int, gumbel_tau: float = 1.0):
         super().__init__()
         self.action_dim = action_dim
         self.gumbel_tau = gumbel_tau
-        self._pre_tanh: th.Tensor | None = None
-        self._actions: th.Tensor | None = None
+        self.gaussian_actions: th.Tensor | None = None
+        # SB3's log(1 - tanh(u)^2 + eps): what squashing by tanh subtracts from a pre-tanh log-density.
+        self.bijector = TanhBijector()
 
     def proba_distribution_net(self, latent_dim: int) -> nn.Module:
         return nn.Linear(latent_dim, self.action_dim)
@@ -127,21 +125,22 @@ class KGRLSquashedMixtureDistribution(_FromParams):
         self.log_weights = log_weights
         self.means = means
         self.log_stds = log_stds.expand_as(means)
-        self._pre_tanh = self._actions = None
+        self.gaussian_actions = None
         return self
 
-    def _pre_tanh_log_prob(self, u: th.Tensor) -> th.Tensor:
-        comp = gaussian_log_prob(u.unsqueeze(1), self.means, self.log_stds)  # (B, J)
-        log_mix = th.logsumexp(self.log_weights + comp, dim=1)
-        return log_mix - tanh_log_det(u)
+    def log_prob(self, actions: th.Tensor, gaussian_actions: th.Tensor | None = None) -> th.Tensor:
+        """Exact mixture log-density at ``actions`` in (-1, 1), ``(B,)``.
 
-    def log_prob(self, actions: th.Tensor) -> th.Tensor:
-        # Reuse the pre-tanh sample when scoring the action just sampled: atanh loses precision near +-1.
-        if self._actions is not None and actions is self._actions:
-            u = self._pre_tanh
-        else:
-            u = th.atanh(actions.clamp(-ATANH_CLIP, ATANH_CLIP))
-        return self._pre_tanh_log_prob(u)
+        :param gaussian_actions: the pre-tanh actions, where the caller has them (as it does for the
+            actions :meth:`sample` just returned); otherwise ``atanh(clip(actions))``.
+        """
+        u = th.atanh(actions.clamp(-ATANH_CLIP, ATANH_CLIP)) if gaussian_actions is None else gaussian_actions
+        comp = gaussian_log_prob(u.unsqueeze(1), self.means, self.log_stds)  # (B, J)
+        return th.logsumexp(self.log_weights + comp, dim=1) - self.bijector.log_prob_correction(u).sum(dim=-1)
+
+    def log_prob_from_params(self, *args: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        actions = self.actions_from_params(*args)
+        return actions, self.log_prob(actions, self.gaussian_actions)
 
     def entropy(self) -> th.Tensor | None:
         return None  # no closed form; SB3 falls back to -log_prob
@@ -151,15 +150,10 @@ class KGRLSquashedMixtureDistribution(_FromParams):
         choice = F.gumbel_softmax(self.log_weights, tau=self.gumbel_tau, hard=True)  # (B, J)
         noise = th.randn_like(self.means)
         components = self.means + noise * self.log_stds.exp()  # (B, J, D), reparameterised
-        u = (choice.unsqueeze(-1) * components).sum(dim=1)
-        return self._remember(u)
+        self.gaussian_actions = (choice.unsqueeze(-1) * components).sum(dim=1)
+        return th.tanh(self.gaussian_actions)
 
     def mode(self) -> th.Tensor:
         best = self.log_weights.argmax(dim=1)
-        u = self.means[th.arange(self.means.shape[0], device=self.means.device), best]
-        return self._remember(u)
-
-    def _remember(self, u: th.Tensor) -> th.Tensor:
-        self._pre_tanh = u
-        self._actions = th.tanh(u)
-        return self._actions
+        self.gaussian_actions = self.means[th.arange(self.means.shape[0], device=self.means.device), best]
+        return th.tanh(self.gaussian_actions)

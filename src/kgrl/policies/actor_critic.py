@@ -12,17 +12,16 @@ from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
 import torch as th
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 
 from kgrl.knowledge.base import Knowledge
 from kgrl.nn.distributions import KGRLCategoricalDistribution, KGRLSquashedMixtureDistribution
-from kgrl.policies.core import KGRLHead, action_size, rebuild_optimizer
+from kgrl.policies.core import KGRLHead, KnowledgeSetMixin, action_size, kgrl_kwargs
 
 
-class KGRLActorCriticPolicy(ActorCriticPolicy):
+class KGRLActorCriticPolicy(KnowledgeSetMixin, ActorCriticPolicy):
     """Actor-critic policy whose actor attends over external knowledge (paper section 4).
 
     :param knowledge: external knowledge: registered names, ``module:function`` specs or
@@ -37,6 +36,8 @@ class KGRLActorCriticPolicy(ActorCriticPolicy):
         inner policy's log-std is SB3's state-independent ``log_std`` (``log_std_init``), and actions
         are tanh-squashed (``squash_output`` is set).
     """
+
+    kgrl_options = ("knowledge", "d_k", "similarity", "temperature", "beta", "key_query_arch")
 
     def __init__(
         self,
@@ -55,13 +56,9 @@ class KGRLActorCriticPolicy(ActorCriticPolicy):
         action_size(action_space)  # fail early on unsupported spaces
         if kwargs.get("use_sde"):
             raise ValueError("KGRLActorCriticPolicy does not support gSDE (use_sde=True)")
-        self._kgrl_kwargs = dict(
-            knowledge=list(knowledge),
-            d_k=d_k,
-            similarity=similarity,
-            temperature=temperature,
-            beta=beta,
-            key_query_arch=None if key_query_arch is None else list(key_query_arch),
+        # Read by _build, which ActorCriticPolicy.__init__ calls.
+        self._kgrl_kwargs = kgrl_kwargs(
+            knowledge, d_k=d_k, similarity=similarity, temperature=temperature, beta=beta, key_query_arch=key_query_arch
         )
         # SB3's ActorCriticPolicy accepts squash_output only with gSDE, so it is set after building
         # (a saved model records None here).
@@ -96,29 +93,15 @@ class KGRLActorCriticPolicy(ActorCriticPolicy):
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
-        kw = dict(self._kgrl_kwargs)
-        kw["knowledge"] = self.kgrl.names  # names only: re-bound by name on load
-        data.update(kw)
+        data.update(self._kgrl_constructor_parameters())
         return data
 
-    # -- knowledge set --------------------------------------------------------------------------------
-    @property
-    def knowledge_names(self) -> list[str]:
-        return self.kgrl.names
+    # -- knowledge set (KnowledgeSetMixin) ----------------------------------------------------------
+    def _kgrl_optimizer_owner(self) -> ActorCriticPolicy:
+        return self  # one optimizer over actor, critic and the KGRL head
 
-    def set_knowledge(self, knowledge: Sequence[str | Knowledge]) -> tuple[list[str], list[str]]:
-        """Add or remove knowledge in place (training or evaluation).
-
-        Names already present keep their learned keys, new names get fresh keys (with a warning),
-        removed names are dropped. The optimizer is rebuilt; surviving parameters keep their state.
-
-        :return: ``(added, removed)`` names.
-        """
-        old = self.optimizer
-        added, removed = self.kgrl.set_knowledge(knowledge)
-        self._kgrl_kwargs["knowledge"] = list(self.kgrl.names)
-        self.optimizer = rebuild_optimizer(old, list(self.parameters()), self.optimizer_class, self.optimizer_kwargs)
-        return added, removed
+    def _attention_input(self, obs: PyTorchObs) -> th.Tensor:
+        return self._pi_inputs(obs)[1]
 
     # -- forward passes ---------------------------------------------------------------------------------
     def _actor_inputs(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor, th.Tensor | None]:
@@ -144,7 +127,10 @@ class KGRLActorCriticPolicy(ActorCriticPolicy):
         values = self.value_net(latent_vf)
         distribution = self._kgrl_distribution(obs, latent_pi, kq)
         actions = distribution.get_actions(deterministic=deterministic)
-        log_prob = distribution.log_prob(actions)
+        if self.discrete:
+            log_prob = distribution.log_prob(actions)
+        else:  # score the pre-tanh sample itself, as SB3's squashed Gaussian does
+            log_prob = distribution.log_prob(actions, distribution.gaussian_actions)
         actions = actions.reshape((-1, *self.action_space.shape))
         return actions, values, log_prob
 
@@ -163,15 +149,3 @@ class KGRLActorCriticPolicy(ActorCriticPolicy):
     def get_distribution(self, obs: PyTorchObs):  # type: ignore[override]
         latent_pi, kq = self._pi_inputs(obs)
         return self._kgrl_distribution(obs, latent_pi, kq)
-
-    def knowledge_weights(self, obs: np.ndarray | dict | th.Tensor) -> dict[str, np.ndarray]:
-        """Attention weight of the inner policy (``"inner"``) and of each knowledge, by name.
-
-        :param obs: a batch of observations (numpy or tensor), as the vec env returns them.
-        :return: ``{name: weights of shape (B,)}``.
-        """
-        if not isinstance(obs, th.Tensor):
-            obs, _ = self.obs_to_tensor(obs)
-        with th.no_grad():
-            _, kq = self._pi_inputs(obs)
-            return {n: w.cpu().numpy() for n, w in self.kgrl.weights(kq).items()}

@@ -2,22 +2,27 @@
 
 :class:`KGRLHead` turns a batch of observations plus the actor's latent code into the mixture
 distribution of :mod:`kgrl.nn.distributions`. Policies for SB3's algorithms own one and call it
-wherever SB3 would build its action distribution.
+wherever SB3 would build its action distribution. :class:`KnowledgeSetMixin` is the knowledge-set
+API every such policy offers (``knowledge_names``, ``set_knowledge``, ``knowledge_weights`` and the
+options saved with the model), written once, as sb3-contrib keeps the parts its maskable policies
+share in ``common/maskable/``.
 """
 
 from __future__ import annotations
 
 import warnings
 from collections.abc import Sequence
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
 import torch as th
 from stable_baselines3.common.torch_layers import create_mlp
+from stable_baselines3.common.type_aliases import PyTorchObs
 from torch import nn
 from torch.nn import functional as F
 
-from kgrl.knowledge.base import Knowledge, Obs, resolve
+from kgrl.knowledge.base import Knowledge, Obs, evaluate_knowledge, resolve
 from kgrl.nn.attention import KnowledgeKeys
 from kgrl.nn.distributions import (
     KGRLCategoricalDistribution,
@@ -84,6 +89,7 @@ class KGRLHead(nn.Module):
         self.n_actions, self.action_dim = action_size(action_space)
         self.discrete = self.n_actions is not None
         self.beta = beta
+        self.key_query_arch = None if key_query_arch is None else list(key_query_arch)
         self.reads_features = key_query_arch is not None
         in_dim = features_dim if self.reads_features else latent_dim
         arch = list(key_query_arch or [])
@@ -101,6 +107,17 @@ class KGRLHead(nn.Module):
     @property
     def names(self) -> list[str]:
         return [k.name for k in self.knowledge]
+
+    def config(self) -> dict[str, Any]:
+        """The head's constructor options, knowledge by name: what a saved policy records."""
+        return dict(
+            knowledge=self.names,
+            d_k=self.keys.d_k,
+            similarity=self.keys.similarity,
+            temperature=self.keys.temperature,
+            beta=self.beta,
+            key_query_arch=None if self.key_query_arch is None else list(self.key_query_arch),
+        )
 
     def set_knowledge(self, knowledge: Sequence[str | Knowledge], warn_new: bool = True) -> tuple[list, list]:
         """Replace the knowledge set. Remaining names keep their keys; new names get fresh keys.
@@ -152,7 +169,8 @@ class KGRLHead(nn.Module):
         if self.beta == "norm":
             keys = self.keys.matrix(self.names) if keys is None else keys
             beta = query.norm(dim=-1, keepdim=True) * keys.norm(dim=-1)  # (B, n)
-        stacked = th.stack([k(obs, self.n_actions).to(query.dtype) for k in self.knowledge], dim=1)
+        outs = evaluate_knowledge(self.knowledge, obs, self.n_actions)  # a group of rules runs once
+        stacked = th.stack([o.to(query.dtype) for o in outs], dim=1)
         if all(k.kind == "probs" for k in self.knowledge):
             return stacked
         # Masks become softmax(beta * mask); probability outputs pass through as they are.
@@ -169,8 +187,7 @@ class KGRLHead(nn.Module):
             empty = like.new_zeros(batch, 0, self.action_dim)
             return empty, empty
         means, log_stds = [], []
-        for k in self.knowledge:
-            mean, log_std = k(obs, self.action_dim)
+        for mean, log_std in evaluate_knowledge(self.knowledge, obs, self.action_dim):
             scaled = 2.0 * (mean.to(like.dtype) - self._low) / self._span - 1.0
             means.append(knowledge_pre_tanh_mean(scaled))
             log_stds.append(log_std.to(like.dtype).expand_as(mean))
@@ -210,3 +227,73 @@ class KGRLHead(nn.Module):
         """Attention weights by name (``"inner"`` first), each ``(B,)``."""
         w = F.softmax(self.attention(kq_input)[0], dim=-1)
         return {name: w[:, j] for j, name in enumerate(["inner", *self.names])}
+
+
+def kgrl_kwargs(knowledge: Sequence[str | Knowledge], **options: Any) -> dict[str, Any]:
+    """A policy's KGRL options as :class:`KGRLHead` takes them (lists copied, so that the caller's stay
+    as they were)."""
+    arch = options.get("key_query_arch")
+    return {"knowledge": list(knowledge), **options, "key_query_arch": None if arch is None else list(arch)}
+
+
+class KnowledgeSetMixin:
+    """The knowledge-set API of a KGRL policy, for SB3 policies whose actor holds a :class:`KGRLHead`.
+
+    A policy mixing it in provides ``kgrl`` (its head), ``_attention_input(obs)`` (what the query and
+    inner-key heads read for a batch of tensor observations) and ``_kgrl_optimizer_owner()`` (the module
+    whose ``optimizer`` covers the head: the policy for PPO/A2C, the actor for SAC), and lists in
+    ``kgrl_options`` which of the head's options its constructor takes.
+    """
+
+    kgrl: KGRLHead
+    kgrl_options: ClassVar[tuple[str, ...]] = ("knowledge", "d_k", "similarity", "temperature", "key_query_arch")
+
+    def _attention_input(self, obs: PyTorchObs) -> th.Tensor:
+        raise NotImplementedError
+
+    def _kgrl_optimizer_owner(self) -> nn.Module:
+        raise NotImplementedError
+
+    def _kgrl_constructor_parameters(self) -> dict[str, Any]:
+        """The options to save with the model (knowledge by name: re-bound by name on load)."""
+        config = self.kgrl.config()
+        return {name: config[name] for name in self.kgrl_options}
+
+    @property
+    def knowledge_names(self) -> list[str]:
+        return self.kgrl.names
+
+    def set_knowledge(self, knowledge: Sequence[str | Knowledge]) -> tuple[list[str], list[str]]:
+        """Add or remove knowledge in place (training or evaluation).
+
+        Names already present keep their learned keys, new names get fresh keys (with a warning),
+        removed names are dropped. The optimizer over the head is rebuilt; surviving parameters keep
+        their Adam state. (For SAC the critics are not touched: they read observations and actions only.)
+
+        :param knowledge: the new knowledge set.
+        :return: ``(added, removed)`` names.
+        """
+        owner = self._kgrl_optimizer_owner()
+        added, removed = self.kgrl.set_knowledge(knowledge)
+        owner.optimizer = rebuild_optimizer(
+            owner.optimizer,
+            list(owner.parameters()),
+            self.optimizer_class,  # type: ignore[attr-defined]
+            self.optimizer_kwargs,  # type: ignore[attr-defined]
+        )
+        return added, removed
+
+    def knowledge_weights(self, obs: np.ndarray | dict | th.Tensor) -> dict[str, np.ndarray]:
+        """Attention weight of the inner policy (``"inner"``) and of each knowledge, by name.
+
+        :param obs: a batch of observations: numpy (as the vec env returns them) or tensors (a tensor, or
+            a dict of tensors, as the policy receives them).
+        :return: ``{name: weights of shape (B,)}``.
+        """
+        is_tensor = isinstance(obs, th.Tensor) or (
+            isinstance(obs, dict) and all(isinstance(v, th.Tensor) for v in obs.values())
+        )
+        if not is_tensor:
+            obs, _ = self.obs_to_tensor(obs)  # type: ignore[attr-defined]
+        with th.no_grad():
+            return {n: w.cpu().numpy() for n, w in self.kgrl.weights(self._attention_input(obs)).items()}

@@ -9,8 +9,8 @@ The knowledge is evaluated inside the actor on the very observations SAC hands i
 ``HerReplayBuffer`` relabelled with a new ``desired_goal`` gets suggestions for that new goal.
 
 In the mixture the inner policy learns only from the samples where it is the component chosen; while
-the agent follows its knowledge that is almost none. :class:`kgrl.callbacks.InnerPolicySAC` (the
-``inner_sac`` setting, on in the Fetch presets) also trains it as a SAC actor of its own.
+the agent follows its knowledge that is almost none. :class:`kgrl.algos.InnerPolicySAC` (the
+``inner_sac`` setting, on in the Fetch presets) is SAC that also trains it as a SAC actor of its own.
 """
 
 from __future__ import annotations
@@ -19,7 +19,6 @@ from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
 import torch as th
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, CombinedExtractor, FlattenExtractor
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
@@ -28,7 +27,7 @@ from torch import nn
 
 from kgrl.knowledge.base import Knowledge
 from kgrl.nn.distributions import KGRLSquashedMixtureDistribution
-from kgrl.policies.core import KGRLHead, rebuild_optimizer
+from kgrl.policies.core import KGRLHead, KnowledgeSetMixin, kgrl_kwargs
 
 DEFAULT_KEY_QUERY_ARCH = (32,)  # A.2.4, Reach: one hidden layer of 32 units
 
@@ -92,10 +91,6 @@ class KGRLActor(Actor):
             clip_mean=clip_mean,
             normalize_images=normalize_images,
         )
-        self.d_k = d_k
-        self.similarity = similarity
-        self.temperature = temperature
-        self.key_query_arch = None if key_query_arch is None else list(key_query_arch)
         latent_dim = net_arch[-1] if len(net_arch) > 0 else features_dim
         self.kgrl = KGRLHead(
             knowledge,
@@ -105,19 +100,13 @@ class KGRLActor(Actor):
             d_k=d_k,
             similarity=similarity,
             temperature=temperature,
-            key_query_arch=self.key_query_arch,
+            key_query_arch=key_query_arch,
         )
         self.action_dist = KGRLSquashedMixtureDistribution(self.kgrl.action_dim)  # type: ignore[assignment]
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
-        data.update(
-            knowledge=self.kgrl.names,
-            d_k=self.d_k,
-            similarity=self.similarity,
-            temperature=self.temperature,
-            key_query_arch=self.key_query_arch,
-        )
+        data.update({k: v for k, v in self.kgrl.config().items() if k in KGRLSACPolicy.kgrl_options})
         return data
 
     def _inputs(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
@@ -150,15 +139,14 @@ class KGRLActor(Actor):
         """Reparameterised actions and the exact mixture log-density at them, ``(B, D)`` and ``(B,)``."""
         dist = self.get_distribution(obs)
         actions = dist.sample()
-        return actions, dist.log_prob(actions)
+        return actions, dist.log_prob(actions, dist.gaussian_actions)
 
-    def knowledge_weights(self, obs: PyTorchObs) -> dict[str, th.Tensor]:
-        """Attention weights by name (``"inner"`` first), each ``(B,)``."""
-        _, _, kq, _ = self._inputs(obs)
-        return self.kgrl.weights(kq)
+    def attention_input(self, obs: PyTorchObs) -> th.Tensor:
+        """What the query and inner-key heads read for a batch: the features, or the last hidden layer."""
+        return self._inputs(obs)[2]
 
 
-class KGRLSACPolicy(SACPolicy):
+class KGRLSACPolicy(KnowledgeSetMixin, SACPolicy):
     """SAC policy whose actor attends over external knowledge (paper sections 4.2 and 5.2).
 
     :param observation_space: observation space; a Dict (Fetch's goal dict, as ``HerReplayBuffer``
@@ -200,12 +188,8 @@ class KGRLSACPolicy(SACPolicy):
             dict_obs = isinstance(observation_space, gym.spaces.Dict)
             features_extractor_class = CombinedExtractor if dict_obs else FlattenExtractor
         # Read by make_actor, which SACPolicy.__init__ calls through _build.
-        self._kgrl_kwargs: dict[str, Any] = dict(
-            knowledge=list(knowledge),
-            d_k=d_k,
-            similarity=similarity,
-            temperature=temperature,
-            key_query_arch=None if key_query_arch is None else list(key_query_arch),
+        self._kgrl_kwargs = kgrl_kwargs(
+            knowledge, d_k=d_k, similarity=similarity, temperature=temperature, key_query_arch=key_query_arch
         )
         super().__init__(
             observation_space,
@@ -222,49 +206,18 @@ class KGRLSACPolicy(SACPolicy):
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
-        kw = dict(self._kgrl_kwargs)
-        kw["knowledge"] = self.kgrl.names  # names only: re-bound by name on load
-        data.update(kw)
+        data.update(self._kgrl_constructor_parameters())
         data["share_features_extractor"] = self.share_features_extractor  # SB3 leaves it out
         return data
 
-    # -- knowledge set --------------------------------------------------------------------------------
+    # -- knowledge set (KnowledgeSetMixin) ----------------------------------------------------------
     @property
-    def kgrl(self) -> KGRLHead:
+    def kgrl(self) -> KGRLHead:  # type: ignore[override]
         """The actor's KGRL head (query, keys, knowledge), as :class:`KGRLActorCriticPolicy` exposes it."""
         return self.actor.kgrl
 
-    @property
-    def knowledge_names(self) -> list[str]:
-        return self.kgrl.names
+    def _kgrl_optimizer_owner(self) -> KGRLActor:
+        return self.actor  # the critics read observations and actions only: their optimizer stays
 
-    def set_knowledge(self, knowledge: Sequence[str | Knowledge]) -> tuple[list[str], list[str]]:
-        """Add or remove knowledge in place (training or evaluation).
-
-        Names already present keep their learned keys, new names get fresh keys (with a warning),
-        removed names are dropped. The actor's optimizer is rebuilt; surviving parameters keep their
-        Adam state. The critics are not touched: they read observations and actions only.
-
-        :param knowledge: the new knowledge set.
-        :return: ``(added, removed)`` names.
-        """
-        old = self.actor.optimizer
-        added, removed = self.kgrl.set_knowledge(knowledge)
-        self._kgrl_kwargs["knowledge"] = list(self.kgrl.names)
-        self.actor.optimizer = rebuild_optimizer(
-            old, list(self.actor.parameters()), self.optimizer_class, self.optimizer_kwargs
-        )
-        return added, removed
-
-    def knowledge_weights(self, obs: np.ndarray | dict | th.Tensor) -> dict[str, np.ndarray]:
-        """Attention weight of the inner policy (``"inner"``) and of each knowledge, by name.
-
-        :param obs: a batch of observations (numpy or tensor), as the vec env returns them.
-        :return: ``{name: weights of shape (B,)}``.
-        """
-        if not isinstance(obs, th.Tensor) and not (
-            isinstance(obs, dict) and all(isinstance(v, th.Tensor) for v in obs.values())
-        ):
-            obs, _ = self.obs_to_tensor(obs)
-        with th.no_grad():
-            return {n: w.cpu().numpy() for n, w in self.actor.knowledge_weights(obs).items()}
+    def _attention_input(self, obs: PyTorchObs) -> th.Tensor:
+        return self.actor.attention_input(obs)
