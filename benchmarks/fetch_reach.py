@@ -35,7 +35,7 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from kgrl.envs import make_env
 from kgrl.evaluation import evaluate
 from kgrl.experiments.config import resolve_config
-from kgrl.experiments.runner import EVAL_SEED_OFFSET, build_model, env_spec, training_callbacks, uses_inner_sac
+from kgrl.experiments.runner import EVAL_SEED_OFFSET, build_model, env_spec, uses_inner_sac
 
 ENV_ID = "FetchReach-v4"
 # kgrl: the preset (inner_sac on); kgrl-paper: the same without inner_sac (the paper's method); rl: plain SAC
@@ -95,8 +95,8 @@ def run_one(
         overrides["inner_sac"] = False
     cfg = resolve_config(env=ENV_ID, algo="sac", config_file=config, overrides=overrides)
     env = make_env(env_spec(cfg), n_envs=cfg.n_envs, seed=seed)
-    model = build_model(cfg, env)
-    callbacks: list[BaseCallback] = training_callbacks(cfg)  # inner_sac, as `kgrl train` does
+    model = build_model(cfg, env)  # InnerPolicySAC with inner_sac, as `kgrl train` builds it
+    callbacks: list[BaseCallback] = []
     curve = None
     if curve_every > 0:
         curve_seed = seed + CURVE_SEED_OFFSET

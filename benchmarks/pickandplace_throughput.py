@@ -83,17 +83,9 @@ def main(argv: list[str] | None = None) -> int:
     cfg.checkpoint_freq = cfg.timesteps  # one checkpoint (with the replay buffer) at the end
     clock = StepClock(starts)
 
-    # The runner builds its own callbacks; slip the clock into its CallbackList. (Patching
-    # model.learn instead would put a closure into the model's __dict__, which the checkpoint
-    # then fails to pickle.)
-    original = runner.CallbackList
-    runner.CallbackList = lambda callbacks: original([*callbacks, clock])  # type: ignore[assignment,misc]
-    try:
-        wall = time.perf_counter()
-        run_dir, result = runner.train(cfg, args.run_dir, progress_bar=False, overwrite=True)
-        wall = time.perf_counter() - wall
-    finally:
-        runner.CallbackList = original  # type: ignore[misc]
+    wall = time.perf_counter()
+    run_dir, result = runner.train(cfg, args.run_dir, progress_bar=False, overwrite=True, callbacks=[clock])
+    wall = time.perf_counter() - wall
     assert clock.start is not None and clock.end is not None
     steps = clock.end[0] - clock.start[0]
     train_sps = steps / (clock.end[1] - clock.start[1])

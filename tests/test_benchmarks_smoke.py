@@ -6,6 +6,7 @@ import argparse
 import json
 
 import torch as th
+
 from benchmarks import knowledge_cost
 from benchmarks.common import collect_observations, machine_info, print_table, write_result
 from benchmarks.throughput import raw_env_fps

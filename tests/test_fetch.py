@@ -15,6 +15,7 @@ import pytest
 import torch as th
 from stable_baselines3 import SAC, HerReplayBuffer
 
+from kgrl.algos import InnerPolicySAC
 from kgrl.envs import EnvSpec, make_env, make_single_env
 from kgrl.evaluation import evaluate
 from kgrl.knowledge.base import Knowledge
@@ -169,7 +170,7 @@ def test_goal_scale_shrinks_the_goal_distribution():
 # --------------------------------------------------------------------------------------------------
 # SAC-KGRL with HER
 # --------------------------------------------------------------------------------------------------
-def tiny_sac(knowledge: list[Any], env_id: str = REACH, seed: int = 0, **kw: Any) -> SAC:
+def tiny_sac(knowledge: list[Any], env_id: str = REACH, seed: int = 0, algo: type[SAC] = SAC, **kw: Any) -> SAC:
     env = make_env(env_id, seed=seed)
     params: dict[str, Any] = dict(
         learning_starts=60,
@@ -182,7 +183,7 @@ def tiny_sac(knowledge: list[Any], env_id: str = REACH, seed: int = 0, **kw: Any
         policy_kwargs=dict(net_arch=[32, 32], knowledge=knowledge, key_query_arch=[16], d_k=4),
     )
     params.update(kw)
-    return SAC(KGRLSACPolicy, env, **params)
+    return algo(KGRLSACPolicy, env, **params)
 
 
 @pytest.fixture(scope="module")
@@ -370,7 +371,7 @@ def test_ppo_kgrl_on_fetch_reach_with_move_to_goal():
 
 
 # --------------------------------------------------------------------------------------------------
-# inner_sac: the inner policy trained as a SAC actor of its own
+# inner_sac: InnerPolicySAC trains the inner policy as a SAC actor of its own
 # --------------------------------------------------------------------------------------------------
 def _inner_and_attention(model: SAC) -> tuple[dict[str, th.Tensor], dict[str, th.Tensor]]:
     inner, attention = {}, {}
@@ -379,21 +380,30 @@ def _inner_and_attention(model: SAC) -> tuple[dict[str, th.Tensor], dict[str, th
     return inner, attention
 
 
-def test_inner_sac_step_moves_only_the_inner_policy():
-    from kgrl.callbacks import InnerPolicySAC
+def counting_inner_steps(model: InnerPolicySAC) -> list[int]:
+    """Count the model's inner steps, noting SAC's own update count at each."""
+    seen: list[int] = []
+    step = model.inner_step
 
-    model = tiny_sac(["move_to_goal"], learning_starts=60)
-    model.learn(80)  # fill the buffer; SAC itself has trained 20 steps
-    callback = InnerPolicySAC()
-    callback.init_callback(model)
+    def counted(batch_size: int) -> tuple[float, float]:
+        seen.append(model._n_updates)
+        return step(batch_size)
+
+    model.inner_step = counted  # type: ignore[method-assign]
+    return seen
+
+
+def test_inner_sac_step_moves_only_the_inner_policy():
+    model = tiny_sac(["move_to_goal"], algo=InnerPolicySAC, learning_starts=60)
+    model.learn(80)  # fill the buffer; SAC and the inner policy have trained 20 steps each
     inner_before, attention_before = _inner_and_attention(model)
     critic_before = {n: p.detach().clone() for n, p in model.policy.critic.named_parameters()}
     # SAC's own actor loss leaves gradients on the critics until its next critic step; ours adds none.
     grads_before = {n: None if p.grad is None else p.grad.clone() for n, p in model.policy.critic.named_parameters()}
-    alpha_before = callback.log_alpha.item()
-    callback._update()
+    alpha_before = model.inner_log_ent_coef.item()
+    loss, alpha = model.inner_step(64)
+    assert np.isfinite(loss) and alpha == pytest.approx(np.exp(alpha_before), rel=1e-3)
     inner_after, attention_after = _inner_and_attention(model)
-    assert any(not th.equal(inner_before[n], inner_after[n]) for n in inner_before), "the inner policy did not move"
     for name in ("latent_pi.0.weight", "mu.weight", "log_std.weight"):
         assert not th.equal(inner_before[name], inner_after[name]), name
     for name, value in attention_before.items():
@@ -404,51 +414,90 @@ def test_inner_sac_step_moves_only_the_inner_policy():
             assert p.grad is None, f"gradient left on critic parameter {name}"
         else:
             th.testing.assert_close(p.grad, grads_before[name], rtol=0, atol=0, msg=f"{name}'s gradient changed")
-    assert callback.log_alpha.item() != alpha_before  # its own temperature is tuned
+    assert model.inner_log_ent_coef.item() != alpha_before  # its own temperature is tuned
 
 
-def test_inner_sac_runs_through_learn_and_the_runner_config():
-    from kgrl.callbacks import InnerPolicySAC
-    from kgrl.experiments.config import resolve_config
-    from kgrl.experiments.runner import training_callbacks
+def test_inner_step_scores_actions_as_sb3s_squashed_gaussian():
+    from stable_baselines3.common.distributions import SquashedDiagGaussianDistribution
 
-    model = tiny_sac(["move_to_goal"], learning_starts=60)
-    callback = InnerPolicySAC()
-    model.learn(100, callback=callback)
-    assert callback._updates == 100 - 60
-
-    fetch = resolve_config(env=REACH, algo="sac")
-    assert fetch.inner_sac  # the Fetch presets turn it on
-    assert [type(c).__name__ for c in training_callbacks(fetch)] == ["InnerPolicySAC"]
-    paper = resolve_config(env=REACH, algo="sac", overrides={"inner_sac": False})
-    assert training_callbacks(paper) == []
-    plain = resolve_config(env=REACH, algo="sac", overrides={"method": "rl"})
-    assert training_callbacks(plain) == []  # plain SAC has no inner policy to train apart
+    model = tiny_sac(["move_to_goal"], algo=InnerPolicySAC, learning_starts=60)
+    model.learn(64)
+    batch = model.replay_buffer.sample(32)
+    mean, log_std = model.actor.inner_params(batch.observations)
+    th.manual_seed(3)
+    actions, log_prob = model._inner_dist.log_prob_from_params(mean, log_std)
+    # With the knowledge removed, the mixture is the inner policy alone: both score an action alike.
+    model.policy.set_knowledge([])
+    mixture = model.actor.get_distribution(batch.observations)
+    th.testing.assert_close(mixture.log_prob(actions, model._inner_dist.gaussian_actions), log_prob)
+    assert isinstance(model._inner_dist, SquashedDiagGaussianDistribution)
 
 
-def test_inner_sac_refuses_models_without_a_kgrl_sac_policy():
-    from kgrl.callbacks import InnerPolicySAC
-    from kgrl.errors import ConfigError
-    from kgrl.experiments.config import resolve_config
+def test_inner_sac_runs_in_sacs_train_after_sacs_own_update():
+    from stable_baselines3.common.logger import configure
 
-    plain = SAC("MultiInputPolicy", make_env(REACH, seed=0), learning_starts=10, buffer_size=100)
-    with pytest.raises(TypeError, match="KGRLSACPolicy"):
-        InnerPolicySAC().init_callback(plain)
-    with pytest.raises(ConfigError, match=r"inner_sac.*algo sac"):
-        resolve_config(env="MiniGrid-Empty-5x5-v0", algo="ppo", overrides={"inner_sac": True})
+    model = tiny_sac(["move_to_goal"], algo=InnerPolicySAC, learning_starts=60)
+    model.set_logger(configure(None, []))
+    seen = counting_inner_steps(model)
+    model.learn(100)
+    # One inner step per SAC gradient step, each after SAC's own update of that round (not during
+    # collection): SAC's update count is already up to date when the inner steps run.
+    assert len(seen) == model._n_updates == 100 - 60
+    assert seen == list(range(1, 41))
+    assert "train/inner_ent_coef" in model.logger.name_to_value
 
 
 def test_inner_sac_follows_sacs_schedule_in_episodes_and_gradient_steps():
-    from kgrl.callbacks import InnerPolicySAC
-
     # Fetch episodes are 50 steps, so episodes end at steps 50, 100, 150 and 200; the first comes before
     # learning_starts, so 3 rounds of 3 updates.
-    model = tiny_sac(["move_to_goal"], learning_starts=60, train_freq=(1, "episode"), gradient_steps=3)
-    callback = InnerPolicySAC()
-    model.learn(200, callback=callback)
-    assert callback._updates == 9
+    model = tiny_sac(
+        ["move_to_goal"], algo=InnerPolicySAC, learning_starts=60, train_freq=(1, "episode"), gradient_steps=3
+    )
+    seen = counting_inner_steps(model)
+    model.learn(200)
+    assert seen == [3, 3, 3, 6, 6, 6, 9, 9, 9]
     # gradient_steps=-1: as many updates as environment steps since the last round.
-    model = tiny_sac(["move_to_goal"], learning_starts=60, train_freq=5, gradient_steps=-1)
-    callback = InnerPolicySAC()
-    model.learn(100, callback=callback)
-    assert callback._updates == 100 - 60
+    model = tiny_sac(["move_to_goal"], algo=InnerPolicySAC, learning_starts=60, train_freq=5, gradient_steps=-1)
+    seen = counting_inner_steps(model)
+    model.learn(100)
+    assert len(seen) == model._n_updates == 100 - 60
+
+
+def test_inner_sac_save_load_keeps_its_temperature_and_optimizer(tmp_path):
+    model = tiny_sac(["move_to_goal"], algo=InnerPolicySAC, learning_starts=60, inner_target_entropy=-2.5)
+    model.learn(120)
+    alpha = model.inner_log_ent_coef.detach().clone()
+    assert alpha.item() != 0.0  # it moved from its initial log 1
+    model.save(tmp_path / "model.zip")
+    # kgrl.load knows a saved InnerPolicySAC by its data; SB3's load of the class itself needs the env for HER.
+    direct = InnerPolicySAC.load(tmp_path / "model.zip", env=make_env(REACH, seed=1))
+    for loaded in (load(tmp_path / "model.zip", "sac"), direct):
+        assert isinstance(loaded, InnerPolicySAC)
+        th.testing.assert_close(loaded.inner_log_ent_coef.detach(), alpha, rtol=0, atol=0)
+        assert loaded._inner_target == -2.5
+        saved = model.inner_ent_coef_optimizer.state_dict()["state"][0]
+        state = loaded.inner_ent_coef_optimizer.state_dict()["state"][0]
+        assert int(state["step"]) == int(saved["step"]) == 120 - 60
+        th.testing.assert_close(state["exp_avg"], saved["exp_avg"])
+        # The optimizer still steps the loaded temperature itself (not a copy of it).
+        assert loaded.inner_ent_coef_optimizer.param_groups[0]["params"][0] is loaded.inner_log_ent_coef
+    # It trains on from there (the replay buffer is not in model.zip: collect again from scratch).
+    again = load(tmp_path / "model.zip", "sac", env=make_env(REACH, seed=1))
+    again.learn(80)
+    assert again.inner_ent_coef_optimizer.state_dict()["state"][0]["step"] > 120 - 60
+
+
+def test_inner_sac_is_chosen_by_the_config_and_refuses_other_policies():
+    from kgrl.errors import ConfigError
+    from kgrl.experiments.config import resolve_config
+    from kgrl.experiments.runner import algo_class_for
+
+    assert resolve_config(env=REACH, algo="sac").inner_sac  # the Fetch presets turn it on
+    assert algo_class_for(resolve_config(env=REACH, algo="sac")) is InnerPolicySAC
+    assert algo_class_for(resolve_config(env=REACH, algo="sac", overrides={"inner_sac": False})) is SAC
+    plain = resolve_config(env=REACH, algo="sac", overrides={"method": "rl"})
+    assert algo_class_for(plain) is SAC  # plain SAC has no inner policy to train apart
+    with pytest.raises(ConfigError, match="KGRLSACPolicy"):
+        InnerPolicySAC("MultiInputPolicy", make_env(REACH, seed=0), learning_starts=10, buffer_size=100)
+    with pytest.raises(ConfigError, match=r"inner_sac.*algo sac"):
+        resolve_config(env="MiniGrid-Empty-5x5-v0", algo="ppo", overrides={"inner_sac": True})

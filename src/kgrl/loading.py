@@ -19,6 +19,20 @@ from kgrl.knowledge.base import Knowledge, get_knowledge, unbound
 ALGO_CLASSES: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "a2c": A2C, "sac": SAC}
 
 
+def algo_class(algo: str | type[BaseAlgorithm], data: dict[str, Any] | None = None) -> type[BaseAlgorithm]:
+    """The SB3 algorithm class for ``algo``; a saved SAC model whose data says it trained its inner
+    policy apart (``inner_target_entropy``) is an :class:`~kgrl.algos.InnerPolicySAC`."""
+    if not isinstance(algo, str):
+        return algo
+    if algo not in ALGO_CLASSES:
+        raise ConfigError(f"algo must be one of {', '.join(ALGO_CLASSES)}, got '{algo}'")
+    if algo == "sac" and data is not None and "inner_target_entropy" in data:
+        from kgrl.algos import InnerPolicySAC
+
+        return InnerPolicySAC
+    return ALGO_CLASSES[algo]
+
+
 def _bind(name: str) -> Knowledge:
     try:
         return get_knowledge(name)
@@ -37,14 +51,14 @@ def load(
 ) -> BaseAlgorithm:
     """Load ``path`` (an SB3 ``.zip``) with its knowledge re-bound by name.
 
-    :param algo: ``"ppo"``, ``"a2c"``, ``"sac"`` or an SB3 algorithm class.
+    :param algo: ``"ppo"``, ``"a2c"``, ``"sac"`` (SB3's ``SAC``, or :class:`~kgrl.algos.InnerPolicySAC`
+        for a model saved by it) or an SB3 algorithm class.
     :param knowledge: a new knowledge set (None: the saved one). Names in both keep their learned
         keys; new names get fresh keys (a warning says so); names left out are dropped. A saved name
         whose code cannot be found is fine as long as the new set leaves it out.
     :param env: passed to SB3's ``load``.
     """
     path = Path(path)
-    cls = ALGO_CLASSES[algo] if isinstance(algo, str) else algo
     if not path.is_file():
         raise RunDirError(f"model file '{path}' does not exist; train one with `kgrl train` first")
     try:
@@ -55,6 +69,7 @@ def load(
         raise RunDirError(f"model file '{path}' is corrupt ({type(e).__name__}: {e}); retrain or restore it") from e
     if not data or "policy_kwargs" not in data:
         raise RunDirError(f"model file '{path}' holds no SB3 model data; retrain or restore it")
+    cls = algo_class(algo, data)
     policy_kwargs = dict(data["policy_kwargs"])
     custom: dict[str, Any] = {}
     saved_names = policy_kwargs.get("knowledge")

@@ -39,7 +39,7 @@ class RunConfig:
         default=False,
         metadata={
             "help": "SAC-KGRL: also train the inner policy as a SAC actor of its own on every replay batch "
-            "(kgrl's addition, not in the paper; see kgrl.callbacks.InnerPolicySAC)"
+            "(kgrl's addition, not in the paper; see kgrl.algos.InnerPolicySAC)"
         },
     )
     checkpoint_freq: int = dataclasses.field(default=0, metadata={"help": "save every N frames (0: only at the end)"})

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -95,8 +96,7 @@ def build_model(cfg: RunConfig, env: Any, tensorboard_log: str | None = None) ->
         from kgrl.experiments.sac_setup import sac_algo_kwargs
 
         algo_kwargs = sac_algo_kwargs(algo_kwargs, env)
-    cls = ALGO_CLASSES[cfg.algo]
-    return cls(
+    return algo_class_for(cfg)(
         policy_class_for(cfg, env.observation_space),
         env,
         policy_kwargs=policy_kwargs_for(cfg, env.observation_space),
@@ -113,13 +113,13 @@ def uses_inner_sac(cfg: RunConfig) -> bool:
     return cfg.algo == "sac" and cfg.method == "kgrl" and cfg.inner_sac
 
 
-def training_callbacks(cfg: RunConfig) -> list[BaseCallback]:
-    """Callbacks that are part of the method itself (not logging): ``inner_sac`` for SAC-KGRL."""
+def algo_class_for(cfg: RunConfig) -> type[BaseAlgorithm]:
+    """SB3's algorithm class for the config; :class:`~kgrl.algos.InnerPolicySAC` with ``inner_sac``."""
     if uses_inner_sac(cfg):
-        from kgrl.callbacks import InnerPolicySAC
+        from kgrl.algos import InnerPolicySAC
 
-        return [InnerPolicySAC()]
-    return []
+        return InnerPolicySAC
+    return ALGO_CLASSES[cfg.algo]
 
 
 def default_run_dir(cfg: RunConfig) -> Path:
@@ -127,11 +127,16 @@ def default_run_dir(cfg: RunConfig) -> Path:
 
 
 def train(
-    cfg: RunConfig, run_dir: str | Path | None = None, progress_bar: bool = True, overwrite: bool = False
+    cfg: RunConfig,
+    run_dir: str | Path | None = None,
+    progress_bar: bool = True,
+    overwrite: bool = False,
+    callbacks: Sequence[BaseCallback] = (),
 ) -> tuple[Path, EvalResult]:
     """Train, save, evaluate and plot one run. Returns the run directory and the evaluation.
 
     :param overwrite: replace the results of an earlier run in ``run_dir`` (otherwise an error).
+    :param callbacks: more SB3 callbacks for ``learn`` (after the runner's own checkpoints).
     """
     run_dir = Path(run_dir) if run_dir else default_run_dir(cfg)
     if (run_dir / "model.zip").exists() and not overwrite:
@@ -144,9 +149,9 @@ def train(
     env = make_env(env_spec(cfg), n_envs=cfg.n_envs, seed=cfg.seed, vec_env=cfg.vec_env)
     model = build_model(cfg, env)
     model.set_logger(configure(str(run_dir), ["csv", "tensorboard"]))
-    callbacks = training_callbacks(cfg)
+    all_callbacks: list[BaseCallback] = []
     if cfg.checkpoint_freq > 0:
-        callbacks.append(
+        all_callbacks.append(
             CheckpointCallback(
                 save_freq=max(cfg.checkpoint_freq // cfg.n_envs, 1),
                 save_path=str(run_dir / "checkpoints"),
@@ -155,7 +160,8 @@ def train(
             )
         )
     start = time.perf_counter()
-    model.learn(cfg.timesteps, callback=CallbackList(callbacks), progress_bar=progress_bar)
+    all_callbacks.extend(callbacks)
+    model.learn(cfg.timesteps, callback=CallbackList(all_callbacks), progress_bar=progress_bar)
     train_seconds = time.perf_counter() - start
     model.save(run_dir / "model.zip")
     model.logger.close()

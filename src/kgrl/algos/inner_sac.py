@@ -1,0 +1,124 @@
+"""``InnerPolicySAC``: SAC-KGRL whose inner policy is also trained as a SAC actor of its own.
+
+In the mixture of eq. 4 the inner policy only gets a gradient on the samples where it is the component
+chosen, so while the agent follows its knowledge the inner policy barely learns; when the attention
+later moves to it, it starts from scratch (measured on FetchReach: BENCHMARKS.md). This algorithm is
+SB3's ``SAC`` with one more step after each of SAC's gradient steps: the SAC actor loss of the inner
+policy alone,
+
+    alpha_in * log pi_in(a | s) - min_k Q_k(s, a),    a ~ pi_in(. | s),
+
+on a fresh replay batch (HER-relabelled where the buffer does that), against SAC's current critics. The
+inner policy has its own entropy temperature ``alpha_in``, tuned as SAC tunes its own, because the
+mixture's temperature collapses while a fixed-variance knowledge is followed. The attention, the keys
+and the critics are not moved by this step.
+
+This is kgrl's addition, not the paper's method: plain ``SAC`` with ``KGRLSACPolicy`` is the paper's.
+It is built as sb3-contrib builds its algorithms (a subclass whose ``train`` adds to SAC's), with SB3
+itself unmodified.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3 import SAC
+from stable_baselines3.common.distributions import SquashedDiagGaussianDistribution
+
+from kgrl.errors import ConfigError
+from kgrl.policies.sac import KGRLSACPolicy
+
+
+class InnerPolicySAC(SAC):
+    """SAC whose KGRL actor's inner policy also takes a SAC actor step of its own on every update.
+
+    Takes every argument of SB3's ``SAC``; the policy must be :class:`~kgrl.policies.sac.KGRLSACPolicy`.
+    Its schedule is SAC's: each call of :meth:`train` runs SAC's ``gradient_steps`` updates, then as
+    many inner-policy steps, each on its own batch of ``batch_size``. Saved and loaded models keep the
+    inner temperature and its optimizer (:meth:`_get_torch_save_params`).
+
+    :param inner_target_entropy: the inner policy's target entropy; ``"auto"`` is ``-dim(A)``, SAC's
+        default for its own temperature.
+    :param inner_ent_coef_init: the inner temperature's initial value.
+    """
+
+    def __init__(
+        self,
+        policy: str | type[KGRLSACPolicy],
+        env: Any,
+        *args: Any,
+        inner_target_entropy: str | float = "auto",
+        inner_ent_coef_init: float = 1.0,
+        **kwargs: Any,
+    ):
+        self.inner_target_entropy = inner_target_entropy
+        self.inner_ent_coef_init = inner_ent_coef_init
+        super().__init__(policy, env, *args, **kwargs)
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        if not isinstance(self.policy, KGRLSACPolicy):
+            raise ConfigError(
+                f"InnerPolicySAC trains the inner policy of kgrl's KGRLSACPolicy, not of {type(self.policy).__name__}; "
+                "use KGRLSACPolicy, or plain SAC for a policy without knowledge"
+            )
+        dim = int(np.prod(self.action_space.shape))  # type: ignore[arg-type]
+        if self.inner_target_entropy == "auto":
+            self._inner_target = -float(dim)
+        else:
+            self._inner_target = float(self.inner_target_entropy)
+        init = float(np.log(self.inner_ent_coef_init))
+        self.inner_log_ent_coef = th.full((1,), init, device=self.device).requires_grad_(True)
+        self.inner_ent_coef_optimizer = th.optim.Adam([self.inner_log_ent_coef], lr=self.lr_schedule(1))
+        self._inner_dist = SquashedDiagGaussianDistribution(dim)
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_inner_dist"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts, variables = super()._get_torch_save_params()
+        return [*state_dicts, "inner_ent_coef_optimizer"], [*variables, "inner_log_ent_coef"]
+
+    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        super().train(gradient_steps, batch_size)
+        self._update_learning_rate([self.inner_ent_coef_optimizer])
+        losses, coefs = [], []
+        for _ in range(gradient_steps):
+            loss, coef = self.inner_step(batch_size)
+            losses.append(loss)
+            coefs.append(coef)
+        if gradient_steps > 0:
+            self.logger.record("train/inner_actor_loss", float(np.mean(losses)))
+            self.logger.record("train/inner_ent_coef", float(np.mean(coefs)))
+
+    def inner_step(self, batch_size: int) -> tuple[float, float]:
+        """One SAC actor step of the inner policy alone on a fresh replay batch.
+
+        :return: the inner actor loss and the inner temperature it used.
+        """
+        actor, critic = self.actor, self.critic
+        batch = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+        mean, log_std = actor.inner_params(batch.observations)  # type: ignore[attr-defined]
+        # SB3's own squashed Gaussian, as SB3's SAC actor scores its actions.
+        actions, log_prob = self._inner_dist.log_prob_from_params(mean, log_std)
+
+        # The temperature, as SAC tunes its own (the log-probability detached).
+        coef_loss = -(self.inner_log_ent_coef * (log_prob.detach() + self._inner_target)).mean()
+        self.inner_ent_coef_optimizer.zero_grad()
+        coef_loss.backward()
+        self.inner_ent_coef_optimizer.step()
+        alpha = self.inner_log_ent_coef.detach().exp()
+
+        q_values = th.cat(critic(batch.observations, actions), dim=1)
+        min_q, _ = th.min(q_values, dim=1)
+        loss = (alpha * log_prob - min_q).mean()
+        # Gradients for the actor's parameters only: the critics (and whatever gradient SAC's own step
+        # left on them) are not touched, and a features extractor shared with the actor still learns.
+        params = [p for p in actor.parameters() if p.requires_grad]
+        grads = th.autograd.grad(loss, params, allow_unused=True)
+        for p, g in zip(params, grads):
+            p.grad = g  # None for the attention and the keys, which the inner policy does not use
+        actor.optimizer.step()
+        return float(loss.item()), float(alpha.item())
