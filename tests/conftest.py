@@ -81,3 +81,20 @@ def placed_env_id(objects=(), agent=(4, 7), agent_dir=3, carrying=None) -> str:
 def placed():
     return placed_env_id
 
+
+@pytest.fixture(autouse=True)
+def _restore_registries():
+    """Each test leaves the knowledge and Gymnasium registries as it found them (as Gymnasium's own
+    registration tests do): what it registers is gone afterwards, what it replaced is back."""
+    from kgrl.knowledge import base
+
+    base.list_knowledge()  # the built-in rules are registered on first use: before the snapshot
+    knowledge = dict(base._REGISTRY)
+    envs = dict(gym.registry)
+    yield
+    base._REGISTRY.clear()
+    base._REGISTRY.update(knowledge)
+    for env_id in set(gym.registry) - set(envs):
+        del gym.registry[env_id]
+    gym.registry.update(envs)
+

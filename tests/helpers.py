@@ -6,16 +6,20 @@ from collections.abc import Callable
 from typing import Any
 
 
-def learn_until(model: Any, reached: Callable[[], bool], *, budget: int, every: int) -> int | None:
-    """Train ``model`` in chunks of ``every`` frames until ``reached()`` holds or ``budget`` is spent.
+def learn_until(
+    model: Any, score: Callable[[], float], threshold: float, *, budget: int, every: int
+) -> tuple[int | None, list[float]]:
+    """Train ``model`` in chunks of ``every`` frames until ``score() >= threshold`` or ``budget`` is spent.
 
     Tianshou's ``stop_fn``, for any SB3 algorithm: learning tests claim that a threshold is reached
     within a budget with margin, not one seed's exact outcome (which differs between CPU models).
 
-    :return: the frames trained when ``reached()`` first held, or None if it never did.
+    :return: the frames trained when the threshold was first reached (None if never), and every score.
     """
+    scores: list[float] = []
     while model.num_timesteps < budget:
         model.learn(every, reset_num_timesteps=False)
-        if reached():
-            return int(model.num_timesteps)
-    return None
+        scores.append(score())
+        if scores[-1] >= threshold:
+            return int(model.num_timesteps), scores
+    return None, scores

@@ -328,13 +328,9 @@ def test_sac_kgrl_learns_fetch_reach(seed: int):
     )
     eval_env = make_env(REACH, n_envs=10, seed=10_000)
     first_obs = eval_env.reset()
-    history: list[float] = []
-
-    def reached() -> bool:
-        history.append(evaluate(model, eval_env, 20, deterministic=True).success_rate)
-        return history[-1] >= 0.9
-
-    steps = learn_until(model, reached, budget=3_000, every=500)
+    steps, history = learn_until(
+        model, lambda: evaluate(model, eval_env, 20, deterministic=True).success_rate, 0.9, budget=3_000, every=500
+    )
     assert steps is not None, f"success never reached 0.9 in 3k steps (seed {seed}): {history}"
     # It got there by attending to the rule: an inner policy this young cannot reach on its own.
     weight = float(model.policy.knowledge_weights(first_obs)["move_to_goal"].mean())

@@ -78,6 +78,13 @@ def test_registry_and_decorator():
         kgrl.register(Knowledge("test_always_first", lambda o: o))
 
 
+def test_the_registration_of_the_test_before_is_gone():
+    # conftest's _restore_registries undid test_registry_and_decorator's registration (this runs after it).
+    assert "test_always_first" not in [k.name for k in kgrl.list_knowledge()]
+    with pytest.raises(KnowledgeNotFoundError):
+        get_knowledge("test_always_first")
+
+
 def test_unknown_names_say_what_exists():
     with pytest.raises(KnowledgeNotFoundError, match=r"unknown knowledge .nope.; registered: .*get_key"):
         get_knowledge("nope")
@@ -139,3 +146,59 @@ def test_combine_first_and_union():
     with pytest.raises(ValueError, match="masks only"):
         combine(a, p, mode="union")
     assert combine("get_key", "open_door", "go_to_goal").name == "get_key+open_door+go_to_goal"
+
+
+def test_combined_knowledge_is_registered_and_its_default_name_resolves():
+    a = returning(th.tensor([[1.0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0]]), "mask", "ka")
+    b = returning(th.tensor([[0.0, 1, 0], [0, 1, 1], [0, 0, 0], [0, 0, 1]]), "mask", "kb")
+    union = combine(a, b, mode="union", name="test_a_or_b")
+    assert get_knowledge("test_a_or_b") is union  # registered: a saved policy re-binds it by name
+    assert combine(a, b, mode="union", name="test_a_or_b") is union  # the same combination again
+    with pytest.raises(ValueError, match="registered as something else"):
+        combine(a, b, name="test_a_or_b")  # another mode under the same name
+    # Default names resolve from the parts' names alone (as in a fresh process): "+" first, "|" union.
+    rules = ("get_key", "open_door", "go_to_goal")
+    obs = th.zeros(2, 3, 7, 7)
+    obs[0, 0, 3, 4] = 5  # a key right in front of the agent in the first state
+    obs[1, 0, 5, 2] = 8  # a goal ahead and to the right in the second
+    assert "get_key+open_door+go_to_goal" not in [k.name for k in kgrl.list_knowledge()]  # not registered
+    parsed = get_knowledge("get_key+open_door+go_to_goal")
+    assert parsed.name == "get_key+open_door+go_to_goal" and parsed.kind == "mask"
+    assert th.equal(parsed(obs, 7), combine(*rules)(obs, 7))
+    either = get_knowledge("get_key|go_to_goal")
+    expected = th.maximum(get_knowledge("get_key")(obs, 7), get_knowledge("go_to_goal")(obs, 7))
+    assert th.equal(either(obs, 7), expected)
+    with pytest.raises(KnowledgeNotFoundError, match=r"combination of get_key, nope, but unknown knowledge 'nope'"):
+        get_knowledge("get_key+nope")
+
+
+def test_a_group_runs_once_per_batch_for_all_its_members():
+    from kgrl.knowledge.base import evaluate_knowledge
+
+    calls = []
+
+    def pole_rules(obs):  # the README's example
+        calls.append(obs)
+        right = obs[:, 2:3] > 0
+        towards = th.cat([~right, right], dim=1)
+        return th.stack([towards, ~towards])
+
+    towards, away = kgrl.knowledge_group(
+        "pole_rules", pole_rules, ["towards_pole", "away_from_pole"], kind="mask", n_actions=2
+    )
+    assert get_knowledge("towards_pole") is towards and towards.group is away.group
+    obs = th.tensor([[0.0, 0.0, 0.1, 0.0], [0.0, 0.0, -0.2, 0.0]])
+    outs = evaluate_knowledge([away, towards], obs, 2)
+    assert len(calls) == 1  # one call for both members
+    assert outs[1].tolist() == [[0.0, 1.0], [1.0, 0.0]] and outs[0].tolist() == [[1.0, 0.0], [0.0, 1.0]]
+    assert th.equal(towards(obs, 2), outs[1]) and len(calls) == 2  # alone, a member runs the group itself
+    # Nothing is kept between calls: a changed batch gets fresh outputs.
+    obs[0, 2] = -1.0
+    assert evaluate_knowledge([towards], obs, 2)[0].tolist() == [[1.0, 0.0], [1.0, 0.0]]
+    # Each member's output is validated as any knowledge's, and a group must give one per member.
+    bad, _ = kgrl.knowledge_group("bad_group", lambda o: th.full((2, o.shape[0], 2), 0.5), ["b1", "b2"], kind="mask")
+    with pytest.raises(KnowledgeOutputError, match=r"knowledge 'b1' returned a mask value 0\.5"):
+        bad(obs, 2)
+    short, _ = kgrl.knowledge_group("short_group", lambda o: [th.ones(o.shape[0], 2)], ["s1", "s2"], kind="mask")
+    with pytest.raises(KnowledgeOutputError, match=r"group 'short_group' returned 1 outputs for its 2 members"):
+        short(obs, 2)

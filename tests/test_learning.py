@@ -30,11 +30,7 @@ def test_ppo_kgrl_learns_empty_5x5(seed):
     env = make_env(cfg.env, n_envs=cfg.n_envs, seed=seed)
     eval_env = make_env(cfg.env, n_envs=10, seed=seed + EVAL_SEED_OFFSET)
     model = build_model(cfg, env)
-    history: list[float] = []
-
-    def reached() -> bool:
-        history.append(evaluate(model, eval_env, 30, deterministic=False).mean_return)
-        return history[-1] >= 0.92
-
-    frames = learn_until(model, reached, budget=100_000, every=4_096)
+    frames, history = learn_until(
+        model, lambda: evaluate(model, eval_env, 30, deterministic=False).mean_return, 0.92, budget=100_000, every=4_096
+    )
     assert frames is not None, f"mean return never reached 0.92 in 100k frames (seed {seed}): {history}"

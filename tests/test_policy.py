@@ -186,3 +186,53 @@ def test_same_seed_same_training(algo):
     cb = Trace()
     model.learn(512, callback=cb)
     assert not np.array_equal(cb.rollouts[-1], rollouts_a[-1])  # the seed matters
+
+
+def test_combined_knowledge_round_trips_through_save_and_load(tmp_path):
+    import subprocess
+    import sys
+
+    import kgrl
+
+    custom = kgrl.combine("get_key", "open_door", mode="union", name="test_key_or_door")
+    model = tiny_model(knowledge=[custom.name, "get_key+open_door+go_to_goal", "get_key|go_to_goal"])
+    model.learn(128)
+    model.save(tmp_path / "model.zip")
+    obs = model.env.reset()
+    for loaded in (PPO.load(tmp_path / "model.zip"), load(tmp_path / "model.zip", "ppo")):
+        assert loaded.policy.knowledge_names == model.policy.knowledge_names
+        th.testing.assert_close(probs(loaded, obs), probs(model, obs), rtol=0, atol=0)
+    # In a fresh interpreter the default names re-bind from their parts; the custom one needs its
+    # `combine` call first, and says so.
+    tiny_model(knowledge=["get_key+open_door+go_to_goal", "get_key|go_to_goal"]).save(tmp_path / "defaults.zip")
+    script = (
+        "import kgrl; m = kgrl.load({path!r}, 'ppo'); print(m.policy.knowledge_names); "
+        "print([k.description for k in m.policy.kgrl.knowledge])"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", script.format(path=str(tmp_path / "defaults.zip"))], capture_output=True, text=True
+    )
+    assert done.returncode == 0, done.stderr
+    assert "['get_key+open_door+go_to_goal', 'get_key|go_to_goal']" in done.stdout
+    assert "first suggestion of get_key+open_door+go_to_goal" in done.stdout
+    done = subprocess.run(
+        [sys.executable, "-c", script.format(path=str(tmp_path / "model.zip"))], capture_output=True, text=True
+    )
+    assert done.returncode != 0 and "test_key_or_door" in done.stderr
+
+
+def test_a_set_changed_before_save_loads_with_the_keys_it_saved(tmp_path):
+    """SB3 saves the algorithm's policy_kwargs as built; kgrl.load follows the keys the policy saved."""
+    import kgrl
+    from kgrl.knowledge.minigrid import go_to_goal
+
+    kgrl.register(kgrl.Knowledge("test_new_rule", go_to_goal.fn, kind="mask", n_actions=7))
+    model = tiny_model()
+    with pytest.warns(UserWarning, match="test_new_rule"):
+        model.policy.set_knowledge(["go_to_goal", "test_new_rule"])
+    assert model.policy_kwargs["knowledge"] == ABC  # SB3's record of the set it was built with
+    model.save(tmp_path / "changed.zip")
+    loaded = load(tmp_path / "changed.zip", "ppo")
+    assert loaded.policy.knowledge_names == ["go_to_goal", "test_new_rule"]
+    obs = model.env.reset()
+    th.testing.assert_close(probs(loaded, obs), probs(model, obs), rtol=0, atol=0)

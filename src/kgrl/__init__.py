@@ -5,7 +5,7 @@ earlier agents); the knowledge set can change at training and evaluation time, a
 weights say at every step which knowledge the agent follows.
 """
 
-from kgrl.knowledge import Knowledge, combine, get_knowledge, knowledge, list_knowledge, register
+from kgrl.knowledge import Knowledge, combine, get_knowledge, knowledge, knowledge_group, list_knowledge, register
 from kgrl.loading import load
 from kgrl.policies import KGRLActorCriticPolicy
 
@@ -18,6 +18,7 @@ __all__ = [
     "combine",
     "get_knowledge",
     "knowledge",
+    "knowledge_group",
     "list_knowledge",
     "load",
     "register",

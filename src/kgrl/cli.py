@@ -28,6 +28,52 @@ def _knowledge_list(text: str) -> list[str]:
     return [t.strip() for t in text.split(",") if t.strip()]
 
 
+# The RunConfig fields that `kgrl train` takes as flags; their help comes from the fields themselves.
+TRAIN_FLAGS = (
+    "env",
+    "algo",
+    "method",
+    "knowledge",
+    "timesteps",
+    "seed",
+    "n_envs",
+    "view_size",
+    "goal_scale",
+    "inner_sac",
+    "checkpoint_freq",
+    "eval_episodes",
+    "device",
+    "threads",
+)
+
+
+def _add_config_flags(p: argparse.ArgumentParser, names: Sequence[str]) -> None:
+    """One flag per :class:`RunConfig` field: type, choices and help from the field; default None (unset:
+    the preset's value, or the config file's)."""
+    import dataclasses
+    import typing
+
+    from kgrl.experiments.config import RunConfig
+
+    hints = typing.get_type_hints(RunConfig)
+    fields = {f.name: f for f in dataclasses.fields(RunConfig)}
+    for name in names:
+        f, hint = fields[name], hints[name]
+        default = f.metadata.get("default_text", f.default)
+        kwargs: dict[str, Any] = {"default": None, "help": f"{f.metadata['help']} (default: {default})"}
+        if hint is bool:
+            kwargs["action"] = argparse.BooleanOptionalAction
+        elif hint == list[str]:
+            kwargs["type"] = _knowledge_list
+            kwargs["metavar"] = "NAME,..."
+            kwargs["help"] = "comma-separated " + kwargs["help"]
+        else:
+            kwargs["type"] = hint
+        if "choices" in f.metadata:
+            kwargs["choices"] = f.metadata["choices"]
+        p.add_argument("--" + name.replace("_", "-"), dest=name, **kwargs)
+
+
 def _add_train(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "train",
@@ -35,33 +81,9 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         description="Train PPO/A2C (or SAC) with or without knowledge. Settings come from the preset for "
         "the algo and env (src/kgrl/experiments/presets), then --config, then the flags below.",
     )
-    p.add_argument("--env", default=None, help=f"Gymnasium env id (default {DEFAULT_ENV})")
-    p.add_argument("--algo", choices=["ppo", "a2c", "sac"], default=None, help="algorithm (default ppo)")
-    p.add_argument("--method", choices=["kgrl", "rl"], default=None, help="kgrl (default) or plain rl")
-    p.add_argument(
-        "--knowledge",
-        type=_knowledge_list,
-        default=None,
-        help="comma-separated knowledge: registered names or module:function (default: the env's preset)",
-    )
-    p.add_argument("--timesteps", type=int, default=None, help="training frames (default: the preset's)")
-    p.add_argument("--seed", type=int, default=None, help="random seed (default 0)")
-    p.add_argument("--n-envs", type=int, default=None, help="parallel envs (default: the preset's)")
-    p.add_argument("--view-size", type=int, default=None, help="MiniGrid agent view size (default 7)")
-    p.add_argument("--goal-scale", type=float, default=None, help="Fetch goal-range scale (default 1)")
-    p.add_argument(
-        "--inner-sac",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help="SAC-KGRL: also train the inner policy as its own SAC actor on every replay batch "
-        "(kgrl's addition; the Fetch presets turn it on; --no-inner-sac is the paper's method)",
-    )
-    p.add_argument("--checkpoint-freq", type=int, default=None, help="save a checkpoint every N frames")
-    p.add_argument("--eval-episodes", type=int, default=None, help="evaluation episodes after training (100)")
+    _add_config_flags(p, TRAIN_FLAGS)
     p.add_argument("--out", default=None, help="run directory (default runs/ENV_ALGO-METHOD_sSEED)")
-    p.add_argument("--device", default=None, help="torch device (default auto)")
-    p.add_argument("--threads", type=int, default=None, help="torch threads (default 1; 0: torch's default)")
-    p.add_argument("--config", default=None, help="YAML file of settings (same keys as config.yaml)")
+    p.add_argument("--config", default=None, help="YAML file of settings (same keys as a run's config.yaml)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--overwrite", action="store_true", help="replace an earlier run in the same run directory")
 
@@ -133,20 +155,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     from kgrl.experiments.runner import train, uses_inner_sac
     from kgrl.knowledge.base import resolve
 
-    overrides: dict[str, Any] = {
-        "method": args.method,
-        "knowledge": args.knowledge,
-        "timesteps": args.timesteps,
-        "seed": args.seed,
-        "n_envs": args.n_envs,
-        "view_size": args.view_size,
-        "goal_scale": args.goal_scale,
-        "checkpoint_freq": args.checkpoint_freq,
-        "eval_episodes": args.eval_episodes,
-        "device": args.device,
-        "threads": args.threads,
-        "inner_sac": args.inner_sac,
-    }
+    overrides: dict[str, Any] = {name: getattr(args, name) for name in TRAIN_FLAGS if name not in ("env", "algo")}
     cfg = resolve_config(
         env=args.env or (None if args.config else DEFAULT_ENV),
         algo=args.algo,
@@ -184,28 +193,17 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def cmd_explain(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
     import numpy as np
 
-    from kgrl.envs import make_env
-    from kgrl.experiments.runner import EVAL_SEED_OFFSET, check_observation_space, env_spec, read_run_config
-    from kgrl.explain import attention_trace, plot_trace, save_trace
-    from kgrl.loading import load
+    from kgrl.experiments.runner import explain_run
 
-    run_dir = Path(args.run_dir)
-    cfg = read_run_config(run_dir)
-    model = load(run_dir / "model.zip", cfg.algo, knowledge=args.knowledge, device=cfg.device)
-    env = make_env(env_spec(cfg, args.env), n_envs=1, seed=args.seed + EVAL_SEED_OFFSET)
-    check_observation_space(model.observation_space, env.observation_space, cfg.env, args.env or cfg.env)
-    trace = attention_trace(model, env, deterministic=args.deterministic)
-    env.close()
-    save_trace(trace, run_dir / "attention.json")
-    png = plot_trace(trace, run_dir / "attention.png", title=f"{args.env or cfg.env}: attention over one episode")
+    trace, json_path, png = explain_run(
+        args.run_dir, env_id=args.env, knowledge=args.knowledge, seed=args.seed, deterministic=args.deterministic
+    )
     print(f"{len(trace.actions)} steps, return {trace.episode_return:.3f}")
     for name, w in trace.weights.items():
         print(f"  {name:<20} mean weight {np.mean(w):.3f}  max {np.max(w):.3f}")
-    print(f"wrote {png} and {run_dir / 'attention.json'}")
+    print(f"wrote {png} and {json_path}")
     return 0
 
 

@@ -15,6 +15,7 @@ from stable_baselines3.common.save_util import load_from_zip_file
 
 from kgrl.errors import ConfigError, KnowledgeNotFoundError, RunDirError
 from kgrl.knowledge.base import Knowledge, get_knowledge, unbound
+from kgrl.nn.attention import knowledge_name
 
 ALGO_CLASSES: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "a2c": A2C, "sac": SAC}
 
@@ -38,6 +39,20 @@ def _bind(name: str) -> Knowledge:
         return get_knowledge(name)
     except KnowledgeNotFoundError as e:
         return unbound(name, str(e))
+
+
+def _names_with_keys(names: list[str], params: dict[str, Any]) -> list[str]:
+    """The knowledge whose keys the saved policy holds.
+
+    SB3 saves the algorithm's ``policy_kwargs`` as they were at construction, so a model whose policy
+    changed its set (``policy.set_knowledge``) before ``save`` records the old names beside the new
+    keys. The keys in the state dict are the truth: names kept in their recorded order, then the others.
+    """
+    state = params.get("policy", {})
+    keyed = [knowledge_name(k.rsplit(".", 1)[1]) for k in state if ".kgrl.keys.keys." in f".{k}"]
+    if not state or set(keyed) == set(names):
+        return names
+    return [n for n in names if n in keyed] + [n for n in keyed if n not in names]
 
 
 def load(
@@ -64,7 +79,7 @@ def load(
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            data, _, _ = load_from_zip_file(path, device="cpu", load_data=True)
+            data, params, _ = load_from_zip_file(path, device="cpu", load_data=True)
     except (zipfile.BadZipFile, KeyError, ValueError, EOFError, RuntimeError) as e:
         raise RunDirError(f"model file '{path}' is corrupt ({type(e).__name__}: {e}); retrain or restore it") from e
     if not data or "policy_kwargs" not in data:
@@ -74,7 +89,8 @@ def load(
     custom: dict[str, Any] = {}
     saved_names = policy_kwargs.get("knowledge")
     if saved_names is not None:
-        policy_kwargs["knowledge"] = [_bind(n if isinstance(n, str) else n.name) for n in saved_names]
+        saved_names = _names_with_keys([n if isinstance(n, str) else n.name for n in saved_names], params or {})
+        policy_kwargs["knowledge"] = [_bind(n) for n in saved_names]
         custom["policy_kwargs"] = policy_kwargs
     elif knowledge:
         raise ConfigError(

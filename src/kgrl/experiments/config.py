@@ -22,27 +22,43 @@ class RunConfig:
     """Everything that defines a training run; saved as ``config.yaml`` in the run directory."""
 
     env: str = dataclasses.field(default="MiniGrid-DoorKey-5x5-v0", metadata={"help": "Gymnasium env id"})
-    algo: str = dataclasses.field(default="ppo", metadata={"help": "ppo, a2c or sac"})
-    method: str = dataclasses.field(default="kgrl", metadata={"help": "kgrl (attend over knowledge) or rl (plain)"})
-    knowledge: list[str] = dataclasses.field(default_factory=list, metadata={"help": "knowledge names"})
-    timesteps: int = dataclasses.field(default=200_000, metadata={"help": "training frames"})
+    algo: str = dataclasses.field(default="ppo", metadata={"help": "algorithm", "choices": ALGOS})
+    method: str = dataclasses.field(
+        default="kgrl", metadata={"help": "kgrl (attend over knowledge) or rl (plain)", "choices": METHODS}
+    )
+    knowledge: list[str] = dataclasses.field(
+        default_factory=list,
+        metadata={
+            "help": "knowledge: registered names, module:function, or combinations a+b (first suggestion) and "
+            "a|b (union of masks)",
+            "default_text": "the env's preset",
+        },
+    )
+    timesteps: int = dataclasses.field(
+        default=200_000, metadata={"help": "training frames", "default_text": "the preset's"}
+    )
     seed: int = dataclasses.field(default=0, metadata={"help": "random seed"})
-    n_envs: int = dataclasses.field(default=16, metadata={"help": "parallel envs"})
-    vec_env: str = dataclasses.field(default="dummy", metadata={"help": "dummy or subproc"})
-    view_size: int = dataclasses.field(default=7, metadata={"help": "MiniGrid view size"})
-    goal_scale: float = dataclasses.field(default=1.0, metadata={"help": "Fetch goal-range scale"})
-    eval_episodes: int = dataclasses.field(default=100, metadata={"help": "evaluation episodes"})
+    n_envs: int = dataclasses.field(default=16, metadata={"help": "parallel envs", "default_text": "the preset's"})
+    vec_env: str = dataclasses.field(
+        default="dummy", metadata={"help": "vectorised env class", "choices": ("dummy", "subproc")}
+    )
+    view_size: int = dataclasses.field(default=7, metadata={"help": "MiniGrid agent view size (odd, >= 3)"})
+    goal_scale: float = dataclasses.field(default=1.0, metadata={"help": "Fetch goal-range scale (paper Figure 7)"})
+    eval_episodes: int = dataclasses.field(default=100, metadata={"help": "evaluation episodes after training"})
     deterministic_eval: bool | None = dataclasses.field(
         default=None, metadata={"help": "greedy evaluation (None: stochastic for discrete, greedy for continuous)"}
     )
     inner_sac: bool = dataclasses.field(
         default=False,
         metadata={
-            "help": "SAC-KGRL: also train the inner policy as a SAC actor of its own on every replay batch "
-            "(kgrl's addition, not in the paper; see kgrl.algos.InnerPolicySAC)"
+            "help": "SAC-KGRL: also train the inner policy as its own SAC actor on every replay batch "
+            "(kgrl.algos.InnerPolicySAC; kgrl's addition, not the paper's method; the Fetch presets turn it on)",
+            "default_text": "the preset's",
         },
     )
-    checkpoint_freq: int = dataclasses.field(default=0, metadata={"help": "save every N frames (0: only at the end)"})
+    checkpoint_freq: int = dataclasses.field(
+        default=0, metadata={"help": "save a checkpoint every N frames (0: only the model at the end)"}
+    )
     device: str = dataclasses.field(default="auto", metadata={"help": "torch device"})
     threads: int = dataclasses.field(
         default=1, metadata={"help": "torch intra-op threads (0: torch's default); 1 is fastest for these small nets"}

@@ -25,13 +25,13 @@ from kgrl.envs import EnvSpec, is_minigrid, make_env
 from kgrl.errors import ConfigError, ObservationSpaceError, RunDirError
 from kgrl.evaluation import EvalResult, evaluate
 from kgrl.experiments.config import RunConfig
+from kgrl.explain import AttentionTrace
 from kgrl.knowledge.base import resolve
 from kgrl.loading import ALGO_CLASSES, load
 from kgrl.nn.extractors import MiniGridCNN
 from kgrl.policies.actor_critic import KGRLActorCriticPolicy
 
 ACTIVATIONS = {"tanh": th.nn.Tanh, "relu": th.nn.ReLU, "elu": th.nn.ELU, "leaky_relu": th.nn.LeakyReLU}
-KGRL_POLICY_KEYS = ("d_k", "similarity", "temperature", "beta", "key_query_arch")
 EVAL_SEED_OFFSET = 10_000  # evaluation envs never share seeds with training envs
 
 
@@ -62,7 +62,7 @@ def policy_kwargs_for(cfg: RunConfig, observation_space: gym.Space) -> dict[str,
     if cfg.method == "kgrl":
         pk["knowledge"] = list(cfg.knowledge)
     else:
-        for key in (*KGRL_POLICY_KEYS, "knowledge"):
+        for key in KGRLActorCriticPolicy.kgrl_options:  # every KGRL option (SAC's are a subset)
             pk.pop(key, None)
     return pk
 
@@ -251,6 +251,40 @@ def evaluate_run(
         )
         (run_dir / f"{tag}.json").write_text(json.dumps(result.to_dict(), indent=2))
     return result
+
+
+def explain_run(
+    run_dir: str | Path,
+    *,
+    env_id: str | None = None,
+    knowledge: list[str] | None = None,
+    seed: int = 0,
+    deterministic: bool = False,
+) -> tuple[AttentionTrace, Path, Path]:
+    """Play one episode with a run's model and record the attention at every step (paper Figure 4).
+
+    Writes ``RUN_DIR/attention.json`` and ``RUN_DIR/attention.png``.
+
+    :param env_id: play on another env (its observations must have the trained layout).
+    :param knowledge: explain with another knowledge set.
+    :param seed: episode seed (offset as evaluation seeds are, away from the training envs').
+    :return: the trace and the paths of the JSON and the plot.
+    """
+    from kgrl.explain import attention_trace, plot_trace, save_trace
+
+    run_dir = Path(run_dir)
+    cfg = read_run_config(run_dir)
+    set_threads(cfg.threads)
+    model = load(run_dir / "model.zip", cfg.algo, knowledge=knowledge, device=cfg.device)
+    env = make_env(env_spec(cfg, env_id), n_envs=1, seed=seed + EVAL_SEED_OFFSET)
+    try:
+        check_observation_space(model.observation_space, env.observation_space, cfg.env, env_id or cfg.env)
+        trace = attention_trace(model, env, deterministic=deterministic)
+    finally:
+        env.close()
+    json_path = save_trace(trace, run_dir / "attention.json")
+    png = plot_trace(trace, run_dir / "attention.png", title=f"{env_id or cfg.env}: attention over one episode")
+    return trace, json_path, png
 
 
 def _shapes(space: gym.Space) -> dict[str, tuple[int, ...]] | tuple[int, ...] | None:

@@ -1,11 +1,14 @@
-"""External knowledge: the :class:`Knowledge` type, its registry, validation and combination."""
+"""External knowledge: the :class:`Knowledge` type, groups, its registry, validation and combination."""
 
 from kgrl.knowledge.base import (
     Knowledge,
+    KnowledgeGroup,
     Obs,
     combine,
+    evaluate_knowledge,
     get_knowledge,
     knowledge,
+    knowledge_group,
     list_knowledge,
     register,
     resolve,
@@ -14,10 +17,13 @@ from kgrl.knowledge.base import (
 
 __all__ = [
     "Knowledge",
+    "KnowledgeGroup",
     "Obs",
     "combine",
+    "evaluate_knowledge",
     "get_knowledge",
     "knowledge",
+    "knowledge_group",
     "list_knowledge",
     "register",
     "resolve",

@@ -65,6 +65,7 @@ class Knowledge:
     :param group: the :class:`KnowledgeGroup` that computes this knowledge together with others (set
         by :func:`knowledge_group`); ``fn`` then picks this member's output from the group's.
     :param group_index: this member's position in the group's outputs.
+    :param recipe: for a :func:`combine` result, its mode and parts.
     """
 
     name: str
@@ -76,6 +77,7 @@ class Knowledge:
     validate: bool = True
     group: KnowledgeGroup | None = None
     group_index: int = 0
+    recipe: tuple[str, tuple[Knowledge, ...]] | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -381,6 +383,9 @@ def get_knowledge(spec: str | Knowledge) -> Knowledge:
     _load_builtins()
     if spec in _REGISTRY:
         return _REGISTRY[spec]
+    combined = _parse_combined(spec) if ("+" in spec or "|" in spec) else None
+    if combined is not None:
+        return combined
     if ":" not in spec:
         known = ", ".join(sorted(_REGISTRY)) or "none"
         raise KnowledgeNotFoundError(
@@ -453,48 +458,77 @@ def _has_suggestion(kind: str, out: th.Tensor) -> th.Tensor:
     return (out.amax(dim=-1) - out.amin(dim=-1)) > 1e-6  # a uniform row suggests nothing
 
 
-def combine(*parts: str | Knowledge, name: str | None = None, mode: str = "first") -> Knowledge:
+COMBINE_SEPARATORS = {"first": "+", "sum": "+", "union": "|"}
+
+
+def combine(*parts: str | Knowledge, name: str | None = None, mode: str | None = None) -> Knowledge:
     """Merge non-conflicting knowledge into one (paper A.1.4: KG1+KG2+KG3).
 
+    The result is registered under its name, so that a policy holding it saves and loads like any
+    other knowledge. Its default name also resolves by itself in a fresh process, where the parts do:
+    ``get_knowledge("a+b+c")`` is ``combine("a", "b", "c")`` and ``"a|b"`` is ``combine("a", "b",
+    mode="union")``. Under a name of your own, call ``combine`` again (in the module that defines your
+    knowledge, say) before loading.
+
     :param parts: the knowledge to merge, in priority order.
-    :param name: name of the result (default: the parts' names joined by ``+``).
+    :param name: name of the result (default: the parts' names joined by ``+``, or by ``|`` for
+        ``mode="union"``).
     :param mode: discrete knowledge: ``"first"`` (per state, the first part that suggests anything;
         the default) or ``"union"`` (masks only: every action any part suggests). Continuous
         knowledge: ``"sum"`` of the means (parts that are zero where the others act, as the paper's
-        Fetch rules), with the log-std of the first part.
+        Fetch rules), with the log-std of the first part; the default.
+    :raises ValueError: if the name is registered already for other knowledge.
     """
-    ks = resolve(parts)
+    combined = _combined(resolve(parts), name, mode)
+    existing = _REGISTRY.get(combined.name)
+    if existing is not None and existing.recipe == combined.recipe:
+        return existing  # the same combination again
+    if existing is not None:
+        raise ValueError(
+            f"knowledge '{combined.name}' is already registered as something else; give the combination another "
+            "name (combine(..., name=...))"
+        )
+    return register(combined)
+
+
+def _combined(ks: list[Knowledge], name: str | None, mode: str | None) -> Knowledge:
+    """The combination of ``ks`` (not registered)."""
     if not ks:
         raise ValueError("combine needs at least one knowledge")
     kinds = {k.kind for k in ks}
-    cname = name or "+".join(k.name for k in ks)
-    if kinds == {"gaussian"}:
-        if mode != "sum":
-            raise ValueError(f"continuous knowledge combines with mode='sum', not {mode!r}")
+    continuous = kinds == {"gaussian"}
+    if "gaussian" in kinds and not continuous:
+        raise ValueError("cannot combine discrete and continuous knowledge")
+    mode = mode or ("sum" if continuous else "first")
+    if continuous and mode != "sum":
+        raise ValueError(f"continuous knowledge combines with mode='sum', not {mode!r}")
+    if not continuous and mode not in ("first", "union"):
+        raise ValueError(f"unknown combine mode {mode!r}; use 'first' or 'union'")
+    if mode == "union" and kinds != {"mask"}:
+        raise ValueError("mode='union' combines masks only; use mode='first'")
+    cname = name or COMBINE_SEPARATORS[mode].join(k.name for k in ks)
+    recipe = (mode, tuple(ks))
+    if continuous:
 
         def summed(obs: Obs) -> KnowledgeOutput:
-            outs = [k(obs) for k in ks]
+            outs = evaluate_knowledge(ks, obs)
             mean = th.stack([o[0] for o in outs]).sum(dim=0)
             return mean, outs[0][1].expand_as(mean)
 
-        return Knowledge(cname, summed, "gaussian", action_dim=ks[0].action_dim, description=f"combined: {cname}")
-    if "gaussian" in kinds:
-        raise ValueError("cannot combine discrete and continuous knowledge")
+        return Knowledge(
+            cname, summed, "gaussian", action_dim=ks[0].action_dim, description=f"combined: {cname}", recipe=recipe
+        )
     n_actions = next((k.n_actions for k in ks if k.n_actions is not None), None)
     if mode == "union":
-        if kinds != {"mask"}:
-            raise ValueError("mode='union' combines masks only; use mode='first'")
 
         def union(obs: Obs) -> th.Tensor:
-            return th.stack([k(obs) for k in ks]).amax(dim=0)
+            return th.stack(evaluate_knowledge(ks, obs)).amax(dim=0)
 
-        return Knowledge(cname, union, "mask", n_actions=n_actions, description=f"union of {cname}")
-    if mode != "first":
-        raise ValueError(f"unknown combine mode {mode!r}; use 'first' or 'union'")
+        return Knowledge(cname, union, "mask", n_actions=n_actions, description=f"union of {cname}", recipe=recipe)
     out_kind = "mask" if kinds == {"mask"} else "probs"
 
     def first(obs: Obs) -> th.Tensor:
-        outs = [k(obs) for k in ks]
+        outs = evaluate_knowledge(ks, obs)  # a group among the parts runs once
         if out_kind == "probs":
             outs = [_as_probs(k.kind, o) for k, o in zip(ks, outs)]
         result = outs[-1]
@@ -503,4 +537,22 @@ def combine(*parts: str | Knowledge, name: str | None = None, mode: str = "first
             result = th.where(_has_suggestion(k.kind if out_kind == "mask" else "probs", o)[:, None], o, result)
         return result
 
-    return Knowledge(cname, first, out_kind, n_actions=n_actions, description=f"first suggestion of {cname}")
+    return Knowledge(
+        cname, first, out_kind, n_actions=n_actions, description=f"first suggestion of {cname}", recipe=recipe
+    )
+
+
+def _parse_combined(spec: str) -> Knowledge | None:
+    """``"a+b"`` or ``"a|b"`` as the combination of its parts (None if it names no parts)."""
+    for mode, sep in (("union", "|"), (None, "+")):
+        if sep in spec:
+            parts = spec.split(sep)
+            if all(parts):
+                try:
+                    ks = resolve(parts)
+                except KnowledgeNotFoundError as e:
+                    raise KnowledgeNotFoundError(
+                        f"knowledge '{spec}' is the combination of {', '.join(parts)}, but {e}"
+                    ) from e
+                return _combined(ks, spec, mode)
+    return None
