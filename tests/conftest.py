@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 from collections.abc import Sequence
 
@@ -13,6 +14,9 @@ from minigrid.core.grid import Grid
 from minigrid.core.mission import MissionSpace
 from minigrid.core.world_object import Door, Goal, Key
 from minigrid.minigrid_env import MiniGridEnv
+
+with contextlib.suppress(ImportError):  # it registers its envs on import: before any test's registry snapshot
+    import gymnasium_robotics  # noqa: F401
 
 th.set_num_threads(1)  # small nets on 2 cores: threads only add overhead
 

@@ -61,14 +61,31 @@ def test_train_eval_and_corrupt_run_dir(tmp_path, capsys):
     first = json.loads((run / "eval.json").read_text())
     assert first["episodes"] == 4
     assert main(["eval", str(run)]) == 0  # the same evaluation again, from the saved model
-    assert json.loads((run / "eval.json").read_text())["returns"] == first["returns"]
+    same = run / "eval_MiniGrid-Empty-5x5-v0_kg-go_to_goal_sampled_4ep_seed0_goal1.json"
+    assert f"wrote {same}" in capsys.readouterr().out
+    assert json.loads(same.read_text())["returns"] == first["returns"]
+    assert json.loads((run / "eval.json").read_text()) == first  # the training-time evaluation stays
+    # Every setting that changes the result names its own file; none replaces another.
+    for flags in (["--deterministic"], ["--episodes", "3"], ["--seed", "5"]):
+        assert main(["eval", str(run), *flags]) == 0
+    names = sorted(p.name for p in run.glob("eval_*.json"))
+    assert names == [
+        "eval_MiniGrid-Empty-5x5-v0_kg-go_to_goal_greedy_4ep_seed0_goal1.json",
+        "eval_MiniGrid-Empty-5x5-v0_kg-go_to_goal_sampled_3ep_seed0_goal1.json",
+        "eval_MiniGrid-Empty-5x5-v0_kg-go_to_goal_sampled_4ep_seed0_goal1.json",
+        "eval_MiniGrid-Empty-5x5-v0_kg-go_to_goal_sampled_4ep_seed5_goal1.json",
+    ]
+    # A different result under the same name (here: a changed file) is kept, the new one beside it.
+    same.write_text(same.read_text().replace('"episodes": 4', '"episodes": 4, "note": "edited"'))
+    assert main(["eval", str(run)]) == 0
+    assert "edited" in same.read_text() and same.with_name(same.stem + "-2.json").is_file()
     capsys.readouterr()
 
     assert main(["eval", str(run), "--episodes", "3", "--knowledge", "go_to_goal,get_key"]) == 0
     captured = capsys.readouterr()
     assert "knowledge: go_to_goal, get_key" in captured.out
     assert "get_key had no learned key" in captured.err
-    assert (run / "eval_kg-go_to_goal+get_key.json").is_file()
+    assert (run / "eval_MiniGrid-Empty-5x5-v0_kg-go_to_goal,get_key_sampled_3ep_seed0_goal1.json").is_file()
     assert (
         main(["eval", str(run), "--episodes", "3", "--knowledge", "none", "--env", "MiniGrid-Empty-Random-5x5-v0"]) == 0
     )

@@ -92,8 +92,10 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "eval",
         help="evaluate a trained run",
-        description="Evaluate RUN_DIR/model.zip; prints and saves (RUN_DIR/eval*.json) the mean and minimum "
-        "return and the success rate.",
+        description="Evaluate RUN_DIR/model.zip; prints the mean and minimum return and the success rate, and "
+        "saves them as RUN_DIR/eval_<settings>.json, named after the env, knowledge, greedy or sampled actions, "
+        "episodes, seed and goal scale. No earlier result is replaced (a different result under the same name "
+        "gets a -2, -3, ... suffix), and the evaluation `kgrl train` wrote stays in RUN_DIR/eval.json.",
     )
     p.add_argument("run_dir", help="a directory written by `kgrl train`")
     p.add_argument("--env", default=None, help="evaluate on another env (zero-shot), e.g. MiniGrid-Unlock-v0")
@@ -189,6 +191,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         goal_scale=args.goal_scale,
     )
     print(result.summary())
+    print(f"wrote {result.path}")
     return 0
 
 

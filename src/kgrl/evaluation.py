@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -21,6 +22,9 @@ class EvalResult:
     deterministic: bool
     env: str = ""
     knowledge: list[str] = dataclasses.field(default_factory=list)
+    seed: int | None = None
+    goal_scale: float | None = None
+    path: Path | None = None  # where it was saved, if it was
 
     @property
     def mean_return(self) -> float:
@@ -40,6 +44,8 @@ class EvalResult:
             "knowledge": self.knowledge,
             "episodes": len(self.returns),
             "deterministic": self.deterministic,
+            "seed": self.seed,
+            "goal_scale": self.goal_scale,
             "mean_return": self.mean_return,
             "std_return": float(np.std(self.returns)),
             "min_return": self.min_return,

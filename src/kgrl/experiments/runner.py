@@ -181,7 +181,7 @@ def train(
     plot_learning_curve(
         run_dir / "progress.csv", run_dir / "learning_curve.png", title=f"{cfg.env} {cfg.algo}-{cfg.method}"
     )
-    result = evaluate_run(run_dir, model=model)
+    result = evaluate_run(run_dir, model=model, save="eval")
     return run_dir, result
 
 
@@ -214,9 +214,15 @@ def evaluate_run(
     seed: int | None = None,
     goal_scale: float | None = None,
     model: BaseAlgorithm | None = None,
-    save: bool = True,
+    save: bool | str = True,
 ) -> EvalResult:
-    """Evaluate a run's model (optionally on another env, with another knowledge set)."""
+    """Evaluate a run's model (optionally on another env, with another knowledge set).
+
+    :param save: write the result into the run directory: ``True`` names the file after every setting
+        that changes the result (env, knowledge, goal scale, greedy or sampled, episodes, seed), and never
+        replaces an earlier result that differs (a ``-2``, ``-3``, ... suffix is added); a string is the
+        file's own stem (``"eval"`` for the evaluation that ``train`` runs); ``False`` writes nothing.
+    """
     run_dir = Path(run_dir)
     cfg = read_run_config(run_dir)
     if goal_scale is not None:
@@ -243,13 +249,13 @@ def evaluate_run(
     env.close()
     result.env = env_id or cfg.env
     result.knowledge = model.policy.knowledge_names if hasattr(model.policy, "knowledge_names") else []
-    if save:
-        tag = (
-            "eval"
-            if env_id is None and knowledge is None and goal_scale is None
-            else _eval_tag(env_id, knowledge, goal_scale)
-        )
-        (run_dir / f"{tag}.json").write_text(json.dumps(result.to_dict(), indent=2))
+    result.seed = eval_seed - EVAL_SEED_OFFSET
+    result.goal_scale = cfg.goal_scale
+    if isinstance(save, str):  # the run's own evaluation: `train` owns it
+        result.path = run_dir / f"{save}.json"
+        result.path.write_text(json.dumps(result.to_dict(), indent=2))
+    elif save:
+        result.path = _write_new(run_dir, _eval_stem(result), result.to_dict())
     return result
 
 
@@ -307,12 +313,23 @@ def check_observation_space(trained: gym.Space, env_space: gym.Space, trained_en
         )
 
 
-def _eval_tag(env_id: str | None, knowledge: list[str] | None, goal_scale: float | None) -> str:
-    parts = ["eval"]
-    if env_id:
-        parts.append(env_id)
-    if knowledge is not None:
-        parts.append("kg-" + ("+".join(knowledge) if knowledge else "none"))
-    if goal_scale is not None:
-        parts.append(f"goal{goal_scale:g}")
-    return "_".join(p.replace(":", "-").replace("/", "-") for p in parts)
+def _eval_stem(result: EvalResult) -> str:
+    """A file stem naming every setting of an evaluation."""
+    kg = ",".join(result.knowledge) if result.knowledge else "none"
+    mode = "greedy" if result.deterministic else "sampled"
+    stem = f"eval_{result.env}_kg-{kg}_{mode}_{len(result.returns)}ep_seed{result.seed}_goal{result.goal_scale:g}"
+    return stem.replace(":", "-").replace("/", "-")
+
+
+def _write_new(run_dir: Path, stem: str, data: dict[str, Any]) -> Path:
+    """Write ``data`` as ``run_dir/stem.json``, unless a different result is there: then ``stem-2.json``, ...
+    (the same result again is left as it is)."""
+    text = json.dumps(data, indent=2)
+    for n in range(1, 10_000):
+        path = run_dir / (f"{stem}.json" if n == 1 else f"{stem}-{n}.json")
+        if not path.exists():
+            path.write_text(text)
+            return path
+        if path.read_text() == text:
+            return path
+    raise RunDirError(f"'{run_dir}' holds 10,000 evaluations named {stem}; move some elsewhere")
