@@ -2,6 +2,7 @@
 
 kgrl train                       # PPO-KGRL on MiniGrid-DoorKey-5x5-v0 with the paper's three rules
 kgrl train --env MiniGrid-Unlock-v0 --knowledge open_door --timesteps 300000
+kgrl train --resume runs/MiniGrid-DoorKey-5x5-v0_ppo-kgrl_s0    # continue a killed run from its checkpoint
 kgrl eval runs/MiniGrid-DoorKey-5x5-v0_ppo-kgrl_s0 --knowledge go_to_goal,open_door   # knowledge changed
 kgrl eval runs/MiniGrid-DoorKey-5x5-v0_ppo-kgrl_s0 --env MiniGrid-Unlock-v0             # zero-shot
 kgrl explain runs/MiniGrid-DoorKey-5x5-v0_ppo-kgrl_s0    # attention weights over one episode (Fig. 4)
@@ -16,7 +17,7 @@ import warnings
 from collections.abc import Sequence
 from typing import Any
 
-from kgrl.errors import KgrlError
+from kgrl.errors import ConfigError, KgrlError, TrainingInterrupted
 
 DEFAULT_ENV = "MiniGrid-DoorKey-5x5-v0"
 
@@ -41,6 +42,8 @@ TRAIN_FLAGS = (
     "goal_scale",
     "inner_sac",
     "checkpoint_freq",
+    "checkpoint_minutes",
+    "keep_checkpoints",
     "eval_episodes",
     "device",
     "threads",
@@ -83,6 +86,12 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     )
     _add_config_flags(p, TRAIN_FLAGS)
     p.add_argument("--out", default=None, help="run directory (default runs/ENV_ALGO-METHOD_sSEED)")
+    p.add_argument(
+        "--resume",
+        metavar="RUN_DIR",
+        default=None,
+        help="continue a killed or interrupted run from its last good checkpoint, with its own settings",
+    )
     p.add_argument("--config", default=None, help="YAML file of settings (same keys as a run's config.yaml)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--overwrite", action="store_true", help="replace an earlier run in the same run directory")
@@ -154,8 +163,20 @@ def build_parser() -> argparse.ArgumentParser:
 def cmd_train(args: argparse.Namespace) -> int:
     from kgrl.envs import check_env_id
     from kgrl.experiments.config import resolve_config
-    from kgrl.experiments.runner import train, uses_inner_sac
+    from kgrl.experiments.runner import resume, train, uses_inner_sac
     from kgrl.knowledge.base import resolve
+
+    if args.resume is not None:
+        given = [f"--{n.replace('_', '-')}" for n in TRAIN_FLAGS if getattr(args, n) is not None]
+        given += [flag for flag, value in (("--out", args.out), ("--config", args.config)) if value is not None]
+        given += ["--overwrite"] if args.overwrite else []
+        if given:
+            raise ConfigError(f"--resume continues a run with its own config.yaml; leave out {', '.join(given)}")
+        print(f"resuming {args.resume}")
+        run_dir, result = resume(args.resume, progress_bar=not args.no_progress)
+        print(f"run directory: {run_dir}")
+        print(result.summary())
+        return 0
 
     overrides: dict[str, Any] = {name: getattr(args, name) for name in TRAIN_FLAGS if name not in ("env", "algo")}
     cfg = resolve_config(
@@ -233,6 +254,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         with warnings.catch_warnings():
             warnings.showwarning = _one_line_warning
             return handlers[args.command](args)
+    except TrainingInterrupted as e:
+        print(f"kgrl {args.command}: {e}", file=sys.stderr)
+        return 130
     except KgrlError as e:
         if args.traceback:
             raise

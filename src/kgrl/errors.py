@@ -36,3 +36,19 @@ class ConfigError(KgrlError, ValueError):
 
 class ObservationSpaceError(KgrlError, ValueError):
     """A model asked to act in an environment whose observations it cannot read."""
+
+
+class CheckpointError(KgrlError, OSError):
+    """A checkpoint that cannot be written (a full disk) or read (missing, corrupt, incompatible)."""
+
+
+class KnowledgeError(KgrlError, RuntimeError):
+    """A knowledge function that raised while the policy called it."""
+
+
+class TrainingStopped(KgrlError, RuntimeError):
+    """Training stopped by a failure it cannot go on from (a knowledge function); its checkpoints stay."""
+
+
+class TrainingInterrupted(KgrlError):
+    """Training stopped on request (Ctrl-C) after writing a checkpoint."""

@@ -57,8 +57,16 @@ class RunConfig:
         },
     )
     checkpoint_freq: int = dataclasses.field(
-        default=0, metadata={"help": "save a checkpoint every N frames (0: only the model at the end)"}
+        default=0, metadata={"help": "also write a checkpoint every N frames (0: by time only)"}
     )
+    checkpoint_minutes: float = dataclasses.field(
+        default=10.0,
+        metadata={
+            "help": "write a checkpoint every N minutes, at the next rollout start (0: by frames only); "
+            "one is always written when training starts"
+        },
+    )
+    keep_checkpoints: int = dataclasses.field(default=3, metadata={"help": "checkpoints to keep (the newest)"})
     device: str = dataclasses.field(default="auto", metadata={"help": "torch device"})
     threads: int = dataclasses.field(
         default=1, metadata={"help": "torch intra-op threads (0: torch's default); 1 is fastest for these small nets"}
@@ -84,9 +92,11 @@ class RunConfig:
             raise ConfigError(f"{where}: algo must be one of {', '.join(ALGOS)}, got '{self.algo}'")
         if self.method not in METHODS:
             raise ConfigError(f"{where}: method must be one of {', '.join(METHODS)}, got '{self.method}'")
-        for name in ("timesteps", "n_envs", "eval_episodes"):
+        for name in ("timesteps", "n_envs", "eval_episodes", "keep_checkpoints"):
             if int(getattr(self, name)) <= 0:
                 raise ConfigError(f"{where}: {name} must be > 0, got {getattr(self, name)}")
+        if self.checkpoint_freq < 0 or self.checkpoint_minutes < 0:
+            raise ConfigError(f"{where}: checkpoint_freq and checkpoint_minutes must be >= 0")
         if self.inner_sac and self.algo != "sac":
             raise ConfigError(f"{where}: inner_sac trains SAC-KGRL's inner policy; it needs algo sac, not {self.algo}")
         if not isinstance(self.knowledge, list):

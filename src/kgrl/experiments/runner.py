@@ -6,9 +6,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import signal
+import sys
+import threading
 import time
-from collections.abc import Sequence
+import warnings
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -16,15 +21,35 @@ import gymnasium as gym
 import torch as th
 import yaml
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
-from stable_baselines3.common.logger import configure
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.policies import ActorCriticPolicy, MultiInputActorCriticPolicy
 from stable_baselines3.common.torch_layers import CombinedExtractor
 
+from kgrl import __version__
 from kgrl.envs import EnvSpec, is_minigrid, make_env
-from kgrl.errors import ConfigError, ObservationSpaceError, RunDirError
+from kgrl.errors import (
+    CheckpointError,
+    ConfigError,
+    KgrlError,
+    ObservationSpaceError,
+    RunDirError,
+    TrainingInterrupted,
+    TrainingStopped,
+)
 from kgrl.evaluation import EvalResult, evaluate
+from kgrl.experiments.checkpoints import (
+    CHECKPOINTS,
+    Checkpoint,
+    RunCheckpoints,
+    latest_checkpoint,
+    list_checkpoints,
+    load_pickle,
+    restore_buffer,
+    set_rng_state,
+    write_checkpoint,
+)
 from kgrl.experiments.config import RunConfig
+from kgrl.experiments.run_log import PROGRESS, csv_rows, run_logger
 from kgrl.explain import AttentionTrace
 from kgrl.knowledge.base import resolve
 from kgrl.loading import ALGO_CLASSES, load
@@ -33,6 +58,8 @@ from kgrl.policies.actor_critic import KGRLActorCriticPolicy
 
 ACTIVATIONS = {"tanh": th.nn.Tanh, "relu": th.nn.ReLU, "elu": th.nn.ELU, "leaky_relu": th.nn.LeakyReLU}
 EVAL_SEED_OFFSET = 10_000  # evaluation envs never share seeds with training envs
+RUN_INFO = "kgrl.json"  # the kgrl version and run-directory format that wrote a run
+RUN_FORMAT = 1  # bumped when a run directory written before can no longer be read
 
 
 def set_threads(threads: int) -> None:
@@ -135,36 +162,155 @@ def train(
 ) -> tuple[Path, EvalResult]:
     """Train, save, evaluate and plot one run. Returns the run directory and the evaluation.
 
+    Checkpoints are written as training goes (``cfg.checkpoint_minutes``, ``cfg.checkpoint_freq``);
+    :func:`resume` continues a run that was killed. Ctrl-C writes a checkpoint and stops
+    (:class:`~kgrl.errors.TrainingInterrupted`); a knowledge function that fails stops the run with
+    :class:`~kgrl.errors.TrainingStopped`, its checkpoints intact.
+
     :param overwrite: replace the results of an earlier run in ``run_dir`` (otherwise an error).
     :param callbacks: more SB3 callbacks for ``learn`` (after the runner's own checkpoints).
     """
     run_dir = Path(run_dir) if run_dir else default_run_dir(cfg)
-    if (run_dir / "model.zip").exists() and not overwrite:
+    last = latest_checkpoint(run_dir)
+    if not overwrite and (run_dir / "model.zip").exists():
         raise RunDirError(
             f"run directory '{run_dir}' already holds a trained model; choose another --out, or pass --overwrite"
         )
+    if not overwrite and last is not None:
+        raise RunDirError(
+            f"run directory '{run_dir}' holds an unfinished run (checkpoint at frame {last.frames}); continue it with "
+            f"`kgrl train --resume {run_dir}`, or pass --overwrite to start again"
+        )
+    if overwrite:
+        _clear_run(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     set_threads(cfg.threads)
     (run_dir / "config.yaml").write_text(yaml.safe_dump(cfg.to_dict(), sort_keys=False))
+    (run_dir / RUN_INFO).write_text(json.dumps({"kgrl_version": __version__, "run_format": RUN_FORMAT}, indent=2))
     env = make_env(env_spec(cfg), n_envs=cfg.n_envs, seed=cfg.seed, vec_env=cfg.vec_env)
     model = build_model(cfg, env)
-    model.set_logger(configure(str(run_dir), ["csv", "tensorboard"]))
-    all_callbacks: list[BaseCallback] = []
-    if cfg.checkpoint_freq > 0:
-        all_callbacks.append(
-            CheckpointCallback(
-                save_freq=max(cfg.checkpoint_freq // cfg.n_envs, 1),
-                save_path=str(run_dir / "checkpoints"),
-                name_prefix="model",
-                save_replay_buffer=cfg.algo == "sac",
-            )
+    model.set_logger(run_logger(run_dir))
+    return _learn_and_finish(cfg, run_dir, model, env, progress_bar, callbacks, resumed_from=None)
+
+
+def resume(
+    run_dir: str | Path, progress_bar: bool = True, callbacks: Sequence[BaseCallback] = ()
+) -> tuple[Path, EvalResult]:
+    """Continue a run that was killed or interrupted from its last good checkpoint, to its frame count.
+
+    ``progress.csv`` and the TensorBoard events go on where the checkpoint left them (no duplicated and
+    no missing rows). A checkpoint that cannot be read is skipped for the one before it, with a warning.
+    Where the env's state was saved (MiniGrid), the resumed run repeats what the uninterrupted run would
+    have done; where it could not be (Fetch's MuJoCo envs rebuild themselves on unpickling), the envs
+    start fresh episodes and HER's last, unfinished episode is cut.
+    """
+    run_dir = Path(run_dir)
+    cfg = read_run_config(run_dir)
+    if (run_dir / "model.zip").exists():
+        raise RunDirError(f"run '{run_dir}' has finished (model.zip is there): nothing to resume")
+    found = list_checkpoints(run_dir)
+    if not found:
+        raise RunDirError(
+            f"run '{run_dir}' has no complete checkpoint to resume from; start it again with `kgrl train --overwrite`"
         )
+    set_threads(cfg.threads)
+    errors = []
+    for ckpt in reversed(found):
+        try:
+            model, env = _restore(cfg, run_dir, ckpt)
+        except (CheckpointError, RunDirError) as e:
+            errors.append(f"frame {ckpt.frames}: {e}")
+            warnings.warn(f"checkpoint at frame {ckpt.frames} cannot be read ({e}); trying an older one", stacklevel=2)
+            continue
+        return _learn_and_finish(cfg, run_dir, model, env, progress_bar, callbacks, resumed_from=ckpt)
+    raise RunDirError(f"no checkpoint of '{run_dir}' can be read: {'; '.join(errors)}")
+
+
+def _restore(cfg: RunConfig, run_dir: Path, ckpt: Checkpoint) -> tuple[BaseAlgorithm, Any]:
+    """The model and env of a checkpoint, with the log continued and the random states restored."""
+    manifest = ckpt.manifest
+    env_state = bool(manifest.get("env_state"))
+    env = load_pickle(ckpt.path / "env.pkl", "env state") if env_state else None
+    if env is None:
+        env = make_env(env_spec(cfg), n_envs=cfg.n_envs, seed=cfg.seed, vec_env=cfg.vec_env)
+    # force_reset=False keeps the observation the run stopped at (SB3 would reset the env on load).
+    model = load(ckpt.path / "model.zip", cfg.algo, env=env, device=cfg.device, force_reset=not env_state)
+    if (ckpt.path / "replay_buffer.pkl").is_file():
+        restore_buffer(model, ckpt.path / "replay_buffer.pkl", truncate_last_trajectory=not env_state)  # type: ignore[arg-type]
+    logger = run_logger(run_dir, resume_rows=int(manifest.get("log_rows", 0)), resume_step=ckpt.frames)
+    pending = load_pickle(ckpt.path / "logger.pkl", "log state")
+    logger.name_to_value.update(pending["name_to_value"])
+    logger.name_to_count.update(pending["name_to_count"])
+    logger.name_to_excluded.update(pending["name_to_excluded"])
+    model.set_logger(logger)
+    set_rng_state(load_pickle(ckpt.path / "rng.pkl", "random state"))  # last: nothing above may draw from it
+    return model, env
+
+
+def _clear_run(run_dir: Path) -> None:
+    """What ``--overwrite`` replaces: the earlier run's model, checkpoints and logs (evaluations stay)."""
+    import shutil
+
+    shutil.rmtree(run_dir / CHECKPOINTS, ignore_errors=True)
+    for name in ("model.zip", "train.json", PROGRESS, "learning_curve.png"):
+        (run_dir / name).unlink(missing_ok=True)
+    for events in run_dir.glob("events.out.tfevents*"):
+        events.unlink()
+
+
+def _learn_and_finish(
+    cfg: RunConfig,
+    run_dir: Path,
+    model: BaseAlgorithm,
+    env: Any,
+    progress_bar: bool,
+    callbacks: Sequence[BaseCallback],
+    resumed_from: Checkpoint | None,
+) -> tuple[Path, EvalResult]:
+    seconds_before = float(resumed_from.manifest.get("train_seconds", 0.0)) if resumed_from else 0.0
     start = time.perf_counter()
-    all_callbacks.extend(callbacks)
-    model.learn(cfg.timesteps, callback=CallbackList(all_callbacks), progress_bar=progress_bar)
-    train_seconds = time.perf_counter() - start
+
+    def write(m: BaseAlgorithm) -> Checkpoint:
+        return write_checkpoint(
+            m,
+            env,
+            run_dir,
+            log_rows=csv_rows(m.logger),
+            keep=cfg.keep_checkpoints,
+            version=__version__,
+            extra={"train_seconds": seconds_before + time.perf_counter() - start},
+        )
+
+    checkpoints = RunCheckpoints(write, every_frames=cfg.checkpoint_freq, every_minutes=cfg.checkpoint_minutes)
+    try:
+        with _stop_on_sigint(checkpoints):
+            model.learn(
+                cfg.timesteps - (model.num_timesteps if resumed_from else 0),
+                callback=CallbackList([checkpoints, *callbacks]),
+                progress_bar=progress_bar,
+                reset_num_timesteps=resumed_from is None,
+            )
+    except CheckpointError:
+        raise
+    except KgrlError as e:  # a knowledge function failed in the middle of training
+        last = checkpoints.last or latest_checkpoint(run_dir)
+        where = f"from the checkpoint at frame {last.frames}" if last else "(no checkpoint was written)"
+        raise TrainingStopped(
+            f"training stopped at frame {model.num_timesteps}: {e}. Once that is fixed, resume {where} with "
+            f"`kgrl train --resume {run_dir}`"
+        ) from e
+    finally:
+        model.logger.close()
+        if checkpoints.stopped or sys.exc_info()[0] is not None:
+            env.close()
+    if checkpoints.stopped:
+        frames = checkpoints.last.frames if checkpoints.last else model.num_timesteps
+        raise TrainingInterrupted(
+            f"interrupted: checkpoint written at frame {frames} of {cfg.timesteps}; continue with "
+            f"`kgrl train --resume {run_dir}`"
+        )
+    train_seconds = seconds_before + time.perf_counter() - start
     model.save(run_dir / "model.zip")
-    model.logger.close()
     env.close()
     (run_dir / "train.json").write_text(
         json.dumps(
@@ -172,6 +318,7 @@ def train(
                 "timesteps": int(model.num_timesteps),
                 "seconds": train_seconds,
                 "fps": model.num_timesteps / train_seconds,
+                "resumed_from": resumed_from.frames if resumed_from else None,
             },
             indent=2,
         )
@@ -179,10 +326,30 @@ def train(
     from kgrl.plots import plot_learning_curve
 
     plot_learning_curve(
-        run_dir / "progress.csv", run_dir / "learning_curve.png", title=f"{cfg.env} {cfg.algo}-{cfg.method}"
+        run_dir / PROGRESS, run_dir / "learning_curve.png", title=f"{cfg.env} {cfg.algo}-{cfg.method}"
     )
     result = evaluate_run(run_dir, model=model, save="eval")
     return run_dir, result
+
+
+@contextlib.contextmanager
+def _stop_on_sigint(checkpoints: RunCheckpoints) -> Iterator[None]:
+    """The first Ctrl-C asks for a checkpoint and a stop at the next rollout start; a second one stops now."""
+    if threading.current_thread() is not threading.main_thread():
+        yield  # signal handlers can only be set in the main thread
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        print("\nCtrl-C: writing a checkpoint at the next rollout start, then stopping (Ctrl-C again: now)",
+              file=sys.stderr)
+        checkpoints.request_stop()
+        signal.signal(signal.SIGINT, previous)
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def read_run_config(run_dir: str | Path) -> RunConfig:
@@ -198,10 +365,31 @@ def read_run_config(run_dir: str | Path) -> RunConfig:
         raise RunDirError(f"'{path}' is corrupt ({e}); retrain or restore it") from e
     if not isinstance(data, dict):
         raise RunDirError(f"'{path}' is corrupt: expected a mapping; retrain or restore it")
+    check_run_format(run_dir)
     try:
         return RunConfig.from_dict(data, where=str(path))
     except ConfigError as e:
         raise RunDirError(str(e)) from e
+
+
+def check_run_format(run_dir: Path) -> None:
+    """Raise :class:`RunDirError` if another kgrl wrote ``run_dir`` in a format this one cannot read.
+
+    A run directory without ``kgrl.json`` predates it and has this format (1).
+    """
+    path = run_dir / RUN_INFO
+    if not path.is_file():
+        return
+    try:
+        info = json.loads(path.read_text())
+        fmt, version = info["run_format"], info.get("kgrl_version", "?")
+    except (ValueError, KeyError, TypeError) as e:
+        raise RunDirError(f"'{path}' is corrupt ({type(e).__name__}: {e}); restore it, or delete it") from e
+    if fmt != RUN_FORMAT:
+        raise RunDirError(
+            f"'{run_dir}' was written by kgrl {version} (run format {fmt}), which this kgrl {__version__} (run format "
+            f"{RUN_FORMAT}) cannot read; use kgrl {version} for it (pip install kgrl=={version}), or train it again"
+        )
 
 
 def evaluate_run(

@@ -29,7 +29,7 @@ from typing import Any, Union
 
 import torch as th
 
-from kgrl.errors import KnowledgeNotFoundError, KnowledgeOutputError, KnowledgeSpaceError
+from kgrl.errors import KgrlError, KnowledgeError, KnowledgeNotFoundError, KnowledgeOutputError, KnowledgeSpaceError
 
 Obs = Union[th.Tensor, dict[str, th.Tensor]]
 KnowledgeOutput = Union[th.Tensor, tuple[th.Tensor, th.Tensor]]
@@ -116,7 +116,9 @@ class Knowledge:
 
     def __call__(self, obs: Obs, size: int | None = None) -> KnowledgeOutput:
         """Evaluate on a batch; ``size`` is the expected action count / dim (checked if given)."""
-        return self.finish(self.fn(obs), obs, size)
+        if self.group is not None:  # the group names itself and its members
+            return self.finish(self.fn(obs), obs, size)
+        return self.finish(_call(f"knowledge '{self.name}'", self.fn, obs), obs, size)
 
     def finish(self, out: Any, obs: Obs, size: int | None = None) -> KnowledgeOutput:
         """Validate a raw output of this knowledge for ``obs`` and return it in canonical form."""
@@ -139,6 +141,16 @@ class Knowledge:
 
     def __deepcopy__(self, memo: dict) -> Knowledge:
         return self
+
+
+def _call(who: str, fn: Callable[[Obs], Any], obs: Obs) -> Any:
+    """``fn(obs)``; an exception of the user's function becomes a :class:`KnowledgeError` naming ``who``."""
+    try:
+        return fn(obs)
+    except KgrlError:
+        raise
+    except Exception as e:
+        raise KnowledgeError(f"{who} raised {type(e).__name__}: {e}; fix the function") from e
 
 
 def _fail(k: Knowledge, problem: str, expected: str) -> KnowledgeOutputError:
@@ -230,7 +242,7 @@ class KnowledgeGroup:
     members: tuple[str, ...]
 
     def outputs(self, obs: Obs) -> Sequence[KnowledgeOutput]:
-        out = self.fn(obs)
+        out = _call(f"knowledge group '{self.name}' ({', '.join(self.members)})", self.fn, obs)
         if len(out) != len(self.members):
             raise KnowledgeOutputError(
                 f"knowledge group '{self.name}' returned {len(out)} outputs for its {len(self.members)} members "

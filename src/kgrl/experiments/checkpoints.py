@@ -1,0 +1,322 @@
+"""Checkpoints a killed run resumes from: written atomically, the last few kept.
+
+``RUN_DIR/checkpoints/ckpt-<frames>/`` holds everything the rest of the run depends on:
+
+- ``model.zip``: SB3's save (parameters, optimizers, step counter, the last observation, episode
+  statistics; for :class:`~kgrl.algos.InnerPolicySAC` the inner temperature and its optimizer);
+- ``replay_buffer.pkl`` (off-policy algorithms): the filled part of the replay buffer only;
+- ``rng.pkl``: the torch, numpy and Python random states;
+- ``env.pkl``: the vectorised env itself (its envs' states and random generators), where it can be
+  pickled and unpickled as it is. Envs that rebuild themselves on unpickling (Gymnasium's ``EzPickle``,
+  as MuJoCo's Fetch envs do) cannot: their runs resume with fresh episodes;
+- ``logger.pkl``: values logged but not yet written (they go into the next row), and ``manifest.json``:
+  the frame count, the number of ``progress.csv`` rows written so far, the kgrl version.
+
+A checkpoint is written into a temporary directory and renamed into place only when complete, so a
+run killed while writing one resumes from the one before. Checkpoints are taken where the next
+computation depends only on what they hold: at the start of a rollout (after the previous update),
+so that a resumed run repeats, step for step, what the uninterrupted run would have done.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import errno
+import json
+import os
+import pickle
+import random
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium.utils import EzPickle
+from stable_baselines3 import HerReplayBuffer
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+
+from kgrl.errors import CheckpointError
+
+CHECKPOINTS = "checkpoints"
+MANIFEST = "manifest.json"
+_PREFIX = "ckpt-"
+_TMP_PREFIX = ".tmp-"
+
+
+@dataclasses.dataclass(frozen=True)
+class Checkpoint:
+    """A complete checkpoint on disk."""
+
+    path: Path
+    frames: int
+    manifest: dict[str, Any]
+
+
+# --------------------------------------------------------------------------------------------------
+# Writing
+# --------------------------------------------------------------------------------------------------
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _dump(obj: Any, path: Path) -> None:
+    with open(path, "wb") as f:
+        pickle.dump(obj, f, protocol=pickle.HIGHEST_PROTOCOL)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def env_state_restorable(env: VecEnv) -> bool:
+    """Whether pickling ``env`` keeps its envs' states: a DummyVecEnv of envs that do not rebuild
+    themselves on unpickling (``EzPickle`` envs do)."""
+    if not isinstance(env, DummyVecEnv):
+        return False  # SubprocVecEnv's envs live in other processes
+    return not any(isinstance(e.unwrapped, EzPickle) for e in env.envs)
+
+
+def rng_state() -> dict[str, Any]:
+    """The global random states SB3 draws from (torch for actions, numpy's legacy global for replay
+    sampling, Python's), for a resumed run to go on with them."""
+    state = {"torch": th.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}  # noqa: NPY002
+    if th.cuda.is_available():
+        state["cuda"] = th.cuda.get_rng_state_all()
+    return state
+
+
+def set_rng_state(state: dict[str, Any]) -> None:
+    th.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])  # noqa: NPY002
+    random.setstate(state["python"])
+    if "cuda" in state and th.cuda.is_available():
+        th.cuda.set_rng_state_all(state["cuda"])
+
+
+def _compact_buffer(buffer: ReplayBuffer) -> ReplayBuffer:
+    """A copy of ``buffer`` whose per-entry arrays keep only the filled entries (SB3 preallocates all)."""
+    size = buffer.buffer_size
+    upper = size if buffer.full else buffer.pos
+    out = copy.copy(buffer)  # HerReplayBuffer's __getstate__ leaves its env out of the copy
+    sliced = []
+    for name, value in vars(buffer).items():
+        if isinstance(value, np.ndarray) and value.ndim and value.shape[0] == size:
+            setattr(out, name, value[:upper].copy())
+            sliced.append(name)
+        elif isinstance(value, dict) and value and all(
+            isinstance(v, np.ndarray) and v.ndim and v.shape[0] == size for v in value.values()
+        ):
+            setattr(out, name, {k: v[:upper].copy() for k, v in value.items()})
+            sliced.append(name)
+    out._kgrl_compact = (upper, sliced)  # type: ignore[attr-defined]
+    return out
+
+
+def _expand_buffer(buffer: ReplayBuffer) -> ReplayBuffer:
+    """Undo :func:`_compact_buffer`: the same arrays, zero beyond the filled entries (as SB3 allocates)."""
+    upper, sliced = buffer.__dict__.pop("_kgrl_compact")
+    size = buffer.buffer_size
+
+    def full(v: np.ndarray) -> np.ndarray:
+        out = np.zeros((size, *v.shape[1:]), dtype=v.dtype)
+        out[:upper] = v
+        return out
+
+    for name in sliced:
+        value = getattr(buffer, name)
+        setattr(buffer, name, {k: full(v) for k, v in value.items()} if isinstance(value, dict) else full(value))
+    return buffer
+
+
+def write_checkpoint(
+    model: BaseAlgorithm,
+    env: VecEnv,
+    run_dir: Path,
+    *,
+    log_rows: int,
+    keep: int,
+    version: str,
+    extra: dict[str, Any] | None = None,
+) -> Checkpoint:
+    """Write a checkpoint of ``model`` (training on ``env``) into ``run_dir/checkpoints``.
+
+    Keeps the newest ``keep`` checkpoints. A checkpoint at the same frame count as an existing one is
+    the same state: the existing one is kept.
+
+    :param log_rows: data rows of ``progress.csv`` written so far.
+    :param extra: more entries for the manifest.
+    :raises CheckpointError: if it cannot be written (a full disk, say); earlier checkpoints stay.
+    """
+    root = run_dir / CHECKPOINTS
+    frames = int(model.num_timesteps)
+    final = root / f"{_PREFIX}{frames:012d}"
+    if (final / MANIFEST).is_file():
+        return Checkpoint(final, frames, json.loads((final / MANIFEST).read_text()))
+    tmp = root / f"{_TMP_PREFIX}{_PREFIX}{frames:012d}-{os.getpid()}"
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir()
+        model.save(tmp / "model.zip")
+        files = ["model.zip"]
+        if isinstance(model, OffPolicyAlgorithm) and model.replay_buffer is not None:
+            _dump(_compact_buffer(model.replay_buffer), tmp / "replay_buffer.pkl")
+            files.append("replay_buffer.pkl")
+        _dump(rng_state(), tmp / "rng.pkl")
+        files.append("rng.pkl")
+        env_saved = env_state_restorable(env)
+        if env_saved:
+            _dump(env, tmp / "env.pkl")
+            files.append("env.pkl")
+        logger = model.logger
+        pending = {
+            "name_to_value": dict(logger.name_to_value),
+            "name_to_count": dict(logger.name_to_count),
+            "name_to_excluded": dict(logger.name_to_excluded),
+        }
+        _dump(pending, tmp / "logger.pkl")
+        files.append("logger.pkl")
+        manifest = {
+            "frames": frames,
+            "log_rows": log_rows,
+            "env_state": env_saved,
+            "kgrl_version": version,
+            "written": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "files": {name: (tmp / name).stat().st_size for name in files},
+            **(extra or {}),
+        }
+        with open(tmp / MANIFEST, "w") as f:  # last: a checkpoint without it is incomplete
+            json.dump(manifest, f, indent=2)
+            f.flush()
+            os.fsync(f.fileno())
+        _fsync_dir(tmp)
+        os.replace(tmp, final)
+        _fsync_dir(root)
+    except OSError as e:
+        shutil.rmtree(tmp, ignore_errors=True)
+        what = "no space left on the device" if e.errno == errno.ENOSPC else f"{type(e).__name__}: {e}"
+        last = latest_checkpoint(run_dir)
+        since = f"the last good checkpoint is at frame {last.frames}" if last else "there is no earlier checkpoint"
+        raise CheckpointError(
+            f"could not write the checkpoint at frame {frames} to '{root}' ({what}); {since}: free some space and "
+            f"resume with `kgrl train --resume {run_dir}`"
+        ) from e
+    prune(run_dir, keep)
+    return Checkpoint(final, frames, manifest)
+
+
+def prune(run_dir: Path, keep: int) -> None:
+    """Remove all but the newest ``keep`` complete checkpoints, and leftovers of interrupted writes
+    (other than one being written by a live process)."""
+    root = run_dir / CHECKPOINTS
+    if not root.is_dir():
+        return
+    for old in list_checkpoints(run_dir)[:-keep] if keep > 0 else []:
+        shutil.rmtree(old.path, ignore_errors=True)
+    for tmp in root.glob(f"{_TMP_PREFIX}*"):
+        pid = tmp.name.rsplit("-", 1)[-1]
+        writing_elsewhere = pid.isdigit() and int(pid) != os.getpid() and _alive(int(pid))
+        if not writing_elsewhere:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+# --------------------------------------------------------------------------------------------------
+# Reading
+# --------------------------------------------------------------------------------------------------
+def list_checkpoints(run_dir: Path) -> list[Checkpoint]:
+    """Complete checkpoints (those with a readable manifest), oldest first."""
+    root = Path(run_dir) / CHECKPOINTS
+    out = []
+    for path in root.glob(f"{_PREFIX}*") if root.is_dir() else []:
+        try:
+            manifest = json.loads((path / MANIFEST).read_text())
+            out.append(Checkpoint(path, int(manifest["frames"]), manifest))
+        except (OSError, ValueError, KeyError, TypeError):
+            continue  # incomplete or damaged: not a checkpoint to resume from
+    return sorted(out, key=lambda c: c.frames)
+
+
+def latest_checkpoint(run_dir: Path) -> Checkpoint | None:
+    found = list_checkpoints(run_dir)
+    return found[-1] if found else None
+
+
+def load_pickle(path: Path, what: str) -> Any:
+    try:
+        with open(path, "rb") as f:
+            return pickle.load(f)
+    except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ImportError, ValueError) as e:
+        raise CheckpointError(f"{what} '{path}' is missing or corrupt ({type(e).__name__}: {e})") from e
+
+
+def restore_buffer(model: OffPolicyAlgorithm, path: Path, truncate_last_trajectory: bool) -> None:
+    """Load a buffer written by :func:`write_checkpoint` into ``model`` (as SB3's ``load_replay_buffer``)."""
+    buffer = load_pickle(path, "replay buffer")
+    if not isinstance(buffer, ReplayBuffer):
+        raise CheckpointError(f"replay buffer '{path}' holds a {type(buffer).__name__}, not an SB3 replay buffer")
+    model.replay_buffer = _expand_buffer(buffer)
+    if isinstance(buffer, HerReplayBuffer):
+        buffer.set_env(model.get_env())
+        if truncate_last_trajectory:
+            buffer.truncate_last_trajectory()
+    buffer.device = model.device
+
+
+class RunCheckpoints(BaseCallback):
+    """Checkpoints every ``every_frames`` frames and/or ``every_minutes`` minutes, at rollout starts.
+
+    The first rollout start of a run always writes one, so that a run that fails early has a state
+    to resume from. :meth:`request_stop` (Ctrl-C) writes one at the next rollout start and stops.
+
+    :param write: writes a checkpoint of the model (the runner knows the env, the log and the run dir).
+    """
+
+    def __init__(self, write: Any, every_frames: int = 0, every_minutes: float = 0.0):
+        super().__init__()
+        self.write = write
+        self.every_frames = every_frames
+        self.every_seconds = every_minutes * 60.0
+        self.last: Checkpoint | None = None
+        self.stop_requested = False
+        self.stopped = False
+        self._since_frames = 0
+        self._since_time = time.monotonic()
+
+    def request_stop(self) -> None:
+        self.stop_requested = True
+
+    def _on_rollout_start(self) -> None:
+        frames = self.num_timesteps
+        due = (
+            self.last is None
+            or self.stop_requested
+            or (self.every_frames > 0 and frames - self._since_frames >= self.every_frames)
+            or (self.every_seconds > 0 and time.monotonic() - self._since_time >= self.every_seconds)
+        )
+        if due:
+            self.last = self.write(self.model)
+            self._since_frames, self._since_time = frames, time.monotonic()
+        if self.stop_requested:
+            self.stopped = True
+
+    def _on_step(self) -> bool:
+        return not self.stopped
