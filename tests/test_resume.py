@@ -1,0 +1,305 @@
+"""Checkpoints and resume: a killed run continues to the same curve, no result is lost or overwritten.
+
+The kill tests run ``kgrl train`` in a real subprocess and stop it with a real SIGKILL (or SIGINT) at
+a random moment, chosen as a random row of its log so that it lands inside training on a fast machine
+as on a slow one. The curves they compare are both computed on this machine, so they hold on any CPU.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+import torch as th
+import yaml
+
+import kgrl
+from kgrl.cli import main
+from kgrl.errors import CheckpointError, RunDirError, TrainingStopped
+from kgrl.experiments import checkpoints as ckpts
+from kgrl.experiments.checkpoints import list_checkpoints
+from kgrl.experiments.config import resolve_config
+from kgrl.experiments.runner import resume, train
+
+ENV = "MiniGrid-Empty-5x5-v0"
+# 4 envs x 64 steps: a rollout (and a log row) every 256 frames, a checkpoint every 512.
+SMALL = {"algo_kwargs": {"n_steps": 64}}
+FLAGS = ["--env", ENV, "--n-envs", "4", "--timesteps", "8192", "--checkpoint-freq", "512", "--eval-episodes", "4"]
+ROWS = 8192 // 256
+
+
+def curve(run: Path) -> pd.DataFrame:
+    """The log without its wall-clock columns (time/fps, time/time_elapsed and the per-session
+    time/iterations, which SB3 counts from each learn call), columns sorted (SB3 orders new columns
+    as a set difference, so by string hash, which differs between processes)."""
+    log = pd.read_csv(run / "progress.csv")
+    return log[sorted(c for c in log.columns if not c.startswith("time/"))]
+
+
+def cli(*args: str, cwd: Path) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "kgrl.cli", *args],
+        cwd=cwd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONWARNINGS": "ignore"},
+    )
+
+
+def rows(run: Path) -> int:
+    try:
+        return max(len((run / "progress.csv").read_text().splitlines()) - 1, 0)
+    except OSError:
+        return 0
+
+
+def stop_at_random_row(proc: subprocess.Popen, run: Path, sig: int, rng: random.Random) -> int:
+    """Send ``sig`` once the log has a random number of rows (after the first checkpoint)."""
+    target = rng.randint(2, ROWS - 4)
+    deadline = time.monotonic() + 240
+    while rows(run) < target or not list_checkpoints(run):
+        assert proc.poll() is None, f"the run ended before row {target}: {proc.communicate()}"
+        assert time.monotonic() < deadline, "the run made no progress"
+        time.sleep(0.002)
+    time.sleep(rng.uniform(0, 0.05))
+    proc.send_signal(sig)
+    return target
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """An uninterrupted run of the same settings."""
+    root = tmp_path_factory.mktemp("reference")
+    (root / "small.yml").write_text(yaml.safe_dump(SMALL))
+    proc = cli("train", *FLAGS, "--config", "small.yml", "--out", "run", "--no-progress", cwd=root)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
+    return root / "run"
+
+
+@pytest.mark.parametrize("attempt", [0, 1])
+def test_a_run_killed_at_a_random_moment_resumes_to_the_same_curve(tmp_path, reference, attempt):
+    (tmp_path / "small.yml").write_text(yaml.safe_dump(SMALL))
+    run = tmp_path / "run"
+    proc = cli("train", *FLAGS, "--config", "small.yml", "--out", "run", "--no-progress", cwd=tmp_path)
+    target = stop_at_random_row(proc, run, signal.SIGKILL, random.Random())
+    proc.communicate(timeout=60)
+    assert proc.returncode == -signal.SIGKILL
+    assert not (run / "model.zip").exists()
+
+    resumed = cli("train", "--resume", "run", "--no-progress", cwd=tmp_path)
+    out, err = resumed.communicate(timeout=300)
+    assert resumed.returncode == 0, err
+    assert "resuming run" in out and "mean return" in out
+    assert json.loads((run / "train.json").read_text())["timesteps"] == 8192
+    got, want = curve(run), curve(reference)
+    assert len(got) == ROWS, f"killed at row {target}: {len(got)} rows after resuming"
+    # One row per rollout, none twice, none missing.
+    assert pd.read_csv(run / "progress.csv")["time/total_timesteps"].tolist() == [256 * (i + 1) for i in range(ROWS)]
+    pd.testing.assert_frame_equal(got, want, check_exact=True, obj=f"curve killed at row {target}")
+    assert json.loads((run / "eval.json").read_text())["returns"] == json.loads(
+        (reference / "eval.json").read_text()
+    )["returns"]
+
+
+def test_ctrl_c_writes_a_checkpoint_stops_and_says_how_to_resume(tmp_path, reference):
+    (tmp_path / "small.yml").write_text(yaml.safe_dump(SMALL))
+    run = tmp_path / "run"
+    proc = cli("train", *FLAGS, "--config", "small.yml", "--out", "run", "--no-progress", cwd=tmp_path)
+    stop_at_random_row(proc, run, signal.SIGINT, random.Random())
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "checkpoint written at frame" in err and "kgrl train --resume run" in err
+    assert "Traceback" not in err
+    frames = list_checkpoints(run)[-1].frames
+    assert f"at frame {frames} of 8192" in err  # the checkpoint it wrote on the way out
+    resumed = cli("train", "--resume", "run", "--no-progress", cwd=tmp_path)
+    _, err = resumed.communicate(timeout=300)
+    assert resumed.returncode == 0, err
+    pd.testing.assert_frame_equal(curve(run), curve(reference), check_exact=True)
+
+
+# --------------------------------------------------------------------------------------------------
+# In-process: the same guarantees, cheaper to set up for each case
+# --------------------------------------------------------------------------------------------------
+def small_cfg(**overrides):
+    cfg = resolve_config(
+        ENV,
+        overrides={"n_envs": 4, "timesteps": 2048, "checkpoint_freq": 512, "eval_episodes": 4, **overrides},
+    )
+    cfg.algo_kwargs.update(n_steps=64)
+    return cfg
+
+
+def cut_after(run: Path, frames: int) -> None:
+    """Make ``run`` look killed after its checkpoint at ``frames`` (the log keeps its later rows)."""
+    for name in ("model.zip", "train.json", "eval.json"):
+        (run / name).unlink(missing_ok=True)
+    for c in list_checkpoints(run):
+        if c.frames > frames:
+            shutil.rmtree(c.path)
+
+
+def test_resume_from_each_checkpoint_gives_the_uninterrupted_curve(tmp_path):
+    a, _ = train(small_cfg(keep_checkpoints=10), tmp_path / "a", progress_bar=False)
+    frames = [c.frames for c in list_checkpoints(a)]
+    assert frames == [0, 512, 1024, 1536]  # the start, then every 512 frames (at rollout starts)
+    for f in (0, 1024):
+        b = tmp_path / f"b{f}"
+        shutil.copytree(a, b)
+        cut_after(b, f)
+        resume(b, progress_bar=False)
+        pd.testing.assert_frame_equal(curve(b), curve(a), check_exact=True, obj=f"resumed from frame {f}")
+        for (name, p), q in zip(kgrl.load(a / "model.zip").policy.state_dict().items(), kgrl.load(
+            b / "model.zip"
+        ).policy.state_dict().values()):
+            assert th.equal(p, q), name
+
+
+def test_same_seed_same_curve_for_ppo_kgrl_and_sac_kgrl(tmp_path):
+    for algo, cfg in (("ppo", small_cfg(timesteps=1024)), ("sac", None)):
+        if cfg is None:
+            cfg = resolve_config(
+                "FetchReach-v4", "sac", overrides={"timesteps": 500, "eval_episodes": 2, "checkpoint_freq": 0}
+            )
+            cfg.algo_kwargs.update(learning_starts=100, batch_size=32, buffer_size=2_000)
+        one, _ = train(cfg, tmp_path / f"{algo}1", progress_bar=False)
+        two, _ = train(cfg, tmp_path / f"{algo}2", progress_bar=False)
+        assert len(curve(one)) > 0
+        pd.testing.assert_frame_equal(curve(one), curve(two), check_exact=True, obj=algo)
+
+
+def test_a_checkpoint_killed_while_being_written_is_skipped(tmp_path):
+    a, _ = train(small_cfg(), tmp_path / "a", progress_bar=False)
+    cut_after(a, 1024)
+    root = a / "checkpoints"
+    # A write killed before its rename leaves a temporary directory; one killed before the manifest,
+    # a directory without it. Neither is a checkpoint.
+    (root / ".tmp-ckpt-000000001536-999999").mkdir()
+    (root / ".tmp-ckpt-000000001536-999999" / "model.zip").write_bytes(b"partial")
+    (root / "ckpt-000000001536").mkdir()
+    assert [c.frames for c in list_checkpoints(a)] == [512, 1024]
+    _, result = resume(a, progress_bar=False)
+    assert json.loads((a / "train.json").read_text())["resumed_from"] == 1024
+    assert not (root / ".tmp-ckpt-000000001536-999999").exists()  # cleaned up by the next checkpoint
+    assert len(result.returns) == 4
+
+
+def test_a_corrupt_latest_checkpoint_falls_back_to_the_one_before(tmp_path):
+    a, _ = train(small_cfg(), tmp_path / "a", progress_bar=False)
+    cut_after(a, 1536)
+    (list_checkpoints(a)[-1].path / "model.zip").write_bytes(b"not a zip")
+    with pytest.warns(UserWarning, match=r"checkpoint at frame 1536 cannot be read .*corrupt"):
+        resume(a, progress_bar=False)
+    assert json.loads((a / "train.json").read_text())["resumed_from"] == 1024
+
+
+def _flaky(kind: str):
+    """Knowledge that turns bad after 300 calls (about frame 1100): NaN, a wrong shape, or an exception."""
+    from kgrl.knowledge.minigrid import go_to_goal
+
+    calls = {"n": 0, "fixed": False}
+
+    def fn(obs):
+        calls["n"] += 1
+        out = go_to_goal.fn(obs).float()
+        if calls["n"] <= 300 or calls["fixed"]:
+            return out
+        if kind == "nan":
+            return out * float("nan")
+        if kind == "shape":
+            return out[:, :3]
+        raise ZeroDivisionError("division by zero")
+
+    return kgrl.register(kgrl.Knowledge("test_flaky", fn, kind="mask", n_actions=7)), calls
+
+
+@pytest.mark.parametrize(
+    ("kind", "message"),
+    [("nan", "a mask value nan"), ("shape", "of shape"), ("raises", "raised ZeroDivisionError: division by zero")],
+)
+def test_a_knowledge_that_fails_mid_training_stops_with_a_checkpoint_to_resume_from(tmp_path, kind, message):
+    _, calls = _flaky(kind)
+    cfg = small_cfg(knowledge=["test_flaky"])
+    with pytest.raises(TrainingStopped) as e:
+        train(cfg, tmp_path / "run", progress_bar=False)
+    text = str(e.value)
+    assert "knowledge 'test_flaky'" in text and message in text and "\n" not in text
+    assert "training stopped at frame" in text and "kgrl train --resume" in text
+    frames = list_checkpoints(tmp_path / "run")[-1].frames
+    assert f"from the checkpoint at frame {frames}" in text
+    calls["fixed"] = True  # the user fixes the function
+    _, result = resume(tmp_path / "run", progress_bar=False)
+    assert json.loads((tmp_path / "run" / "train.json").read_text())["timesteps"] == 2048
+    assert len(result.returns) == 4
+
+
+def test_a_full_disk_while_checkpointing_says_so_and_keeps_the_earlier_checkpoints(tmp_path, monkeypatch):
+    import errno
+
+    real = ckpts.rng_state
+    count = {"n": 0}
+
+    def failing():
+        count["n"] += 1
+        if count["n"] == 3:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real()
+
+    monkeypatch.setattr(ckpts, "rng_state", failing)
+    with pytest.raises(CheckpointError) as e:
+        train(small_cfg(), tmp_path / "run", progress_bar=False)
+    text = str(e.value)
+    assert "no space left on the device" in text and "the last good checkpoint is at frame 512" in text
+    assert "kgrl train --resume" in text
+    assert [c.frames for c in list_checkpoints(tmp_path / "run")] == [0, 512]
+    assert not list((tmp_path / "run" / "checkpoints").glob(".tmp-*"))  # the partial one is gone
+    monkeypatch.setattr(ckpts, "rng_state", real)
+    resume(tmp_path / "run", progress_bar=False)
+    assert (tmp_path / "run" / "model.zip").is_file()
+
+
+def test_run_directory_errors_are_one_line_and_leave_the_run_as_it_was(tmp_path, capsys):
+    run = tmp_path / "run"
+    train(small_cfg(timesteps=512), run, progress_bar=False)
+    before = sorted(p.name for p in run.iterdir())
+    checks = [
+        (["train", "--resume", str(run)], "has finished"),
+        (["train", "--resume", str(run), "--seed", "3"], "leave out --seed"),
+        (["train", "--resume", str(tmp_path / "nope")], "does not exist"),
+    ]
+    for argv, message in checks:
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert message in err and err.count("\n") == 1, err
+    # A run directory from an incompatible kgrl: eval, explain and resume say which version wrote it.
+    info = json.loads((run / "kgrl.json").read_text())
+    assert info["kgrl_version"] == kgrl.__version__
+    (run / "kgrl.json").write_text(json.dumps({"kgrl_version": "9.0.0", "run_format": 99}))
+    for argv in (["eval", str(run)], ["explain", str(run)], ["train", "--resume", str(run)]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert "written by kgrl 9.0.0 (run format 99)" in err and "pip install kgrl==9.0.0" in err
+    (run / "kgrl.json").write_text(json.dumps(info))
+    assert sorted(p.name for p in run.iterdir()) == before
+    assert main(["eval", str(run)]) == 0  # and it still works
+
+
+def test_an_unfinished_run_is_not_started_over_by_accident(tmp_path):
+    a, _ = train(small_cfg(), tmp_path / "a", progress_bar=False)
+    cut_after(a, 1024)
+    with pytest.raises(RunDirError, match=r"unfinished run \(checkpoint at frame 1024\).*--resume"):
+        train(small_cfg(), a, progress_bar=False)
+    train(small_cfg(), a, progress_bar=False, overwrite=True)  # --overwrite starts again
+    assert [c.frames for c in list_checkpoints(a)] == [512, 1024, 1536]  # the newest 3 of this run
+    assert json.loads((a / "train.json").read_text())["resumed_from"] is None
