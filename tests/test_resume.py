@@ -303,3 +303,36 @@ def test_an_unfinished_run_is_not_started_over_by_accident(tmp_path):
     train(small_cfg(), a, progress_bar=False, overwrite=True)  # --overwrite starts again
     assert [c.frames for c in list_checkpoints(a)] == [512, 1024, 1536]  # the newest 3 of this run
     assert json.loads((a / "train.json").read_text())["resumed_from"] is None
+
+
+@pytest.mark.filterwarnings("ignore:Using a non-tuple sequence")
+def test_knowledge_that_cannot_read_the_env_fails_before_anything_is_written(tmp_path):
+    from kgrl.errors import ObservationSpaceError
+
+    def needs_image(obs):  # written for dict observations with an image
+        return (obs["image"][:, 0, 0, 0] > 0).float().unsqueeze(1).repeat(1, 2)
+
+    kgrl.register(kgrl.Knowledge("test_needs_image", needs_image, kind="mask", n_actions=2))
+    cfg = resolve_config("CartPole-v1", overrides={"knowledge": ["test_needs_image"], "timesteps": 256})
+    with pytest.raises(ObservationSpaceError, match=r"cannot act on CartPole-v1, whose observations are \(4,\)"):
+        train(cfg, tmp_path / "run", progress_bar=False)
+    assert not (tmp_path / "run").exists()
+
+
+def test_truncated_and_foreign_model_files_get_one_line(tmp_path, capsys):
+    import zipfile
+
+    run = tmp_path / "run"
+    train(small_cfg(timesteps=512), run, progress_bar=False)
+    good = (run / "model.zip").read_bytes()
+    (run / "model.zip").write_bytes(good[: len(good) // 2])  # truncated
+    assert main(["eval", str(run)]) == 2
+    err = capsys.readouterr().err
+    assert "model.zip" in err and "retrain or restore it" in err and err.count("\n") == 1
+    with zipfile.ZipFile(run / "model.zip", "w") as z:  # a zip, but not an SB3 model
+        z.writestr("readme.txt", "hello")
+    assert main(["eval", str(run)]) == 2
+    err = capsys.readouterr().err
+    assert "holds no SB3 model data (truncated, or not an SB3 model)" in err and err.count("\n") == 1
+    (run / "model.zip").write_bytes(good)
+    assert main(["eval", str(run)]) == 0

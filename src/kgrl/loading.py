@@ -83,7 +83,9 @@ def load(
     except (zipfile.BadZipFile, KeyError, ValueError, EOFError, RuntimeError) as e:
         raise RunDirError(f"model file '{path}' is corrupt ({type(e).__name__}: {e}); retrain or restore it") from e
     if not data or "policy_kwargs" not in data:
-        raise RunDirError(f"model file '{path}' holds no SB3 model data; retrain or restore it")
+        raise RunDirError(
+            f"model file '{path}' holds no SB3 model data (truncated, or not an SB3 model); retrain or restore it"
+        )
     cls = algo_class(algo, data)
     policy_kwargs = dict(data["policy_kwargs"])
     custom: dict[str, Any] = {}

@@ -5,12 +5,17 @@
 - ``model.zip``: SB3's save (parameters, optimizers, step counter, the last observation, episode
   statistics; for :class:`~kgrl.algos.InnerPolicySAC` the inner temperature and its optimizer);
 - ``replay_buffer.pkl`` (off-policy algorithms): the filled part of the replay buffer only;
-- ``rng.pkl``: the torch, numpy and Python random states;
+- ``rng.pt``: the torch, numpy and Python random states (tensors and numbers only: read back with
+  ``torch.load(weights_only=True)``, which runs no code);
 - ``env.pkl``: the vectorised env itself (its envs' states and random generators), where it can be
   pickled and unpickled as it is. Envs that rebuild themselves on unpickling (Gymnasium's ``EzPickle``,
   as MuJoCo's Fetch envs do) cannot: their runs resume with fresh episodes;
-- ``logger.pkl``: values logged but not yet written (they go into the next row), and ``manifest.json``:
-  the frame count, the number of ``progress.csv`` rows written so far, the kgrl version.
+- ``logger.json``: values logged but not yet written (they go into the next row), and
+  ``manifest.json``: the frame count, the number of ``progress.csv`` rows written so far, the kgrl
+  version.
+
+``replay_buffer.pkl`` and ``env.pkl`` are pickles, read back with ``pickle`` as SB3 reads its own replay
+buffers: resume only runs you trust, as with any SB3 model file.
 
 A checkpoint is written into a temporary directory and renamed into place only when complete, so a
 run killed while writing one resumes from the one before. Checkpoints are taken where the next
@@ -87,8 +92,15 @@ def env_state_restorable(env: VecEnv) -> bool:
 
 def rng_state() -> dict[str, Any]:
     """The global random states SB3 draws from (torch for actions, numpy's legacy global for replay
-    sampling, Python's), for a resumed run to go on with them."""
-    state = {"torch": th.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}  # noqa: NPY002
+    sampling, Python's), as tensors and numbers only, for a resumed run to go on with them."""
+    kind, keys, pos, has_gauss, cached = np.random.get_state()  # noqa: NPY002
+    version, internal, gauss_next = random.getstate()
+    state: dict[str, Any] = {
+        "torch": th.get_rng_state(),
+        "numpy": {"kind": kind, "keys": th.from_numpy(keys.astype(np.int64)), "pos": int(pos)},
+        "numpy_gauss": [int(has_gauss), float(cached)],
+        "python": {"version": version, "internal": th.tensor(internal, dtype=th.int64), "gauss_next": gauss_next},
+    }
     if th.cuda.is_available():
         state["cuda"] = th.cuda.get_rng_state_all()
     return state
@@ -96,10 +108,28 @@ def rng_state() -> dict[str, Any]:
 
 def set_rng_state(state: dict[str, Any]) -> None:
     th.set_rng_state(state["torch"])
-    np.random.set_state(state["numpy"])  # noqa: NPY002
-    random.setstate(state["python"])
+    n = state["numpy"]
+    has_gauss, cached = state["numpy_gauss"]
+    np.random.set_state((n["kind"], n["keys"].numpy().astype(np.uint32), n["pos"], has_gauss, cached))  # noqa: NPY002
+    p = state["python"]
+    random.setstate((p["version"], tuple(int(x) for x in p["internal"].tolist()), p["gauss_next"]))
     if "cuda" in state and th.cuda.is_available():
         th.cuda.set_rng_state_all(state["cuda"])
+
+
+def _plain(value: Any) -> Any:
+    """A logged value as JSON; a numpy scalar keeps its dtype (the CSV writes a float32 otherwise)."""
+    if isinstance(value, th.Tensor) and value.ndim == 0:
+        value = value.cpu().numpy()[()]
+    if isinstance(value, np.generic):
+        return {"numpy": value.dtype.str, "value": value.item()}
+    return value
+
+
+def _unplain(value: Any) -> Any:
+    if isinstance(value, dict) and set(value) == {"numpy", "value"}:
+        return np.dtype(value["numpy"]).type(value["value"])
+    return value
 
 
 def _compact_buffer(buffer: ReplayBuffer) -> ReplayBuffer:
@@ -171,20 +201,20 @@ def write_checkpoint(
         if isinstance(model, OffPolicyAlgorithm) and model.replay_buffer is not None:
             _dump(_compact_buffer(model.replay_buffer), tmp / "replay_buffer.pkl")
             files.append("replay_buffer.pkl")
-        _dump(rng_state(), tmp / "rng.pkl")
-        files.append("rng.pkl")
+        th.save(rng_state(), tmp / "rng.pt")
+        files.append("rng.pt")
         env_saved = env_state_restorable(env)
         if env_saved:
             _dump(env, tmp / "env.pkl")
             files.append("env.pkl")
         logger = model.logger
         pending = {
-            "name_to_value": dict(logger.name_to_value),
+            "name_to_value": {k: _plain(v) for k, v in logger.name_to_value.items()},
             "name_to_count": dict(logger.name_to_count),
-            "name_to_excluded": dict(logger.name_to_excluded),
+            "name_to_excluded": {k: list(v) if v is not None else None for k, v in logger.name_to_excluded.items()},
         }
-        _dump(pending, tmp / "logger.pkl")
-        files.append("logger.pkl")
+        (tmp / "logger.json").write_text(json.dumps(pending))
+        files.append("logger.json")
         manifest = {
             "frames": frames,
             "log_rows": log_rows,
@@ -258,6 +288,25 @@ def list_checkpoints(run_dir: Path) -> list[Checkpoint]:
 def latest_checkpoint(run_dir: Path) -> Checkpoint | None:
     found = list_checkpoints(run_dir)
     return found[-1] if found else None
+
+
+def load_rng_state(path: Path) -> dict[str, Any]:
+    try:
+        return th.load(path, weights_only=True)
+    except Exception as e:  # torch raises several kinds for a damaged or foreign file
+        raise CheckpointError(f"random state '{path}' is missing or corrupt ({type(e).__name__}: {e})") from e
+
+
+def load_log_state(path: Path) -> dict[str, Any]:
+    try:
+        state = json.loads(path.read_text())
+        return {
+            "name_to_value": {k: _unplain(v) for k, v in state["name_to_value"].items()},
+            "name_to_count": dict(state["name_to_count"]),
+            "name_to_excluded": {k: tuple(v) if v is not None else None for k, v in state["name_to_excluded"].items()},
+        }
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
+        raise CheckpointError(f"log state '{path}' is missing or corrupt ({type(e).__name__}: {e})") from e
 
 
 def load_pickle(path: Path, what: str) -> Any:

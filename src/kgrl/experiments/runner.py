@@ -43,7 +43,9 @@ from kgrl.experiments.checkpoints import (
     RunCheckpoints,
     latest_checkpoint,
     list_checkpoints,
+    load_log_state,
     load_pickle,
+    load_rng_state,
     restore_buffer,
     set_rng_state,
     write_checkpoint,
@@ -51,7 +53,7 @@ from kgrl.experiments.checkpoints import (
 from kgrl.experiments.config import RunConfig
 from kgrl.experiments.run_log import PROGRESS, csv_rows, run_logger
 from kgrl.explain import AttentionTrace
-from kgrl.knowledge.base import resolve
+from kgrl.knowledge.base import evaluate_knowledge, resolve
 from kgrl.loading import ALGO_CLASSES, load
 from kgrl.nn.extractors import MiniGridCNN
 from kgrl.policies.actor_critic import KGRLActorCriticPolicy
@@ -135,6 +137,27 @@ def build_model(cfg: RunConfig, env: Any, tensorboard_log: str | None = None) ->
     )
 
 
+def check_knowledge_fits(model: BaseAlgorithm, cfg: RunConfig) -> None:
+    """Call the model's knowledge once on a real observation of the env (a probe env of its own, so the
+    training env's episodes are untouched); raise :class:`ObservationSpaceError` if it cannot read it."""
+    policy = model.policy
+    if not hasattr(policy, "kgrl") or not policy.kgrl.knowledge:
+        return
+    probe = make_env(env_spec(cfg), n_envs=1, seed=cfg.seed + EVAL_SEED_OFFSET)
+    try:
+        obs, _ = policy.obs_to_tensor(probe.reset())
+        size = policy.kgrl.n_actions if policy.kgrl.discrete else policy.kgrl.action_dim
+        with th.no_grad():
+            evaluate_knowledge(policy.kgrl.knowledge, obs, size)
+    except KgrlError as e:
+        shape = _shapes(probe.observation_space)
+        raise ObservationSpaceError(
+            f"the knowledge cannot act on {cfg.env}, whose observations are {shape}: {e}"
+        ) from e
+    finally:
+        probe.close()
+
+
 def uses_inner_sac(cfg: RunConfig) -> bool:
     """Whether the run trains SAC-KGRL's inner policy apart too (``inner_sac``; plain SAC has no inner policy)."""
     return cfg.algo == "sac" and cfg.method == "kgrl" and cfg.inner_sac
@@ -181,14 +204,19 @@ def train(
             f"run directory '{run_dir}' holds an unfinished run (checkpoint at frame {last.frames}); continue it with "
             f"`kgrl train --resume {run_dir}`, or pass --overwrite to start again"
         )
+    set_threads(cfg.threads)
+    env = make_env(env_spec(cfg), n_envs=cfg.n_envs, seed=cfg.seed, vec_env=cfg.vec_env)
+    try:
+        model = build_model(cfg, env)
+        check_knowledge_fits(model, cfg)  # before anything is written
+    except Exception:
+        env.close()
+        raise
     if overwrite:
         _clear_run(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    set_threads(cfg.threads)
     (run_dir / "config.yaml").write_text(yaml.safe_dump(cfg.to_dict(), sort_keys=False))
     (run_dir / RUN_INFO).write_text(json.dumps({"kgrl_version": __version__, "run_format": RUN_FORMAT}, indent=2))
-    env = make_env(env_spec(cfg), n_envs=cfg.n_envs, seed=cfg.seed, vec_env=cfg.vec_env)
-    model = build_model(cfg, env)
     model.set_logger(run_logger(run_dir))
     return _learn_and_finish(cfg, run_dir, model, env, progress_bar, callbacks, resumed_from=None)
 
@@ -238,12 +266,12 @@ def _restore(cfg: RunConfig, run_dir: Path, ckpt: Checkpoint) -> tuple[BaseAlgor
     if (ckpt.path / "replay_buffer.pkl").is_file():
         restore_buffer(model, ckpt.path / "replay_buffer.pkl", truncate_last_trajectory=not env_state)  # type: ignore[arg-type]
     logger = run_logger(run_dir, resume_rows=int(manifest.get("log_rows", 0)), resume_step=ckpt.frames)
-    pending = load_pickle(ckpt.path / "logger.pkl", "log state")
+    pending = load_log_state(ckpt.path / "logger.json")
     logger.name_to_value.update(pending["name_to_value"])
     logger.name_to_count.update(pending["name_to_count"])
     logger.name_to_excluded.update(pending["name_to_excluded"])
     model.set_logger(logger)
-    set_rng_state(load_pickle(ckpt.path / "rng.pkl", "random state"))  # last: nothing above may draw from it
+    set_rng_state(load_rng_state(ckpt.path / "rng.pt"))  # last: nothing above may draw from it
     return model, env
 
 
