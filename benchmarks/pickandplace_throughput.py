@@ -59,8 +59,8 @@ def main(argv: list[str] | None = None) -> int:
         "--buffer-size",
         type=int,
         default=100_000,
-        help="replay buffer slots (paper: 1M; the checkpoint pickles the buffer, ~0.5 GB at 1M, and the "
-        "per-step cost barely depends on it)",
+        help="replay buffer slots (paper: 1M; checkpoints hold only the filled part, and the per-step cost "
+        "barely depends on it)",
     )
     parser.add_argument(
         "--inner-sac",
@@ -80,7 +80,9 @@ def main(argv: list[str] | None = None) -> int:
     cfg.algo_kwargs["buffer_size"] = args.buffer_size
     starts = int(cfg.algo_kwargs.get("learning_starts", 100))
     cfg.timesteps = starts + args.train_steps
-    cfg.checkpoint_freq = cfg.timesteps  # one checkpoint (with the replay buffer) at the end
+    # The runner's checkpoints: the one at the start (as every run writes), then by time (the preset's
+    # 10 minutes), each with the filled part of the replay buffer.
+    cfg.checkpoint_freq = 0
     clock = StepClock(starts)
 
     wall = time.perf_counter()

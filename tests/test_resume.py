@@ -2,19 +2,16 @@
 
 The kill tests run ``kgrl train`` in a real subprocess and stop it with a real SIGKILL (or SIGINT) at
 a random moment, chosen as a random row of its log so that it lands inside training on a fast machine
-as on a slow one. The curves they compare are both computed on this machine, so they hold on any CPU.
+as on a slow one (``benchmarks/kill_resume.py`` runs as many trials as asked). The curves they compare
+are both computed on this machine, so they hold on any CPU.
 """
 
 from __future__ import annotations
 
 import json
-import os
 import random
 import shutil
 import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pandas as pd
@@ -23,6 +20,7 @@ import torch as th
 import yaml
 
 import kgrl
+from benchmarks.kill_resume import SMALL, curve, kgrl_cli, stop_at_random_row, train_flags, trial, uninterrupted
 from kgrl.cli import main
 from kgrl.errors import CheckpointError, RunDirError, TrainingStopped
 from kgrl.experiments import checkpoints as ckpts
@@ -31,99 +29,37 @@ from kgrl.experiments.config import resolve_config
 from kgrl.experiments.runner import resume, train
 
 ENV = "MiniGrid-Empty-5x5-v0"
-# 4 envs x 64 steps: a rollout (and a log row) every 256 frames, a checkpoint every 512.
-SMALL = {"algo_kwargs": {"n_steps": 64}}
-FLAGS = ["--env", ENV, "--n-envs", "4", "--timesteps", "8192", "--checkpoint-freq", "512", "--eval-episodes", "4"]
-ROWS = 8192 // 256
-
-
-def curve(run: Path) -> pd.DataFrame:
-    """The log without its wall-clock columns (time/fps, time/time_elapsed and the per-session
-    time/iterations, which SB3 counts from each learn call), columns sorted (SB3 orders new columns
-    as a set difference, so by string hash, which differs between processes)."""
-    log = pd.read_csv(run / "progress.csv")
-    return log[sorted(c for c in log.columns if not c.startswith("time/"))]
-
-
-def cli(*args: str, cwd: Path) -> subprocess.Popen:
-    return subprocess.Popen(
-        [sys.executable, "-m", "kgrl.cli", *args],
-        cwd=cwd,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env={**os.environ, "PYTHONWARNINGS": "ignore"},
-    )
-
-
-def rows(run: Path) -> int:
-    try:
-        return max(len((run / "progress.csv").read_text().splitlines()) - 1, 0)
-    except OSError:
-        return 0
-
-
-def stop_at_random_row(proc: subprocess.Popen, run: Path, sig: int, rng: random.Random) -> int:
-    """Send ``sig`` once the log has a random number of rows (after the first checkpoint)."""
-    target = rng.randint(2, ROWS - 4)
-    deadline = time.monotonic() + 240
-    while rows(run) < target or not list_checkpoints(run):
-        assert proc.poll() is None, f"the run ended before row {target}: {proc.communicate()}"
-        assert time.monotonic() < deadline, "the run made no progress"
-        time.sleep(0.002)
-    time.sleep(rng.uniform(0, 0.05))
-    proc.send_signal(sig)
-    return target
+FRAMES = 8192
 
 
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """An uninterrupted run of the same settings."""
-    root = tmp_path_factory.mktemp("reference")
-    (root / "small.yml").write_text(yaml.safe_dump(SMALL))
-    proc = cli("train", *FLAGS, "--config", "small.yml", "--out", "run", "--no-progress", cwd=root)
-    _, err = proc.communicate(timeout=300)
-    assert proc.returncode == 0, err
-    return root / "run"
+    """An uninterrupted run of the settings the kill tests use."""
+    return uninterrupted(tmp_path_factory.mktemp("reference"), FRAMES)
 
 
 @pytest.mark.parametrize("attempt", [0, 1])
 def test_a_run_killed_at_a_random_moment_resumes_to_the_same_curve(tmp_path, reference, attempt):
-    (tmp_path / "small.yml").write_text(yaml.safe_dump(SMALL))
-    run = tmp_path / "run"
-    proc = cli("train", *FLAGS, "--config", "small.yml", "--out", "run", "--no-progress", cwd=tmp_path)
-    target = stop_at_random_row(proc, run, signal.SIGKILL, random.Random())
-    proc.communicate(timeout=60)
-    assert proc.returncode == -signal.SIGKILL
-    assert not (run / "model.zip").exists()
-
-    resumed = cli("train", "--resume", "run", "--no-progress", cwd=tmp_path)
-    out, err = resumed.communicate(timeout=300)
-    assert resumed.returncode == 0, err
-    assert "resuming run" in out and "mean return" in out
-    assert json.loads((run / "train.json").read_text())["timesteps"] == 8192
-    got, want = curve(run), curve(reference)
-    assert len(got) == ROWS, f"killed at row {target}: {len(got)} rows after resuming"
-    # One row per rollout, none twice, none missing.
-    assert pd.read_csv(run / "progress.csv")["time/total_timesteps"].tolist() == [256 * (i + 1) for i in range(ROWS)]
-    pd.testing.assert_frame_equal(got, want, check_exact=True, obj=f"curve killed at row {target}")
-    assert json.loads((run / "eval.json").read_text())["returns"] == json.loads(
-        (reference / "eval.json").read_text()
-    )["returns"]
+    r = trial(tmp_path, reference, FRAMES, random.Random())
+    assert r["killed_rc"] == -signal.SIGKILL, r
+    assert r["resume_rc"] == 0, r["resume_error"]
+    assert r["frames"] == FRAMES, r
+    assert r["rows_continuous"], r  # one row per rollout: none doubled, none missing
+    assert r["same_curve"] and r["same_eval"], r
 
 
 def test_ctrl_c_writes_a_checkpoint_stops_and_says_how_to_resume(tmp_path, reference):
     (tmp_path / "small.yml").write_text(yaml.safe_dump(SMALL))
     run = tmp_path / "run"
-    proc = cli("train", *FLAGS, "--config", "small.yml", "--out", "run", "--no-progress", cwd=tmp_path)
-    stop_at_random_row(proc, run, signal.SIGINT, random.Random())
+    proc = kgrl_cli("train", *train_flags(FRAMES), "--out", "run", cwd=tmp_path)
+    stop_at_random_row(proc, run, signal.SIGINT, random.Random(), FRAMES // 256)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
     assert "checkpoint written at frame" in err and "kgrl train --resume run" in err
     assert "Traceback" not in err
     frames = list_checkpoints(run)[-1].frames
-    assert f"at frame {frames} of 8192" in err  # the checkpoint it wrote on the way out
-    resumed = cli("train", "--resume", "run", "--no-progress", cwd=tmp_path)
+    assert f"at frame {frames} of {FRAMES}" in err  # the checkpoint it wrote on the way out
+    resumed = kgrl_cli("train", "--resume", "run", "--no-progress", cwd=tmp_path)
     _, err = resumed.communicate(timeout=300)
     assert resumed.returncode == 0, err
     pd.testing.assert_frame_equal(curve(run), curve(reference), check_exact=True)
@@ -336,3 +272,38 @@ def test_truncated_and_foreign_model_files_get_one_line(tmp_path, capsys):
     assert "holds no SB3 model data (truncated, or not an SB3 model)" in err and err.count("\n") == 1
     (run / "model.zip").write_bytes(good)
     assert main(["eval", str(run)]) == 0
+
+
+def test_sac_kgrl_with_inner_sac_resumes_exactly(tmp_path):
+    """Replay buffer, inner temperature and its optimizer, env and random states all come back."""
+
+    def damp(obs):  # Pendulum: torque against the angular velocity
+        mean = (-0.8 * obs[:, 2:3]).clamp(-1.9, 1.9)
+        return mean, th.full_like(mean, -1.0)
+
+    kgrl.register(kgrl.Knowledge("test_damp", damp, kind="gaussian", action_dim=1))
+    cfg = resolve_config(
+        "Pendulum-v1",
+        "sac",
+        overrides={
+            "knowledge": ["test_damp"],
+            "inner_sac": True,
+            "timesteps": 500,
+            "checkpoint_freq": 100,
+            "keep_checkpoints": 10,
+            "eval_episodes": 2,
+        },
+    )
+    cfg.algo_kwargs.update(learning_starts=100, batch_size=32, buffer_size=1_000)
+    cfg.policy_kwargs.update(net_arch=[32, 32], key_query_arch=[16])
+    a, result_a = train(cfg, tmp_path / "a", progress_bar=False)
+    b = tmp_path / "b"
+    shutil.copytree(a, b)
+    cut_after(b, 300)
+    _, result_b = resume(b, progress_bar=False)
+    one, two = kgrl.load(a / "model.zip", "sac"), kgrl.load(b / "model.zip", "sac")
+    assert type(two).__name__ == "InnerPolicySAC"
+    for (name, p), q in zip(one.policy.state_dict().items(), two.policy.state_dict().values()):
+        assert th.equal(p, q), name
+    assert th.equal(one.inner_log_ent_coef, two.inner_log_ent_coef) and th.equal(one.log_ent_coef, two.log_ent_coef)
+    assert result_a.returns == result_b.returns
