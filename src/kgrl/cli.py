@@ -117,6 +117,12 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--seed", type=int, default=None, help="evaluation seed (default: the run's)")
     p.add_argument("--goal-scale", type=float, default=None, help="Fetch goal-range scale")
+    p.add_argument(
+        "--no-inner",
+        dest="inner",
+        action="store_false",
+        help="leave the inner policy out: the weights are renormalised over the knowledge (Table 2, KG1+KG2)",
+    )
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--deterministic", dest="deterministic", action="store_true", default=None, help="greedy")
     mode.add_argument("--stochastic", dest="deterministic", action="store_false", help="sampled actions")
@@ -174,8 +180,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             raise ConfigError(f"--resume continues a run with its own config.yaml; leave out {', '.join(given)}")
         print(f"resuming {args.resume}")
         run_dir, result = resume(args.resume, progress_bar=not args.no_progress)
-        print(f"run directory: {run_dir}")
-        print(result.summary())
+        _print_finish(run_dir, result)
         return 0
 
     overrides: dict[str, Any] = {name: getattr(args, name) for name in TRAIN_FLAGS if name not in ("env", "algo")}
@@ -194,9 +199,19 @@ def cmd_train(args: argparse.Namespace) -> int:
         f"(seed {cfg.seed}, {cfg.n_envs} envs, knowledge: {kg})"
     )
     run_dir, result = train(cfg, args.out, progress_bar=not args.no_progress, overwrite=args.overwrite)
-    print(f"run directory: {run_dir}")
-    print(result.summary())
+    _print_finish(run_dir, result)
     return 0
+
+
+def _print_finish(run_dir: Any, result: Any) -> None:
+    import json
+    from pathlib import Path
+
+    print(f"run directory: {run_dir}")
+    attention = json.loads((Path(run_dir) / "train.json").read_text()).get("attention") or {}
+    if attention:
+        print("attention at the end of training: " + ", ".join(f"{n} {w:.3f}" for n, w in attention.items()))
+    print(result.summary())
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
@@ -210,6 +225,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         deterministic=args.deterministic,
         seed=args.seed,
         goal_scale=args.goal_scale,
+        inner=args.inner,
     )
     print(result.summary())
     print(f"wrote {result.path}")

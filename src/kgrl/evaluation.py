@@ -24,6 +24,7 @@ class EvalResult:
     knowledge: list[str] = dataclasses.field(default_factory=list)
     seed: int | None = None
     goal_scale: float | None = None
+    inner: bool = True  # whether the inner policy acted (False: knowledge alone, Table 2's "KG1+KG2")
     path: Path | None = None  # where it was saved, if it was
 
     @property
@@ -42,6 +43,7 @@ class EvalResult:
         return {
             "env": self.env,
             "knowledge": self.knowledge,
+            "inner": self.inner,
             "episodes": len(self.returns),
             "deterministic": self.deterministic,
             "seed": self.seed,
@@ -57,6 +59,7 @@ class EvalResult:
 
     def summary(self) -> str:
         kg = ", ".join(self.knowledge) if self.knowledge else "none"
+        kg += "" if self.inner else "; inner policy left out"
         return (
             f"{self.env}: mean return {self.mean_return:.3f}, min return {self.min_return:.3f}, "
             f"success rate {self.success_rate:.2f} over {len(self.returns)} episodes "

@@ -46,7 +46,11 @@ class RunConfig:
     goal_scale: float = dataclasses.field(default=1.0, metadata={"help": "Fetch goal-range scale (paper Figure 7)"})
     eval_episodes: int = dataclasses.field(default=100, metadata={"help": "evaluation episodes after training"})
     deterministic_eval: bool | None = dataclasses.field(
-        default=None, metadata={"help": "greedy evaluation (None: stochastic for discrete, greedy for continuous)"}
+        default=None,
+        metadata={
+            "help": "greedy evaluation (None: greedy, as SB3's evaluate_policy, except sampled on MiniGrid, whose "
+            "presets also say so)"
+        },
     )
     inner_sac: bool = dataclasses.field(
         default=False,

@@ -26,6 +26,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy, MultiInputActor
 from stable_baselines3.common.torch_layers import CombinedExtractor
 
 from kgrl import __version__
+from kgrl.callbacks import AttentionLogger
 from kgrl.envs import EnvSpec, is_minigrid, make_env
 from kgrl.errors import (
     CheckpointError,
@@ -310,11 +311,12 @@ def _learn_and_finish(
         )
 
     checkpoints = RunCheckpoints(write, every_frames=cfg.checkpoint_freq, every_minutes=cfg.checkpoint_minutes)
+    attention = AttentionLogger()  # rollout/weight/<name>; nothing to log for method rl
     try:
         with _stop_on_sigint(checkpoints):
             model.learn(
                 cfg.timesteps - (model.num_timesteps if resumed_from else 0),
-                callback=CallbackList([checkpoints, *callbacks]),
+                callback=CallbackList([checkpoints, attention, *callbacks]),
                 progress_bar=progress_bar,
                 reset_num_timesteps=resumed_from is None,
             )
@@ -347,6 +349,7 @@ def _learn_and_finish(
                 "seconds": train_seconds,
                 "fps": model.num_timesteps / train_seconds,
                 "resumed_from": resumed_from.frames if resumed_from else None,
+                "attention": attention.last,  # mean weights over the last rollout (or replay states)
             },
             indent=2,
         )
@@ -429,23 +432,34 @@ def evaluate_run(
     deterministic: bool | None = None,
     seed: int | None = None,
     goal_scale: float | None = None,
+    inner: bool = True,
     model: BaseAlgorithm | None = None,
     save: bool | str = True,
 ) -> EvalResult:
     """Evaluate a run's model (optionally on another env, with another knowledge set).
 
+    :param inner: act with the inner policy; ``False`` leaves it out and renormalises the weights over the
+        knowledge (paper Table 2, "KG1+KG2").
     :param save: write the result into the run directory: ``True`` names the file after every setting
-        that changes the result (env, knowledge, goal scale, greedy or sampled, episodes, seed), and never
-        replaces an earlier result that differs (a ``-2``, ``-3``, ... suffix is added); a string is the
-        file's own stem (``"eval"`` for the evaluation that ``train`` runs); ``False`` writes nothing.
+        that changes the result (env, knowledge, inner policy, goal scale, greedy or sampled, episodes,
+        seed), and never replaces an earlier result that differs (a ``-2``, ``-3``, ... suffix is added);
+        a string is the file's own stem (``"eval"`` for the evaluation that ``train`` runs); ``False``
+        writes nothing.
     """
     run_dir = Path(run_dir)
     cfg = read_run_config(run_dir)
     if goal_scale is not None:
         cfg.goal_scale = goal_scale
     set_threads(cfg.threads)
-    if model is None or knowledge is not None:
+    if model is None or knowledge is not None or not inner:
         model = load(run_dir / "model.zip", cfg.algo, knowledge=knowledge, device=cfg.device)
+    if not inner:
+        if not hasattr(model.policy, "set_inner"):
+            raise ConfigError("this model has no inner policy to leave out (it was trained with method 'rl')")
+        try:
+            model.policy.set_inner(False)
+        except ValueError as e:
+            raise ConfigError(f"{e}; give --knowledge with --no-inner") from e
     n_episodes = episodes or cfg.eval_episodes
     n_envs = min(n_episodes, 10)
     eval_seed = (cfg.seed if seed is None else seed) + EVAL_SEED_OFFSET
@@ -457,8 +471,8 @@ def evaluate_run(
         raise
     if deterministic is None:
         deterministic = cfg.deterministic_eval
-    if deterministic is None:  # sampled for discrete (as rl-starter-files evaluates), greedy for continuous
-        deterministic = not isinstance(env.action_space, gym.spaces.Discrete)
+    if deterministic is None:  # greedy, as SB3's evaluate_policy; MiniGrid sampled (its presets say so too)
+        deterministic = not is_minigrid(cfg.env)
     # Seed the policy's sampling too, so that `kgrl eval` reproduces the evaluation printed after training.
     model.set_random_seed(eval_seed)
     result = evaluate(model, env, n_episodes, deterministic=deterministic)
@@ -467,6 +481,7 @@ def evaluate_run(
     result.knowledge = model.policy.knowledge_names if hasattr(model.policy, "knowledge_names") else []
     result.seed = eval_seed - EVAL_SEED_OFFSET
     result.goal_scale = cfg.goal_scale
+    result.inner = inner
     if isinstance(save, str):  # the run's own evaluation: `train` owns it
         result.path = run_dir / f"{save}.json"
         result.path.write_text(json.dumps(result.to_dict(), indent=2))
@@ -533,6 +548,7 @@ def _eval_stem(result: EvalResult) -> str:
     """A file stem naming every setting of an evaluation."""
     kg = ",".join(result.knowledge) if result.knowledge else "none"
     mode = "greedy" if result.deterministic else "sampled"
+    kg += "" if result.inner else "_noinner"
     stem = f"eval_{result.env}_kg-{kg}_{mode}_{len(result.returns)}ep_seed{result.seed}_goal{result.goal_scale:g}"
     return stem.replace(":", "-").replace("/", "-")
 

@@ -96,6 +96,7 @@ class KGRLHead(nn.Module):
         self.query_net = nn.Sequential(*create_mlp(in_dim, d_k, arch, nn.ReLU))
         self.inner_key_net = nn.Sequential(*create_mlp(in_dim, d_k, arch, nn.ReLU))
         self.knowledge: list[Knowledge] = []
+        self.use_inner = True
         self.keys = KnowledgeKeys([], d_k, similarity, temperature)
         self.set_knowledge(knowledge, warn_new=False)
         if not self.discrete:
@@ -125,6 +126,8 @@ class KGRLHead(nn.Module):
         :return: ``(added, removed)`` names.
         """
         ks = resolve(knowledge)
+        if not ks and not self.use_inner:
+            raise ValueError("without the inner policy the knowledge set cannot be empty: nothing would act")
         for k in ks:
             if k.name == "inner":
                 raise ValueError("'inner' names the inner policy; give the knowledge another name")
@@ -155,7 +158,17 @@ class KGRLHead(nn.Module):
         """:meth:`attention` plus the knowledge keys it stacked, ``(n, d_k)``."""
         query = self.query_net(kq_input)
         keys = self.keys.matrix(self.names)
-        return self.keys.scores(query, self.inner_key_net(kq_input), self.names, keys), query, keys
+        scores = self.keys.scores(query, self.inner_key_net(kq_input), self.names, keys)
+        if not self.use_inner:  # weight 0 on the inner policy: the softmax renormalises over the knowledge
+            scores = th.cat([th.full_like(scores[:, :1], -th.inf), scores[:, 1:]], dim=1)
+        return scores, query, keys
+
+    def set_inner(self, use: bool) -> None:
+        """Act with the inner policy (the default) or without it (paper Table 2, "KG1+KG2"): its weight is
+        then 0 and the others are renormalised over the knowledge. Not saved with the model."""
+        if not use and not self.knowledge:
+            raise ValueError("without the inner policy and with no knowledge there is nothing to act with")
+        self.use_inner = use
 
     def _discrete_probs(self, obs: Obs, query: th.Tensor, keys: th.Tensor | None = None) -> th.Tensor:
         """``(B, n, A)`` probabilities of each knowledge, each knowledge called once for the batch.
@@ -262,6 +275,10 @@ class KnowledgeSetMixin:
     @property
     def knowledge_names(self) -> list[str]:
         return self.kgrl.names
+
+    def set_inner(self, use: bool) -> None:
+        """Act with or without the inner policy (see :meth:`KGRLHead.set_inner`)."""
+        self.kgrl.set_inner(use)
 
     def set_knowledge(self, knowledge: Sequence[str | Knowledge]) -> tuple[list[str], list[str]]:
         """Add or remove knowledge in place (training or evaluation).

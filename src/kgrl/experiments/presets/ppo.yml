@@ -39,6 +39,10 @@ default:
 # Glob patterns apply after `default` and before an exact id.
 "MiniGrid-*":
   knowledge: [get_key, open_door, go_to_goal]
+  # Sampled actions at evaluation, as rl-starter-files evaluates: a greedy policy that sees only its
+  # 7x7 view can loop forever (greedy DoorKey-5x5 scored 0.0 where sampled scored 0.94). Elsewhere the
+  # default is SB3's: greedy.
+  deterministic_eval: false
   policy_kwargs:
     net_arch: {pi: [64], vf: [64]}
 
