@@ -202,3 +202,22 @@ def test_a_group_runs_once_per_batch_for_all_its_members():
     short, _ = kgrl.knowledge_group("short_group", lambda o: [th.ones(o.shape[0], 2)], ["s1", "s2"], kind="mask")
     with pytest.raises(KnowledgeOutputError, match=r"group 'short_group' returned 1 outputs for its 2 members"):
         short(obs, 2)
+
+
+def test_nested_combinations_keep_their_meaning_by_name():
+    def rows(row):
+        return lambda obs: th.tensor([row] * obs.shape[0])
+
+    for name, row in (("test_na", [1.0, 0, 0]), ("test_nb", [0.0, 0, 0]), ("test_nc", [0.0, 1, 0])):
+        kgrl.register(Knowledge(name, rows(row), kind="mask", n_actions=3))
+    nested = combine(combine("test_na", "test_nb", mode="union"), "test_nc")
+    assert nested.name == "(test_na|test_nb)+test_nc"  # bracketed: not union(a, first(b, c))
+    from kgrl.knowledge import base
+
+    base._REGISTRY.pop(nested.name)
+    base._REGISTRY.pop("test_na|test_nb")
+    again = get_knowledge(nested.name)  # as a fresh process would build it from the name
+    assert th.equal(again(OBS, 3), nested(OBS, 3)) and again(OBS, 3)[0].tolist() == [1.0, 0.0, 0.0]
+    assert combine("test_na", "test_nc") is combine("test_na", "test_nc")  # recipes compare by names
+    with pytest.raises(KnowledgeNotFoundError, match=r"mixes '\+' and '\|' at one level"):
+        get_knowledge("test_na|test_nb+test_nc")

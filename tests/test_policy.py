@@ -236,3 +236,21 @@ def test_a_set_changed_before_save_loads_with_the_keys_it_saved(tmp_path):
     assert loaded.policy.knowledge_names == ["go_to_goal", "test_new_rule"]
     obs = model.env.reset()
     th.testing.assert_close(probs(loaded, obs), probs(model, obs), rtol=0, atol=0)
+
+
+def test_optimizer_state_follows_its_keys_through_save_and_load(tmp_path):
+    """A set removed from and added to before saving has its keys in another order than it lists them;
+    the optimizer's saved state (matched by position) must still land on the right parameters."""
+    model = tiny_model()
+    model.policy.set_knowledge(ABC[1:])
+    with pytest.warns(UserWarning, match="get_key"):
+        model.policy.set_knowledge(ABC)
+    model.learn(128)
+    model.save(tmp_path / "model.zip")
+    loaded = load(tmp_path / "model.zip", "ppo")
+    assert loaded.policy.knowledge_names == ABC
+    for (name, p), (other, q) in zip(model.policy.named_parameters(), loaded.policy.named_parameters()):
+        assert name == other
+        state, state2 = model.policy.optimizer.state.get(p), loaded.policy.optimizer.state.get(q)
+        if state is not None:
+            assert th.equal(state["exp_avg"], state2["exp_avg"]), name

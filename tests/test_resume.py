@@ -18,6 +18,7 @@ import pandas as pd
 import pytest
 import torch as th
 import yaml
+from gymnasium.envs.classic_control.cartpole import CartPoleEnv
 
 import kgrl
 from benchmarks.kill_resume import SMALL, curve, kgrl_cli, stop_at_random_row, train_flags, trial, uninterrupted
@@ -135,9 +136,13 @@ def test_a_corrupt_latest_checkpoint_falls_back_to_the_one_before(tmp_path):
     a, _ = train(small_cfg(), tmp_path / "a", progress_bar=False)
     cut_after(a, 1536)
     (list_checkpoints(a)[-1].path / "model.zip").write_bytes(b"not a zip")
-    with pytest.warns(UserWarning, match=r"checkpoint at frame 1536 cannot be read .*corrupt"):
+    with pytest.warns(UserWarning, match=r"checkpoint at frame 1536 cannot be read .*corrupt.*moved to"):
         resume(a, progress_bar=False)
     assert json.loads((a / "train.json").read_text())["resumed_from"] == 1024
+    # The unreadable one is kept aside, and the resumed run wrote a good checkpoint at its frame.
+    assert len(list((a / "checkpoints").glob(".unreadable-ckpt-000000001536-*"))) == 1
+    assert [c.frames for c in list_checkpoints(a)] == [512, 1024, 1536]
+    kgrl.load(list_checkpoints(a)[-1].path / "model.zip")
 
 
 def _flaky(kind: str):
@@ -186,11 +191,11 @@ def test_a_full_disk_while_checkpointing_says_so_and_keeps_the_earlier_checkpoin
     real = ckpts.rng_state
     count = {"n": 0}
 
-    def failing():
+    def failing(model=None):
         count["n"] += 1
         if count["n"] == 3:
             raise OSError(errno.ENOSPC, "No space left on device")
-        return real()
+        return real(model)
 
     monkeypatch.setattr(ckpts, "rng_state", failing)
     with pytest.raises(CheckpointError) as e:
@@ -289,21 +294,49 @@ def test_sac_kgrl_with_inner_sac_resumes_exactly(tmp_path):
             "knowledge": ["test_damp"],
             "inner_sac": True,
             "timesteps": 500,
-            "checkpoint_freq": 100,
+            "checkpoint_freq": 100,  # 200: inside the warm-up, whose random actions come from the action space
             "keep_checkpoints": 10,
             "eval_episodes": 2,
         },
     )
-    cfg.algo_kwargs.update(learning_starts=100, batch_size=32, buffer_size=1_000)
+    cfg.algo_kwargs.update(learning_starts=250, batch_size=32, buffer_size=1_000)
     cfg.policy_kwargs.update(net_arch=[32, 32], key_query_arch=[16])
     a, result_a = train(cfg, tmp_path / "a", progress_bar=False)
-    b = tmp_path / "b"
-    shutil.copytree(a, b)
-    cut_after(b, 300)
-    _, result_b = resume(b, progress_bar=False)
-    one, two = kgrl.load(a / "model.zip", "sac"), kgrl.load(b / "model.zip", "sac")
-    assert type(two).__name__ == "InnerPolicySAC"
-    for (name, p), q in zip(one.policy.state_dict().items(), two.policy.state_dict().values()):
-        assert th.equal(p, q), name
-    assert th.equal(one.inner_log_ent_coef, two.inner_log_ent_coef) and th.equal(one.log_ent_coef, two.log_ent_coef)
-    assert result_a.returns == result_b.returns
+    for frames in (200, 300):
+        b = tmp_path / f"b{frames}"
+        shutil.copytree(a, b)
+        cut_after(b, frames)
+        _, result_b = resume(b, progress_bar=False)
+        one, two = kgrl.load(a / "model.zip", "sac"), kgrl.load(b / "model.zip", "sac")
+        assert type(two).__name__ == "InnerPolicySAC"
+        for (name, p), q in zip(one.policy.state_dict().items(), two.policy.state_dict().values()):
+            assert th.equal(p, q), f"{name}, resumed from frame {frames}"
+        assert th.equal(one.inner_log_ent_coef, two.inner_log_ent_coef)
+        assert th.equal(one.log_ent_coef, two.log_ent_coef)
+        assert result_a.returns == result_b.returns
+
+
+class _LockedCartPole(CartPoleEnv):
+    """An env that cannot be pickled (it holds a lock)."""
+
+    def __init__(self, **kwargs):
+        import threading
+
+        super().__init__(**kwargs)
+        self.lock = threading.Lock()
+
+
+def test_an_env_that_cannot_be_pickled_still_checkpoints_and_resumes(tmp_path):
+    import gymnasium as gym
+
+    gym.register("KgrlLockedCartPole-v0", entry_point=_LockedCartPole, max_episode_steps=200)
+    cfg = resolve_config(
+        "KgrlLockedCartPole-v0", overrides={"method": "rl", "n_envs": 2, "timesteps": 1024, "checkpoint_freq": 256}
+    )
+    cfg.algo_kwargs.update(n_steps=64)
+    run, _ = train(cfg, tmp_path / "run", progress_bar=False)
+    found = list_checkpoints(run)
+    assert found and not any(c.manifest["env_state"] for c in found)  # no env.pkl: fresh episodes on resume
+    cut_after(run, found[-1].frames)
+    resume(run, progress_bar=False)
+    assert json.loads((run / "train.json").read_text())["timesteps"] == 1024

@@ -7,6 +7,9 @@ kgrl eval runs/MiniGrid-DoorKey-5x5-v0_ppo-kgrl_s0 --knowledge go_to_goal,open_d
 kgrl eval runs/MiniGrid-DoorKey-5x5-v0_ppo-kgrl_s0 --env MiniGrid-Unlock-v0             # zero-shot
 kgrl explain runs/MiniGrid-DoorKey-5x5-v0_ppo-kgrl_s0    # attention weights over one episode (Fig. 4)
 kgrl knowledge list
+kgrl knowledge export runs/MiniGrid-Unlock-v0_ppo-kgrl_s0 --name unlock    # a trained agent as knowledge
+kgrl train --env MiniGrid-DoorKey-8x8-v0 --knowledge unlock.kgrl,go_to_goal
+kgrl eval runs/MiniGrid-DoorKey-5x5-v0_ppo-kgrl_s0 --knowledge get_key,open_door --no-inner   # Table 2
 """
 
 from __future__ import annotations
@@ -87,6 +90,13 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     _add_config_flags(p, TRAIN_FLAGS)
     p.add_argument("--out", default=None, help="run directory (default runs/ENV_ALGO-METHOD_sSEED)")
     p.add_argument(
+        "--init",
+        metavar="RUN_DIR",
+        default=None,
+        help="start from the agent of RUN_DIR and its settings (flags override them): with --knowledge, knowledge "
+        "is added or removed, keys matched by name; the frame count starts at 0",
+    )
+    p.add_argument(
         "--resume",
         metavar="RUN_DIR",
         default=None,
@@ -147,6 +157,16 @@ def _add_knowledge(sub: argparse._SubParsersAction) -> None:
     ksub = p.add_subparsers(dest="knowledge_cmd", metavar="COMMAND")
     ksub.required = True
     ksub.add_parser("list", help="registered knowledge with a one-line description")
+    e = ksub.add_parser(
+        "export",
+        help="export a trained agent as knowledge for other agents",
+        description="Write RUN_DIR's inner actor (features extractor and actor layers, not the critic), its "
+        "learned knowledge keys and its observation and action spaces to a .kgrl file. Give the file's path "
+        "wherever a knowledge name is accepted (kgrl train/eval/explain --knowledge, kgrl.load, policy kwargs).",
+    )
+    e.add_argument("run_dir", help="a directory written by `kgrl train` (method kgrl)")
+    e.add_argument("--name", required=True, help="the exported agent's name (shown by kgrl; default file NAME.kgrl)")
+    e.add_argument("--out", default=None, help="the .kgrl file to write (default NAME.kgrl here)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -174,7 +194,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     if args.resume is not None:
         given = [f"--{n.replace('_', '-')}" for n in TRAIN_FLAGS if getattr(args, n) is not None]
-        given += [flag for flag, value in (("--out", args.out), ("--config", args.config)) if value is not None]
+        given += [flag for flag, value in (("--out", args.out), ("--config", args.config), ("--init", args.init))
+                  if value is not None]
         given += ["--overwrite"] if args.overwrite else []
         if given:
             raise ConfigError(f"--resume continues a run with its own config.yaml; leave out {', '.join(given)}")
@@ -184,11 +205,18 @@ def cmd_train(args: argparse.Namespace) -> int:
         return 0
 
     overrides: dict[str, Any] = {name: getattr(args, name) for name in TRAIN_FLAGS if name not in ("env", "algo")}
+    base = None
+    if args.init is not None:
+        from kgrl.experiments.runner import read_run_config
+
+        base = read_run_config(args.init).to_dict()
+        overrides["init_from"] = str(args.init)
     cfg = resolve_config(
-        env=args.env or (None if args.config else DEFAULT_ENV),
+        env=args.env or (None if args.config or base else DEFAULT_ENV),
         algo=args.algo,
         config_file=args.config,
         overrides=overrides,
+        base=base,
     )
     check_env_id(cfg.env)
     resolve(cfg.knowledge)
@@ -198,7 +226,9 @@ def cmd_train(args: argparse.Namespace) -> int:
         f"training {cfg.algo.upper()}-{cfg.method.upper()}{extra} on {cfg.env} for {cfg.timesteps} frames "
         f"(seed {cfg.seed}, {cfg.n_envs} envs, knowledge: {kg})"
     )
-    run_dir, result = train(cfg, args.out, progress_bar=not args.no_progress, overwrite=args.overwrite)
+    run_dir, result = train(
+        cfg, args.out, progress_bar=not args.no_progress, overwrite=args.overwrite, init=args.init
+    )
     _print_finish(run_dir, result)
     return 0
 
@@ -249,6 +279,13 @@ def cmd_explain(args: argparse.Namespace) -> int:
 
 def cmd_knowledge(args: argparse.Namespace) -> int:
     from kgrl.knowledge import list_knowledge
+
+    if args.knowledge_cmd == "export":
+        from kgrl.experiments.runner import export_run
+
+        path = export_run(args.run_dir, args.name, args.out)
+        print(f"wrote {path}: use it as knowledge with --knowledge {path}")
+        return 0
 
     ks = list_knowledge()
     width = max(len(k.name) for k in ks)

@@ -41,18 +41,20 @@ def _bind(name: str) -> Knowledge:
         return unbound(name, str(e))
 
 
-def _names_with_keys(names: list[str], params: dict[str, Any]) -> list[str]:
-    """The knowledge whose keys the saved policy holds.
+def _names_with_keys(names: list[str], params: dict[str, Any]) -> tuple[list[str], list[str]]:
+    """The knowledge whose keys the saved policy holds: ``(in the keys' saved order, in the set's order)``.
 
     SB3 saves the algorithm's ``policy_kwargs`` as they were at construction, so a model whose policy
-    changed its set (``policy.set_knowledge``) before ``save`` records the old names beside the new
-    keys. The keys in the state dict are the truth: names kept in their recorded order, then the others.
+    changed its set (``policy.set_knowledge``) before ``save`` records the old names beside the new keys:
+    the keys in the state dict are the truth. The policy is rebuilt with its keys in their saved order,
+    since the optimizer's saved state is matched to the parameters by position; the set's own order
+    (names kept in their recorded order, then the others) is restored afterwards.
     """
     state = params.get("policy", {})
     keyed = [knowledge_name(k.rsplit(".", 1)[1]) for k in state if ".kgrl.keys.keys." in f".{k}"]
-    if not state or set(keyed) == set(names):
-        return names
-    return [n for n in names if n in keyed] + [n for n in keyed if n not in names]
+    if not state:
+        return names, names
+    return keyed, [n for n in names if n in keyed] + [n for n in keyed if n not in names]
 
 
 def load(
@@ -91,8 +93,10 @@ def load(
     custom: dict[str, Any] = {}
     saved_names = policy_kwargs.get("knowledge")
     if saved_names is not None:
-        saved_names = _names_with_keys([n if isinstance(n, str) else n.name for n in saved_names], params or {})
-        policy_kwargs["knowledge"] = [_bind(n) for n in saved_names]
+        key_order, saved_names = _names_with_keys(
+            [n if isinstance(n, str) else n.name for n in saved_names], params or {}
+        )
+        policy_kwargs["knowledge"] = [_bind(n) for n in key_order]
         custom["policy_kwargs"] = policy_kwargs
     elif knowledge:
         raise ConfigError(
@@ -110,6 +114,8 @@ def load(
         raise RunDirError(f"model file '{path}' is corrupt ({type(e).__name__}: {e}); retrain or restore it") from e
     policy = model.policy
     if saved_names is not None:
+        position = {n: i for i, n in enumerate(saved_names)}
+        policy.kgrl.knowledge = sorted(policy.kgrl.knowledge, key=lambda k: position[k.name])  # the set's order
         if knowledge is not None:
             policy.set_knowledge(knowledge)
         missing = [k.name for k in policy.kgrl.knowledge if k.description == "(unbound)"]

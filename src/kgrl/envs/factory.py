@@ -15,6 +15,8 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import importlib
+import signal
+import threading
 from typing import Any
 
 import gymnasium as gym
@@ -167,11 +169,22 @@ def make_env(
     check_env_id(spec.env_id)  # fail here, with a clear message, not inside a worker
     if vec_env not in ("dummy", "subproc"):
         raise ValueError(f"vec_env must be 'dummy' or 'subproc', got {vec_env!r}")
-    return make_vec_env(
-        make_single_env,
-        n_envs=n_envs,
-        seed=seed,
-        env_kwargs={"spec": spec, "render_mode": render_mode},
-        monitor_dir=monitor_dir,
-        vec_env_cls=DummyVecEnv if vec_env == "dummy" else SubprocVecEnv,
-    )
+    def build() -> VecEnv:
+        return make_vec_env(
+            make_single_env,
+            n_envs=n_envs,
+            seed=seed,
+            env_kwargs={"spec": spec, "render_mode": render_mode},
+            monitor_dir=monitor_dir,
+            vec_env_cls=DummyVecEnv if vec_env == "dummy" else SubprocVecEnv,
+        )
+
+    if vec_env == "dummy" or threading.current_thread() is not threading.main_thread():
+        return build()
+    # Worker processes inherit an ignored SIGINT, so that Ctrl-C in a terminal (sent to the whole process
+    # group) reaches only the trainer, which checkpoints and stops them itself.
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        return build()
+    finally:
+        signal.signal(signal.SIGINT, previous)

@@ -90,9 +90,10 @@ def env_state_restorable(env: VecEnv) -> bool:
     return not any(isinstance(e.unwrapped, EzPickle) for e in env.envs)
 
 
-def rng_state() -> dict[str, Any]:
-    """The global random states SB3 draws from (torch for actions, numpy's legacy global for replay
-    sampling, Python's), as tensors and numbers only, for a resumed run to go on with them."""
+def rng_state(model: BaseAlgorithm | None = None) -> dict[str, Any]:
+    """The random states SB3 draws from (torch for actions, numpy's legacy global for replay sampling,
+    Python's, and the action space's own generator, which SAC's warm-up samples), as tensors and
+    numbers only, for a resumed run to go on with them."""
     kind, keys, pos, has_gauss, cached = np.random.get_state()  # noqa: NPY002
     version, internal, gauss_next = random.getstate()
     state: dict[str, Any] = {
@@ -103,10 +104,13 @@ def rng_state() -> dict[str, Any]:
     }
     if th.cuda.is_available():
         state["cuda"] = th.cuda.get_rng_state_all()
+    space_rng = getattr(getattr(model, "action_space", None), "np_random", None)
+    if space_rng is not None:
+        state["action_space"] = space_rng.bit_generator.state
     return state
 
 
-def set_rng_state(state: dict[str, Any]) -> None:
+def set_rng_state(state: dict[str, Any], model: BaseAlgorithm | None = None) -> None:
     th.set_rng_state(state["torch"])
     n = state["numpy"]
     has_gauss, cached = state["numpy_gauss"]
@@ -115,6 +119,8 @@ def set_rng_state(state: dict[str, Any]) -> None:
     random.setstate((p["version"], tuple(int(x) for x in p["internal"].tolist()), p["gauss_next"]))
     if "cuda" in state and th.cuda.is_available():
         th.cuda.set_rng_state_all(state["cuda"])
+    if "action_space" in state and model is not None:
+        model.action_space.np_random.bit_generator.state = state["action_space"]
 
 
 def _plain(value: Any) -> Any:
@@ -189,8 +195,9 @@ def write_checkpoint(
     root = run_dir / CHECKPOINTS
     frames = int(model.num_timesteps)
     final = root / f"{_PREFIX}{frames:012d}"
-    if (final / MANIFEST).is_file():
-        return Checkpoint(final, frames, json.loads((final / MANIFEST).read_text()))
+    existing = _read_manifest(final)
+    if existing is not None:
+        return Checkpoint(final, frames, existing)
     tmp = root / f"{_TMP_PREFIX}{_PREFIX}{frames:012d}-{os.getpid()}"
     try:
         root.mkdir(parents=True, exist_ok=True)
@@ -201,12 +208,16 @@ def write_checkpoint(
         if isinstance(model, OffPolicyAlgorithm) and model.replay_buffer is not None:
             _dump(_compact_buffer(model.replay_buffer), tmp / "replay_buffer.pkl")
             files.append("replay_buffer.pkl")
-        th.save(rng_state(), tmp / "rng.pt")
+        th.save(rng_state(model), tmp / "rng.pt")
         files.append("rng.pt")
         env_saved = env_state_restorable(env)
         if env_saved:
-            _dump(env, tmp / "env.pkl")
-            files.append("env.pkl")
+            try:
+                _dump(env, tmp / "env.pkl")
+                files.append("env.pkl")
+            except (pickle.PicklingError, TypeError, AttributeError):  # an env holding a lock, a socket, ...
+                (tmp / "env.pkl").unlink(missing_ok=True)
+                env_saved = False  # resumes with fresh episodes, as for Fetch
         logger = model.logger
         pending = {
             "name_to_value": {k: _plain(v) for k, v in logger.name_to_value.items()},
@@ -244,6 +255,23 @@ def write_checkpoint(
     return Checkpoint(final, frames, manifest)
 
 
+def _read_manifest(path: Path) -> dict[str, Any] | None:
+    try:
+        manifest = json.loads((path / MANIFEST).read_text())
+        int(manifest["frames"])
+        return manifest
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def set_aside(ckpt: Checkpoint) -> Path:
+    """Move an unreadable checkpoint out of the way (kept, for inspection, as ``.unreadable-ckpt-...``),
+    so that it is neither resumed from nor counted among the kept ones, and its frame can be written again."""
+    target = ckpt.path.with_name(f".unreadable-{ckpt.path.name}-{int(time.time())}")
+    os.replace(ckpt.path, target)
+    return target
+
+
 def prune(run_dir: Path, keep: int) -> None:
     """Remove all but the newest ``keep`` complete checkpoints, and leftovers of interrupted writes
     (other than one being written by a live process)."""
@@ -277,11 +305,9 @@ def list_checkpoints(run_dir: Path) -> list[Checkpoint]:
     root = Path(run_dir) / CHECKPOINTS
     out = []
     for path in root.glob(f"{_PREFIX}*") if root.is_dir() else []:
-        try:
-            manifest = json.loads((path / MANIFEST).read_text())
+        manifest = _read_manifest(path)
+        if manifest is not None:  # else incomplete or damaged: not a checkpoint to resume from
             out.append(Checkpoint(path, int(manifest["frames"]), manifest))
-        except (OSError, ValueError, KeyError, TypeError):
-            continue  # incomplete or damaged: not a checkpoint to resume from
     return sorted(out, key=lambda c: c.frames)
 
 

@@ -75,6 +75,9 @@ class RunConfig:
     threads: int = dataclasses.field(
         default=1, metadata={"help": "torch intra-op threads (0: torch's default); 1 is fastest for these small nets"}
     )
+    init_from: str | None = dataclasses.field(
+        default=None, metadata={"help": "the run whose agent this one started from (kgrl train --init)"}
+    )
     algo_kwargs: dict[str, Any] = dataclasses.field(default_factory=dict, metadata={"help": "SB3 algorithm kwargs"})
     policy_kwargs: dict[str, Any] = dataclasses.field(default_factory=dict, metadata={"help": "policy kwargs"})
 
@@ -148,9 +151,11 @@ def resolve_config(
     algo: str | None = None,
     config_file: str | Path | None = None,
     overrides: dict[str, Any] | None = None,
+    base: dict[str, Any] | None = None,
 ) -> RunConfig:
-    """Preset (by algo and env) <- config file <- overrides (flags); later wins."""
-    file_data = read_yaml(config_file) if config_file else {}
+    """Preset (by algo and env) <- ``base`` (another run's settings) <- config file <- overrides (flags);
+    later wins."""
+    file_data = _deep_merge(base or {}, read_yaml(config_file) if config_file else {})
     overrides = {k: v for k, v in (overrides or {}).items() if v is not None}
     env_id = env or overrides.get("env") or file_data.get("env") or RunConfig.env
     algo_name = algo or overrides.get("algo") or file_data.get("algo") or RunConfig.algo

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import signal
 import sys
 import threading
@@ -22,6 +23,7 @@ import torch as th
 import yaml
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 from stable_baselines3.common.policies import ActorCriticPolicy, MultiInputActorCriticPolicy
 from stable_baselines3.common.torch_layers import CombinedExtractor
 
@@ -48,6 +50,7 @@ from kgrl.experiments.checkpoints import (
     load_pickle,
     load_rng_state,
     restore_buffer,
+    set_aside,
     set_rng_state,
     write_checkpoint,
 )
@@ -62,6 +65,7 @@ from kgrl.policies.actor_critic import KGRLActorCriticPolicy
 ACTIVATIONS = {"tanh": th.nn.Tanh, "relu": th.nn.ReLU, "elu": th.nn.ELU, "leaky_relu": th.nn.LeakyReLU}
 EVAL_SEED_OFFSET = 10_000  # evaluation envs never share seeds with training envs
 RUN_INFO = "kgrl.json"  # the kgrl version and run-directory format that wrote a run
+LOG_INTERVALS = {"ppo": 1, "a2c": 100}  # SB3's learn() defaults: rollouts between two log rows
 RUN_FORMAT = 1  # bumped when a run directory written before can no longer be read
 
 
@@ -183,6 +187,7 @@ def train(
     progress_bar: bool = True,
     overwrite: bool = False,
     callbacks: Sequence[BaseCallback] = (),
+    init: str | Path | None = None,
 ) -> tuple[Path, EvalResult]:
     """Train, save, evaluate and plot one run. Returns the run directory and the evaluation.
 
@@ -193,10 +198,15 @@ def train(
 
     :param overwrite: replace the results of an earlier run in ``run_dir`` (otherwise an error).
     :param callbacks: more SB3 callbacks for ``learn`` (after the runner's own checkpoints).
+    :param init: start from the agent of this run directory instead of a fresh one, with ``cfg``'s
+        knowledge set: keys are matched by name (new names get fresh keys, removed ones are dropped),
+        every other parameter and the optimizer's state carry over. The frame count starts at 0.
     """
     run_dir = Path(run_dir) if run_dir else default_run_dir(cfg)
+    if init is not None and Path(init).resolve() == run_dir.resolve():
+        raise RunDirError(f"--init reads '{init}'; write the new run elsewhere (--out)")
     last = latest_checkpoint(run_dir)
-    if not overwrite and (run_dir / "model.zip").exists():
+    if not overwrite and is_finished(run_dir):
         raise RunDirError(
             f"run directory '{run_dir}' already holds a trained model; choose another --out, or pass --overwrite"
         )
@@ -208,7 +218,7 @@ def train(
     set_threads(cfg.threads)
     env = make_env(env_spec(cfg), n_envs=cfg.n_envs, seed=cfg.seed, vec_env=cfg.vec_env)
     try:
-        model = build_model(cfg, env)
+        model = build_model(cfg, env) if init is None else _init_model(cfg, Path(init), env)
         check_knowledge_fits(model, cfg)  # before anything is written
     except Exception:
         env.close()
@@ -220,6 +230,28 @@ def train(
     (run_dir / RUN_INFO).write_text(json.dumps({"kgrl_version": __version__, "run_format": RUN_FORMAT}, indent=2))
     model.set_logger(run_logger(run_dir))
     return _learn_and_finish(cfg, run_dir, model, env, progress_bar, callbacks, resumed_from=None)
+
+
+def _init_model(cfg: RunConfig, init: Path, env: Any) -> BaseAlgorithm:
+    """The agent of run ``init``, with ``cfg``'s knowledge set and seed, to train on ``env``."""
+    init_cfg = read_run_config(init)
+    if init_cfg.algo != cfg.algo or init_cfg.method != cfg.method:
+        raise ConfigError(
+            f"--init {init} is a {init_cfg.algo}-{init_cfg.method} run; this run is {cfg.algo}-{cfg.method}: "
+            "give the same --algo and --method"
+        )
+    knowledge = cfg.knowledge if cfg.method == "kgrl" else None
+    try:
+        model = load(init / "model.zip", init_cfg.algo, knowledge=knowledge, env=env, device=cfg.device)
+    except ValueError as e:  # SB3's check of the spaces on load
+        if isinstance(e, KgrlError):
+            raise
+        raise ObservationSpaceError(
+            f"the agent of '{init}' was trained on {init_cfg.env} and cannot act on {cfg.env} ({e}); "
+            "give an env with the same observations and actions"
+        ) from e
+    model.set_random_seed(cfg.seed)
+    return model
 
 
 def resume(
@@ -235,8 +267,8 @@ def resume(
     """
     run_dir = Path(run_dir)
     cfg = read_run_config(run_dir)
-    if (run_dir / "model.zip").exists():
-        raise RunDirError(f"run '{run_dir}' has finished (model.zip is there): nothing to resume")
+    if is_finished(run_dir):
+        raise RunDirError(f"run '{run_dir}' has finished (model.zip and train.json are there): nothing to resume")
     found = list_checkpoints(run_dir)
     if not found:
         raise RunDirError(
@@ -249,7 +281,11 @@ def resume(
             model, env = _restore(cfg, run_dir, ckpt)
         except (CheckpointError, RunDirError) as e:
             errors.append(f"frame {ckpt.frames}: {e}")
-            warnings.warn(f"checkpoint at frame {ckpt.frames} cannot be read ({e}); trying an older one", stacklevel=2)
+            aside = set_aside(ckpt)  # kept, but out of the way of the checkpoints the resumed run writes
+            warnings.warn(
+                f"checkpoint at frame {ckpt.frames} cannot be read ({e}); moved to {aside.name}, trying an older one",
+                stacklevel=2,
+            )
             continue
         return _learn_and_finish(cfg, run_dir, model, env, progress_bar, callbacks, resumed_from=ckpt)
     raise RunDirError(f"no checkpoint of '{run_dir}' can be read: {'; '.join(errors)}")
@@ -272,8 +308,13 @@ def _restore(cfg: RunConfig, run_dir: Path, ckpt: Checkpoint) -> tuple[BaseAlgor
     logger.name_to_count.update(pending["name_to_count"])
     logger.name_to_excluded.update(pending["name_to_excluded"])
     model.set_logger(logger)
-    set_rng_state(load_rng_state(ckpt.path / "rng.pt"))  # last: nothing above may draw from it
+    set_rng_state(load_rng_state(ckpt.path / "rng.pt"), model)  # last: nothing above may draw from it
     return model, env
+
+
+def is_finished(run_dir: Path) -> bool:
+    """A run is finished once its ``train.json`` is written (the last step of training)."""
+    return (run_dir / "model.zip").is_file() and (run_dir / "train.json").is_file()
 
 
 def _clear_run(run_dir: Path) -> None:
@@ -312,13 +353,21 @@ def _learn_and_finish(
 
     checkpoints = RunCheckpoints(write, every_frames=cfg.checkpoint_freq, every_minutes=cfg.checkpoint_minutes)
     attention = AttentionLogger()  # rollout/weight/<name>; nothing to log for method rl
+    learn_callbacks: list[BaseCallback] = [checkpoints, attention]
+    learn_kwargs: dict[str, Any] = {}
+    if isinstance(model, OnPolicyAlgorithm):
+        # SB3 counts log intervals from each learn() call; a resumed run would log at other frames.
+        # Count them from the run's start instead (and log time/iterations for the whole run).
+        learn_callbacks.append(RunLogSchedule(LOG_INTERVALS.get(cfg.algo, 1)))
+        learn_kwargs["log_interval"] = None
     try:
         with _stop_on_sigint(checkpoints):
             model.learn(
                 cfg.timesteps - (model.num_timesteps if resumed_from else 0),
-                callback=CallbackList([checkpoints, attention, *callbacks]),
+                callback=CallbackList([*learn_callbacks, *callbacks]),
                 progress_bar=progress_bar,
                 reset_num_timesteps=resumed_from is None,
+                **learn_kwargs,
             )
     except CheckpointError:
         raise
@@ -332,7 +381,7 @@ def _learn_and_finish(
     finally:
         model.logger.close()
         if checkpoints.stopped or sys.exc_info()[0] is not None:
-            env.close()
+            _close_quietly(env)  # a broken env must not hide the error that stopped the run
     if checkpoints.stopped:
         frames = checkpoints.last.frames if checkpoints.last else model.num_timesteps
         raise TrainingInterrupted(
@@ -340,27 +389,54 @@ def _learn_and_finish(
             f"`kgrl train --resume {run_dir}`"
         )
     train_seconds = seconds_before + time.perf_counter() - start
-    model.save(run_dir / "model.zip")
-    env.close()
-    (run_dir / "train.json").write_text(
-        json.dumps(
-            {
-                "timesteps": int(model.num_timesteps),
-                "seconds": train_seconds,
-                "fps": model.num_timesteps / train_seconds,
-                "resumed_from": resumed_from.frames if resumed_from else None,
-                "attention": attention.last,  # mean weights over the last rollout (or replay states)
-            },
-            indent=2,
-        )
-    )
+    _close_quietly(env)
+    # model.zip is written whole (to a temporary file, renamed); train.json, written last, marks the run
+    # finished: a run stopped before it resumes from its checkpoints.
+    tmp = run_dir / "model.zip.tmp.zip"
+    model.save(tmp)
+    os.replace(tmp, run_dir / "model.zip")
     from kgrl.plots import plot_learning_curve
 
     plot_learning_curve(
         run_dir / PROGRESS, run_dir / "learning_curve.png", title=f"{cfg.env} {cfg.algo}-{cfg.method}"
     )
     result = evaluate_run(run_dir, model=model, save="eval")
+    info = {
+        "timesteps": int(model.num_timesteps),
+        "seconds": train_seconds,
+        "fps": model.num_timesteps / train_seconds,
+        "resumed_from": resumed_from.frames if resumed_from else None,
+        "attention": attention.last,  # mean weights over the last rollout (or replay states)
+    }
+    tmp_info = run_dir / "train.json.tmp"
+    tmp_info.write_text(json.dumps(info, indent=2))
+    os.replace(tmp_info, run_dir / "train.json")
     return run_dir, result
+
+
+def _close_quietly(env: Any) -> None:
+    try:
+        env.close()
+    except (OSError, EOFError) as e:  # e.g. a SubprocVecEnv whose workers are gone
+        warnings.warn(f"closing the env failed ({type(e).__name__}: {e})", stacklevel=2)
+
+
+class RunLogSchedule(BaseCallback):
+    """Write a log row every ``interval`` rollouts counted from the run's start (what SB3's
+    ``log_interval`` does, counted from each ``learn`` call), with ``time/iterations`` for the whole run."""
+
+    def __init__(self, interval: int):
+        super().__init__()
+        self.interval = interval
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        model = self.model
+        iteration = model.num_timesteps // (model.n_steps * model.n_envs)  # type: ignore[attr-defined]
+        if iteration % self.interval == 0:
+            model.dump_logs(iteration)  # type: ignore[attr-defined]
 
 
 @contextlib.contextmanager
@@ -488,6 +564,20 @@ def evaluate_run(
     elif save:
         result.path = _write_new(run_dir, _eval_stem(result), result.to_dict())
     return result
+
+
+def export_run(run_dir: str | Path, name: str, out: str | Path | None = None) -> Path:
+    """Export a run's trained agent as knowledge (``kgrl knowledge export``); returns the artifact's path.
+
+    :param out: the ``.kgrl`` file (default: ``NAME.kgrl`` in the current directory).
+    """
+    from kgrl.knowledge.learned import ARTIFACT_SUFFIX, export_agent, save_artifact
+
+    run_dir = Path(run_dir)
+    cfg = read_run_config(run_dir)
+    model = load(run_dir / "model.zip", cfg.algo, device="cpu")
+    source = {"run_dir": str(run_dir), "env": cfg.env, "algo": cfg.algo, "kgrl_version": __version__}
+    return save_artifact(export_agent(model, name, source), out or f"{name}{ARTIFACT_SUFFIX}")
 
 
 def explain_run(

@@ -24,6 +24,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import importlib
+import itertools
 from collections.abc import Callable, Iterable, Sequence
 from typing import Any, Union
 
@@ -40,6 +41,14 @@ KINDS = DISCRETE_KINDS + CONTINUOUS_KINDS
 # Rows of a probability output must sum to one within this tolerance (float32 rounding).
 _PROB_ATOL = 1e-4
 _PROB_RTOL = 1e-5  # torch.allclose's default, as the check used before
+
+
+def space_layout(space: Any) -> Any:
+    """A space's type and shape(s), as messages and compatibility checks compare them."""
+    if hasattr(space, "spaces") and isinstance(space.spaces, dict):
+        return {k: space_layout(v) for k, v in space.spaces.items()}
+    shape = tuple(space.shape) if getattr(space, "shape", None) is not None else ()
+    return f"{type(space).__name__}{shape}"
 
 
 def batch_size_of(obs: Obs) -> int:
@@ -65,7 +74,11 @@ class Knowledge:
     :param group: the :class:`KnowledgeGroup` that computes this knowledge together with others (set
         by :func:`knowledge_group`); ``fn`` then picks this member's output from the group's.
     :param group_index: this member's position in the group's outputs.
-    :param recipe: for a :func:`combine` result, its mode and parts.
+    :param recipe: for a :func:`combine` result, its mode and its parts' names.
+    :param observation_space: the observation space it was made for, where it knows it (an exported
+        agent does); a policy with another one refuses it.
+    :param carried_keys: knowledge keys by name that come with it (an exported agent's learned keys):
+        a new agent's keys for those names start from them.
     """
 
     name: str
@@ -77,7 +90,9 @@ class Knowledge:
     validate: bool = True
     group: KnowledgeGroup | None = None
     group_index: int = 0
-    recipe: tuple[str, tuple[Knowledge, ...]] | None = None
+    recipe: tuple[str, tuple[str, ...]] | None = None
+    observation_space: Any = None
+    carried_keys: dict[str, th.Tensor] | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -113,6 +128,17 @@ class Knowledge:
                     f"knowledge '{self.name}' speaks for {self.action_dim}-dim actions but the environment's "
                     f"are {action_dim}-dim; use knowledge written for this environment"
                 )
+
+    def check_observation_space(self, space: Any) -> None:
+        """Raise :class:`KnowledgeSpaceError` if this knowledge was made for other observations."""
+        if self.observation_space is None or space is None:
+            return
+        mine, theirs = space_layout(self.observation_space), space_layout(space)
+        if mine != theirs:
+            raise KnowledgeSpaceError(
+                f"knowledge '{self.name}' reads observations {mine}, but this policy's are {theirs}; "
+                "use it on an env with the observation layout it was trained on"
+            )
 
     def __call__(self, obs: Obs, size: int | None = None) -> KnowledgeOutput:
         """Evaluate on a batch; ``size`` is the expected action count / dim (checked if given)."""
@@ -395,6 +421,10 @@ def get_knowledge(spec: str | Knowledge) -> Knowledge:
     _load_builtins()
     if spec in _REGISTRY:
         return _REGISTRY[spec]
+    if spec.endswith(".kgrl"):  # an exported agent (kgrl.knowledge.learned)
+        from kgrl.knowledge.learned import artifact_knowledge
+
+        return artifact_knowledge(spec)
     combined = _parse_combined(spec) if ("+" in spec or "|" in spec) else None
     if combined is not None:
         return combined
@@ -518,8 +548,8 @@ def _combined(ks: list[Knowledge], name: str | None, mode: str | None) -> Knowle
         raise ValueError(f"unknown combine mode {mode!r}; use 'first' or 'union'")
     if mode == "union" and kinds != {"mask"}:
         raise ValueError("mode='union' combines masks only; use mode='first'")
-    cname = name or COMBINE_SEPARATORS[mode].join(k.name for k in ks)
-    recipe = (mode, tuple(ks))
+    cname = name or COMBINE_SEPARATORS[mode].join(_part_name(k.name) for k in ks)
+    recipe = (mode, tuple(k.name for k in ks))
     if continuous:
 
         def summed(obs: Obs) -> KnowledgeOutput:
@@ -554,17 +584,41 @@ def _combined(ks: list[Knowledge], name: str | None, mode: str | None) -> Knowle
     )
 
 
+def _part_name(name: str) -> str:
+    """A part's name inside a combination's default name: bracketed if it is a combination itself, so
+    that ``(a|b)+c`` and ``a|(b+c)`` stay apart."""
+    return f"({name})" if any(c in name for c in "+|") else name
+
+
+def _split_top(spec: str) -> tuple[str, list[str]] | None:
+    """``(separator, parts)`` of a combination's name, split outside brackets; None if it is none."""
+    depth, cuts, seps = 0, [], set()
+    for i, c in enumerate(spec):
+        depth += c == "("
+        depth -= c == ")"
+        if depth == 0 and c in "+|":
+            cuts.append(i)
+            seps.add(c)
+    if not cuts:
+        return None
+    if len(seps) > 1:
+        raise KnowledgeNotFoundError(
+            f"knowledge '{spec}' mixes '+' and '|' at one level; bracket the inner combination, e.g. (a|b)+c"
+        )
+    bounds = [-1, *cuts, len(spec)]
+    parts = [spec[a + 1 : b].strip() for a, b in itertools.pairwise(bounds)]
+    return seps.pop(), [p[1:-1] if p.startswith("(") and p.endswith(")") else p for p in parts]
+
+
 def _parse_combined(spec: str) -> Knowledge | None:
-    """``"a+b"`` or ``"a|b"`` as the combination of its parts (None if it names no parts)."""
-    for mode, sep in (("union", "|"), (None, "+")):
-        if sep in spec:
-            parts = spec.split(sep)
-            if all(parts):
-                try:
-                    ks = resolve(parts)
-                except KnowledgeNotFoundError as e:
-                    raise KnowledgeNotFoundError(
-                        f"knowledge '{spec}' is the combination of {', '.join(parts)}, but {e}"
-                    ) from e
-                return _combined(ks, spec, mode)
-    return None
+    """``"a+b"`` or ``"a|b"`` (parts bracketed where they are combinations) as the combination of its
+    parts; None if it names no parts."""
+    split = _split_top(spec)
+    if split is None or not all(split[1]):
+        return None
+    sep, parts = split
+    try:
+        ks = resolve(parts)
+    except KnowledgeNotFoundError as e:
+        raise KnowledgeNotFoundError(f"knowledge '{spec}' is the combination of {', '.join(parts)}, but {e}") from e
+    return _combined(ks, spec, "union" if sep == "|" else None)

@@ -78,6 +78,7 @@ class KGRLActorCriticPolicy(KnowledgeSetMixin, ActorCriticPolicy):
             self.action_space,
             latent_dim=self.mlp_extractor.latent_dim_pi,
             features_dim=self.features_dim,
+            observation_space=self.observation_space,
             **kw,
         )
         if self.discrete:

@@ -67,6 +67,7 @@ class KGRLHead(nn.Module):
     :param beta: for mask knowledge, ``pi_g = softmax(beta * mask)`` with ``beta = 1`` (``"one"``,
         paper) or ``beta = |u| |k_g|`` (``"norm"``, the later KIAN version).
     :param key_query_arch: hidden sizes of separate query and inner-key MLPs (ReLU), or None.
+    :param observation_space: the policy's; knowledge made for another (an exported agent) is refused.
     """
 
     def __init__(
@@ -81,8 +82,10 @@ class KGRLHead(nn.Module):
         temperature: float = 1.0,
         beta: str = "one",
         key_query_arch: Sequence[int] | None = None,
+        observation_space: gym.Space | None = None,
     ):
         super().__init__()
+        self.observation_space = observation_space
         if beta not in BETAS:
             raise ValueError(f"beta must be one of {BETAS}, got {beta!r}")
         self.action_space = action_space
@@ -132,17 +135,24 @@ class KGRLHead(nn.Module):
             if k.name == "inner":
                 raise ValueError("'inner' names the inner policy; give the knowledge another name")
             k.check_action_space(self.n_actions, self.action_dim)
+            k.check_observation_space(self.observation_space)
         old, new = set(self.names), {k.name for k in ks}
         added = [k.name for k in ks if k.name not in old]
         removed = [n for n in self.names if n not in new]
         for name in removed:
             self.keys.remove(name)
+        # Keys that came with the knowledge (an exported agent's) start the new keys of those names.
+        carried = {n: key for k in ks for n, key in (k.carried_keys or {}).items() if key.shape == (self.keys.d_k,)}
         for name in added:
             self.keys.add(name)
-        if added and warn_new:
+            if name in carried:
+                with th.no_grad():
+                    self.keys.keys[self.keys._param_names[name]].copy_(carried[name])
+        fresh = [n for n in added if n not in carried]
+        if fresh and warn_new:
             warnings.warn(
-                f"knowledge {', '.join(added)} had no learned key; "
-                f"{'they start with fresh random keys' if len(added) > 1 else 'it starts with a fresh random key'}",
+                f"knowledge {', '.join(fresh)} had no learned key; "
+                f"{'they start with fresh random keys' if len(fresh) > 1 else 'it starts with a fresh random key'}",
                 stacklevel=3,
             )
         self.knowledge = ks

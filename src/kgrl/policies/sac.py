@@ -101,6 +101,7 @@ class KGRLActor(Actor):
             similarity=similarity,
             temperature=temperature,
             key_query_arch=key_query_arch,
+            observation_space=observation_space,
         )
         self.action_dist = KGRLSquashedMixtureDistribution(self.kgrl.action_dim)  # type: ignore[assignment]
 
