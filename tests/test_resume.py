@@ -333,7 +333,7 @@ def test_an_env_that_cannot_be_pickled_still_checkpoints_and_resumes(tmp_path):
     cfg = resolve_config(
         "KgrlLockedCartPole-v0", overrides={"method": "rl", "n_envs": 2, "timesteps": 1024, "checkpoint_freq": 256}
     )
-    cfg.algo_kwargs.update(n_steps=64)
+    cfg.algo_kwargs.update(n_steps=64, batch_size=128)
     run, _ = train(cfg, tmp_path / "run", progress_bar=False)
     found = list_checkpoints(run)
     assert found and not any(c.manifest["env_state"] for c in found)  # no env.pkl: fresh episodes on resume
