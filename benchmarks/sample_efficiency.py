@@ -33,6 +33,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--confirm-episodes", type=int, default=100, help="episodes to confirm the threshold")
     p.add_argument("--threshold", type=float, default=0.9, help="mean evaluation return to reach")
     p.add_argument("--log", type=Path, default=None, help="JSON-lines progress log (default under bench-results/)")
+    p.add_argument(
+        "--knowledge",
+        nargs="+",
+        default=None,
+        help="method kgrl: this knowledge set instead of the preset's (names, module:function, exported .kgrl "
+        "agents: the paper's Figure 5 reuse runs)",
+    )
 
 
 def _evaluate(model: Any, env_id: str, seed: int, episodes: int) -> float:
@@ -51,7 +58,7 @@ def run_one(env_id: str, method: str, seed: int, args: argparse.Namespace, log: 
     """Train one (env, method, seed) until the threshold is confirmed or the cap; return its record."""
     from benchmarks.common import build
 
-    model = build(env_id, method, seed=seed)
+    model = build(env_id, method, seed=seed, knowledge=args.knowledge if method == "kgrl" else None)
     curve: list[tuple[int, float]] = []
     reached: int | None = None
     confirmed: float | None = None
@@ -63,6 +70,8 @@ def run_one(env_id: str, method: str, seed: int, args: argparse.Namespace, log: 
         ret = _evaluate(model, env_id, seed, args.eval_episodes)
         curve.append((frames, ret))
         event: dict[str, Any] = {"env": env_id, "method": method, "seed": seed, "frames": frames}
+        if method == "kgrl" and args.knowledge:
+            event["knowledge"] = args.knowledge
         event.update(mean_return=ret, episodes=args.eval_episodes, elapsed_s=round(time.perf_counter() - start, 1))
         if ret >= args.threshold:
             confirmed = _evaluate(model, env_id, seed, args.confirm_episodes)
@@ -78,6 +87,7 @@ def run_one(env_id: str, method: str, seed: int, args: argparse.Namespace, log: 
     return {
         "env": env_id,
         "method": method,
+        "knowledge": list(model.policy.knowledge_names) if hasattr(model.policy, "knowledge_names") else [],
         "seed": seed,
         "frames_to_threshold": reached,
         "confirm_return": confirmed if reached is not None else None,

@@ -100,12 +100,23 @@ def test_train_eval_and_corrupt_run_dir(tmp_path, capsys):
     assert "already holds a trained model" in capsys.readouterr().err
 
     assert main(["explain", str(run)]) == 0
+    printed = capsys.readouterr().out
     trace = json.loads((run / "attention.json").read_text())
     assert set(trace["weights"]) == {"inner", "go_to_goal"}
     steps = len(trace["actions"])
     assert steps > 0 and all(len(w) == steps for w in trace["weights"].values())
     assert all(abs(a + b - 1) < 1e-5 for a, b in zip(trace["weights"]["inner"], trace["weights"]["go_to_goal"]))
     assert (run / "attention.png").is_file()
+    # The episode's events: reaching the goal (Empty has no key or door) on its last step, where it got there.
+    if trace["return"] > 0:
+        assert trace["events"] == [[steps - 1, "goal"]] and f"goal at step {steps - 1}" in printed
+    from PIL import Image
+
+    gif = Image.open(run / "attention.gif")
+    assert gif.n_frames == steps  # one frame per step, the weights beside it
+    assert main(["explain", str(run), "--episodes", "3", "--no-animation"]) == 0
+    assert len(json.loads((run / "attention.json").read_text())["episodes"]) == 3
+    assert "episode 2:" in capsys.readouterr().out
 
     (run / "model.zip").write_bytes(b"garbage")
     assert main(["eval", str(run)]) == 2

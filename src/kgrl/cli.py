@@ -142,13 +142,17 @@ def _add_explain(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "explain",
         help="plot which knowledge the agent follows over one episode",
-        description="Play one episode with RUN_DIR/model.zip and record the attention weight of the inner policy "
-        "and of each knowledge at every step (paper Figure 4). Writes RUN_DIR/attention.json and attention.png.",
+        description="Play one episode (or --episodes N) with RUN_DIR/model.zip and record the attention weight of "
+        "the inner policy and of each knowledge at every step, and the episode's events (paper Figure 4). Writes "
+        "RUN_DIR/attention.json, attention.png (events marked; several episodes: the mean weight and its range) "
+        "and attention.gif (the first episode's frames beside its weights, where the env renders).",
     )
     p.add_argument("run_dir", help="a directory written by `kgrl train`")
     p.add_argument("--env", default=None, help="play on another env")
     p.add_argument("--knowledge", type=_knowledge_list, default=None, help="explain with another knowledge set")
-    p.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the first episode (default 0)")
+    p.add_argument("--episodes", type=int, default=1, help="episodes to play; the plot aggregates them (default 1)")
+    p.add_argument("--no-animation", action="store_true", help="the plot alone, no GIF")
     p.add_argument("--deterministic", action="store_true", help="greedy actions")
 
 
@@ -267,13 +271,25 @@ def cmd_explain(args: argparse.Namespace) -> int:
 
     from kgrl.experiments.runner import explain_run
 
-    trace, json_path, png = explain_run(
-        args.run_dir, env_id=args.env, knowledge=args.knowledge, seed=args.seed, deterministic=args.deterministic
+    out = explain_run(
+        args.run_dir,
+        env_id=args.env,
+        knowledge=args.knowledge,
+        seed=args.seed,
+        deterministic=args.deterministic,
+        episodes=args.episodes,
+        animate=not args.no_animation,
     )
-    print(f"{len(trace.actions)} steps, return {trace.episode_return:.3f}")
-    for name, w in trace.weights.items():
+    for i, trace in enumerate(out.traces):
+        events = ", ".join(f"{what} at step {step}" for step, what in trace.events) or "no events"
+        print(f"episode {i}: {len(trace.actions)} steps, return {trace.episode_return:.3f}; {events}")
+    for name in out.traces[0].weights:
+        w = np.concatenate([t.weights[name] for t in out.traces])
         print(f"  {name:<20} mean weight {np.mean(w):.3f}  max {np.max(w):.3f}")
-    print(f"wrote {png} and {json_path}")
+    if out.note:
+        print(out.note)
+    written = [p for p in (out.plot_path, out.animation_path, out.json_path) if p is not None]
+    print("wrote " + ", ".join(str(p) for p in written))
     return 0
 
 

@@ -1,7 +1,9 @@
 """Which knowledge the agent follows, step by step (paper Figure 4).
 
 :func:`attention_trace` plays one episode and records, at every step, the attention weight of the
-inner policy and of each knowledge, the action taken and the reward; :func:`plot_trace` draws it.
+inner policy and of each knowledge, the action taken, the reward, the episode's events and (on a
+rendering env) its frames; :func:`plot_trace` draws the weights with the events marked,
+:func:`plot_traces` several episodes, and :func:`animate_trace` a GIF of the frames beside the weights.
 """
 
 from __future__ import annotations
@@ -20,11 +22,18 @@ from kgrl.errors import ConfigError
 
 @dataclasses.dataclass
 class AttentionTrace:
-    """One episode: ``weights[name][t]`` is the weight of ``name`` ("inner" or a knowledge) at step t."""
+    """One episode: ``weights[name][t]`` is the weight of ``name`` ("inner" or a knowledge) at step t.
+
+    :param events: ``(step, what)`` for what happened in the episode (MiniGrid: a key picked up, a door
+        opened, the goal reached), drawn on the plot as Figure 4 marks them.
+    :param frames: the env's RGB frames before each step, where it renders (for the animation).
+    """
 
     weights: dict[str, list[float]]
     actions: list[Any]
     rewards: list[float]
+    events: list[tuple[int, str]] = dataclasses.field(default_factory=list)
+    frames: list[np.ndarray] = dataclasses.field(default_factory=list, repr=False)
 
     @property
     def episode_return(self) -> float:
@@ -36,34 +45,77 @@ class AttentionTrace:
             "actions": self.actions,
             "rewards": self.rewards,
             "return": self.episode_return,
+            "events": [list(e) for e in self.events],
         }
 
 
+def _minigrid_state(env: Any) -> tuple[Any, int] | None:
+    """What MiniGrid events are read from: what the agent carries and how many doors are open."""
+    grid = getattr(env, "grid", None)
+    if grid is None or not hasattr(env, "carrying"):
+        return None
+    opened = sum(1 for cell in grid.grid if cell is not None and cell.type == "door" and cell.is_open)
+    return env.carrying, opened
+
+
+def _events(before: tuple[Any, int] | None, after: tuple[Any, int] | None, reward: float, done: bool) -> list[str]:
+    out = []
+    if before is not None and after is not None and not done:
+        if before[0] is None and after[0] is not None:
+            out.append(f"pick up {after[0].type}")
+        if after[1] > before[1]:
+            out.append("open door")
+    if done and reward > 0:
+        out.append("goal")
+    return out
+
+
 def attention_trace(
-    model: BaseAlgorithm, env: VecEnv, deterministic: bool = False, max_steps: int = 10_000
+    model: BaseAlgorithm, env: VecEnv, deterministic: bool = False, max_steps: int = 10_000, frames: bool = False
 ) -> AttentionTrace:
-    """Play one episode in the first env of ``env`` and record the attention weights at every step."""
+    """Play one episode in the first env of ``env`` and record the attention weights at every step.
+
+    :param frames: also record the env's RGB frames (the env must be built with ``render_mode="rgb_array"``).
+    """
     policy = model.policy
     if not hasattr(policy, "knowledge_weights"):
         raise ConfigError("this model has no knowledge attention to explain (it was trained with method 'rl')")
     obs = env.reset()
-    weights: dict[str, list[float]] = {}
-    actions: list[Any] = []
-    rewards: list[float] = []
-    for _ in range(max_steps):
+    first = env.envs[0].unwrapped if hasattr(env, "envs") else None
+    trace = AttentionTrace(weights={}, actions=[], rewards=[])
+    for t in range(max_steps):
         for name, w in policy.knowledge_weights(obs).items():
-            weights.setdefault(name, []).append(float(w[0]))
+            trace.weights.setdefault(name, []).append(float(w[0]))
+        if frames:
+            trace.frames.append(np.asarray(env.envs[0].render()))  # type: ignore[attr-defined]
+        before = _minigrid_state(first)
         action, _ = model.predict(obs, deterministic=deterministic)
         obs, reward, done, _ = env.step(action)
-        actions.append(np.asarray(action[0]).tolist())
-        rewards.append(float(reward[0]))
+        trace.actions.append(np.asarray(action[0]).tolist())
+        trace.rewards.append(float(reward[0]))
+        trace.events.extend((t, e) for e in _events(before, _minigrid_state(first), float(reward[0]), bool(done[0])))
         if done[0]:
             break
-    return AttentionTrace(weights=weights, actions=actions, rewards=rewards)
+    return trace
+
+
+def _plot_weights(ax: Any, trace: AttentionTrace, upto: int | None = None) -> None:
+    for name, w in trace.weights.items():
+        ax.plot(range(len(w)), w, label=name, linestyle="--" if name == "inner" else "-")
+    for step, what in trace.events:
+        ax.axvline(step, color="0.4", linewidth=0.8, linestyle=":")
+        ax.text(step, 1.0, f" {what}", rotation=90, va="top", ha="left", fontsize="x-small", color="0.25")
+    if upto is not None:
+        ax.axvline(upto, color="black", linewidth=1.2)
+    ax.set_xlabel("step")
+    ax.set_ylabel("attention weight")
+    ax.set_ylim(-0.02, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right", fontsize="small")
 
 
 def plot_trace(trace: AttentionTrace, out_path: str | Path, title: str = "") -> Path:
-    """Weights against the step, one line per knowledge (and the inner policy)."""
+    """Weights against the step, one line per knowledge (and the inner policy), events marked."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -71,21 +123,76 @@ def plot_trace(trace: AttentionTrace, out_path: str | Path, title: str = "") -> 
 
     out_path = Path(out_path)
     fig, ax = plt.subplots(figsize=(7, 3.5))
-    for name, w in trace.weights.items():
-        ax.plot(range(len(w)), w, label=name, linestyle="--" if name == "inner" else "-")
-    ax.set_xlabel("step")
-    ax.set_ylabel("attention weight")
-    ax.set_ylim(-0.02, 1.02)
+    _plot_weights(ax, trace)
     ax.set_title(title or f"attention over one episode (return {trace.episode_return:.2f})")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="upper right", fontsize="small")
     fig.tight_layout()
     fig.savefig(out_path, dpi=120)
     plt.close(fig)
     return out_path
 
 
-def save_trace(trace: AttentionTrace, path: str | Path) -> Path:
+def plot_traces(traces: list[AttentionTrace], out_path: str | Path, title: str = "") -> Path:
+    """Several episodes: the mean weight at each step (over the episodes still running), with its range."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_path = Path(out_path)
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    for name in traces[0].weights:
+        longest = max(len(t.weights[name]) for t in traces)
+        table = np.full((len(traces), longest), np.nan)
+        for i, t in enumerate(traces):
+            table[i, : len(t.weights[name])] = t.weights[name]
+        mean = np.nanmean(table, axis=0)
+        line = ax.plot(range(longest), mean, label=name, linestyle="--" if name == "inner" else "-")[0]
+        ax.fill_between(range(longest), np.nanmin(table, 0), np.nanmax(table, 0), color=line.get_color(), alpha=0.15)
+    ax.set_xlabel("step")
+    ax.set_ylabel("attention weight")
+    ax.set_ylim(-0.02, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right", fontsize="small")
+    returns = [t.episode_return for t in traces]
+    ax.set_title(title or f"attention over {len(traces)} episodes (mean return {np.mean(returns):.2f})")
+    fig.tight_layout()
+    fig.savefig(out_path, dpi=120)
+    plt.close(fig)
+    return out_path
+
+
+def animate_trace(trace: AttentionTrace, out_path: str | Path, title: str = "", fps: int = 4) -> Path:
+    """An animated GIF of the episode: the env's frame beside the weights so far, step by step."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    if not trace.frames:
+        raise ValueError("the trace has no frames: record it with frames=True on a rendering env")
+    out_path = Path(out_path)
+    fig, (left, right) = plt.subplots(1, 2, figsize=(9, 3.6), gridspec_kw={"width_ratios": [1, 1.6]})
+    image = left.imshow(trace.frames[0])
+    left.set_axis_off()
+
+    def draw(t: int) -> list[Any]:
+        image.set_data(trace.frames[t])
+        left.set_title(f"step {t}", fontsize="small")
+        right.clear()
+        _plot_weights(right, trace, upto=t)
+        right.set_title(title, fontsize="small")
+        return [image]
+
+    fig.subplots_adjust(left=0.02, right=0.98, bottom=0.16, top=0.9, wspace=0.15)
+    animation = FuncAnimation(fig, draw, frames=len(trace.frames), blit=False)
+    animation.save(out_path, writer=PillowWriter(fps=fps))
+    plt.close(fig)
+    return out_path
+
+
+def save_trace(trace: AttentionTrace | list[AttentionTrace], path: str | Path) -> Path:
     path = Path(path)
-    path.write_text(json.dumps(trace.to_dict(), indent=2))
+    data = trace.to_dict() if isinstance(trace, AttentionTrace) else {"episodes": [t.to_dict() for t in trace]}
+    path.write_text(json.dumps(data, indent=2))
     return path

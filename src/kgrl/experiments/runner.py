@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import os
 import signal
@@ -580,6 +581,17 @@ def export_run(run_dir: str | Path, name: str, out: str | Path | None = None) ->
     return save_artifact(export_agent(model, name, source), out or f"{name}{ARTIFACT_SUFFIX}")
 
 
+@dataclasses.dataclass
+class Explanation:
+    """What :func:`explain_run` played and wrote."""
+
+    traces: list[AttentionTrace]
+    json_path: Path
+    plot_path: Path
+    animation_path: Path | None  # None where the env could not render
+    note: str = ""  # why there is no animation
+
+
 def explain_run(
     run_dir: str | Path,
     *,
@@ -587,31 +599,57 @@ def explain_run(
     knowledge: list[str] | None = None,
     seed: int = 0,
     deterministic: bool = False,
-) -> tuple[AttentionTrace, Path, Path]:
-    """Play one episode with a run's model and record the attention at every step (paper Figure 4).
+    episodes: int = 1,
+    animate: bool = True,
+) -> Explanation:
+    """Play episodes with a run's model and record the attention at every step (paper Figure 4).
 
-    Writes ``RUN_DIR/attention.json`` and ``RUN_DIR/attention.png``.
+    Writes ``RUN_DIR/attention.json`` (every episode's weights, actions, rewards and events),
+    ``attention.png`` (one episode: its weights with the events marked; several: the mean weight at each
+    step and its range) and, where the env renders, ``attention.gif``: the first episode's frames beside
+    its weights. Where it cannot render (MuJoCo without an offscreen GL), the note says so.
 
     :param env_id: play on another env (its observations must have the trained layout).
     :param knowledge: explain with another knowledge set.
-    :param seed: episode seed (offset as evaluation seeds are, away from the training envs').
-    :return: the trace and the paths of the JSON and the plot.
+    :param seed: seed of the first episode (offset as evaluation seeds are, away from the training envs').
+    :param episodes: episodes to play; the plot aggregates them.
     """
-    from kgrl.explain import attention_trace, plot_trace, save_trace
+    from kgrl.explain import animate_trace, attention_trace, plot_trace, plot_traces, save_trace
 
     run_dir = Path(run_dir)
     cfg = read_run_config(run_dir)
     set_threads(cfg.threads)
     model = load(run_dir / "model.zip", cfg.algo, knowledge=knowledge, device=cfg.device)
-    env = make_env(env_spec(cfg, env_id), n_envs=1, seed=seed + EVAL_SEED_OFFSET)
-    try:
-        check_observation_space(model.observation_space, env.observation_space, cfg.env, env_id or cfg.env)
-        trace = attention_trace(model, env, deterministic=deterministic)
-    finally:
-        env.close()
-    json_path = save_trace(trace, run_dir / "attention.json")
-    png = plot_trace(trace, run_dir / "attention.png", title=f"{env_id or cfg.env}: attention over one episode")
-    return trace, json_path, png
+    name = env_id or cfg.env
+    traces: list[AttentionTrace] = []
+    note = ""
+    for i in range(max(episodes, 1)):
+        render = animate and i == 0
+        episode_seed = seed + i + EVAL_SEED_OFFSET
+        env = make_env(env_spec(cfg, env_id), n_envs=1, seed=episode_seed, render_mode="rgb_array" if render else None)
+        try:
+            check_observation_space(model.observation_space, env.observation_space, cfg.env, name)
+            try:
+                traces.append(attention_trace(model, env, deterministic=deterministic, frames=render))
+            except Exception as e:  # no renderer (e.g. MuJoCo without EGL/OSMesa): the plots alone
+                if not render or isinstance(e, KgrlError):
+                    raise
+                note = f"no animation: {name} cannot render here ({type(e).__name__}: {e}); wrote the plots alone"
+                env.close()
+                env = make_env(env_spec(cfg, env_id), n_envs=1, seed=episode_seed)
+                traces.append(attention_trace(model, env, deterministic=deterministic))
+        finally:
+            env.close()
+    json_path = save_trace(traces[0] if len(traces) == 1 else traces, run_dir / "attention.json")
+    title = f"{name}: attention over {'one episode' if len(traces) == 1 else f'{len(traces)} episodes'}"
+    plot = (plot_trace if len(traces) == 1 else plot_traces)(  # type: ignore[operator]
+        traces[0] if len(traces) == 1 else traces, run_dir / "attention.png", title=title
+    )
+    gif = None
+    if animate and traces[0].frames:
+        caption = f"{name}, return {traces[0].episode_return:.2f}"
+        gif = animate_trace(traces[0], run_dir / "attention.gif", title=caption)
+    return Explanation(traces, json_path, plot, gif, note)
 
 
 def _shapes(space: gym.Space) -> dict[str, tuple[int, ...]] | tuple[int, ...] | None:
