@@ -197,3 +197,28 @@ def test_evaluation_is_greedy_by_default_except_on_minigrid(tmp_path, source):
     assert result.deterministic and json.loads((run / "eval.json").read_text())["deterministic"] is True
     assert json.loads((source[0] / "eval.json").read_text())["deterministic"] is False  # MiniGrid: sampled
     assert resolve_config(ENV).deterministic_eval is False  # and its preset says so
+
+
+def test_adding_or_removing_knowledge_changes_only_the_components_named(source):
+    model = load(source[0] / "model.zip")  # a copy of its own: the set is changed in place
+    obs, _ = model.policy.obs_to_tensor(_doorkey_obs())
+    head = model.policy.kgrl
+
+    def components() -> dict[str, th.Tensor]:
+        with th.no_grad():
+            _, kq = model.policy._pi_inputs(obs)
+            _, query, keys = head._attend(kq)
+            return dict(zip(head.names, head._discrete_probs(obs, query, keys).unbind(1)))
+
+    before = components()
+    model.policy.set_knowledge(["go_to_goal", "get_key"])  # open_door removed, the others reordered
+    after = components()
+    assert set(after) == {"get_key", "go_to_goal"}
+    for name, p in after.items():
+        th.testing.assert_close(p, before[name], rtol=0, atol=0, msg=name)
+    with pytest.warns(UserWarning, match="test_added had no learned key"):
+        kgrl.register(kgrl.Knowledge("test_added", kgrl.get_knowledge("open_door").fn, kind="mask", n_actions=7))
+        model.policy.set_knowledge(["go_to_goal", "get_key", "test_added"])
+    for name, p in components().items():
+        if name != "test_added":
+            th.testing.assert_close(p, before[name], rtol=0, atol=0, msg=name)

@@ -30,7 +30,7 @@ from stable_baselines3.common.torch_layers import CombinedExtractor
 
 from kgrl import __version__
 from kgrl.callbacks import AttentionLogger
-from kgrl.envs import EnvSpec, is_minigrid, make_env
+from kgrl.envs import EnvSpec, is_fetch, is_minigrid, make_env
 from kgrl.errors import (
     CheckpointError,
     ConfigError,
@@ -634,7 +634,15 @@ def explain_run(
             except Exception as e:  # no renderer (e.g. MuJoCo without EGL/OSMesa): the plots alone
                 if not render or isinstance(e, KgrlError):
                     raise
-                note = f"no animation: {name} cannot render here ({type(e).__name__}: {e}); wrote the plots alone"
+                fix = (
+                    " (MuJoCo renders offscreen with MUJOCO_GL=osmesa PYOPENGL_PLATFORM=osmesa after "
+                    "`apt-get install libosmesa6`, or MUJOCO_GL=egl on a GPU)"
+                    if is_fetch(name)
+                    else ""
+                )
+                reason = str(e).splitlines()[0][:160]
+                note = f"no animation: {name} cannot render here ({type(e).__name__}: {reason}){fix}; "
+                note += "wrote the plots alone"
                 env.close()
                 env = make_env(env_spec(cfg, env_id), n_envs=1, seed=episode_seed)
                 traces.append(attention_trace(model, env, deterministic=deterministic))
