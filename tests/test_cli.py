@@ -15,7 +15,9 @@ from kgrl.cli import main
 TINY = ["--timesteps", "256", "--n-envs", "2", "--eval-episodes", "4", "--no-progress"]
 
 
-@pytest.mark.parametrize("argv", [[], ["train"], ["eval"], ["explain"], ["knowledge"], ["knowledge", "list"]])
+@pytest.mark.parametrize(
+    "argv", [[], ["train"], ["eval"], ["explain"], ["knowledge"], ["knowledge", "list"], ["knowledge", "export"]]
+)
 def test_help_for_every_command(argv, capsys):
     with pytest.raises(SystemExit) as e:
         main([*argv, "--help"])
