@@ -34,9 +34,15 @@ class AttentionLogger(BaseCallback):
         self.every = every
         self.batch = batch
         self.last: dict[str, float] = {}
+        self._bucket = 0
+
+    def _on_training_start(self) -> None:
+        self._bucket = self.num_timesteps // self.every  # a resumed run records at the same frames
 
     def _on_step(self) -> bool:
-        if isinstance(self.model, OffPolicyAlgorithm) and self.num_timesteps % self.every == 0:
+        # Every `every` frames (n_envs at a time, so by bucket rather than by exact multiple).
+        if isinstance(self.model, OffPolicyAlgorithm) and self.num_timesteps // self.every > self._bucket:
+            self._bucket = self.num_timesteps // self.every
             self._record(self._replay_states())
         return True
 
