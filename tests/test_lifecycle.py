@@ -73,7 +73,7 @@ def test_artifact_keys_land_on_their_names_and_its_own_key_starts_fresh(source):
 def test_an_artifact_for_other_spaces_is_refused_naming_both(source, capsys):
     _, artifact, _ = source
     spec = str(artifact)
-    both = r"reads observations Box\(3, 7, 7\), but this policy's are Box\(3, 5, 5\)"
+    both = r"reads observations Box\(3, 7, 7\) uint8, but this policy's are Box\(3, 5, 5\) uint8"
     with pytest.raises(KnowledgeSpaceError, match=both):
         cfg = resolve_config(ENV, overrides={"knowledge": [spec], "view_size": 5, "n_envs": 2})
         from kgrl.envs import EnvSpec, make_env
@@ -222,3 +222,60 @@ def test_adding_or_removing_knowledge_changes_only_the_components_named(source):
     for name, p in components().items():
         if name != "test_added":
             th.testing.assert_close(p, before[name], rtol=0, atol=0, msg=name)
+
+
+def test_init_takes_the_new_runs_training_settings_and_refuses_another_network(source):
+    from kgrl.envs import make_env
+    from kgrl.errors import ConfigError
+
+    run, _, _ = source
+    cfg = resolve_config(ENV, overrides={"n_envs": 4})
+    cfg.algo_kwargs.update(n_steps=32, learning_rate=1e-5, ent_coef=0.5)
+    started = _init_model(cfg, run, make_env(ENV, n_envs=4))
+    assert (started.n_steps, started.ent_coef) == (32, 0.5)
+    assert started.lr_schedule(1.0) == pytest.approx(1e-5)  # SB3 sets the optimizer's rate from it each update
+    other = resolve_config(ENV, overrides={"n_envs": 4})
+    other.policy_kwargs["temperature"] = 2.0
+    with pytest.raises(ConfigError, match=r"policy_kwargs cannot change \(temperature\)"):
+        _init_model(other, run, make_env(ENV, n_envs=4))
+
+
+def test_artifacts_combine_and_export_needs_no_knowledge_code(source, tmp_path):
+    _, artifact, _ = source
+    spec = str(artifact)
+    both = kgrl.get_knowledge(f"go_to_goal+{spec}")  # an artifact as the last part
+    assert both.observation_space is not None and set(both.carried_keys or {}) == set(ABC)
+    # A run whose knowledge code is gone still exports its inner actor and keys.
+    kgrl.register(kgrl.Knowledge("test_gone", kgrl.get_knowledge("go_to_goal").fn, kind="mask", n_actions=7))
+    cfg = resolve_config(ENV, overrides={"knowledge": ["test_gone"], "n_envs": 4, "timesteps": 256, "eval_episodes": 2})
+    cfg.algo_kwargs.update(n_steps=64)
+    run, _ = train(cfg, tmp_path / "run", progress_bar=False)
+    from kgrl.knowledge import base
+
+    base._REGISTRY.pop("test_gone")
+    out = export_run(run, "gone", tmp_path / "gone.kgrl")
+    assert set(artifact_knowledge(str(out)).carried_keys) == {"test_gone"}
+
+
+def test_attention_logging_reads_the_newest_states_after_the_buffer_wraps():
+    from stable_baselines3 import SAC
+
+    from kgrl.envs import make_env
+
+    model = SAC("MlpPolicy", make_env("Pendulum-v1"), buffer_size=300, learning_starts=1_000, seed=0)
+    model.learn(450)  # warm-up only: the buffer wrapped once, pos is 150
+    logger = AttentionLogger(batch=64)
+    logger.init_callback(model)
+    buffer = model.replay_buffer
+    assert buffer.full and buffer.pos == 150
+    np.testing.assert_array_equal(logger._replay_states(), buffer.observations[86:150, 0])
+
+
+def test_the_event_that_ends_an_episode_is_read_from_its_action():
+    from kgrl.explain import _events
+
+    state = (None, 0)  # MiniGrid: nothing carried, no door open (read before the vec env reset)
+    assert _events(state, state, 5, 0.9, True) == ["open door", "success"]  # Unlock ends on the toggle
+    assert _events(state, state, 2, 0.9, True) == ["goal"]  # DoorKey ends walking onto the goal
+    assert _events(state, state, 2, 0.0, True) == []  # a time-out
+    assert _events(None, None, 1, 1.0, True) == []  # not MiniGrid: no events

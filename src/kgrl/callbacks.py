@@ -55,14 +55,15 @@ class AttentionLogger(BaseCallback):
 
     def _replay_states(self) -> Any:
         buffer = self.model.replay_buffer  # type: ignore[attr-defined]
-        upper = buffer.buffer_size if buffer.full else buffer.pos
-        if upper == 0:
+        filled = buffer.buffer_size if buffer.full else buffer.pos
+        if filled == 0:
             return None
-        lo = max(upper - self.batch, 0)
+        # The newest states: the rows just before pos, wrapping around once the buffer is full.
+        rows = np.arange(buffer.pos - min(self.batch, filled), buffer.pos) % buffer.buffer_size
         obs = buffer.observations
         if isinstance(obs, dict):
-            return {k: _flat(v[lo:upper]) for k, v in obs.items()}
-        return _flat(obs[lo:upper])
+            return {k: _flat(v[rows]) for k, v in obs.items()}
+        return _flat(obs[rows])
 
     def _record(self, obs: Any) -> None:
         policy = self.model.policy

@@ -58,15 +58,23 @@ def _minigrid_state(env: Any) -> tuple[Any, int] | None:
     return env.carrying, opened
 
 
-def _events(before: tuple[Any, int] | None, after: tuple[Any, int] | None, reward: float, done: bool) -> list[str]:
+_PICKUP, _TOGGLE = 3, 5  # MiniGrid's actions
+
+
+def _events(
+    before: tuple[Any, int] | None, after: tuple[Any, int] | None, action: Any, reward: float, done: bool
+) -> list[str]:
     out = []
     if before is not None and after is not None and not done:
         if before[0] is None and after[0] is not None:
             out.append(f"pick up {after[0].type}")
         if after[1] > before[1]:
             out.append("open door")
-    if done and reward > 0:
-        out.append("goal")
+    if done and reward > 0 and before is not None:  # MiniGrid rewards only success
+        # The vec env has reset by now, so the last step's event is read from its action (MiniGrid's
+        # Unlock ends by opening the door, KeyCorridor by a pickup, the others on the goal).
+        last = {_PICKUP: "pick up", _TOGGLE: "open door"}.get(int(np.asarray(action).flat[0]))
+        out.extend([last, "success"] if last else ["goal"])
     return out
 
 
@@ -93,7 +101,8 @@ def attention_trace(
         obs, reward, done, _ = env.step(action)
         trace.actions.append(np.asarray(action[0]).tolist())
         trace.rewards.append(float(reward[0]))
-        trace.events.extend((t, e) for e in _events(before, _minigrid_state(first), float(reward[0]), bool(done[0])))
+        after = _minigrid_state(first)
+        trace.events.extend((t, e) for e in _events(before, after, action[0], float(reward[0]), bool(done[0])))
         if done[0]:
             break
     return trace

@@ -64,6 +64,7 @@ def load(
     knowledge: Sequence[str | Knowledge] | None = None,
     env: Any = None,
     device: str = "auto",
+    allow_unbound: bool = False,
     **kwargs: Any,
 ) -> BaseAlgorithm:
     """Load ``path`` (an SB3 ``.zip``) with its knowledge re-bound by name.
@@ -74,6 +75,9 @@ def load(
         keys; new names get fresh keys (a warning says so); names left out are dropped. A saved name
         whose code cannot be found is fine as long as the new set leaves it out.
     :param env: passed to SB3's ``load``.
+    :param allow_unbound: load even where some saved knowledge cannot be found (it raises when called):
+        for what needs no knowledge, such as exporting the inner actor.
+    :param kwargs: passed to SB3's ``load``: attributes that replace the saved ones (``learning_rate``, ...).
     """
     path = Path(path)
     if not path.is_file():
@@ -119,7 +123,7 @@ def load(
         if knowledge is not None:
             policy.set_knowledge(knowledge)
         missing = [k.name for k in policy.kgrl.knowledge if k.description == "(unbound)"]
-        if missing:
+        if missing and not allow_unbound:
             raise KnowledgeNotFoundError(
                 f"model '{path}' uses knowledge {', '.join(missing)} that cannot be found; register or install "
                 "it, or load with a knowledge set that leaves it out"

@@ -241,9 +241,25 @@ def _init_model(cfg: RunConfig, init: Path, env: Any) -> BaseAlgorithm:
             f"--init {init} is a {init_cfg.algo}-{init_cfg.method} run; this run is {cfg.algo}-{cfg.method}: "
             "give the same --algo and --method"
         )
+    mine = {k: v for k, v in cfg.policy_kwargs.items() if k != "knowledge"}
+    theirs = {k: v for k, v in init_cfg.policy_kwargs.items() if k != "knowledge"}
+    if mine != theirs:
+        changed = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
+        raise ConfigError(
+            f"--init {init}: the network is the init run's, so policy_kwargs cannot change ({', '.join(changed)}); "
+            "leave them as they were, or train a new agent"
+        )
     knowledge = cfg.knowledge if cfg.method == "kgrl" else None
+    algo_kwargs = dict(cfg.algo_kwargs)
+    if cfg.algo == "sac":
+        from kgrl.experiments.sac_setup import sac_algo_kwargs
+
+        algo_kwargs = sac_algo_kwargs(algo_kwargs, env)
     try:
-        model = load(init / "model.zip", init_cfg.algo, knowledge=knowledge, env=env, device=cfg.device)
+        # The new run's training settings (learning rate, rollout length, ...) replace the saved ones.
+        model = load(
+            init / "model.zip", init_cfg.algo, knowledge=knowledge, env=env, device=cfg.device, **algo_kwargs
+        )
     except ValueError as e:  # SB3's check of the spaces on load
         if isinstance(e, KgrlError):
             raise
@@ -576,7 +592,8 @@ def export_run(run_dir: str | Path, name: str, out: str | Path | None = None) ->
 
     run_dir = Path(run_dir)
     cfg = read_run_config(run_dir)
-    model = load(run_dir / "model.zip", cfg.algo, device="cpu")
+    # The knowledge's code is not needed to export the inner actor and the keys.
+    model = load(run_dir / "model.zip", cfg.algo, device="cpu", allow_unbound=True)
     source = {"run_dir": str(run_dir), "env": cfg.env, "algo": cfg.algo, "kgrl_version": __version__}
     return save_artifact(export_agent(model, name, source), out or f"{name}{ARTIFACT_SUFFIX}")
 

@@ -48,7 +48,12 @@ def space_layout(space: Any) -> Any:
     if hasattr(space, "spaces") and isinstance(space.spaces, dict):
         return {k: space_layout(v) for k, v in space.spaces.items()}
     shape = tuple(space.shape) if getattr(space, "shape", None) is not None else ()
-    return f"{type(space).__name__}{shape}"
+    if hasattr(space, "nvec"):
+        shape = tuple(int(n) for n in space.nvec)
+    elif hasattr(space, "n"):
+        shape = (int(space.n),)
+    dtype = getattr(space, "dtype", None)
+    return f"{type(space).__name__}{shape}" + (f" {dtype}" if dtype is not None else "")
 
 
 def batch_size_of(obs: Obs) -> int:
@@ -421,13 +426,13 @@ def get_knowledge(spec: str | Knowledge) -> Knowledge:
     _load_builtins()
     if spec in _REGISTRY:
         return _REGISTRY[spec]
+    combined = _parse_combined(spec) if ("+" in spec or "|" in spec) else None
+    if combined is not None:
+        return combined
     if spec.endswith(".kgrl"):  # an exported agent (kgrl.knowledge.learned)
         from kgrl.knowledge.learned import artifact_knowledge
 
         return artifact_knowledge(spec)
-    combined = _parse_combined(spec) if ("+" in spec or "|" in spec) else None
-    if combined is not None:
-        return combined
     if ":" not in spec:
         known = ", ".join(sorted(_REGISTRY)) or "none"
         raise KnowledgeNotFoundError(
@@ -550,6 +555,12 @@ def _combined(ks: list[Knowledge], name: str | None, mode: str | None) -> Knowle
         raise ValueError("mode='union' combines masks only; use mode='first'")
     cname = name or COMBINE_SEPARATORS[mode].join(_part_name(k.name) for k in ks)
     recipe = (mode, tuple(k.name for k in ks))
+    # What the parts know of their observations, and the keys they carry, pass to the combination.
+    inherited: dict[str, Any] = {
+        "recipe": recipe,
+        "observation_space": next((k.observation_space for k in ks if k.observation_space is not None), None),
+        "carried_keys": {n: key for k in ks for n, key in (k.carried_keys or {}).items()} or None,
+    }
     if continuous:
 
         def summed(obs: Obs) -> KnowledgeOutput:
@@ -558,7 +569,7 @@ def _combined(ks: list[Knowledge], name: str | None, mode: str | None) -> Knowle
             return mean, outs[0][1].expand_as(mean)
 
         return Knowledge(
-            cname, summed, "gaussian", action_dim=ks[0].action_dim, description=f"combined: {cname}", recipe=recipe
+            cname, summed, "gaussian", action_dim=ks[0].action_dim, description=f"combined: {cname}", **inherited
         )
     n_actions = next((k.n_actions for k in ks if k.n_actions is not None), None)
     if mode == "union":
@@ -566,7 +577,7 @@ def _combined(ks: list[Knowledge], name: str | None, mode: str | None) -> Knowle
         def union(obs: Obs) -> th.Tensor:
             return th.stack(evaluate_knowledge(ks, obs)).amax(dim=0)
 
-        return Knowledge(cname, union, "mask", n_actions=n_actions, description=f"union of {cname}", recipe=recipe)
+        return Knowledge(cname, union, "mask", n_actions=n_actions, description=f"union of {cname}", **inherited)
     out_kind = "mask" if kinds == {"mask"} else "probs"
 
     def first(obs: Obs) -> th.Tensor:
@@ -580,7 +591,7 @@ def _combined(ks: list[Knowledge], name: str | None, mode: str | None) -> Knowle
         return result
 
     return Knowledge(
-        cname, first, out_kind, n_actions=n_actions, description=f"first suggestion of {cname}", recipe=recipe
+        cname, first, out_kind, n_actions=n_actions, description=f"first suggestion of {cname}", **inherited
     )
 
 

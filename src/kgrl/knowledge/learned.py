@@ -150,8 +150,10 @@ def save_artifact(artifact: dict[str, Any], path: str | Path) -> Path:
 def load_artifact(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     if not path.is_file():
+        where = "" if path.is_absolute() else f" (relative to the current directory, {Path.cwd()})"
         raise KnowledgeNotFoundError(
-            f"knowledge '{path}': no such file; export one with `kgrl knowledge export RUN_DIR --name NAME`"
+            f"knowledge '{path}': no such file{where}; export one with `kgrl knowledge export RUN_DIR --name NAME`, "
+            "or run from the directory the path was given in"
         )
     try:
         art = th.load(path, map_location="cpu", weights_only=False)
