@@ -118,6 +118,15 @@ def policy_class_for(cfg: RunConfig, observation_space: gym.Space) -> Any:
     return MultiInputActorCriticPolicy if isinstance(observation_space, gym.spaces.Dict) else ActorCriticPolicy
 
 
+def algo_kwargs_for(cfg: RunConfig, env: Any) -> dict[str, Any]:
+    """SB3 algorithm kwargs from the config (for SAC, buffer names become SB3's classes)."""
+    if cfg.algo == "sac":
+        from kgrl.experiments.sac_setup import sac_algo_kwargs
+
+        return sac_algo_kwargs(cfg.algo_kwargs, env)
+    return dict(cfg.algo_kwargs)
+
+
 def build_model(cfg: RunConfig, env: Any, tensorboard_log: str | None = None) -> BaseAlgorithm:
     """An SB3 model for the config (PPO/A2C with the KGRL policy, or SAC with HER on dict envs)."""
     if cfg.method == "kgrl":
@@ -126,11 +135,7 @@ def build_model(cfg: RunConfig, env: Any, tensorboard_log: str | None = None) ->
         raise ConfigError(
             f"SAC needs continuous (Box) actions but '{cfg.env}' has {env.action_space}; use --algo ppo or a2c"
         )
-    algo_kwargs = dict(cfg.algo_kwargs)
-    if cfg.algo == "sac":
-        from kgrl.experiments.sac_setup import sac_algo_kwargs
-
-        algo_kwargs = sac_algo_kwargs(algo_kwargs, env)
+    algo_kwargs = algo_kwargs_for(cfg, env)
     return algo_class_for(cfg)(
         policy_class_for(cfg, env.observation_space),
         env,
@@ -250,11 +255,7 @@ def _init_model(cfg: RunConfig, init: Path, env: Any) -> BaseAlgorithm:
             "leave them as they were, or train a new agent"
         )
     knowledge = cfg.knowledge if cfg.method == "kgrl" else None
-    algo_kwargs = dict(cfg.algo_kwargs)
-    if cfg.algo == "sac":
-        from kgrl.experiments.sac_setup import sac_algo_kwargs
-
-        algo_kwargs = sac_algo_kwargs(algo_kwargs, env)
+    algo_kwargs = algo_kwargs_for(cfg, env)
     try:
         # The new run's training settings (learning rate, rollout length, ...) replace the saved ones.
         model = load(
@@ -665,11 +666,13 @@ def explain_run(
                 traces.append(attention_trace(model, env, deterministic=deterministic))
         finally:
             env.close()
-    json_path = save_trace(traces[0] if len(traces) == 1 else traces, run_dir / "attention.json")
-    title = f"{name}: attention over {'one episode' if len(traces) == 1 else f'{len(traces)} episodes'}"
-    plot = (plot_trace if len(traces) == 1 else plot_traces)(  # type: ignore[operator]
-        traces[0] if len(traces) == 1 else traces, run_dir / "attention.png", title=title
-    )
+    png = run_dir / "attention.png"
+    if len(traces) == 1:
+        json_path = save_trace(traces[0], run_dir / "attention.json")
+        plot = plot_trace(traces[0], png, title=f"{name}: attention over one episode")
+    else:
+        json_path = save_trace(traces, run_dir / "attention.json")
+        plot = plot_traces(traces, png, title=f"{name}: attention over {len(traces)} episodes")
     gif = None
     if animate and traces[0].frames:
         caption = f"{name}, return {traces[0].episode_return:.2f}"

@@ -112,9 +112,12 @@ class KGRLHead(nn.Module):
     def names(self) -> list[str]:
         return [k.name for k in self.knowledge]
 
-    def config(self) -> dict[str, Any]:
-        """The head's constructor options, knowledge by name: what a saved policy records."""
-        return dict(
+    def config(self, options: Sequence[str] | None = None) -> dict[str, Any]:
+        """The head's constructor options, knowledge by name: what a saved policy records.
+
+        :param options: only these (a policy's constructor takes a subset: SAC's has no ``beta``).
+        """
+        config = dict(
             knowledge=self.names,
             d_k=self.keys.d_k,
             similarity=self.keys.similarity,
@@ -122,6 +125,7 @@ class KGRLHead(nn.Module):
             beta=self.beta,
             key_query_arch=None if self.key_query_arch is None else list(self.key_query_arch),
         )
+        return config if options is None else {name: config[name] for name in options}
 
     def set_knowledge(self, knowledge: Sequence[str | Knowledge], warn_new: bool = True) -> tuple[list, list]:
         """Replace the knowledge set. Remaining names keep their keys; new names get fresh keys.
@@ -279,8 +283,7 @@ class KnowledgeSetMixin:
 
     def _kgrl_constructor_parameters(self) -> dict[str, Any]:
         """The options to save with the model (knowledge by name: re-bound by name on load)."""
-        config = self.kgrl.config()
-        return {name: config[name] for name in self.kgrl_options}
+        return self.kgrl.config(self.kgrl_options)
 
     @property
     def knowledge_names(self) -> list[str]:

@@ -107,7 +107,7 @@ class KGRLActor(Actor):
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
-        data.update({k: v for k, v in self.kgrl.config().items() if k in KGRLSACPolicy.kgrl_options})
+        data.update(self.kgrl.config(KGRLSACPolicy.kgrl_options))
         return data
 
     def _inputs(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
