@@ -44,6 +44,10 @@ TRAIN_FLAGS = (
     "view_size",
     "goal_scale",
     "inner_sac",
+    "bc_coef",
+    "demo_steps",
+    "demo_batch_size",
+    "demo_cache",
     "checkpoint_freq",
     "checkpoint_minutes",
     "keep_checkpoints",
@@ -74,7 +78,7 @@ def _add_config_flags(p: argparse.ArgumentParser, names: Sequence[str]) -> None:
             kwargs["metavar"] = "NAME,..."
             kwargs["help"] = "comma-separated " + kwargs["help"]
         else:
-            kwargs["type"] = hint
+            kwargs["type"] = str if hint == (str | None) else hint
         if "choices" in f.metadata:
             kwargs["choices"] = f.metadata["choices"]
         p.add_argument("--" + name.replace("_", "-"), dest=name, **kwargs)
@@ -192,7 +196,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def cmd_train(args: argparse.Namespace) -> int:
     from kgrl.envs import check_env_id
-    from kgrl.experiments.config import resolve_config
+    from kgrl.experiments.config import method_label, resolve_config
     from kgrl.experiments.runner import resume, train, uses_inner_sac
     from kgrl.knowledge.base import resolve
 
@@ -225,11 +229,14 @@ def cmd_train(args: argparse.Namespace) -> int:
     check_env_id(cfg.env)
     resolve(cfg.knowledge)
     kg = ", ".join(cfg.knowledge) if cfg.knowledge else "none"
-    extra = " + inner_sac (--no-inner-sac for the paper's method)" if uses_inner_sac(cfg) else ""
-    print(
-        f"training {cfg.algo.upper()}-{cfg.method.upper()}{extra} on {cfg.env} for {cfg.timesteps} frames "
-        f"(seed {cfg.seed}, {cfg.n_envs} envs, knowledge: {kg})"
-    )
+    if cfg.method == "bc":
+        print(f"BC on {cfg.env}: the knowledge combined ({'+'.join(cfg.knowledge)}) acts alone; nothing is trained")
+    else:
+        extra = " + inner_sac (--no-inner-sac for the paper's method)" if uses_inner_sac(cfg) else ""
+        print(
+            f"training {method_label(cfg)}{extra} on {cfg.env} for {cfg.timesteps} frames "
+            f"(seed {cfg.seed}, {cfg.n_envs} envs, knowledge: {kg})"
+        )
     run_dir, result = train(
         cfg, args.out, progress_bar=not args.no_progress, overwrite=args.overwrite, init=args.init
     )

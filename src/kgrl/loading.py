@@ -16,22 +16,41 @@ from stable_baselines3.common.save_util import load_from_zip_file
 from kgrl.errors import ConfigError, KnowledgeNotFoundError, RunDirError
 from kgrl.knowledge.base import Knowledge, get_knowledge, unbound
 from kgrl.nn.attention import knowledge_name
+from kgrl.policies.core import KnowledgeSetMixin
 
 ALGO_CLASSES: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "a2c": A2C, "sac": SAC}
 
 
+def _kgrl_classes() -> dict[str, type[BaseAlgorithm]]:
+    from kgrl import algos
+
+    return {
+        "bc": algos.KnowledgeOnly,
+        "ppo_bc": algos.PPOBC,
+        "a2c_bc": algos.A2CBC,
+        "sac_bc": algos.SACBC,
+    }
+
+
 def algo_class(algo: str | type[BaseAlgorithm], data: dict[str, Any] | None = None) -> type[BaseAlgorithm]:
-    """The SB3 algorithm class for ``algo``; a saved SAC model whose data says it trained its inner
-    policy apart (``inner_target_entropy``) is an :class:`~kgrl.algos.InnerPolicySAC`."""
+    """The algorithm class for ``algo``, or kgrl's subclass of it that saved ``data``: each records itself
+    as ``kgrl_algo`` (``bc``, ``ppo_bc``, ``a2c_bc``, ``sac_bc``); a SAC model whose data says it trained
+    its inner policy apart (``inner_target_entropy``) is an :class:`~kgrl.algos.InnerPolicySAC`."""
     if not isinstance(algo, str):
         return algo
     if algo not in ALGO_CLASSES:
         raise ConfigError(f"algo must be one of {', '.join(ALGO_CLASSES)}, got '{algo}'")
+    if data is not None and data.get("kgrl_algo") in _kgrl_classes():
+        return _kgrl_classes()[data["kgrl_algo"]]
     if algo == "sac" and data is not None and "inner_target_entropy" in data:
         from kgrl.algos import InnerPolicySAC
 
         return InnerPolicySAC
     return ALGO_CLASSES[algo]
+
+
+def _policy_knowledge(policy: Any) -> list[Knowledge]:
+    return list(policy.kgrl.knowledge) if hasattr(policy, "kgrl") else list(getattr(policy, "knowledge", []))
 
 
 def _bind(name: str) -> Knowledge:
@@ -97,9 +116,11 @@ def load(
     custom: dict[str, Any] = {}
     saved_names = policy_kwargs.get("knowledge")
     if saved_names is not None:
-        key_order, saved_names = _names_with_keys(
-            [n if isinstance(n, str) else n.name for n in saved_names], params or {}
-        )
+        saved_names = [n if isinstance(n, str) else n.name for n in saved_names]
+        key_order = saved_names
+        policy_class = data.get("policy_class")
+        if isinstance(policy_class, type) and issubclass(policy_class, KnowledgeSetMixin):  # keyed by name
+            key_order, saved_names = _names_with_keys(saved_names, params or {})
         policy_kwargs["knowledge"] = [_bind(n) for n in key_order]
         custom["policy_kwargs"] = policy_kwargs
     elif knowledge:
@@ -118,11 +139,12 @@ def load(
         raise RunDirError(f"model file '{path}' is corrupt ({type(e).__name__}: {e}); retrain or restore it") from e
     policy = model.policy
     if saved_names is not None:
-        position = {n: i for i, n in enumerate(saved_names)}
-        policy.kgrl.knowledge = sorted(policy.kgrl.knowledge, key=lambda k: position[k.name])  # the set's order
+        if hasattr(policy, "kgrl"):
+            position = {n: i for i, n in enumerate(saved_names)}
+            policy.kgrl.knowledge = sorted(policy.kgrl.knowledge, key=lambda k: position[k.name])  # the set's order
         if knowledge is not None:
             policy.set_knowledge(knowledge)
-        missing = [k.name for k in policy.kgrl.knowledge if k.description == "(unbound)"]
+        missing = [k.name for k in _policy_knowledge(policy) if k.description == "(unbound)"]
         if missing and not allow_unbound:
             raise KnowledgeNotFoundError(
                 f"model '{path}' uses knowledge {', '.join(missing)} that cannot be found; register or install "

@@ -1,5 +1,8 @@
 """SB3 algorithm subclasses for methods that need an update of their own (SB3 itself unmodified)."""
 
+from kgrl.algos.bc import KnowledgeOnly
 from kgrl.algos.inner_sac import InnerPolicySAC
+from kgrl.algos.on_policy_bc import A2CBC, PPOBC
+from kgrl.algos.sac_bc import SACBC
 
-__all__ = ["InnerPolicySAC"]
+__all__ = ["A2CBC", "PPOBC", "SACBC", "InnerPolicySAC", "KnowledgeOnly"]

@@ -14,7 +14,8 @@ import yaml
 from kgrl.errors import ConfigError
 
 ALGOS = ("ppo", "a2c", "sac")
-METHODS = ("kgrl", "rl")
+METHODS = ("kgrl", "rl", "bc", "rl+bc", "a2t", "kogun")
+DISCRETE_ONLY_METHODS = ("a2t", "kogun")  # the authors' fusion baselines: PPO or A2C on discrete actions
 
 
 @dataclasses.dataclass
@@ -24,7 +25,13 @@ class RunConfig:
     env: str = dataclasses.field(default="MiniGrid-DoorKey-5x5-v0", metadata={"help": "Gymnasium env id"})
     algo: str = dataclasses.field(default="ppo", metadata={"help": "algorithm", "choices": ALGOS})
     method: str = dataclasses.field(
-        default="kgrl", metadata={"help": "kgrl (attend over knowledge) or rl (plain)", "choices": METHODS}
+        default="kgrl",
+        metadata={
+            "help": "kgrl (attend over the knowledge), rl (plain), bc (act with the knowledge combined, train "
+            "nothing), rl+bc (RL plus behaviour cloning of the knowledge: PPO-BC, A2C-BC, SAC-BC), a2t or kogun "
+            "(the authors' attention-free fusion baselines; PPO/A2C on discrete actions)",
+            "choices": METHODS,
+        },
     )
     knowledge: list[str] = dataclasses.field(
         default_factory=list,
@@ -58,6 +65,26 @@ class RunConfig:
             "help": "SAC-KGRL: also train the inner policy as its own SAC actor on every replay batch "
             "(kgrl.algos.InnerPolicySAC; kgrl's addition, not the paper's method; the Fetch presets turn it on)",
             "default_text": "the preset's",
+        },
+    )
+    bc_coef: float = dataclasses.field(
+        default=1e-3, metadata={"help": "rl+bc: the behaviour-cloning coefficient (paper A.1.4 and A.2.3: 1e-3)"}
+    )
+    demo_steps: int = dataclasses.field(
+        default=200_000,
+        metadata={
+            "help": "SAC rl+bc: demonstration steps collected with the knowledge (A.2.3: 2e5 Reach, 1e6 PickAndPlace)",
+            "default_text": "the preset's",
+        },
+    )
+    demo_batch_size: int = dataclasses.field(
+        default=128, metadata={"help": "SAC rl+bc: demonstrations per gradient step (A.2.3: 128)"}
+    )
+    demo_cache: str | None = dataclasses.field(
+        default=None,
+        metadata={
+            "help": "SAC rl+bc: directory of cached demonstrations, shared by the seeds of an experiment",
+            "default_text": "$KGRL_CACHE/demos, or ~/.cache/kgrl/demos",
         },
     )
     checkpoint_freq: int = dataclasses.field(
@@ -99,15 +126,31 @@ class RunConfig:
             raise ConfigError(f"{where}: algo must be one of {', '.join(ALGOS)}, got '{self.algo}'")
         if self.method not in METHODS:
             raise ConfigError(f"{where}: method must be one of {', '.join(METHODS)}, got '{self.method}'")
-        for name in ("timesteps", "n_envs", "eval_episodes", "keep_checkpoints"):
+        positive = ("n_envs", "eval_episodes", "keep_checkpoints", "demo_steps", "demo_batch_size")
+        for name in positive + (() if self.method == "bc" else ("timesteps",)):  # bc trains nothing
             if int(getattr(self, name)) <= 0:
                 raise ConfigError(f"{where}: {name} must be > 0, got {getattr(self, name)}")
+        if self.bc_coef < 0:
+            raise ConfigError(f"{where}: bc_coef must be >= 0, got {self.bc_coef}")
+        if self.method in DISCRETE_ONLY_METHODS and self.algo == "sac":
+            raise ConfigError(
+                f"{where}: method {self.method} is built on PPO or A2C (discrete actions, as the authors' code); "
+                "use --algo ppo or a2c"
+            )
         if self.checkpoint_freq < 0 or self.checkpoint_minutes < 0:
             raise ConfigError(f"{where}: checkpoint_freq and checkpoint_minutes must be >= 0")
         if self.inner_sac and self.algo != "sac":
             raise ConfigError(f"{where}: inner_sac trains SAC-KGRL's inner policy; it needs algo sac, not {self.algo}")
         if not isinstance(self.knowledge, list):
             raise ConfigError(f"{where}: knowledge must be a list of names, got {self.knowledge!r}")
+
+
+def method_label(cfg: RunConfig) -> str:
+    """The method as the paper names it: PPO, PPO-KGRL, PPO-BC, SAC-BC, BC, PPO-A2T, ..."""
+    if cfg.method == "bc":
+        return "BC"
+    suffix = {"rl": "", "rl+bc": "-BC"}.get(cfg.method, f"-{cfg.method.upper()}")
+    return cfg.algo.upper() + suffix.replace("-KOGUN", "-KoGuN")
 
 
 def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
@@ -164,4 +207,8 @@ def resolve_config(
     merged["env"], merged["algo"] = env_id, algo_name
     if merged.get("method") == "rl":
         merged["knowledge"] = []
+    if merged.get("method") != "kgrl":
+        merged["inner_sac"] = False  # SAC-KGRL's own; the Fetch presets turn it on for method kgrl
+    if merged.get("method") == "bc":
+        merged["timesteps"] = 0  # the knowledge acts; nothing is trained
     return RunConfig.from_dict(merged, where=str(config_file or "preset"))

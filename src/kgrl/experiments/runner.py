@@ -55,16 +55,17 @@ from kgrl.experiments.checkpoints import (
     set_rng_state,
     write_checkpoint,
 )
-from kgrl.experiments.config import RunConfig
+from kgrl.experiments.config import DISCRETE_ONLY_METHODS, RunConfig
 from kgrl.experiments.run_log import PROGRESS, csv_rows, run_logger
 from kgrl.explain import AttentionTrace
-from kgrl.knowledge.base import evaluate_knowledge, resolve
+from kgrl.knowledge.base import Knowledge, evaluate_knowledge, resolve
 from kgrl.loading import ALGO_CLASSES, load
 from kgrl.nn.extractors import MiniGridCNN
 from kgrl.policies.actor_critic import KGRLActorCriticPolicy
 
 ACTIVATIONS = {"tanh": th.nn.Tanh, "relu": th.nn.ReLU, "elu": th.nn.ELU, "leaky_relu": th.nn.LeakyReLU}
 EVAL_SEED_OFFSET = 10_000  # evaluation envs never share seeds with training envs
+DEMO_SEED = 20_000  # SAC-BC's demonstrations: one env seed for every run, apart from training and evaluation
 RUN_INFO = "kgrl.json"  # the kgrl version and run-directory format that wrote a run
 LOG_INTERVALS = {"ppo": 1, "a2c": 100}  # SB3's learn() defaults: rollouts between two log rows
 RUN_FORMAT = 1  # bumped when a run directory written before can no longer be read
@@ -83,6 +84,8 @@ def env_spec(cfg: RunConfig, env_id: str | None = None) -> EnvSpec:
 
 def policy_kwargs_for(cfg: RunConfig, observation_space: gym.Space) -> dict[str, Any]:
     """SB3 policy kwargs from the config: activation names to classes, the right extractor."""
+    if cfg.method == "bc":
+        return {"knowledge": list(cfg.knowledge)}  # the knowledge is the whole policy
     pk = dict(cfg.policy_kwargs)
     act = pk.get("activation_fn")
     if isinstance(act, str):
@@ -94,15 +97,23 @@ def policy_kwargs_for(cfg: RunConfig, observation_space: gym.Space) -> dict[str,
         pk.setdefault("normalize_images", False)  # the CNN, like the rules, reads raw indices
     elif isinstance(observation_space, gym.spaces.Dict) and cfg.algo != "sac":
         pk.setdefault("features_extractor_class", CombinedExtractor)
-    if cfg.method == "kgrl":
-        pk["knowledge"] = list(cfg.knowledge)
-    else:
+    if cfg.method != "kgrl":
         for key in KGRLActorCriticPolicy.kgrl_options:  # every KGRL option (SAC's are a subset)
             pk.pop(key, None)
+    if cfg.method in ("kgrl", *DISCRETE_ONLY_METHODS):  # rl+bc's knowledge is the algorithm's, not the policy's
+        pk["knowledge"] = list(cfg.knowledge)
     return pk
 
 
 def policy_class_for(cfg: RunConfig, observation_space: gym.Space) -> Any:
+    if cfg.method == "bc":
+        from kgrl.policies.knowledge_only import KnowledgePolicy
+
+        return KnowledgePolicy
+    if cfg.method in DISCRETE_ONLY_METHODS:
+        from kgrl.policies.fusion import A2TPolicy, KoGuNPolicy
+
+        return {"a2t": A2TPolicy, "kogun": KoGuNPolicy}[cfg.method]
     if cfg.algo == "sac":
         from kgrl.policies.sac import KGRLSACPolicy
 
@@ -118,18 +129,46 @@ def policy_class_for(cfg: RunConfig, observation_space: gym.Space) -> Any:
     return MultiInputActorCriticPolicy if isinstance(observation_space, gym.spaces.Dict) else ActorCriticPolicy
 
 
+def demo_cache_path(cfg: RunConfig) -> Path:
+    """Where SAC-BC's demonstrations for ``cfg`` are cached: one file per env, knowledge, steps and goal
+    scale, shared by every seed."""
+    if cfg.demo_cache:
+        root = Path(cfg.demo_cache)
+    else:
+        root = Path(os.environ.get("KGRL_CACHE", Path.home() / ".cache" / "kgrl")) / "demos"
+    kg = "+".join(cfg.knowledge) or "none"
+    name = f"{cfg.env}_{kg}_{cfg.demo_steps}steps_goal{cfg.goal_scale:g}.npz"
+    return root / name.replace("/", "-").replace(":", "-")
+
+
 def algo_kwargs_for(cfg: RunConfig, env: Any) -> dict[str, Any]:
-    """SB3 algorithm kwargs from the config (for SAC, buffer names become SB3's classes)."""
+    """SB3 algorithm kwargs from the config (for SAC, buffer names become SB3's classes; for rl+bc, the
+    knowledge to clone and its settings)."""
+    if cfg.method == "bc":
+        return {}  # KnowledgeOnly: nothing to set
     if cfg.algo == "sac":
         from kgrl.experiments.sac_setup import sac_algo_kwargs
 
-        return sac_algo_kwargs(cfg.algo_kwargs, env)
-    return dict(cfg.algo_kwargs)
+        kwargs = sac_algo_kwargs(cfg.algo_kwargs, env)
+    else:
+        kwargs = dict(cfg.algo_kwargs)
+    if cfg.method == "rl+bc":
+        kwargs.update(bc_knowledge=list(cfg.knowledge), bc_coef=cfg.bc_coef)
+        if cfg.algo == "sac":
+            kwargs.update(
+                demo_steps=cfg.demo_steps,
+                demo_batch_size=cfg.demo_batch_size,
+                demo_cache=str(demo_cache_path(cfg)),
+                # Demonstrations come from an env of their own (seed shared by every run), not the training env.
+                demo_env=lambda: make_env(env_spec(cfg), n_envs=1, seed=DEMO_SEED),
+            )
+    return kwargs
 
 
 def build_model(cfg: RunConfig, env: Any, tensorboard_log: str | None = None) -> BaseAlgorithm:
-    """An SB3 model for the config (PPO/A2C with the KGRL policy, or SAC with HER on dict envs)."""
-    if cfg.method == "kgrl":
+    """An SB3 model for the config (PPO/A2C with the KGRL policy, or SAC with HER on dict envs, or one
+    of the baselines' algorithms and policies)."""
+    if cfg.method != "rl":
         resolve(cfg.knowledge)  # unknown names fail here, before any env work
     if cfg.algo == "sac" and not isinstance(env.action_space, gym.spaces.Box):
         raise ConfigError(
@@ -148,18 +187,30 @@ def build_model(cfg: RunConfig, env: Any, tensorboard_log: str | None = None) ->
     )
 
 
+def model_knowledge(model: BaseAlgorithm) -> list[Knowledge]:
+    """The knowledge a model calls while it trains or acts: its policy's, or (rl+bc) its algorithm's."""
+    policy = model.policy
+    if hasattr(policy, "kgrl"):
+        return list(policy.kgrl.knowledge)
+    if hasattr(policy, "knowledge"):
+        return list(policy.knowledge)
+    bc = getattr(model, "_bc", None)
+    return [bc] if bc is not None else []
+
+
 def check_knowledge_fits(model: BaseAlgorithm, cfg: RunConfig) -> None:
     """Call the model's knowledge once on a real observation of the env (a probe env of its own, so the
     training env's episodes are untouched); raise :class:`ObservationSpaceError` if it cannot read it."""
-    policy = model.policy
-    if not hasattr(policy, "kgrl") or not policy.kgrl.knowledge:
+    knowledge = model_knowledge(model)
+    if not knowledge:
         return
+    space = model.action_space
+    size = int(space.n) if isinstance(space, gym.spaces.Discrete) else int(space.shape[0])  # type: ignore[index]
     probe = make_env(env_spec(cfg), n_envs=1, seed=cfg.seed + EVAL_SEED_OFFSET)
     try:
-        obs, _ = policy.obs_to_tensor(probe.reset())
-        size = policy.kgrl.n_actions if policy.kgrl.discrete else policy.kgrl.action_dim
+        obs, _ = model.policy.obs_to_tensor(probe.reset())
         with th.no_grad():
-            evaluate_knowledge(policy.kgrl.knowledge, obs, size)
+            evaluate_knowledge(knowledge, obs, size)
     except KgrlError as e:
         shape = _shapes(probe.observation_space)
         raise ObservationSpaceError(
@@ -175,11 +226,17 @@ def uses_inner_sac(cfg: RunConfig) -> bool:
 
 
 def algo_class_for(cfg: RunConfig) -> type[BaseAlgorithm]:
-    """SB3's algorithm class for the config; :class:`~kgrl.algos.InnerPolicySAC` with ``inner_sac``."""
-    if uses_inner_sac(cfg):
-        from kgrl.algos import InnerPolicySAC
+    """The algorithm class for the config: SB3's, or kgrl's subclass of it for the method
+    (:class:`~kgrl.algos.InnerPolicySAC` with ``inner_sac``, PPO-BC / A2C-BC / SAC-BC for ``rl+bc``,
+    :class:`~kgrl.algos.KnowledgeOnly` for ``bc``)."""
+    from kgrl import algos
 
-        return InnerPolicySAC
+    if cfg.method == "bc":
+        return algos.KnowledgeOnly
+    if cfg.method == "rl+bc":
+        return {"ppo": algos.PPOBC, "a2c": algos.A2CBC, "sac": algos.SACBC}[cfg.algo]
+    if uses_inner_sac(cfg):
+        return algos.InnerPolicySAC
     return ALGO_CLASSES[cfg.algo]
 
 

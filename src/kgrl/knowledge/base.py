@@ -505,6 +505,27 @@ def _has_suggestion(kind: str, out: th.Tensor) -> th.Tensor:
     return (out.amax(dim=-1) - out.amin(dim=-1)) > 1e-6  # a uniform row suggests nothing
 
 
+def as_policy(k: Knowledge, out: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    """A discrete knowledge's output as the policy it stands for, and where it suggests anything.
+
+    A mask becomes a uniform choice among the suggested actions (a row of zeros, no suggestion, becomes
+    uniform over all actions); a probability output is itself.
+
+    :return: ``(probs (B, A), suggests (B,) bool)``.
+    """
+    out = out.to(th.get_default_dtype()) if not th.is_floating_point(out) else out
+    return _as_probs(k.kind, out), _has_suggestion(k.kind, out)
+
+
+def as_one(specs: Sequence[str | Knowledge]) -> Knowledge:
+    """The knowledge ``specs`` as one: itself if there is one, else their :func:`combine` (in order,
+    first suggestion for discrete knowledge, summed means for continuous)."""
+    ks = resolve(specs)
+    if not ks:
+        raise ValueError("this method acts on the knowledge combined, and the knowledge set is empty; give --knowledge")
+    return ks[0] if len(ks) == 1 else combine(*ks)
+
+
 COMBINE_SEPARATORS = {"first": "+", "sum": "+", "union": "|"}
 
 

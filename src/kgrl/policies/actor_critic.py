@@ -18,7 +18,14 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 
 from kgrl.knowledge.base import Knowledge
 from kgrl.nn.distributions import KGRLCategoricalDistribution, KGRLSquashedMixtureDistribution
-from kgrl.policies.core import KGRLHead, KnowledgeSetMixin, action_size, kgrl_kwargs
+from kgrl.policies.core import (
+    KGRLHead,
+    KnowledgeSetMixin,
+    action_size,
+    actor_critic_latents,
+    actor_latent,
+    kgrl_kwargs,
+)
 
 
 class KGRLActorCriticPolicy(KnowledgeSetMixin, ActorCriticPolicy):
@@ -105,18 +112,10 @@ class KGRLActorCriticPolicy(KnowledgeSetMixin, ActorCriticPolicy):
         return self._pi_inputs(obs)[1]
 
     # -- forward passes ---------------------------------------------------------------------------------
-    def _actor_inputs(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor, th.Tensor | None]:
-        """``(latent_pi, key/query input, latent_vf)``; latent_vf is None when not shared."""
-        features = self.extract_features(obs)
-        if self.share_features_extractor:
-            latent_pi, latent_vf = self.mlp_extractor(features)
-            pi_features = features
-        else:
-            pi_features, vf_features = features
-            latent_pi = self.mlp_extractor.forward_actor(pi_features)
-            latent_vf = self.mlp_extractor.forward_critic(vf_features)
-        kq = pi_features if self.kgrl.reads_features else latent_pi
-        return latent_pi, kq, latent_vf
+    def _actor_inputs(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """``(latent_pi, key/query input, latent_vf)``."""
+        pi_features, latent_pi, latent_vf = actor_critic_latents(self, obs)
+        return latent_pi, (pi_features if self.kgrl.reads_features else latent_pi), latent_vf
 
     def _kgrl_distribution(self, obs: PyTorchObs, latent_pi: th.Tensor, kq: th.Tensor):
         inner = self.action_net(latent_pi)
@@ -143,8 +142,7 @@ class KGRLActorCriticPolicy(KnowledgeSetMixin, ActorCriticPolicy):
         return values, log_prob, distribution.entropy()
 
     def _pi_inputs(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
-        features = super(ActorCriticPolicy, self).extract_features(obs, self.pi_features_extractor)
-        latent_pi = self.mlp_extractor.forward_actor(features)
+        features, latent_pi = actor_latent(self, obs)
         return latent_pi, (features if self.kgrl.reads_features else latent_pi)
 
     def get_distribution(self, obs: PyTorchObs):  # type: ignore[override]

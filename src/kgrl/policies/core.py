@@ -17,6 +17,7 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 import torch as th
+from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 from stable_baselines3.common.torch_layers import create_mlp
 from stable_baselines3.common.type_aliases import PyTorchObs
 from torch import nn
@@ -50,6 +51,35 @@ def action_size(space: gym.Space) -> tuple[int | None, int | None]:
     if isinstance(space, gym.spaces.Box) and len(space.shape) == 1:
         return None, int(space.shape[0])
     raise TypeError(f"KGRL policies support Discrete and 1-D Box action spaces, got {space}")
+
+
+def actor_critic_latents(
+    policy: ActorCriticPolicy, obs: PyTorchObs
+) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    """``(actor's features, latent_pi, latent_vf)`` of an SB3 actor-critic for a batch, in one pass
+    (what its ``forward`` computes before the action and value heads)."""
+    features = policy.extract_features(obs)
+    if policy.share_features_extractor:
+        latent_pi, latent_vf = policy.mlp_extractor(features)
+        return features, latent_pi, latent_vf
+    pi_features, vf_features = features
+    extractor = policy.mlp_extractor
+    return pi_features, extractor.forward_actor(pi_features), extractor.forward_critic(vf_features)
+
+
+def actor_latent(policy: ActorCriticPolicy, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
+    """``(actor's features, latent_pi)``: the actor's path alone (what ``get_distribution`` reads)."""
+    features = BasePolicy.extract_features(policy, obs, policy.pi_features_extractor)
+    return features, policy.mlp_extractor.forward_actor(features)
+
+
+def policy_obs(policy: BasePolicy, obs: np.ndarray | dict | PyTorchObs) -> PyTorchObs:
+    """Observations as the policy's forward pass takes them: numpy (as a vec env returns them) is turned
+    into tensors; tensors (or a dict of tensors) are used as they are."""
+    is_tensor = isinstance(obs, th.Tensor) or (
+        isinstance(obs, dict) and all(isinstance(v, th.Tensor) for v in obs.values())
+    )
+    return obs if is_tensor else policy.obs_to_tensor(obs)[0]  # type: ignore[arg-type, return-value]
 
 
 class KGRLHead(nn.Module):
@@ -320,10 +350,6 @@ class KnowledgeSetMixin:
             a dict of tensors, as the policy receives them).
         :return: ``{name: weights of shape (B,)}``.
         """
-        is_tensor = isinstance(obs, th.Tensor) or (
-            isinstance(obs, dict) and all(isinstance(v, th.Tensor) for v in obs.values())
-        )
-        if not is_tensor:
-            obs, _ = self.obs_to_tensor(obs)  # type: ignore[attr-defined]
+        obs = policy_obs(self, obs)  # type: ignore[arg-type]
         with th.no_grad():
             return {n: w.cpu().numpy() for n, w in self.kgrl.weights(self._attention_input(obs)).items()}

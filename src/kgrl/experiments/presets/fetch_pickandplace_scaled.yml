@@ -18,6 +18,7 @@ timesteps: 200000
 n_envs: 1
 eval_episodes: 100
 checkpoint_freq: 50000
+demo_steps: 200000  # SAC-BC (--method rl+bc): 2e5 demonstrations instead of the paper's 1e6
 algo_kwargs:
   learning_rate: 0.0005
   buffer_size: 200000

@@ -6,6 +6,8 @@
 # MLPs 512x3, key/query 64x2. Both: replay buffer 1M, gamma 0.95, entropy coefficient learned
 # ("auto"), HER "future" with 4 sampled goals, d_k 4, ReLU everywhere, one env, 100 eval episodes.
 # learning_starts (not given in the paper) is 1000 random-action steps, 20 Fetch episodes.
+# SAC-BC (--method rl+bc, A.2.3): 2e5 demonstration steps (1e6 for PickAndPlace), batches of 128, BC
+# coefficient 1e-3: the RunConfig defaults, with PickAndPlace's demo_steps below.
 default:
   algo: sac
   method: kgrl
@@ -66,6 +68,7 @@ FetchReachModified-v4:
 FetchPickAndPlace-v4:
   knowledge: [move_to_goal, move_to_object]
   timesteps: 1000000
+  demo_steps: 1000000  # SAC-BC's demonstrations (A.2.3); Reach's are the default 2e5
   algo_kwargs:
     learning_rate: 0.0005
     batch_size: 2048

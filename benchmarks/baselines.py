@@ -1,0 +1,275 @@
+"""The paper's baselines beside KGRL (issue 11): BC, RL, RL+BC, KGRL, and the authors' A2T and KoGuN.
+
+``python -m benchmarks.baselines run [--envs ...] [--methods ...] [--seeds N] [--out DIR]`` trains every
+(env, method, seed) cell with ``kgrl train``'s runner on the presets' budgets (runs already finished are
+skipped, so an interrupted sweep goes on where it stopped); ``python -m benchmarks.baselines report
+[--out DIR]`` reads them back and writes ``baselines.md``, ``baselines.json`` and ``baselines.png``.
+
+What the table reports, per cell over its seeds:
+- frames (steps) to 0.9: the first logged frame count at which the training curve reached 0.9: the mean
+  return of the last 100 training episodes (MiniGrid), or their success rate (Fetch), as SB3 logs them.
+  BC trains nothing: 0 if its own evaluation reaches 0.9, else never.
+- final: the evaluation ``kgrl train`` ran after training (100 episodes; sampled actions on MiniGrid,
+  greedy on Fetch, as the presets say): mean return (MiniGrid) or success rate (Fetch).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+MINIGRID = ("MiniGrid-DoorKey-5x5-v0", "MiniGrid-Unlock-v0")
+FETCH = ("FetchReach-v4",)
+# label -> (algo, overrides); the algo is the env family's (PPO on MiniGrid, SAC on Fetch).
+METHODS: dict[str, dict[str, Any]] = {
+    "BC": {"method": "bc"},
+    "RL": {"method": "rl"},
+    "RL+BC": {"method": "rl+bc"},
+    "KGRL": {"method": "kgrl"},
+    "KGRL (paper's SAC)": {"method": "kgrl", "inner_sac": False},
+    "A2T": {"method": "a2t"},
+    "KoGuN": {"method": "kogun"},
+}
+DEFAULT_METHODS = {"minigrid": ("BC", "RL", "RL+BC", "KGRL", "A2T", "KoGuN"), "fetch": ("BC", "RL", "RL+BC", "KGRL")}
+THRESHOLD = 0.9
+
+
+def _family(env: str) -> str:
+    return "fetch" if env.startswith("Fetch") else "minigrid"
+
+
+def _name(env: str, label: str, algo: str) -> str:
+    """How the paper names a method: PPO, PPO-BC, PPO-KGRL, SAC-BC, BC, ..."""
+    if label == "BC":
+        return "BC"
+    a = algo.upper()
+    return {
+        "RL": a,
+        "RL+BC": f"{a}-BC",
+        "KGRL": f"{a}-KGRL",
+        "KGRL (paper's SAC)": f"{a}-KGRL (paper's: no inner_sac)",
+    }.get(label, f"{a}-{label}")
+
+
+def _slug(label: str) -> str:
+    return label.lower().replace("+", "_").replace(" ", "_").replace("(", "").replace(")", "").replace("'", "")
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from kgrl.experiments.config import resolve_config
+    from kgrl.experiments.runner import is_finished, train
+
+    out = Path(args.out)
+    cells = [
+        (env, label, seed)
+        for env in args.envs
+        for label in (args.methods or DEFAULT_METHODS[_family(env)])
+        for seed in range(args.seeds)
+    ]
+    for i, (env, label, seed) in enumerate(cells, 1):
+        algo = "sac" if _family(env) == "fetch" else "ppo"
+        run_dir = out / env / f"{_slug(label)}_s{seed}"
+        if is_finished(run_dir):
+            print(f"[{i}/{len(cells)}] {env} {label} seed {seed}: finished already", flush=True)
+            continue
+        cfg = resolve_config(env=env, algo=algo, overrides={**METHODS[label], "seed": seed, "threads": 1})
+        start = time.perf_counter()
+        _, result = train(cfg, run_dir, progress_bar=False, overwrite=True)
+        print(
+            f"[{i}/{len(cells)}] {env} {label} seed {seed}: {cfg.timesteps} frames in "
+            f"{time.perf_counter() - start:.0f} s; {result.summary()}",
+            flush=True,
+        )
+    return 0
+
+
+def frames_to(progress: Path, column: str, threshold: float) -> int | None:
+    """The first logged frame count where ``column`` reached ``threshold`` (None: never)."""
+    import pandas as pd
+
+    if not progress.is_file() or progress.stat().st_size == 0:
+        return None
+    df = pd.read_csv(progress)
+    if column not in df:
+        return None
+    hit = df[df[column] >= threshold]
+    return None if hit.empty else int(hit["time/total_timesteps"].iloc[0])
+
+
+def read_cells(out: Path) -> list[dict[str, Any]]:
+    """One record per finished run under ``out``."""
+    from kgrl.experiments.runner import is_finished, read_run_config
+
+    rows = []
+    for env_dir in sorted(p for p in out.iterdir() if p.is_dir()):
+        for run_dir in sorted(p for p in env_dir.iterdir() if p.is_dir() and is_finished(p)):
+            cfg = read_run_config(run_dir)
+            label = next(
+                lab
+                for lab, o in METHODS.items()
+                if o["method"] == cfg.method and o.get("inner_sac", cfg.inner_sac) == cfg.inner_sac
+            )
+            fetch = _family(cfg.env) == "fetch"
+            ev = json.loads((run_dir / "eval.json").read_text())
+            final = ev["success_rate"] if fetch else ev["mean_return"]
+            if cfg.method == "bc":
+                reached = 0 if final >= THRESHOLD else None
+            else:
+                column = "rollout/success_rate" if fetch else "rollout/ep_rew_mean"
+                reached = frames_to(run_dir / "progress.csv", column, THRESHOLD)
+            rows.append(
+                {
+                    "env": cfg.env,
+                    "method": _name(cfg.env, label, cfg.algo),
+                    "label": label,
+                    "seed": cfg.seed,
+                    "budget": cfg.timesteps,
+                    "frames_to_0.9": reached,
+                    "final": final,
+                    "metric": "success rate" if fetch else "mean return",
+                    "deterministic_eval": ev["deterministic"],
+                    "run_dir": str(run_dir),
+                }
+            )
+    return rows
+
+
+def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault((r["env"], r["method"]), []).append(r)
+    table = []
+    for (env, method), rs in groups.items():
+        reached = [r["frames_to_0.9"] for r in rs]
+        values = sorted(float("inf") if f is None else f for f in reached)
+        median = statistics.median(values)
+        finals = [r["final"] for r in rs]
+        table.append(
+            {
+                "env": env,
+                "method": method,
+                "seeds": len(rs),
+                "budget": max(r["budget"] for r in rs),
+                "frames_to_0.9_per_seed": reached,
+                "frames_to_0.9_median": None if median == float("inf") else int(median),
+                "reached": sum(f is not None for f in reached),
+                "final_mean": float(sum(finals) / len(finals)),
+                "final_min": float(min(finals)),
+                "metric": rs[0]["metric"],
+            }
+        )
+    return table
+
+
+def _fmt_frames(f: int | None) -> str:
+    return "never" if f is None else f"{f:,}"
+
+
+def markdown(table: list[dict[str, Any]], command: str) -> str:
+    import platform
+
+    lines = [
+        f"Command: `{command}`; machine: {platform.processor() or platform.machine()}, {time.strftime('%Y-%m-%d')}.",
+        "",
+        "| env | method | seeds | frames to 0.9 (median; per seed) | reached | final (mean; min) | budget |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for row in table:
+        per_seed = ", ".join(_fmt_frames(f) for f in row["frames_to_0.9_per_seed"])
+        lines.append(
+            f"| {row['env']} | {row['method']} | {row['seeds']} | {_fmt_frames(row['frames_to_0.9_median'])}; "
+            f"{per_seed} | {row['reached']}/{row['seeds']} | {row['metric']} {row['final_mean']:.3f}; "
+            f"{row['final_min']:.3f} | {row['budget']:,} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def plot(rows: list[dict[str, Any]], path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import pandas as pd
+
+    envs = sorted({r["env"] for r in rows})
+    fig, axes = plt.subplots(1, len(envs), figsize=(5.5 * len(envs), 3.8), squeeze=False)
+    colours: dict[str, Any] = {}
+    for ax, env in zip(axes[0], envs):
+        for r in (r for r in rows if r["env"] == env):
+            colour = colours.setdefault(r["method"], f"C{len(colours)}")
+            if r["label"] == "BC":
+                ax.axhline(r["final"], color=colour, ls="--", lw=1, label=r["method"] if r["seed"] == 0 else None)
+                continue
+            df = pd.read_csv(Path(r["run_dir"]) / "progress.csv")
+            column = "rollout/success_rate" if r["metric"] == "success rate" else "rollout/ep_rew_mean"
+            df = df.dropna(subset=[column])
+            ax.plot(
+                df["time/total_timesteps"],
+                df[column],
+                color=colour,
+                lw=1,
+                alpha=0.8,
+                label=r["method"] if r["seed"] == 0 else None,
+            )
+        ax.axhline(THRESHOLD, color="grey", lw=0.5)
+        ax.set_title(env)
+        ax.set_xlabel("frames" if not env.startswith("Fetch") else "steps")
+        ax.set_ylabel("training success rate" if env.startswith("Fetch") else "training mean return (last 100)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    rows = read_cells(out)
+    if not rows:
+        print(f"no finished runs under {out}", file=sys.stderr)
+        return 1
+    table = summarise(rows)
+    dest = Path(args.dest or out)
+    dest.mkdir(parents=True, exist_ok=True)
+    command = "python -m benchmarks.baselines run && python -m benchmarks.baselines report"
+    (dest / "baselines.json").write_text(json.dumps({"table": table, "runs": rows}, indent=2))
+    (dest / "baselines.md").write_text(markdown(table, command))
+    plot(rows, dest / "baselines.png")
+    print(markdown(table, command))
+    print(f"wrote {dest / 'baselines.md'}, {dest / 'baselines.json'}, {dest / 'baselines.png'}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="python -m benchmarks.baselines", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="train every (env, method, seed) cell")
+    r.add_argument("--envs", nargs="+", default=[*MINIGRID, *FETCH])
+    r.add_argument(
+        "--methods",
+        nargs="+",
+        choices=list(METHODS),
+        default=None,
+        help="default: BC RL RL+BC KGRL A2T KoGuN on MiniGrid, BC RL RL+BC KGRL on Fetch",
+    )
+    r.add_argument("--seeds", type=int, default=3)
+    r.add_argument("--out", default="bench-results/baselines")
+    r.set_defaults(func=cmd_run)
+    rep = sub.add_parser("report", help="table, JSON and plot of the finished runs")
+    rep.add_argument("--out", default="bench-results/baselines")
+    rep.add_argument("--dest", default=None, help="where the report goes (default: --out)")
+    rep.set_defaults(func=cmd_report)
+    args = p.parse_args(argv)
+    return int(args.func(args))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
