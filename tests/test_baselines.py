@@ -116,8 +116,10 @@ def test_ppo_bc_and_a2c_bc_train_and_log_the_bc_loss(tmp_path):
 def test_rl_bc_refuses_what_it_cannot_clone():
     with pytest.raises(ConfigError, match="discrete knowledge"):
         PPOBC("MlpPolicy", "Pendulum-v1", bc_knowledge=["go_to_goal"])
-    with pytest.raises(ValueError, match="knowledge set is empty"):
+    with pytest.raises(ConfigError, match="knowledge set to combine is empty"):
         as_one([])
+    with pytest.raises(ConfigError, match="method bc needs knowledge"):
+        resolve_config(env="MiniGrid-DoorKey-5x5-v0", overrides={"method": "bc", "knowledge": []})
 
 
 # -- BC: the knowledge alone ------------------------------------------------------------------------------
@@ -217,11 +219,14 @@ def test_sac_bc_demonstrations_are_cached_and_shared(tmp_path):
     expected = np.clip(-2.0 * a.observations[:, 0, 2:3], -2, 2) / 2.0
     np.testing.assert_allclose(a.actions[:, 0], expected, atol=1e-5)
     other = SACBC("MlpPolicy", "Pendulum-v1", seed=0, **{**kwargs, "demo_steps": 200})
-    with pytest.raises(kgrl.errors.RunDirError, match="collected otherwise"):
+    with pytest.raises(kgrl.errors.RunDirError, match="was collected otherwise") as e:
         other.demonstrations(progress=False)
-    cache.write_bytes(b"not an npz")
-    with pytest.raises(kgrl.errors.RunDirError, match="delete it to collect again"):
-        first.demonstrations(progress=False)
+    assert "cannot be read" not in str(e.value)
+    valid = cache.read_bytes()
+    for junk in (b"not an npz", valid[:200]):  # garbage, and a file cut short
+        cache.write_bytes(junk)
+        with pytest.raises(kgrl.errors.RunDirError, match=f"'{cache}' cannot be read .*delete it to collect again"):
+            first.demonstrations(progress=False)
 
 
 # -- A2T and KoGuN -------------------------------------------------------------------------------------------

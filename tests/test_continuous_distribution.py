@@ -226,3 +226,42 @@ def test_ppo_kgrl_on_pendulum_with_user_knowledge(tmp_path):
     loaded = PPO.load(tmp_path / "ppo.zip", custom_objects={"policy_kwargs": {**model.policy_kwargs}})
     assert loaded.policy.squash_output
     np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], actions)
+
+
+def test_log_prob_of_sample_without_attention_grad_keeps_the_value_and_cuts_the_weights_gradient():
+    log_w = LOG_W_1D.expand(64, -1).clone().requires_grad_(True)
+    means = MEANS_1D.expand(64, -1, -1).clone().requires_grad_(True)
+    d = KGRLSquashedMixtureDistribution(1).proba_distribution(log_w, means, LOG_STDS_1D.expand(64, -1, -1))
+    th.manual_seed(0)
+    actions = d.sample()
+    exact = d.log_prob(actions, d.gaussian_actions)
+    full, cut = d.log_prob_of_sample(attention_grad=True), d.log_prob_of_sample(attention_grad=False)
+    th.testing.assert_close(full, exact)
+    th.testing.assert_close(cut, exact)  # the same number: only the gradient's paths differ
+    g_full = th.autograd.grad(full.sum(), [log_w, means], retain_graph=True)
+    g_cut = th.autograd.grad(cut.sum(), [log_w, means], retain_graph=True, allow_unused=True)
+    assert g_full[0].abs().sum() > 0
+    assert g_cut[0] is None or float(g_cut[0].abs().sum()) == 0.0
+    assert g_cut[1].abs().sum() > 0  # the components still learn from the entropy term
+    # Q's path through the sampled action still reaches the weights (straight-through choice).
+    (g_q,) = th.autograd.grad(actions.sum(), [log_w])
+    assert g_q.abs().sum() > 0
+
+
+def test_kgrl_sac_policy_saves_its_attention_entropy_setting(tmp_path):
+    from stable_baselines3 import SAC
+
+    from kgrl import load
+    from kgrl.policies.sac import KGRLSACPolicy
+
+    def hold(obs):
+        return th.zeros(obs.shape[0], 1), th.full((obs.shape[0], 1), -1.0)
+
+    k = Knowledge("hold_still_ae", hold, "gaussian", action_dim=1)
+    from kgrl.knowledge.base import register
+
+    register(k)
+    model = SAC(KGRLSACPolicy, "Pendulum-v1", policy_kwargs={"knowledge": [k.name], "attention_entropy": False})
+    assert model.actor.attention_entropy is False
+    model.save(tmp_path / "m.zip")
+    assert load(tmp_path / "m.zip", "sac").actor.attention_entropy is False

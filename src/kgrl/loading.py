@@ -125,8 +125,8 @@ def load(
         custom["policy_kwargs"] = policy_kwargs
     elif knowledge:
         raise ConfigError(
-            f"'{path}' is a plain SB3 model (trained with method 'rl'); it has no knowledge keys, so it cannot "
-            "take knowledge at load: train with method 'kgrl'"
+            f"'{path}' has no knowledge keys (its policy acts without knowledge: methods rl and rl+bc), so it "
+            "cannot take knowledge at load: train with method 'kgrl'"
         )
     if env is None and data.get("replay_buffer_class") is HerReplayBuffer:
         # SB3 builds a HerReplayBuffer only with an env (it needs compute_reward). Without one the

@@ -140,6 +140,7 @@ class PPOBC(OnPolicyBCMixin, PPO):
         loss = th.zeros(())
         stop = False
         for _epoch in range(self.n_epochs):
+            logs["kl"] = []  # SB3 logs the last epoch's
             for batch in self.rollout_buffer.get(self.batch_size):
                 actions = batch.actions.long().flatten()
                 values, log_prob, entropy, probs = self._evaluate(batch.observations, actions)
@@ -170,6 +171,8 @@ class PPOBC(OnPolicyBCMixin, PPO):
                 logs["kl"].append(approx_kl)
                 if self.target_kl is not None and approx_kl > 1.5 * self.target_kl:
                     stop = True  # SB3's early stop: this minibatch is not applied
+                    if self.verbose >= 1:
+                        print(f"Early stopping at step {_epoch} due to reaching max kl: {approx_kl:.2f}")
                     break
                 self.policy.optimizer.zero_grad()
                 loss.backward()

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import os
 import warnings
+import zipfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -57,19 +58,21 @@ def collect_demos(
     env: VecEnv,
     steps: int,
     scale_action: Callable[[np.ndarray], np.ndarray],
-    seed: int = 0,
+    seed: int | None = None,
     progress: bool = False,
 ) -> ReplayBuffer:
     """Run ``knowledge`` at its means in ``env`` for ``steps`` steps; its transitions in a replay buffer.
 
     :param scale_action: env-unit actions to the [-1, 1] the buffer stores (the policy's ``scale_action``).
+    :param seed: reseed the env before its first reset (None: as it was made).
     """
     from kgrl.policies.knowledge_only import KnowledgePolicy
 
     acting = KnowledgePolicy(env.observation_space, env.action_space, knowledge=[knowledge])
     buffer_class = DictReplayBuffer if isinstance(env.observation_space, spaces.Dict) else ReplayBuffer
     buffer = buffer_class(steps, env.observation_space, env.action_space, device="cpu", n_envs=env.num_envs)
-    env.seed(seed)
+    if seed is not None:
+        env.seed(seed)
     obs = env.reset()
     bar = None
     if progress:
@@ -127,28 +130,33 @@ def save_demos(buffer: ReplayBuffer, path: Path, meta: dict[str, Any]) -> None:
 
 def load_demos(buffer: ReplayBuffer, path: Path, meta: dict[str, Any]) -> ReplayBuffer:
     """Fill ``buffer`` (the right size and spaces) from a file written by :func:`save_demos`."""
+    expected = repr(sorted({**meta, "format": DEMO_FORMAT}.items()))
     try:
         with np.load(path) as data:
             saved = str(data["_meta"][0])
-            if saved != repr(sorted({**meta, "format": DEMO_FORMAT}.items())):
-                raise RunDirError(
-                    f"demonstration file '{path}' was collected otherwise ({saved}); delete it to collect again"
-                )
-            for name in _BUFFER_ARRAYS:
-                getattr(buffer, name)[...] = data[name]
-            for prefix in ("observations", "next_observations"):
-                value = getattr(buffer, prefix)
-                if isinstance(value, dict):
-                    for k in value:
-                        value[k][...] = data[f"{prefix}/{k}"]
-                else:
-                    value[...] = data[prefix]
-    except (OSError, KeyError, ValueError, EOFError) as e:
+            if saved == expected:
+                _fill(buffer, data)
+    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as e:
         raise RunDirError(
             f"demonstration file '{path}' cannot be read ({type(e).__name__}: {e}); delete it to collect again"
         ) from e
+    if saved != expected:
+        raise RunDirError(f"demonstration file '{path}' was collected otherwise ({saved}); delete it to collect again")
     buffer.full, buffer.pos = True, 0
     return buffer
+
+
+def _fill(buffer: ReplayBuffer, data: Any) -> None:
+    """Copy a saved demonstration file's arrays into ``buffer`` (shapes must match)."""
+    for name in _BUFFER_ARRAYS:
+        getattr(buffer, name)[...] = data[name]
+    for prefix in ("observations", "next_observations"):
+        value = getattr(buffer, prefix)
+        if isinstance(value, dict):
+            for k in value:
+                value[k][...] = data[f"{prefix}/{k}"]
+        else:
+            value[...] = data[prefix]
 
 
 class SACBC(SAC):
@@ -233,7 +241,20 @@ class SACBC(SAC):
             spec = self.env.get_attr("spec")[0]
             env = DummyVecEnv([lambda: gym.make(spec.id)])
         try:
-            buffer = collect_demos(self._bc, env, self.demo_steps, self.policy.scale_action, progress=progress)
+            if env.observation_space != self.observation_space or env.action_space != self.action_space:
+                raise ConfigError(
+                    f"the demonstration env's spaces ({env.observation_space}, {env.action_space}) are not the "
+                    f"model's ({self.observation_space}, {self.action_space}); give demo_env an env like the "
+                    "training env"
+                )
+            buffer = collect_demos(
+                self._bc,
+                env,
+                self.demo_steps,
+                self.policy.scale_action,
+                seed=0 if made_here else None,
+                progress=progress,
+            )
         finally:
             if made_here or callable(self.demo_env):
                 env.close()
@@ -267,6 +288,8 @@ class SACBC(SAC):
         for step in range(gradient_steps):
             batch = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
             discounts = batch.discounts if batch.discounts is not None else self.gamma
+            if self.use_sde:
+                self.actor.reset_noise()  # log_std may have changed since the last step
             actions_pi, log_prob = self.actor.action_log_prob(batch.observations)
             log_prob = log_prob.reshape(-1, 1)
             if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:

@@ -130,6 +130,8 @@ class RunConfig:
         for name in positive + (() if self.method == "bc" else ("timesteps",)):  # bc trains nothing
             if int(getattr(self, name)) <= 0:
                 raise ConfigError(f"{where}: {name} must be > 0, got {getattr(self, name)}")
+        if self.method in ("bc", "rl+bc", *DISCRETE_ONLY_METHODS) and not self.knowledge:
+            raise ConfigError(f"{where}: method {self.method} needs knowledge; give --knowledge NAME,...")
         if self.bc_coef < 0:
             raise ConfigError(f"{where}: bc_coef must be >= 0, got {self.bc_coef}")
         if self.method in DISCRETE_ONLY_METHODS and self.algo == "sac":

@@ -158,11 +158,21 @@ def algo_kwargs_for(cfg: RunConfig, env: Any) -> dict[str, Any]:
             kwargs.update(
                 demo_steps=cfg.demo_steps,
                 demo_batch_size=cfg.demo_batch_size,
-                demo_cache=str(demo_cache_path(cfg)),
-                # Demonstrations come from an env of their own (seed shared by every run), not the training env.
-                demo_env=lambda: make_env(env_spec(cfg), n_envs=1, seed=DEMO_SEED),
+                **demo_kwargs(cfg),
             )
     return kwargs
+
+
+def demo_kwargs(cfg: RunConfig) -> dict[str, Any]:
+    """SAC-BC's demonstration env and cache: given when a model is built and again when it is resumed (the
+    env is not saved with the model)."""
+    if not (cfg.algo == "sac" and cfg.method == "rl+bc"):
+        return {}
+    return {
+        "demo_cache": str(demo_cache_path(cfg)),
+        # An env of its own (one seed for every run), not the training env: its episodes stay untouched.
+        "demo_env": lambda: make_env(env_spec(cfg), n_envs=1, seed=DEMO_SEED),
+    }
 
 
 def build_model(cfg: RunConfig, env: Any, tensorboard_log: str | None = None) -> BaseAlgorithm:
@@ -374,7 +384,9 @@ def _restore(cfg: RunConfig, run_dir: Path, ckpt: Checkpoint) -> tuple[BaseAlgor
     if env is None:
         env = make_env(env_spec(cfg), n_envs=cfg.n_envs, seed=cfg.seed, vec_env=cfg.vec_env)
     # force_reset=False keeps the observation the run stopped at (SB3 would reset the env on load).
-    model = load(ckpt.path / "model.zip", cfg.algo, env=env, device=cfg.device, force_reset=not env_state)
+    model = load(
+        ckpt.path / "model.zip", cfg.algo, env=env, device=cfg.device, force_reset=not env_state, **demo_kwargs(cfg)
+    )
     if (ckpt.path / "replay_buffer.pkl").is_file():
         restore_buffer(model, ckpt.path / "replay_buffer.pkl", truncate_last_trajectory=not env_state)  # type: ignore[arg-type]
     logger = run_logger(run_dir, resume_rows=int(manifest.get("log_rows", 0)), resume_step=ckpt.frames)
@@ -606,7 +618,7 @@ def evaluate_run(
         model = load(run_dir / "model.zip", cfg.algo, knowledge=knowledge, device=cfg.device)
     if not inner:
         if not hasattr(model.policy, "set_inner"):
-            raise ConfigError("this model has no inner policy to leave out (it was trained with method 'rl')")
+            raise ConfigError(f"this model has no inner policy to leave out (method {cfg.method}; only kgrl's has one)")
         try:
             model.policy.set_inner(False)
         except ValueError as e:

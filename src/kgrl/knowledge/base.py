@@ -30,7 +30,14 @@ from typing import Any, Union
 
 import torch as th
 
-from kgrl.errors import KgrlError, KnowledgeError, KnowledgeNotFoundError, KnowledgeOutputError, KnowledgeSpaceError
+from kgrl.errors import (
+    ConfigError,
+    KgrlError,
+    KnowledgeError,
+    KnowledgeNotFoundError,
+    KnowledgeOutputError,
+    KnowledgeSpaceError,
+)
 
 Obs = Union[th.Tensor, dict[str, th.Tensor]]
 KnowledgeOutput = Union[th.Tensor, tuple[th.Tensor, th.Tensor]]
@@ -522,7 +529,7 @@ def as_one(specs: Sequence[str | Knowledge]) -> Knowledge:
     first suggestion for discrete knowledge, summed means for continuous)."""
     ks = resolve(specs)
     if not ks:
-        raise ValueError("this method acts on the knowledge combined, and the knowledge set is empty; give --knowledge")
+        raise ConfigError("the knowledge set to combine is empty; give --knowledge NAME,...")
     return ks[0] if len(ks) == 1 else combine(*ks)
 
 

@@ -151,7 +151,22 @@ class KGRLSquashedMixtureDistribution(_FromParams):
         noise = th.randn_like(self.means)
         components = self.means + noise * self.log_stds.exp()  # (B, J, D), reparameterised
         self.gaussian_actions = (choice.unsqueeze(-1) * components).sum(dim=1)
+        self._choice, self._components = choice, components
         return th.tanh(self.gaussian_actions)
+
+    def log_prob_of_sample(self, attention_grad: bool = True) -> th.Tensor:
+        """The exact log-density of the action :meth:`sample` just drew, ``(B,)``.
+
+        :param attention_grad: whether its gradient reaches the weights (through ``log w`` and through the
+            straight-through choice). With False the value is the same, but only the components' means and
+            log-stds get a gradient from it: in SAC's actor loss ``alpha * log pi(a) - Q(s, a)`` the entropy
+            term then cannot move the attention, which Q alone trains (through the choice in ``a``).
+        """
+        if attention_grad:
+            return self.log_prob(th.tanh(self.gaussian_actions), self.gaussian_actions)
+        u = (self._choice.detach().unsqueeze(-1) * self._components).sum(dim=1)
+        comp = gaussian_log_prob(u.unsqueeze(1), self.means, self.log_stds)
+        return th.logsumexp(self.log_weights.detach() + comp, dim=1) - self.bijector.log_prob_correction(u).sum(dim=-1)
 
     def mode(self) -> th.Tensor:
         best = self.log_weights.argmax(dim=1)

@@ -46,6 +46,9 @@ class KGRLActor(Actor):
     :param temperature: softmax temperature of the attention.
     :param key_query_arch: hidden sizes of the query and inner-key MLPs reading the features (A.2.4);
         None puts single linear heads on the inner actor's last hidden layer instead.
+    :param attention_entropy: whether SAC's entropy term trains the attention too (True: the paper's
+        method, the mixture's log-density differentiated through everything); False leaves the attention
+        to Q alone (:meth:`KGRLSquashedMixtureDistribution.log_prob_of_sample`).
     :param activation_fn: activation of the inner actor's MLP.
     :param use_sde: must be False: gSDE has no place in a mixture of knowledge Gaussians.
     :param log_std_init: unused without gSDE (kept for SB3's signature).
@@ -67,6 +70,7 @@ class KGRLActor(Actor):
         similarity: str = "dot",
         temperature: float = 1.0,
         key_query_arch: Sequence[int] | None = DEFAULT_KEY_QUERY_ARCH,
+        attention_entropy: bool = True,
         activation_fn: type[nn.Module] = nn.ReLU,
         use_sde: bool = False,
         log_std_init: float = -3,
@@ -104,10 +108,11 @@ class KGRLActor(Actor):
             observation_space=observation_space,
         )
         self.action_dist = KGRLSquashedMixtureDistribution(self.kgrl.action_dim)  # type: ignore[assignment]
+        self.attention_entropy = attention_entropy
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
-        data.update(self.kgrl.config(KGRLSACPolicy.kgrl_options))
+        data.update(self.kgrl.config(KGRLSACPolicy.kgrl_options), attention_entropy=self.attention_entropy)
         return data
 
     def _inputs(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
@@ -140,7 +145,7 @@ class KGRLActor(Actor):
         """Reparameterised actions and the exact mixture log-density at them, ``(B, D)`` and ``(B,)``."""
         dist = self.get_distribution(obs)
         actions = dist.sample()
-        return actions, dist.log_prob(actions, dist.gaussian_actions)
+        return actions, dist.log_prob_of_sample(attention_grad=self.attention_entropy)
 
     def attention_input(self, obs: PyTorchObs) -> th.Tensor:
         """What the query and inner-key heads read for a batch: the features, or the last hidden layer."""
@@ -162,6 +167,8 @@ class KGRLSACPolicy(KnowledgeSetMixin, SACPolicy):
     :param key_query_arch: hidden sizes of the query and inner-key MLPs, which read the features and
         share no layer with the inner actor (A.2.4: ``[32]`` for Reach, ``[64, 64]`` for
         PickAndPlace); None puts linear heads on the inner actor's last hidden layer.
+    :param attention_entropy: True (the paper's method): SAC's entropy term trains the attention with the
+        rest; False: the attention is trained by Q alone (see :class:`KGRLActor`).
     :param features_extractor_class: SB3 features extractor (None: by observation space).
     :param kwargs: everything else goes to SB3's ``SACPolicy`` (``net_arch``, ``activation_fn``,
         ``n_critics``, ``share_features_extractor``, optimizer settings, ...).
@@ -180,6 +187,7 @@ class KGRLSACPolicy(KnowledgeSetMixin, SACPolicy):
         similarity: str = "dot",
         temperature: float = 1.0,
         key_query_arch: Sequence[int] | None = DEFAULT_KEY_QUERY_ARCH,
+        attention_entropy: bool = True,
         features_extractor_class: type[BaseFeaturesExtractor] | None = None,
         **kwargs: Any,
     ):
@@ -192,6 +200,7 @@ class KGRLSACPolicy(KnowledgeSetMixin, SACPolicy):
         self._kgrl_kwargs = kgrl_kwargs(
             knowledge, d_k=d_k, similarity=similarity, temperature=temperature, key_query_arch=key_query_arch
         )
+        self.attention_entropy = attention_entropy
         super().__init__(
             observation_space,
             action_space,
@@ -203,11 +212,11 @@ class KGRLSACPolicy(KnowledgeSetMixin, SACPolicy):
 
     def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> KGRLActor:
         actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
-        return KGRLActor(**actor_kwargs, **self._kgrl_kwargs).to(self.device)
+        return KGRLActor(**actor_kwargs, **self._kgrl_kwargs, attention_entropy=self.attention_entropy).to(self.device)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
-        data.update(self._kgrl_constructor_parameters())
+        data.update(self._kgrl_constructor_parameters(), attention_entropy=self.attention_entropy)
         data["share_features_extractor"] = self.share_features_extractor  # SB3 leaves it out
         return data
 
