@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 import time
@@ -171,10 +172,10 @@ def _fmt_frames(f: int | None) -> str:
 
 
 def markdown(table: list[dict[str, Any]], command: str) -> str:
-    import platform
+    from benchmarks.common import cpu_model
 
     lines = [
-        f"Command: `{command}`; machine: {platform.processor() or platform.machine()}, {time.strftime('%Y-%m-%d')}.",
+        f"Command: `{command}`; machine: {cpu_model()}, {os.cpu_count()} cores; {time.strftime('%Y-%m-%d')}.",
         "",
         "| env | method | seeds | frames to 0.9 (median; per seed) | reached | final (mean; min) | budget |",
         "|---|---|---|---|---|---|---|",

@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import sys
 import time
 from pathlib import Path
@@ -41,6 +40,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
 import kgrl
+from benchmarks.common import cpu_model
 from kgrl.envs import make_env
 from kgrl.evaluation import evaluate
 from kgrl.experiments.config import resolve_config
@@ -235,7 +235,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = summary(records)
     meta = {
         "command": "python -m benchmarks.sac_attention " + " ".join(argv if argv is not None else sys.argv[1:]),
-        "machine": platform.processor() or platform.machine(),
+        "machine": cpu_model(),
         "date": time.strftime("%Y-%m-%d"),
         "hyperparameters": HYPERPARAMETERS,
     }
