@@ -24,6 +24,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from stable_baselines3.common.callbacks import BaseCallback
+
 MINIGRID = ("MiniGrid-DoorKey-5x5-v0", "MiniGrid-Unlock-v0")
 FETCH = ("FetchReach-v4",)
 # label -> (algo, overrides); the algo is the env family's (PPO on MiniGrid, SAC on Fetch).
@@ -38,6 +40,54 @@ METHODS: dict[str, dict[str, Any]] = {
 }
 DEFAULT_METHODS = {"minigrid": ("BC", "RL", "RL+BC", "KGRL", "A2T", "KoGuN"), "fetch": ("BC", "RL", "RL+BC", "KGRL")}
 THRESHOLD = 0.9
+
+
+CURVE_SEED_OFFSET = 30_000  # evaluation-curve episodes: seeds apart from training and the final evaluation
+EVALUATIONS = "evaluations.jsonl"
+
+
+class PeriodicEval(BaseCallback):
+    """Every ``every`` frames, ``episodes`` evaluation episodes on envs of their own (the same seeds each
+    time), as the run's own evaluation acts (greedy on Fetch, sampled on MiniGrid); one JSON line each in
+    ``RUN_DIR/evaluations.jsonl``."""
+
+    def __init__(self, cfg: Any, run_dir: Path, every: int, episodes: int):
+        super().__init__()
+        self.cfg, self.path, self.every, self.episodes = cfg, run_dir / EVALUATIONS, every, episodes
+        self._bucket = -1
+
+    def _on_training_start(self) -> None:
+        self.path.unlink(missing_ok=True)
+        self._evaluate()
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps // self.every > self._bucket:
+            self._evaluate()
+        return True
+
+    def _on_training_end(self) -> None:
+        self._evaluate()
+
+    def _evaluate(self) -> None:
+        from kgrl.envs import is_minigrid, make_env
+        from kgrl.evaluation import evaluate
+        from kgrl.experiments.runner import env_spec
+
+        self._bucket = self.num_timesteps // self.every
+        seed = self.cfg.seed + CURVE_SEED_OFFSET
+        env = make_env(env_spec(self.cfg), n_envs=min(self.episodes, 10), seed=seed)
+        greedy = (
+            self.cfg.deterministic_eval if self.cfg.deterministic_eval is not None else not is_minigrid(self.cfg.env)
+        )
+        result = evaluate(self.model, env, self.episodes, deterministic=greedy)
+        env.close()
+        point = {
+            "frames": int(self.num_timesteps),
+            "mean_return": result.mean_return,
+            "success_rate": result.success_rate,
+        }
+        with self.path.open("a") as f:
+            f.write(json.dumps(point) + "\n")
 
 
 def _family(env: str) -> str:
@@ -80,7 +130,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             continue
         cfg = resolve_config(env=env, algo=algo, overrides={**METHODS[label], "seed": seed, "threads": 1})
         start = time.perf_counter()
-        _, result = train(cfg, run_dir, progress_bar=False, overwrite=True)
+        callbacks = [PeriodicEval(cfg, run_dir, args.eval_every, args.eval_episodes)] if args.eval_every else []
+        _, result = train(cfg, run_dir, progress_bar=False, overwrite=True, callbacks=callbacks)
         print(
             f"[{i}/{len(cells)}] {env} {label} seed {seed}: {cfg.timesteps} frames in "
             f"{time.perf_counter() - start:.0f} s; {result.summary()}",
@@ -118,8 +169,14 @@ def read_cells(out: Path) -> list[dict[str, Any]]:
             fetch = _family(cfg.env) == "fetch"
             ev = json.loads((run_dir / "eval.json").read_text())
             final = ev["success_rate"] if fetch else ev["mean_return"]
+            curve = "training episodes (last 100)"
             if cfg.method == "bc":
                 reached = 0 if final >= THRESHOLD else None
+            elif (run_dir / EVALUATIONS).is_file():
+                curve = "periodic evaluation"
+                key = "success_rate" if fetch else "mean_return"
+                points = [json.loads(line) for line in (run_dir / EVALUATIONS).read_text().splitlines()]
+                reached = next((p["frames"] for p in points if p[key] >= THRESHOLD), None)
             else:
                 column = "rollout/success_rate" if fetch else "rollout/ep_rew_mean"
                 reached = frames_to(run_dir / "progress.csv", column, THRESHOLD)
@@ -134,6 +191,7 @@ def read_cells(out: Path) -> list[dict[str, Any]]:
                     "final": final,
                     "metric": "success rate" if fetch else "mean return",
                     "deterministic_eval": ev["deterministic"],
+                    "curve": curve,
                     "run_dir": str(run_dir),
                 }
             )
@@ -162,8 +220,11 @@ def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "final_mean": float(sum(finals) / len(finals)),
                 "final_min": float(min(finals)),
                 "metric": rs[0]["metric"],
+                "curve": rs[-1]["curve"],
+                "order": (env, list(METHODS).index(rs[0]["label"])),
             }
         )
+    table.sort(key=lambda row: row.pop("order"))
     return table
 
 
@@ -177,15 +238,16 @@ def markdown(table: list[dict[str, Any]], command: str) -> str:
     lines = [
         f"Command: `{command}`; machine: {cpu_model()}, {os.cpu_count()} cores; {time.strftime('%Y-%m-%d')}.",
         "",
-        "| env | method | seeds | frames to 0.9 (median; per seed) | reached | final (mean; min) | budget |",
-        "|---|---|---|---|---|---|---|",
+        "| env | method | seeds | frames to 0.9 (median; per seed) | reached | final (mean; min) | budget "
+        "| curve read |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for row in table:
         per_seed = ", ".join(_fmt_frames(f) for f in row["frames_to_0.9_per_seed"])
         lines.append(
             f"| {row['env']} | {row['method']} | {row['seeds']} | {_fmt_frames(row['frames_to_0.9_median'])}; "
             f"{per_seed} | {row['reached']}/{row['seeds']} | {row['metric']} {row['final_mean']:.3f}; "
-            f"{row['final_min']:.3f} | {row['budget']:,} |"
+            f"{row['final_min']:.3f} | {row['budget']:,} | {row['curve']} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -206,21 +268,23 @@ def plot(rows: list[dict[str, Any]], path: Path) -> Path:
             if r["label"] == "BC":
                 ax.axhline(r["final"], color=colour, ls="--", lw=1, label=r["method"] if r["seed"] == 0 else None)
                 continue
-            df = pd.read_csv(Path(r["run_dir"]) / "progress.csv")
-            column = "rollout/success_rate" if r["metric"] == "success rate" else "rollout/ep_rew_mean"
-            df = df.dropna(subset=[column])
-            ax.plot(
-                df["time/total_timesteps"],
-                df[column],
-                color=colour,
-                lw=1,
-                alpha=0.8,
-                label=r["method"] if r["seed"] == 0 else None,
-            )
+            label = r["method"] if r["seed"] == 0 else None
+            evaluations = Path(r["run_dir"]) / EVALUATIONS
+            if evaluations.is_file():
+                points = [json.loads(line) for line in evaluations.read_text().splitlines()]
+                key = "success_rate" if r["metric"] == "success rate" else "mean_return"
+                xs, ys = [p["frames"] for p in points], [p[key] for p in points]
+            else:
+                df = pd.read_csv(Path(r["run_dir"]) / "progress.csv")
+                column = "rollout/success_rate" if r["metric"] == "success rate" else "rollout/ep_rew_mean"
+                df = df.dropna(subset=[column])
+                xs, ys = df["time/total_timesteps"], df[column]
+            ax.plot(xs, ys, color=colour, lw=1, alpha=0.8, label=label)
         ax.axhline(THRESHOLD, color="grey", lw=0.5)
         ax.set_title(env)
         ax.set_xlabel("frames" if not env.startswith("Fetch") else "steps")
-        ax.set_ylabel("training success rate" if env.startswith("Fetch") else "training mean return (last 100)")
+        curve = next((r["curve"] for r in rows if r["env"] == env and r["label"] != "BC"), "")
+        ax.set_ylabel(("success rate" if env.startswith("Fetch") else "mean return") + f": {curve}")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
@@ -230,8 +294,8 @@ def plot(rows: list[dict[str, Any]], path: Path) -> Path:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    out = Path(args.out)
-    rows = read_cells(out)
+    rows = [row for out in args.out for row in read_cells(Path(out))]
+    out = Path(args.out[0])
     if not rows:
         print(f"no finished runs under {out}", file=sys.stderr)
         return 1
@@ -263,9 +327,17 @@ def main(argv: list[str] | None = None) -> int:
     )
     r.add_argument("--seeds", type=int, default=3)
     r.add_argument("--out", default="bench-results/baselines")
+    r.add_argument(
+        "--eval-every",
+        type=int,
+        default=0,
+        help="also evaluate every N frames (0: off) into RUN_DIR/evaluations.jsonl, which the report "
+        "then reads instead of the training curve",
+    )
+    r.add_argument("--eval-episodes", type=int, default=20, help="episodes per periodic evaluation")
     r.set_defaults(func=cmd_run)
     rep = sub.add_parser("report", help="table, JSON and plot of the finished runs")
-    rep.add_argument("--out", default="bench-results/baselines")
+    rep.add_argument("--out", nargs="+", default=["bench-results/baselines"], help="run directories' roots")
     rep.add_argument("--dest", default=None, help="where the report goes (default: --out)")
     rep.set_defaults(func=cmd_report)
     args = p.parse_args(argv)

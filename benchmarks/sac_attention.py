@@ -19,6 +19,7 @@ Variants (``--variants``):
 - ``q_only``: the entropy term reaches the inner policy's Gaussian only; the attention learns from Q
   alone (``attention_entropy: false``);
 - ``alpha0.1``: the paper's method with SAC's entropy coefficient starting at 0.1 (``ent_coef: auto_0.1``);
+- ``q_only+alpha0.1``: both;
 - ``sac``: plain SAC, no knowledge.
 
 Hyperparameters as issue 14 sets them: gamma 0.99, tau 0.01, lr 7.3e-4, batch 256, 1000 random steps
@@ -63,6 +64,11 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "alpha0.1": {
         "method": "kgrl",
         "policy_kwargs": {"attention_entropy": True},
+        "algo_kwargs": {"ent_coef": "auto_0.1"},
+    },
+    "q_only+alpha0.1": {
+        "method": "kgrl",
+        "policy_kwargs": {"attention_entropy": False},
         "algo_kwargs": {"ent_coef": "auto_0.1"},
     },
     "sac": {"method": "rl"},
