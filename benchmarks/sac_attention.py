@@ -15,9 +15,9 @@ random-action states of the replay buffer):
 
 Variants (``--variants``):
 - ``paper``: SAC-KGRL as the paper trains it: the entropy term of the actor's loss differentiated through
-  the whole mixture, attention included (``attention_entropy: true``);
+  the whole mixture, attention included (``attention_entropy: true``, ``--attention-entropy``);
 - ``q_only``: the entropy term reaches the inner policy's Gaussian only; the attention learns from Q
-  alone (``attention_entropy: false``);
+  alone (``attention_entropy: false``, the SAC preset's default off Fetch);
 - ``alpha0.1``: the paper's method with SAC's entropy coefficient starting at 0.1 (``ent_coef: auto_0.1``);
 - ``q_only+alpha0.1``: both;
 - ``sac``: plain SAC, no knowledge.
@@ -45,7 +45,7 @@ from benchmarks.common import cpu_model
 from kgrl.envs import make_env
 from kgrl.evaluation import evaluate
 from kgrl.experiments.config import resolve_config
-from kgrl.experiments.runner import EVAL_SEED_OFFSET, build_model, env_spec
+from kgrl.experiments.runner import EVAL_SEED_OFFSET, build_model, env_spec, set_threads
 
 ENV_ID = "MountainCarContinuous-v0"
 RULE = "push_with_velocity"
@@ -59,18 +59,10 @@ def push_with_velocity(obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
 
 
 VARIANTS: dict[str, dict[str, Any]] = {
-    "paper": {"method": "kgrl", "policy_kwargs": {"attention_entropy": True}},
-    "q_only": {"method": "kgrl", "policy_kwargs": {"attention_entropy": False}},
-    "alpha0.1": {
-        "method": "kgrl",
-        "policy_kwargs": {"attention_entropy": True},
-        "algo_kwargs": {"ent_coef": "auto_0.1"},
-    },
-    "q_only+alpha0.1": {
-        "method": "kgrl",
-        "policy_kwargs": {"attention_entropy": False},
-        "algo_kwargs": {"ent_coef": "auto_0.1"},
-    },
+    "paper": {"method": "kgrl", "attention_entropy": True},
+    "q_only": {"method": "kgrl", "attention_entropy": False},
+    "alpha0.1": {"method": "kgrl", "attention_entropy": True, "algo_kwargs": {"ent_coef": "auto_0.1"}},
+    "q_only+alpha0.1": {"method": "kgrl", "attention_entropy": False, "algo_kwargs": {"ent_coef": "auto_0.1"}},
     "sac": {"method": "rl"},
 }
 HYPERPARAMETERS = {
@@ -91,7 +83,7 @@ def config_for(variant: str, seed: int, steps: int, env: str = ENV_ID):
         "timesteps": steps,
         "knowledge": [RULE] if over["method"] == "kgrl" else [],
         "algo_kwargs": {**HYPERPARAMETERS, **over.get("algo_kwargs", {})},
-        "policy_kwargs": {"net_arch": [256, 256], **over.get("policy_kwargs", {})},
+        "policy_kwargs": {"net_arch": [256, 256]},
         "threads": 1,
     }
     return resolve_config(env=env, algo="sac", overrides=over)
@@ -143,6 +135,7 @@ class Probe(BaseCallback):
 
 def run_one(variant: str, seed: int, steps: int, every: int, episodes: int, env: str = ENV_ID) -> dict[str, Any]:
     cfg = config_for(variant, seed, steps, env)
+    set_threads(cfg.threads)  # one torch thread, as `kgrl train` runs (two spin against each other on 2 cores)
     train_env = make_env(env_spec(cfg), n_envs=1, seed=seed)
     model = build_model(cfg, train_env)
     eval_seed = seed + EVAL_SEED_OFFSET

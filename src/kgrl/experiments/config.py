@@ -67,6 +67,15 @@ class RunConfig:
             "default_text": "the preset's",
         },
     )
+    attention_entropy: bool = dataclasses.field(
+        default=True,
+        metadata={
+            "help": "SAC-KGRL: SAC's entropy term also trains the attention (the paper's method); off, the attention "
+            "learns from Q alone, which keeps a rule that solves the task (issue 14; the SAC preset's default "
+            "except on Fetch)",
+            "default_text": "the preset's",
+        },
+    )
     bc_coef: float = dataclasses.field(
         default=1e-3, metadata={"help": "rl+bc: the behaviour-cloning coefficient (paper A.1.4 and A.2.3: 1e-3)"}
     )

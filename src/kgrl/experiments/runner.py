@@ -102,6 +102,8 @@ def policy_kwargs_for(cfg: RunConfig, observation_space: gym.Space) -> dict[str,
             pk.pop(key, None)
     if cfg.method in ("kgrl", *DISCRETE_ONLY_METHODS):  # rl+bc's knowledge is the algorithm's, not the policy's
         pk["knowledge"] = list(cfg.knowledge)
+    if cfg.method == "kgrl" and cfg.algo == "sac":
+        pk.setdefault("attention_entropy", cfg.attention_entropy)
     return pk
 
 

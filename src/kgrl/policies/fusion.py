@@ -13,7 +13,8 @@ output's probabilities. Discrete actions only, as in the authors' MiniGrid code.
   fuzzy rules into a trainable "knowledge controller" refined by RL; here the rules stay fixed and
   the network learns what to make of their suggestions.
 
-Networks are SB3's (its orthogonal initialisation, not the authors' normalised-normal one). Both
+Networks are SB3's, with its orthogonal initialisation (not the authors' normalised-normal one); A2T's
+attention MLP, which SB3 does not know of, keeps PyTorch's default initialisation. Both
 policies save and load by knowledge name; their networks are built for their knowledge set, which
 therefore cannot change after training (A2T's attention has one output per knowledge, KoGuN's actor
 one input per suggestion).
@@ -81,7 +82,7 @@ class _SuggestionsMixin:
         if [k if isinstance(k, str) else k.name for k in knowledge] == self.knowledge_names:
             return [], []
         raise ConfigError(
-            f"a {self.method} policy's network is built for its knowledge set ({', '.join(self.knowledge_names)}), "
+            f"the {self.method} policy's network is built for its knowledge set ({', '.join(self.knowledge_names)}), "
             "which cannot change after training; use method kgrl to add or remove knowledge"
         )
 

@@ -13,6 +13,11 @@ default:
   method: kgrl
   knowledge: []
   timesteps: 100000
+  # SAC's entropy term trains the inner policy's Gaussian but not the attention, which Q alone trains:
+  # with the paper's gradient (`attention_entropy: true`) the entropy bonus moves the attention off a
+  # rule that solves the task (MountainCarContinuous with push_with_velocity: greedy return 0 on 3 of 3
+  # seeds at 10k steps, against >= 90 on 3 of 3 without it; BENCHMARKS.md, issue 14).
+  attention_entropy: false
   n_envs: 1
   eval_episodes: 100
   algo_kwargs:
@@ -39,6 +44,10 @@ default:
 # `inner_sac: false` or `kgrl train --no-inner-sac` is the paper's method.
 "Fetch*":
   inner_sac: true
+  # Measured on FetchReach, one seed: without the entropy term's gradient the attention left the rule
+  # at once (greedy success 0.0 at 2k-4k steps, 1.0 from 12k), where the paper's gradient keeps it at
+  # 1.0 until a dip at 6k-10k. Until more is measured, Fetch keeps the paper's gradient.
+  attention_entropy: true
   algo_kwargs:
     replay_buffer_class: her
     replay_buffer_kwargs:
