@@ -171,6 +171,7 @@ def read_cells(out: Path) -> list[dict[str, Any]]:
             final = ev["success_rate"] if fetch else ev["mean_return"]
             curve = "training episodes (last 100)"
             if cfg.method == "bc":
+                curve = "none: trains nothing (its own evaluation)"
                 reached = 0 if final >= THRESHOLD else None
             elif (run_dir / EVALUATIONS).is_file():
                 curve = "periodic evaluation"
