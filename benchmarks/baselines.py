@@ -6,9 +6,11 @@ skipped, so an interrupted sweep goes on where it stopped); ``python -m benchmar
 [--out DIR]`` reads them back and writes ``baselines.md``, ``baselines.json`` and ``baselines.png``.
 
 What the table reports, per cell over its seeds:
-- frames (steps) to 0.9: the first logged frame count at which the training curve reached 0.9: the mean
-  return of the last 100 training episodes (MiniGrid), or their success rate (Fetch), as SB3 logs them.
-  BC trains nothing: 0 if its own evaluation reaches 0.9, else never.
+- frames (steps) to 0.9: the first frame count at which the curve reached 0.9. The curve is the run's
+  periodic evaluation where ``run --eval-every N`` wrote one (``RUN_DIR/evaluations.jsonl``: mean return,
+  or success rate on Fetch), else the training curve: the mean return of the last 100 training episodes
+  (MiniGrid), or their success rate (Fetch), as SB3 logs them. BC trains nothing: 0 if its own
+  evaluation reaches 0.9, else never.
 - final: the evaluation ``kgrl train`` ran after training (100 episodes; sampled actions on MiniGrid,
   greedy on Fetch, as the presets say): mean return (MiniGrid) or success rate (Fetch).
 """
