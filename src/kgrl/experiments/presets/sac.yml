@@ -44,9 +44,9 @@ default:
 # `inner_sac: false` or `kgrl train --no-inner-sac` is the paper's method.
 "Fetch*":
   inner_sac: true
-  # Measured on FetchReach, one seed: without the entropy term's gradient the attention left the rule
-  # at once (greedy success 0.0 at 2k-4k steps, 1.0 from 12k), where the paper's gradient keeps it at
-  # 1.0 until a dip at 6k-10k. Until more is measured, Fetch keeps the paper's gradient.
+  # Measured on FetchReach, 3 seeds: without the entropy term's gradient the attention left the rule
+  # at once (greedy success 0.00-0.05 at 2k-4k steps, >= 0.9 from 10k-12k), where the paper's gradient
+  # keeps it at 1.0 until a dip at 6k-10k. So Fetch keeps the paper's gradient.
   attention_entropy: true
   algo_kwargs:
     replay_buffer_class: her
