@@ -14,7 +14,7 @@ from stable_baselines3.common.buffers import DictReplayBuffer
 from stable_baselines3.common.save_util import load_from_zip_file
 
 from kgrl.errors import ConfigError, KnowledgeNotFoundError, RunDirError
-from kgrl.knowledge.base import Knowledge, get_knowledge, unbound
+from kgrl.knowledge.base import Knowledge, get_knowledge, spec_names, unbound
 from kgrl.nn.attention import knowledge_name
 from kgrl.policies.core import KnowledgeSetMixin
 
@@ -40,8 +40,9 @@ def algo_class(algo: str | type[BaseAlgorithm], data: dict[str, Any] | None = No
         return algo
     if algo not in ALGO_CLASSES:
         raise ConfigError(f"algo must be one of {', '.join(ALGO_CLASSES)}, got '{algo}'")
-    if data is not None and data.get("kgrl_algo") in _kgrl_classes():
-        return _kgrl_classes()[data["kgrl_algo"]]
+    kgrl_class = _kgrl_classes().get(data.get("kgrl_algo")) if data is not None else None
+    if kgrl_class is not None:
+        return kgrl_class
     if algo == "sac" and data is not None and "inner_target_entropy" in data:
         from kgrl.algos import InnerPolicySAC
 
@@ -49,7 +50,8 @@ def algo_class(algo: str | type[BaseAlgorithm], data: dict[str, Any] | None = No
     return ALGO_CLASSES[algo]
 
 
-def _policy_knowledge(policy: Any) -> list[Knowledge]:
+def policy_knowledge(policy: Any) -> list[Knowledge]:
+    """The knowledge a policy holds: a KGRL policy's head's, or a baseline policy's own (BC, A2T, KoGuN)."""
     return list(policy.kgrl.knowledge) if hasattr(policy, "kgrl") else list(getattr(policy, "knowledge", []))
 
 
@@ -116,7 +118,7 @@ def load(
     custom: dict[str, Any] = {}
     saved_names = policy_kwargs.get("knowledge")
     if saved_names is not None:
-        saved_names = [n if isinstance(n, str) else n.name for n in saved_names]
+        saved_names = spec_names(saved_names)
         key_order = saved_names
         policy_class = data.get("policy_class")
         if isinstance(policy_class, type) and issubclass(policy_class, KnowledgeSetMixin):  # keyed by name
@@ -144,7 +146,7 @@ def load(
             policy.kgrl.knowledge = sorted(policy.kgrl.knowledge, key=lambda k: position[k.name])  # the set's order
         if knowledge is not None:
             policy.set_knowledge(knowledge)
-        missing = [k.name for k in _policy_knowledge(policy) if k.description == "(unbound)"]
+        missing = [k.name for k in policy_knowledge(policy) if k.description == "(unbound)"]
         if missing and not allow_unbound:
             raise KnowledgeNotFoundError(
                 f"model '{path}' uses knowledge {', '.join(missing)} that cannot be found; register or install "

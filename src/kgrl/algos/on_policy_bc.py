@@ -34,7 +34,7 @@ from stable_baselines3.common.utils import explained_variance
 from torch.nn import functional as F
 
 from kgrl.errors import ConfigError
-from kgrl.knowledge.base import Knowledge, as_one, as_policy
+from kgrl.knowledge.base import Knowledge, as_one, as_policy, spec_names
 from kgrl.policies.core import actor_critic_latents
 
 KL_FLOOR = 1e-8  # where pi_KG is 0, KL(pi || pi_KG) reads log(1e-8) ~ -18.4 instead of -inf
@@ -72,7 +72,7 @@ class OnPolicyBCMixin:
         bc_coef: float = DEFAULT_BC_COEF,
         **kwargs: Any,
     ):
-        self.bc_knowledge = [k if isinstance(k, str) else k.name for k in bc_knowledge]
+        self.bc_knowledge = spec_names(bc_knowledge)
         self.bc_coef = float(bc_coef)
         self.kgrl_algo = self.kgrl_algo_name
         super().__init__(policy, env, *args, **kwargs)  # type: ignore[call-arg]

@@ -41,7 +41,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
 from kgrl.errors import ConfigError, RunDirError
-from kgrl.knowledge.base import Knowledge, as_one
+from kgrl.knowledge.base import Knowledge, as_one, spec_names
 
 DEFAULT_BC_COEF = 1e-3  # A.2.3
 DEFAULT_DEMO_BATCH = 128  # A.2.3
@@ -51,6 +51,14 @@ DEMO_FORMAT = 1  # bumped when a cached demonstration file can no longer be read
 def q_filter(q_demo: th.Tensor, q_policy: th.Tensor) -> th.Tensor:
     """Nair's Q-filter: which demonstrations count, ``Q(s, a_demo) > Q(s, mu(s))``, as a bool ``(B,)``."""
     return (q_demo > q_policy).reshape(-1)
+
+
+def demo_buffer(
+    steps: int, observation_space: spaces.Space, action_space: spaces.Space, n_envs: int = 1
+) -> ReplayBuffer:
+    """An empty buffer for ``steps`` demonstration steps (a dict buffer for dict observations)."""
+    buffer_class = DictReplayBuffer if isinstance(observation_space, spaces.Dict) else ReplayBuffer
+    return buffer_class(steps, observation_space, action_space, device="cpu", n_envs=n_envs)
 
 
 def collect_demos(
@@ -69,26 +77,20 @@ def collect_demos(
     from kgrl.policies.knowledge_only import KnowledgePolicy
 
     acting = KnowledgePolicy(env.observation_space, env.action_space, knowledge=[knowledge])
-    buffer_class = DictReplayBuffer if isinstance(env.observation_space, spaces.Dict) else ReplayBuffer
-    buffer = buffer_class(steps, env.observation_space, env.action_space, device="cpu", n_envs=env.num_envs)
+    from tqdm import tqdm
+
+    buffer = demo_buffer(steps, env.observation_space, env.action_space, env.num_envs)
     if seed is not None:
         env.seed(seed)
     obs = env.reset()
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=steps, desc="demonstrations", unit="step")
-    for _ in range(0, steps, env.num_envs):
-        action, _ = acting.predict(obs, deterministic=True)
-        new_obs, rewards, dones, infos = env.step(action)
-        next_obs = _with_terminal(new_obs, dones, infos)
-        buffer.add(obs, next_obs, scale_action(action), rewards, dones, infos)  # type: ignore[arg-type]
-        obs = new_obs
-        if bar is not None:
+    with tqdm(total=steps, desc="demonstrations", unit="step", disable=not progress) as bar:
+        for _ in range(0, steps, env.num_envs):
+            action, _ = acting.predict(obs, deterministic=True)
+            new_obs, rewards, dones, infos = env.step(action)
+            next_obs = _with_terminal(new_obs, dones, infos)
+            buffer.add(obs, next_obs, scale_action(action), rewards, dones, infos)  # type: ignore[arg-type]
+            obs = new_obs
             bar.update(env.num_envs)
-    if bar is not None:
-        bar.close()
     return buffer
 
 
@@ -188,7 +190,7 @@ class SACBC(SAC):
         demo_env: Callable[[], VecEnv] | VecEnv | None = None,
         **kwargs: Any,
     ):
-        self.bc_knowledge = [k if isinstance(k, str) else k.name for k in bc_knowledge]
+        self.bc_knowledge = spec_names(bc_knowledge)
         self.bc_coef = float(bc_coef)
         self.demo_steps = int(demo_steps)
         self.demo_batch_size = int(demo_batch_size)
@@ -228,9 +230,9 @@ class SACBC(SAC):
         """The demonstration buffer: read from ``demo_cache`` if it is there, else collected (and cached)."""
         meta = {"knowledge": self._bc.name, "steps": self.demo_steps, "seed": 0}
         assert self.env is not None
-        buffer_class = DictReplayBuffer if isinstance(self.observation_space, spaces.Dict) else ReplayBuffer
         if self.demo_cache is not None and Path(self.demo_cache).is_file():
-            empty = buffer_class(self.demo_steps, self.observation_space, self.action_space, device=self.device)
+            empty = demo_buffer(self.demo_steps, self.observation_space, self.action_space)
+            empty.device = self.device
             return load_demos(empty, Path(self.demo_cache), meta)
         env = self.demo_env() if callable(self.demo_env) else self.demo_env
         made_here = env is None

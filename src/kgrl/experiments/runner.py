@@ -59,9 +59,10 @@ from kgrl.experiments.config import DISCRETE_ONLY_METHODS, RunConfig
 from kgrl.experiments.run_log import PROGRESS, csv_rows, run_logger
 from kgrl.explain import AttentionTrace
 from kgrl.knowledge.base import Knowledge, evaluate_knowledge, resolve
-from kgrl.loading import ALGO_CLASSES, load
+from kgrl.loading import ALGO_CLASSES, load, policy_knowledge
 from kgrl.nn.extractors import MiniGridCNN
 from kgrl.policies.actor_critic import KGRLActorCriticPolicy
+from kgrl.policies.core import action_size
 
 ACTIVATIONS = {"tanh": th.nn.Tanh, "relu": th.nn.ReLU, "elu": th.nn.ELU, "leaky_relu": th.nn.LeakyReLU}
 EVAL_SEED_OFFSET = 10_000  # evaluation envs never share seeds with training envs
@@ -155,22 +156,18 @@ def algo_kwargs_for(cfg: RunConfig, env: Any) -> dict[str, Any]:
     else:
         kwargs = dict(cfg.algo_kwargs)
     if cfg.method == "rl+bc":
-        kwargs.update(bc_knowledge=list(cfg.knowledge), bc_coef=cfg.bc_coef)
-        if cfg.algo == "sac":
-            kwargs.update(
-                demo_steps=cfg.demo_steps,
-                demo_batch_size=cfg.demo_batch_size,
-                **demo_kwargs(cfg),
-            )
+        kwargs.update(bc_knowledge=list(cfg.knowledge), bc_coef=cfg.bc_coef, **demo_kwargs(cfg))
     return kwargs
 
 
 def demo_kwargs(cfg: RunConfig) -> dict[str, Any]:
-    """SAC-BC's demonstration env and cache: given when a model is built and again when it is resumed (the
-    env is not saved with the model)."""
+    """SAC-BC's demonstration settings, env and cache: given when a model is built and again when it is
+    resumed (the env is not saved with the model); nothing for other methods."""
     if not (cfg.algo == "sac" and cfg.method == "rl+bc"):
         return {}
     return {
+        "demo_steps": cfg.demo_steps,
+        "demo_batch_size": cfg.demo_batch_size,
         "demo_cache": str(demo_cache_path(cfg)),
         # An env of its own (one seed for every run), not the training env: its episodes stay untouched.
         "demo_env": lambda: make_env(env_spec(cfg), n_envs=1, seed=DEMO_SEED),
@@ -201,13 +198,8 @@ def build_model(cfg: RunConfig, env: Any, tensorboard_log: str | None = None) ->
 
 def model_knowledge(model: BaseAlgorithm) -> list[Knowledge]:
     """The knowledge a model calls while it trains or acts: its policy's, or (rl+bc) its algorithm's."""
-    policy = model.policy
-    if hasattr(policy, "kgrl"):
-        return list(policy.kgrl.knowledge)
-    if hasattr(policy, "knowledge"):
-        return list(policy.knowledge)
     bc = getattr(model, "_bc", None)
-    return [bc] if bc is not None else []
+    return policy_knowledge(model.policy) or ([bc] if bc is not None else [])
 
 
 def check_knowledge_fits(model: BaseAlgorithm, cfg: RunConfig) -> None:
@@ -216,8 +208,8 @@ def check_knowledge_fits(model: BaseAlgorithm, cfg: RunConfig) -> None:
     knowledge = model_knowledge(model)
     if not knowledge:
         return
-    space = model.action_space
-    size = int(space.n) if isinstance(space, gym.spaces.Discrete) else int(space.shape[0])  # type: ignore[index]
+    n_actions, action_dim = action_size(model.action_space)
+    size = n_actions if n_actions is not None else action_dim
     probe = make_env(env_spec(cfg), n_envs=1, seed=cfg.seed + EVAL_SEED_OFFSET)
     try:
         obs, _ = model.policy.obs_to_tensor(probe.reset())

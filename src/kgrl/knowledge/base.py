@@ -483,6 +483,16 @@ def resolve(specs: Iterable[str | Knowledge]) -> list[Knowledge]:
     return out
 
 
+def spec_names(specs: Iterable[str | Knowledge]) -> list[str]:
+    """The names of knowledge specs without resolving them (a string is its own name)."""
+    return [s if isinstance(s, str) else s.name for s in specs]
+
+
+def evaluate_stacked(knowledge: Sequence[Knowledge], obs: Obs, size: int, dtype: th.dtype) -> th.Tensor:
+    """The outputs of discrete ``knowledge`` on one batch, stacked ``(B, n, A)`` as ``dtype``."""
+    return th.stack([o.to(dtype) for o in evaluate_knowledge(knowledge, obs, size)], dim=1)
+
+
 def unbound(name: str, reason: str) -> Knowledge:
     """A placeholder for a saved knowledge whose code cannot be found; calling it raises."""
 

@@ -23,7 +23,7 @@ from stable_baselines3.common.type_aliases import PyTorchObs
 from torch import nn
 from torch.nn import functional as F
 
-from kgrl.knowledge.base import Knowledge, Obs, evaluate_knowledge, resolve
+from kgrl.knowledge.base import Knowledge, Obs, evaluate_knowledge, evaluate_stacked, resolve
 from kgrl.nn.attention import KnowledgeKeys
 from kgrl.nn.distributions import (
     KGRLCategoricalDistribution,
@@ -226,8 +226,7 @@ class KGRLHead(nn.Module):
         if self.beta == "norm":
             keys = self.keys.matrix(self.names) if keys is None else keys
             beta = query.norm(dim=-1, keepdim=True) * keys.norm(dim=-1)  # (B, n)
-        outs = evaluate_knowledge(self.knowledge, obs, self.n_actions)  # a group of rules runs once
-        stacked = th.stack([o.to(query.dtype) for o in outs], dim=1)
+        stacked = evaluate_stacked(self.knowledge, obs, self.n_actions, query.dtype)  # a group of rules runs once
         if all(k.kind == "probs" for k in self.knowledge):
             return stacked
         # Masks become softmax(beta * mask); probability outputs pass through as they are.

@@ -35,7 +35,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from kgrl.errors import ConfigError
-from kgrl.knowledge.base import Knowledge, evaluate_knowledge, resolve
+from kgrl.knowledge.base import Knowledge, evaluate_stacked, resolve, spec_names
 from kgrl.policies.core import actor_critic_latents, actor_latent, policy_obs
 
 A2T_HIDDEN = 64  # the authors' A2T attention: one hidden layer of 64 units
@@ -79,7 +79,7 @@ class _SuggestionsMixin:
         return [k.name for k in self.knowledge]
 
     def set_knowledge(self, knowledge: Sequence[str | Knowledge]) -> tuple[list[str], list[str]]:
-        if [k if isinstance(k, str) else k.name for k in knowledge] == self.knowledge_names:
+        if spec_names(knowledge) == self.knowledge_names:
             return [], []
         raise ConfigError(
             f"the {self.method} policy's network is built for its knowledge set ({', '.join(self.knowledge_names)}), "
@@ -87,8 +87,7 @@ class _SuggestionsMixin:
         )
 
     def suggestions(self, obs: PyTorchObs, dtype: th.dtype) -> th.Tensor:
-        outs = evaluate_knowledge(self.knowledge, obs, self.n_actions)
-        return th.stack([o.to(dtype) for o in outs], dim=1)
+        return evaluate_stacked(self.knowledge, obs, self.n_actions, dtype)
 
 
 class A2TPolicy(_SuggestionsMixin, ActorCriticPolicy):

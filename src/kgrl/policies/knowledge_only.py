@@ -54,9 +54,9 @@ class KnowledgePolicy(BasePolicy):
         one.check_action_space(self.n_actions, self.action_dim)
         for k in ks:
             k.check_observation_space(self.observation_space)
-        old = getattr(self, "knowledge", [])
-        added = [k.name for k in ks if k.name not in {o.name for o in old}]
-        removed = [o.name for o in old if o.name not in {k.name for k in ks}]
+        old, new = [k.name for k in getattr(self, "knowledge", [])], [k.name for k in ks]
+        added = [n for n in new if n not in old]
+        removed = [n for n in old if n not in new]
         self.knowledge, self.combined = ks, one
         return added, removed
 
