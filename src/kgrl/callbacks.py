@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+import os
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -73,3 +76,100 @@ class AttentionLogger(BaseCallback):
         self.last = {name: float(np.mean(w)) for name, w in weights.items()}
         for name, value in self.last.items():
             self.logger.record(f"rollout/weight/{name}", value)
+
+
+EVALUATIONS = "evaluations.jsonl"  # a run's evaluation curve: one JSON line per periodic evaluation
+
+
+class EvalCurve(BaseCallback):
+    """Evaluate the agent every ``every`` frames on envs of its own, one JSON line each in ``path``
+    (``RUN_DIR/evaluations.jsonl``): ``frames``, ``mean_return``, ``min_return``, ``success_rate``,
+    ``episodes``, ``deterministic``. It evaluates once at the start (frame 0) and once at the end.
+
+    The evaluation draws from torch's, numpy's and Python's random states; they are saved before and
+    put back after, so a run with an evaluation curve trains exactly as one without. The eval envs are
+    made anew each time with the same seed, so every point is scored on the same episodes.
+
+    :param make_env: builds the eval env (a ``VecEnv``); it is closed after each evaluation.
+    :param resumed_at: the frame a resumed run goes on from: the points after it (written by the run
+        that was killed, after its last checkpoint) are dropped, and none is written at the start.
+    """
+
+    def __init__(
+        self,
+        make_env: Any,
+        path: Any,
+        every: int,
+        episodes: int,
+        deterministic: bool,
+        resumed_at: int | None = None,
+    ):
+        super().__init__()
+        if every <= 0 or episodes <= 0:
+            raise ValueError(f"EvalCurve needs every > 0 and episodes > 0, got {every} and {episodes}")
+        self.make_env, self.every, self.episodes, self.deterministic = make_env, every, episodes, deterministic
+        self.path = Path(path)
+        self.resumed_at = resumed_at
+        self._bucket = 0
+        self._last_frames = -1
+
+    def _on_training_start(self) -> None:
+        self._bucket = self.num_timesteps // self.every
+        if self.resumed_at is None:
+            self.path.unlink(missing_ok=True)
+            self._evaluate()
+            return
+        kept = [line for line in read_curve(self.path) if line["frames"] <= self.resumed_at]
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        tmp.write_text("".join(json.dumps(p) + "\n" for p in kept))
+        os.replace(tmp, self.path)
+        self._last_frames = kept[-1]["frames"] if kept else -1
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps // self.every > self._bucket:
+            self._bucket = self.num_timesteps // self.every
+            self._evaluate()
+        return True
+
+    def _on_training_end(self) -> None:
+        if self.num_timesteps != self._last_frames:
+            self._evaluate()
+
+    def _evaluate(self) -> None:
+        from kgrl.evaluation import evaluate
+        from kgrl.experiments.checkpoints import rng_state, set_rng_state
+
+        state = rng_state(self.model)
+        env = self.make_env()
+        try:
+            result = evaluate(self.model, env, self.episodes, deterministic=self.deterministic)
+        finally:
+            env.close()
+            set_rng_state(state, self.model)
+        point = {
+            "frames": int(self.num_timesteps),
+            "mean_return": result.mean_return,
+            "min_return": result.min_return,
+            "success_rate": result.success_rate,
+            "episodes": self.episodes,
+            "deterministic": self.deterministic,
+        }
+        with self.path.open("a") as f:
+            f.write(json.dumps(point) + "\n")
+        self._last_frames = point["frames"]
+        self.logger.record("eval/mean_return", point["mean_return"])
+        self.logger.record("eval/success_rate", point["success_rate"])
+
+
+def read_curve(path: Any) -> list[dict[str, Any]]:
+    """The points of an evaluation curve (``evaluations.jsonl``); a line cut short by a kill is skipped."""
+    path = Path(path)
+    if not path.is_file():
+        return []
+    points = []
+    for line in path.read_text().splitlines():
+        try:
+            points.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return points

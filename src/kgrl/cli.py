@@ -53,6 +53,8 @@ TRAIN_FLAGS = (
     "checkpoint_minutes",
     "keep_checkpoints",
     "eval_episodes",
+    "eval_every",
+    "eval_curve_episodes",
     "device",
     "threads",
 )
@@ -178,6 +180,57 @@ def _add_knowledge(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--out", default=None, help="the .kgrl file to write (default NAME.kgrl here)")
 
 
+def _add_reproduce(sub: argparse._SubParsersAction) -> None:
+    from kgrl.reproduce.spec import EXPERIMENTS
+
+    p = sub.add_parser(
+        "reproduce",
+        help="run an experiment of the paper (all its cells and seeds)",
+        description="Train and evaluate every cell of a paper experiment (src/kgrl/reproduce/experiments/NAME.yml, "
+        "or a YAML file of the same form) on a local process pool or on Ray. Finished cells are skipped, "
+        "interrupted ones resume from their last checkpoint, and a failed cell is reported without stopping the "
+        "others. Runs go under OUT/runs, one record per experiment under OUT/sweeps; `kgrl report OUT` makes "
+        "the tables and figures.",
+    )
+    p.add_argument("experiment", help=f"{', '.join(EXPERIMENTS)}, all, or an experiment YAML file")
+    p.add_argument("--seeds", type=int, default=None, help="seeds per cell (default: the experiment's, 5)")
+    p.add_argument(
+        "--budget-scale",
+        type=float,
+        default=1.0,
+        help="scale every training budget (and evaluation schedule and snapshot) by F for a quicker, smaller "
+        "version; reports say so (default 1: the paper's protocol)",
+    )
+    p.add_argument("--only", default=None, metavar="PATTERN", help="only the cells whose id, env or label matches")
+    p.add_argument("--workers", type=int, default=None, help="processes at a time (default: the CPU count)")
+    p.add_argument(
+        "--ray",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="ADDRESS",
+        help="run the cells as Ray tasks, one CPU each: on a local Ray, or the cluster at ADDRESS (pip install "
+        "'kgrl[ray]')",
+    )
+    p.add_argument("--out", default="runs/reproduce", help="where the runs and sweep records go (runs/reproduce)")
+    p.add_argument("--list", action="store_true", help="list the cells and their run directories; run nothing")
+    p.add_argument("--no-progress", action="store_true", help="no live display")
+
+
+def _add_report(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "report",
+        help="tables and figures of the runs of `kgrl reproduce`",
+        description="Read DIR/sweeps/*.json and the runs they name; write, per experiment, a Markdown report "
+        "(tables in the paper's layout with the paper's values beside, frames to the threshold, the command, "
+        "budget scale, seeds, machine and date) and its PNG figures (learning curves: the mean over seeds with "
+        "a 95%% bootstrap band).",
+    )
+    p.add_argument("dir", help="the --out of `kgrl reproduce` (runs/reproduce)")
+    p.add_argument("--out", default=None, help="where the reports go (default DIR/report)")
+    p.add_argument("--experiment", default=None, help="only this experiment's reports")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="kgrl",
@@ -192,6 +245,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_eval(sub)
     _add_explain(sub)
     _add_knowledge(sub)
+    _add_reproduce(sub)
+    _add_report(sub)
     return parser
 
 
@@ -318,6 +373,62 @@ def cmd_knowledge(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    import os
+    from pathlib import Path
+
+    from kgrl.reproduce.spec import EXPERIMENTS, expand, load_experiment
+    from kgrl.reproduce.sweep import command_line, record_sweep, run_sweep
+
+    out = Path(args.out)
+    names = list(EXPERIMENTS) if args.experiment == "all" else [args.experiment]
+    experiments = [load_experiment(n) for n in names]
+    plan = []
+    for exp in experiments:
+        try:
+            plan.append((exp, expand(exp, out, seeds=args.seeds, budget_scale=args.budget_scale, only=args.only)))
+        except KgrlError:
+            if args.experiment != "all":
+                raise  # with `all`, --only may match the cells of some experiments only
+    if not plan:
+        raise ConfigError(f"--only '{args.only}' matches no cell of any experiment")
+    if args.list:
+        for _exp, tasks in plan:
+            for t in tasks:
+                print(f"{t.name:<40} {t.env:<32} {t.overrides['timesteps']:>9,} frames  {t.run_dir}")
+        return 0
+    scale = "" if args.budget_scale == 1 else f", budget scale {args.budget_scale:g} (NOT the paper's protocol)"
+    print(f"kgrl reproduce {args.experiment}: {sum(len(t) for _, t in plan)} tasks{scale}; runs in {out}")
+    workers = args.workers or os.cpu_count() or 1
+    all_tasks = [t for _, tasks in plan for t in tasks]
+    outcomes = []
+    try:
+        outcomes = run_sweep(
+            all_tasks, workers=workers, use_ray=args.ray is not None, ray_address=args.ray or None,
+            progress=not args.no_progress,
+        )
+    finally:
+        seeds = args.seeds
+        for exp, tasks in plan:
+            path = record_sweep(out, exp, tasks, outcomes, args.budget_scale, seeds or exp.seeds, command_line())
+        print(f"recorded {path.parent}; make the tables and figures with `kgrl report {out}`")
+    failed = [o for o in outcomes if o.status in ("failed", "blocked")]
+    for o in failed:
+        print(f"{o.status}: {o.task.name}: {o.error}", file=sys.stderr)
+    if any("KeyboardInterrupt" in o.error or "interrupted" in o.error for o in failed):
+        print("interrupted: run the same command again to go on where it stopped", file=sys.stderr)
+        return 130
+    return 1 if failed else 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from kgrl.reproduce.report import write_reports
+
+    for path in write_reports(args.dir, args.out, experiment=args.experiment):
+        print(f"wrote {path}")
+    return 0
+
+
 def _one_line_warning(message: Warning | str, category: type[Warning], *_: Any, **__: Any) -> None:
     # Fresh keys for new knowledge are worth one line, not the source line that warned.
     print(f"warning: {message}", file=sys.stderr)
@@ -326,7 +437,14 @@ def _one_line_warning(message: Warning | str, category: type[Warning], *_: Any, 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    handlers = {"train": cmd_train, "eval": cmd_eval, "explain": cmd_explain, "knowledge": cmd_knowledge}
+    handlers = {
+        "train": cmd_train,
+        "eval": cmd_eval,
+        "explain": cmd_explain,
+        "knowledge": cmd_knowledge,
+        "reproduce": cmd_reproduce,
+        "report": cmd_report,
+    }
     try:
         with warnings.catch_warnings():
             warnings.showwarning = _one_line_warning

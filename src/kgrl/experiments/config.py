@@ -52,6 +52,16 @@ class RunConfig:
     view_size: int = dataclasses.field(default=7, metadata={"help": "MiniGrid agent view size (odd, >= 3)"})
     goal_scale: float = dataclasses.field(default=1.0, metadata={"help": "Fetch goal-range scale (paper Figure 7)"})
     eval_episodes: int = dataclasses.field(default=100, metadata={"help": "evaluation episodes after training"})
+    eval_every: int = dataclasses.field(
+        default=0,
+        metadata={
+            "help": "also evaluate every N frames during training, on envs of its own, into RUN_DIR/evaluations.jsonl "
+            "(0: only after training)"
+        },
+    )
+    eval_curve_episodes: int = dataclasses.field(
+        default=10, metadata={"help": "episodes of each evaluation during training (--eval-every)"}
+    )
     deterministic_eval: bool | None = dataclasses.field(
         default=None,
         metadata={
@@ -135,7 +145,9 @@ class RunConfig:
             raise ConfigError(f"{where}: algo must be one of {', '.join(ALGOS)}, got '{self.algo}'")
         if self.method not in METHODS:
             raise ConfigError(f"{where}: method must be one of {', '.join(METHODS)}, got '{self.method}'")
-        positive = ("n_envs", "eval_episodes", "keep_checkpoints", "demo_steps", "demo_batch_size")
+        positive = (
+            *("n_envs", "eval_episodes", "eval_curve_episodes", "keep_checkpoints", "demo_steps", "demo_batch_size"),
+        )
         for name in positive + (() if self.method == "bc" else ("timesteps",)):  # bc trains nothing
             if int(getattr(self, name)) <= 0:
                 raise ConfigError(f"{where}: {name} must be > 0, got {getattr(self, name)}")
@@ -148,6 +160,8 @@ class RunConfig:
                 f"{where}: method {self.method} is built on PPO or A2C (discrete actions, as the authors' code); "
                 "use --algo ppo or a2c"
             )
+        if self.eval_every < 0:
+            raise ConfigError(f"{where}: eval_every must be >= 0 got {self.eval_every}")
         if self.checkpoint_freq < 0 or self.checkpoint_minutes < 0:
             raise ConfigError(f"{where}: checkpoint_freq and checkpoint_minutes must be >= 0")
         if self.inner_sac and self.algo != "sac":

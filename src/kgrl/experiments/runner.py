@@ -1,7 +1,8 @@
 """Train and evaluate one run; a run directory holds everything it produced.
 
 ``RUN_DIR/``: ``config.yaml`` (resolved), ``progress.csv`` (SB3 CSV log), ``tb/`` (TensorBoard),
-``model.zip``, ``eval.json``, ``learning_curve.png`` and, with ``checkpoint_freq``, ``checkpoints/``.
+``model.zip``, ``eval.json``, ``learning_curve.png``, ``checkpoints/`` and, with ``eval_every``,
+``evaluations.jsonl`` (the evaluation curve).
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy, MultiInputActor
 from stable_baselines3.common.torch_layers import CombinedExtractor
 
 from kgrl import __version__
-from kgrl.callbacks import AttentionLogger
+from kgrl.callbacks import EVALUATIONS, AttentionLogger, EvalCurve
 from kgrl.envs import EnvSpec, is_fetch, is_minigrid, make_env
 from kgrl.errors import (
     CheckpointError,
@@ -66,6 +67,7 @@ from kgrl.policies.core import action_size
 
 ACTIVATIONS = {"tanh": th.nn.Tanh, "relu": th.nn.ReLU, "elu": th.nn.ELU, "leaky_relu": th.nn.LeakyReLU}
 EVAL_SEED_OFFSET = 10_000  # evaluation envs never share seeds with training envs
+CURVE_SEED_OFFSET = 30_000  # the evaluations during training (--eval-every): seeds of their own too
 DEMO_SEED = 20_000  # SAC-BC's demonstrations: one env seed for every run, apart from training and evaluation
 RUN_INFO = "kgrl.json"  # the kgrl version and run-directory format that wrote a run
 LOG_INTERVALS = {"ppo": 1, "a2c": 100}  # SB3's learn() defaults: rollouts between two log rows
@@ -393,6 +395,25 @@ def _restore(cfg: RunConfig, run_dir: Path, ckpt: Checkpoint) -> tuple[BaseAlgor
     return model, env
 
 
+def eval_deterministic(cfg: RunConfig) -> bool:
+    """Greedy evaluation unless the config says otherwise: SB3's evaluate_policy default, except sampled on
+    MiniGrid (its presets say so too)."""
+    return cfg.deterministic_eval if cfg.deterministic_eval is not None else not is_minigrid(cfg.env)
+
+
+def eval_curve(cfg: RunConfig, run_dir: Path, resumed_at: int | None) -> EvalCurve:
+    """The evaluation during training that ``cfg.eval_every`` asks for (``RUN_DIR/evaluations.jsonl``)."""
+    episodes = cfg.eval_curve_episodes
+    return EvalCurve(
+        lambda: make_env(env_spec(cfg), n_envs=min(episodes, 10), seed=cfg.seed + CURVE_SEED_OFFSET),
+        run_dir / EVALUATIONS,
+        every=cfg.eval_every,
+        episodes=episodes,
+        deterministic=eval_deterministic(cfg),
+        resumed_at=resumed_at,
+    )
+
+
 def is_finished(run_dir: Path) -> bool:
     """A run is finished once its ``train.json`` is written (the last step of training)."""
     return (run_dir / "model.zip").is_file() and (run_dir / "train.json").is_file()
@@ -403,7 +424,7 @@ def _clear_run(run_dir: Path) -> None:
     import shutil
 
     shutil.rmtree(run_dir / CHECKPOINTS, ignore_errors=True)
-    for name in ("model.zip", "train.json", PROGRESS, "learning_curve.png"):
+    for name in ("model.zip", "train.json", PROGRESS, "learning_curve.png", EVALUATIONS):
         (run_dir / name).unlink(missing_ok=True)
     for events in run_dir.glob("events.out.tfevents*"):
         events.unlink()
@@ -441,6 +462,8 @@ def _learn_and_finish(
         # Count them from the run's start instead (and log time/iterations for the whole run).
         learn_callbacks.append(RunLogSchedule(LOG_INTERVALS.get(cfg.algo, 1)))
         learn_kwargs["log_interval"] = None
+    if cfg.eval_every:
+        learn_callbacks.append(eval_curve(cfg, run_dir, resumed_from.frames if resumed_from else None))
     try:
         with _stop_on_sigint(checkpoints):
             model.learn(
@@ -591,12 +614,15 @@ def evaluate_run(
     goal_scale: float | None = None,
     inner: bool = True,
     model: BaseAlgorithm | None = None,
+    model_file: str | Path | None = None,
     save: bool | str = True,
 ) -> EvalResult:
     """Evaluate a run's model (optionally on another env, with another knowledge set).
 
     :param inner: act with the inner policy; ``False`` leaves it out and renormalises the weights over the
         knowledge (paper Table 2, "KG1+KG2").
+    :param model_file: evaluate this saved model (a snapshot written during training) instead of the
+        run's ``model.zip``.
     :param save: write the result into the run directory: ``True`` names the file after every setting
         that changes the result (env, knowledge, inner policy, goal scale, greedy or sampled, episodes,
         seed), and never replaces an earlier result that differs (a ``-2``, ``-3``, ... suffix is added);
@@ -608,8 +634,9 @@ def evaluate_run(
     if goal_scale is not None:
         cfg.goal_scale = goal_scale
     set_threads(cfg.threads)
-    if model is None or knowledge is not None or not inner:
-        model = load(run_dir / "model.zip", cfg.algo, knowledge=knowledge, device=cfg.device)
+    if model is None or knowledge is not None or not inner or model_file is not None:
+        path = Path(model_file) if model_file is not None else run_dir / "model.zip"
+        model = load(path, cfg.algo, knowledge=knowledge, device=cfg.device)
     if not inner:
         if not hasattr(model.policy, "set_inner"):
             raise ConfigError(f"this model has no inner policy to leave out (method {cfg.method}; only kgrl's has one)")
@@ -627,9 +654,7 @@ def evaluate_run(
         env.close()
         raise
     if deterministic is None:
-        deterministic = cfg.deterministic_eval
-    if deterministic is None:  # greedy, as SB3's evaluate_policy; MiniGrid sampled (its presets say so too)
-        deterministic = not is_minigrid(cfg.env)
+        deterministic = eval_deterministic(cfg)
     # Seed the policy's sampling too, so that `kgrl eval` reproduces the evaluation printed after training.
     model.set_random_seed(eval_seed)
     result = evaluate(model, env, n_episodes, deterministic=deterministic)

@@ -1,0 +1,1 @@
+"""Reproduce the paper's experiments: ``kgrl reproduce`` (spec, sweep) and ``kgrl report`` (report)."""

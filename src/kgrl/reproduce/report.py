@@ -1,0 +1,367 @@
+"""``kgrl report DIR``: the tables and figures of the sweeps recorded under ``DIR/sweeps``.
+
+Per experiment and budget scale, ``<experiment>_x<scale>.md`` with its PNGs beside it:
+- learning curves (experiments whose runs evaluate during training): the mean over seeds of the
+  periodic evaluation, with a 95% percentile-bootstrap band over seeds (``scipy.stats.bootstrap``),
+  frames on the x axis, one panel per env. BC trains nothing: its evaluation is a dashed line;
+- frames to the threshold: the first evaluated frame count at which the mean return (MiniGrid) or the
+  success rate (Fetch) reached it, per seed;
+- the tables of the experiment file's ``report.tables``, in the paper's layout, the paper's value beside
+  each entry;
+- sweeps (``report.sweeps``): an evaluation setting on the x axis (Figure 7's goal range).
+Each report states the commands that made the runs, the budget scale, the seeds, the machine and the date.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from kgrl.errors import ConfigError
+from kgrl.reproduce.sweep import SWEEPS, eval_path
+
+BOOTSTRAP_RESAMPLES = 2000
+
+
+def _read_json(path: Path) -> dict[str, Any] | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def read_eval(run_dir: Path, key: str) -> dict[str, Any] | None:
+    """An evaluation of a run: ``final`` is the one ``kgrl train`` ran, else ``reproduce_<key>.json``."""
+    return _read_json(run_dir / "eval.json" if key == "final" else eval_path(run_dir, key))
+
+
+def metric_of(result: dict[str, Any], metric: str) -> float:
+    return float(result["success_rate"] if metric == "success" else result["mean_return"])
+
+
+def bootstrap_band(values: np.ndarray, level: float = 0.95) -> tuple[np.ndarray, np.ndarray] | None:
+    """The percentile-bootstrap interval of the mean over seeds (axis 0), per column; None under 2 seeds."""
+    from scipy.stats import bootstrap
+
+    if values.shape[0] < 2:
+        return None
+    if np.all(values == values[0]):  # every seed the same: the band is that value
+        return values[0], values[0]
+    res = bootstrap(
+        (values,),
+        np.mean,
+        axis=0,
+        vectorized=True,
+        confidence_level=level,
+        method="percentile",
+        n_resamples=BOOTSTRAP_RESAMPLES,
+        rng=0,
+    )
+    return res.confidence_interval.low, res.confidence_interval.high
+
+
+class Sweep:
+    """A sweep record (``DIR/sweeps/<experiment>_x<scale>.json``) and its runs."""
+
+    def __init__(self, root: Path, path: Path):
+        self.root, self.path = root, path
+        data = _read_json(path)
+        if data is None or "tasks" not in data:
+            raise ConfigError(f"sweep record '{path}' is not readable; run `kgrl reproduce` again to rewrite it")
+        self.data = data
+        self.name: str = data["experiment"]
+        self.scale: float = float(data["budget_scale"])
+        self.metric: str = data.get("metric", "return")
+        self.threshold: float = float(data.get("threshold", 0.9))
+        self.tasks = data["tasks"]
+
+    @property
+    def stem(self) -> str:
+        return f"{self.name}_x{self.scale:g}"
+
+    def run_dir(self, task: dict[str, Any]) -> Path:
+        return self.root / task["run_dir"]
+
+    def seeds_of(self, cell_id: str) -> list[dict[str, Any]]:
+        return [t for t in self.tasks if t["cell_id"] == cell_id]
+
+    def evals(self, cell_id: str, key: str) -> list[dict[str, Any]]:
+        """The evaluation ``key`` of each seed of a cell that has it."""
+        found = (read_eval(self.run_dir(t), key) for t in self.seeds_of(cell_id))
+        return [r for r in found if r is not None]
+
+    def curve_cells(self) -> dict[str, dict[str, list[dict[str, Any]]]]:
+        """group -> label -> tasks, in the file's order."""
+        out: dict[str, dict[str, list[dict[str, Any]]]] = defaultdict(lambda: defaultdict(list))
+        for t in self.tasks:
+            out[t["group"]][t["label"]].append(t)
+        return out
+
+    def curve(self, task: dict[str, Any]) -> list[tuple[int, float]]:
+        from kgrl.callbacks import EVALUATIONS, read_curve
+
+        points = read_curve(self.run_dir(task) / EVALUATIONS)
+        by_frame = {int(p["frames"]): metric_of(p, self.metric) for p in points}
+        return sorted(by_frame.items())
+
+
+# ------------------------------------------------------------------------------------------ sections
+
+
+def _fmt(x: float) -> str:
+    return f"{x:.2f}"
+
+
+def table_entry(sweep: Sweep, ref: str, value: str) -> tuple[str, int]:
+    """``CELL:KEY`` (``KEY`` an eval key, ``final``, or ``best(K1,K2,...)``: the best of those per seed) as the
+    paper writes it: ``mean (min)`` for returns, the success rate otherwise; and the number of seeds."""
+    cell_id, _, key = ref.partition(":")
+    if key.startswith("best(") and key.endswith(")"):
+        keys = [k.strip() for k in key[5:-1].split(",")]
+        per_seed = []
+        for t in sweep.seeds_of(cell_id):
+            results = [read_eval(sweep.run_dir(t), k) for k in keys]
+            scores = [metric_of(r, sweep.metric) for r in results if r is not None]
+            if scores:
+                per_seed.append(max(scores))
+        if not per_seed:
+            return "—", 0
+        return _fmt(statistics.fmean(per_seed)), len(per_seed)
+    results = sweep.evals(cell_id, key or "final")
+    if not results:
+        return "—", 0
+    if value == "return":
+        returns = [r for res in results for r in res["returns"]]
+        return f"{_fmt(float(np.mean(returns)))} ({_fmt(float(np.min(returns)))})", len(results)
+    return _fmt(statistics.fmean(r["success_rate"] for r in results)), len(results)
+
+
+def tables_md(sweep: Sweep) -> list[str]:
+    lines = []
+    for table in sweep.data.get("report", {}).get("tables", []):
+        columns = table["columns"]
+        lines += [f"### {table['title']}", ""]
+        lines.append("| | " + " | ".join(f"{c} | paper" for c in columns) + " |")
+        lines.append("|---|" + "---|---|" * len(columns))
+        for row in table["rows"]:
+            paper = row.get("paper", ["—"] * len(columns))
+            entries = []
+            for ref, p in zip(row["cells"], paper):
+                text, n = table_entry(sweep, ref, table.get("value", sweep.metric))
+                entries.append(f"{text}{f' [{n}]' if n else ''} | {p}")
+            lines.append(f"| {row['name']} | " + " | ".join(entries) + " |")
+        lines += ["", "[n]: the seeds behind an entry. —: not run yet (or failed).", ""]
+        if table.get("note"):
+            lines += [table["note"], ""]
+    return lines
+
+
+def frames_to_threshold_md(sweep: Sweep) -> list[str]:
+    what = "success rate" if sweep.metric == "success" else "mean return"
+    lines = [
+        f"### Frames to {what} {sweep.threshold:g}",
+        "",
+        f"The first evaluated frame count at which the periodic evaluation's {what} reached {sweep.threshold:g} "
+        "(per seed; the median over the seeds that reached it). Final: the evaluation after training "
+        "(mean over seeds). The paper publishes these curves as figures only, so there is no paper value to "
+        "put beside them.",
+        "",
+        "| env | method | median frames | reached | per seed | final |",
+        "|---|---|---|---|---|---|",
+    ]
+    for group, labels in sweep.curve_cells().items():
+        for label, tasks in labels.items():
+            per_seed: list[str] = []
+            reached = []
+            for t in tasks:
+                curve = sweep.curve(t)
+                hit = next((f for f, v in curve if v >= sweep.threshold), None)
+                if t["overrides"].get("method") == "bc" or not curve:
+                    final = read_eval(sweep.run_dir(t), "final")
+                    if final is None:
+                        per_seed.append("—")
+                        continue
+                    hit = 0 if metric_of(final, sweep.metric) >= sweep.threshold else None
+                per_seed.append("never" if hit is None else f"{hit:,}")
+                if hit is not None:
+                    reached.append(hit)
+            finals = [metric_of(r, sweep.metric) for t in tasks if (r := read_eval(sweep.run_dir(t), "final"))]
+            median = f"{int(statistics.median(reached)):,}" if reached else "never"
+            final = _fmt(statistics.fmean(finals)) if finals else "—"
+            lines.append(
+                f"| {group} | {label} | {median} | {len(reached)}/{len(tasks)} | {', '.join(per_seed)} | {final} |"
+            )
+    return [*lines, ""]
+
+
+def has_curves(sweep: Sweep) -> bool:
+    return any(sweep.curve(t) for t in sweep.tasks)
+
+
+def plot_curves(sweep: Sweep, path: Path) -> Path | None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cells = sweep.curve_cells()
+    groups = [g for g, labels in cells.items() if any(sweep.curve(t) for ts in labels.values() for t in ts)]
+    if not groups:
+        return None
+    cols = min(3, len(groups))
+    rows = -(-len(groups) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 3.4 * rows), squeeze=False)
+    ylabel = "success rate" if sweep.metric == "success" else "mean return"
+    for ax, group in zip(axes.flat, groups):
+        labels = cells[group]
+        x_max = 1
+        for i, (label, tasks) in enumerate(labels.items()):
+            color = f"C{i % 10}"
+            curves = [c for c in (sweep.curve(t) for t in tasks) if c]
+            if not curves:
+                finals = [metric_of(r, sweep.metric) for t in tasks if (r := read_eval(sweep.run_dir(t), "final"))]
+                if finals:  # BC: no training, its evaluation as a level
+                    ax.axhline(statistics.fmean(finals), color=color, linestyle="--", label=f"{label} ({len(finals)})")
+                continue
+            n = min(len(c) for c in curves)  # an unfinished seed cuts every seed's curve to its length
+            frames = np.array([f for f, _ in curves[0][:n]])
+            values = np.array([[v for _, v in c[:n]] for c in curves])
+            ax.plot(frames, values.mean(axis=0), color=color, label=f"{label} ({len(curves)})")
+            band = bootstrap_band(values)
+            if band is not None:
+                ax.fill_between(frames, band[0], band[1], color=color, alpha=0.2, linewidth=0)
+            x_max = max(x_max, int(frames[-1]))
+        ax.set_title(group)
+        ax.set_xlabel("frames")
+        ax.set_ylabel(ylabel)
+        ax.set_xlim(0, x_max)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="lower right")
+    for ax in list(axes.flat)[len(groups) :]:
+        ax.axis("off")
+    scale = "" if sweep.scale == 1 else f", budget scale {sweep.scale:g}"
+    fig.suptitle(f"{sweep.data['title']}{scale}: mean over seeds (n), 95% bootstrap band", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_sweeps(sweep: Sweep, out_dir: Path) -> list[tuple[dict[str, Any], Path, list[str]]]:
+    """Each ``report.sweeps`` entry: the metric against an evaluation setting, per cell, with its band."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = []
+    for j, spec in enumerate(sweep.data.get("report", {}).get("sweeps", [])):
+        xs = [float(x) for x in spec["points"]]
+        keys = list(spec["points"].values())
+        fig, ax = plt.subplots(figsize=(5.5, 3.6))
+        lines = [f"### {spec['title']}", "", "| method | " + " | ".join(f"{x:g}" for x in xs) + " |"]
+        lines.append("|---|" + "---|" * len(xs))
+        for i, cell_id in enumerate(spec["cells"]):
+            tasks = sweep.seeds_of(cell_id)
+            rows = []
+            for t in tasks:
+                results = [read_eval(sweep.run_dir(t), k) for k in keys]
+                if all(r is not None for r in results):
+                    rows.append([metric_of(r, sweep.metric) for r in results if r is not None])
+            label = tasks[0]["label"] if tasks else cell_id
+            if not rows:
+                lines.append(f"| {label} | " + " | ".join("—" for _ in xs) + " |")
+                continue
+            values = np.array(rows)
+            ax.plot(xs, values.mean(axis=0), marker="o", color=f"C{i}", label=f"{label} ({len(rows)})")
+            band = bootstrap_band(values)
+            if band is not None:
+                ax.fill_between(xs, band[0], band[1], color=f"C{i}", alpha=0.2, linewidth=0)
+            lines.append(f"| {label} [{len(rows)}] | " + " | ".join(_fmt(v) for v in values.mean(axis=0)) + " |")
+        ax.set_xlabel(spec.get("x", "setting"))
+        ax.set_ylabel("success rate" if sweep.metric == "success" else "mean return")
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        ax.set_title(spec["title"], fontsize=9)
+        fig.tight_layout()
+        path = out_dir / f"{sweep.stem}_sweep{j + 1}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        if spec.get("paper"):
+            lines += ["", spec["paper"]]
+        written.append((spec, path, [*lines, ""]))
+    return written
+
+
+def header_md(sweep: Sweep) -> list[str]:
+    d = sweep.data
+    done = sum(t["status"] in ("done", "skipped") for t in sweep.tasks)
+    seeds = sorted({t["seed"] for t in sweep.tasks})
+    lines = [f"# {d['title']}", ""]
+    if sweep.scale != 1:
+        lines += [
+            f"**Budget scale {sweep.scale:g}: every training budget is {sweep.scale:g} times the paper's "
+            "protocol (and cells marked `scaled` use smaller networks), so these are NOT the paper's numbers.**",
+            "",
+        ]
+    lines += [
+        f"- Experiment: `{sweep.name}` ({d.get('source', '')}), {len(sweep.tasks)} tasks, {done} finished; "
+        f"seeds {', '.join(map(str, seeds))}.",
+        "- Made by:",
+    ]
+    for c in d.get("commands", []):
+        m = c.get("machine", {})
+        lines.append(
+            f"  - `{c['command']}` on {m.get('cpu', '?')} ({m.get('cpu_count', '?')} cores), {m.get('date', '?')}, "
+            f"kgrl {m.get('kgrl', '?')}, torch {m.get('torch', '?')}, SB3 {m.get('stable_baselines3', '?')}"
+        )
+    lines.append(f"- Report: `kgrl report {sweep.root}`.")
+    failed = [t for t in sweep.tasks if t["status"] in ("failed", "blocked")]
+    for t in failed:
+        lines.append(f"- {t['status']}: {t['cell_id']} seed {t['seed']}: {t['error']}")
+    if d.get("notes"):
+        lines += ["", d["notes"]]
+    return [*lines, ""]
+
+
+def write_report(sweep: Sweep, out_dir: Path) -> list[Path]:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    lines = header_md(sweep)
+    written: list[Path] = []
+    if has_curves(sweep):
+        png = plot_curves(sweep, out_dir / f"{sweep.stem}_curves.png")
+        if png:
+            lines += ["## Learning curves", "", f"![learning curves]({png.name})", ""]
+            written.append(png)
+        lines += frames_to_threshold_md(sweep)
+    if sweep.data.get("report", {}).get("tables"):
+        lines += ["## Tables", "", *tables_md(sweep)]
+    for _spec, png, md in plot_sweeps(sweep, out_dir):
+        lines += [*md, f"![{png.stem}]({png.name})", ""]
+        written.append(png)
+    md_path = out_dir / f"{sweep.stem}.md"
+    md_path.write_text("\n".join(lines).rstrip() + "\n")
+    return [md_path, *written]
+
+
+def write_reports(root: str | Path, out: str | Path | None = None, experiment: str | None = None) -> list[Path]:
+    root = Path(root)
+    records = sorted((root / SWEEPS).glob("*.json"))
+    if experiment:
+        records = [p for p in records if p.stem.rsplit("_x", 1)[0] == experiment]
+    if not records:
+        raise ConfigError(
+            f"'{root}' holds no sweep records ({SWEEPS}/*.json{f' of {experiment}' if experiment else ''}); "
+            "run `kgrl reproduce EXPERIMENT --out DIR` first"
+        )
+    out_dir = Path(out) if out else root / "report"
+    written: list[Path] = []
+    for path in records:
+        written += write_report(Sweep(root, path), out_dir)
+    return written

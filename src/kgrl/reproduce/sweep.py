@@ -1,0 +1,393 @@
+"""Run the tasks of a sweep on a local process pool or as Ray tasks, skipping what is finished.
+
+A task trains its run (or resumes it from its last checkpoint, where an earlier sweep was stopped or
+killed), exports its agent where another cell reads it as knowledge, and runs its evaluations; each
+step is skipped where its output is already on disk, so a sweep run again does only what is left.
+A task that fails is reported and the others go on; the cells that read its agent are not started.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import dataclasses
+import json
+import multiprocessing
+import os
+import shlex
+import sys
+import time
+import traceback
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+from stable_baselines3.common.callbacks import BaseCallback
+
+from kgrl.errors import ConfigError
+from kgrl.reproduce.spec import REF, Task
+
+SNAPSHOTS = "snapshots"
+SWEEPS = "sweeps"
+
+
+def snapshot_path(run_dir: str | Path, frames: int) -> Path:
+    return Path(run_dir) / SNAPSHOTS / f"model_{frames}.zip"
+
+
+def eval_path(run_dir: str | Path, key: str) -> Path:
+    return Path(run_dir) / f"reproduce_{key}.json"
+
+
+def export_path(run_dir: str | Path, name: str) -> Path:
+    return Path(run_dir) / f"{name}.kgrl"
+
+
+class Snapshots(BaseCallback):
+    """Save the model (``snapshots/model_<frames>.zip``) once training passes each of ``frames``."""
+
+    def __init__(self, run_dir: str | Path, frames: Iterable[int]):
+        super().__init__()
+        self.run_dir, self.frames = Path(run_dir), sorted(frames)
+
+    def _on_step(self) -> bool:
+        while self.frames and self.num_timesteps >= self.frames[0]:
+            path = snapshot_path(self.run_dir, self.frames.pop(0))
+            if not path.is_file():  # a resumed run keeps what the stopped one saved
+                path.parent.mkdir(parents=True, exist_ok=True)
+                tmp = path.with_name(path.stem + ".tmp.zip")
+                self.model.save(tmp)
+                os.replace(tmp, path)
+        return True
+
+
+def is_complete(task: Task) -> bool:
+    """Everything the task writes is there: a finished run, its export and its evaluations."""
+    from kgrl.experiments.runner import is_finished
+
+    run_dir = Path(task.run_dir)
+    return (
+        is_finished(run_dir)
+        and (task.export is None or export_path(run_dir, task.export).is_file())
+        and all(eval_path(run_dir, e["key"]).is_file() for e in task.evals)
+    )
+
+
+def _knowledge(task: Task) -> list[str] | None:
+    """The cell's knowledge, with each ``@CELL`` replaced by that cell's exported agent (same seed)."""
+    names = task.overrides.get("knowledge")
+    if names is None:
+        return None
+    out = []
+    for name in names:
+        if name.startswith(REF):
+            dep = name[len(REF) :]
+            out.append(str(export_path(task.deps[dep], task.dep_exports[dep])))
+        else:
+            out.append(name)
+    return out
+
+
+def run_task(task: Task) -> dict[str, Any]:
+    """Train, export and evaluate one task (in a worker). Never raises: a failure is returned."""
+    start = time.perf_counter()
+    try:
+        frames = _run(task)
+    except BaseException as e:  # a worker reports every failure, Ctrl-C included
+        return {
+            "status": "failed",
+            "error": f"{type(e).__name__}: {e}",
+            "traceback": traceback.format_exc(),
+            "seconds": time.perf_counter() - start,
+        }
+    return {"status": "done", "frames": frames, "seconds": time.perf_counter() - start}
+
+
+def _run(task: Task) -> int:
+    """The frames this call trained."""
+    from kgrl.experiments.checkpoints import latest_checkpoint
+    from kgrl.experiments.config import resolve_config
+    from kgrl.experiments.runner import evaluate_run, export_run, is_finished, resume, train
+
+    run_dir = Path(task.run_dir)
+    trained = 0
+    if not is_finished(run_dir):
+        callbacks = [Snapshots(run_dir, task.snapshots)] if task.snapshots else []
+        last = latest_checkpoint(run_dir)
+        if last is not None:
+            resume(run_dir, progress_bar=False, callbacks=callbacks)
+            trained = task.overrides["timesteps"] - last.frames
+        else:
+            overrides = {**task.overrides, "seed": task.seed, "threads": 1}
+            knowledge = _knowledge(task)
+            if knowledge is not None:
+                overrides["knowledge"] = knowledge
+            cfg = resolve_config(env=task.env, algo=task.algo, overrides=overrides)
+            train(cfg, run_dir, progress_bar=False, overwrite=True, callbacks=callbacks)
+            trained = cfg.timesteps
+    if task.export and not export_path(run_dir, task.export).is_file():
+        export_run(run_dir, task.export, out=export_path(run_dir, task.export))
+    for e in task.evals:
+        if eval_path(run_dir, e["key"]).is_file():
+            continue
+        evaluate_run(
+            run_dir,
+            env_id=e["env"],
+            episodes=e["episodes"],
+            knowledge=e["knowledge"],
+            goal_scale=e["goal_scale"],
+            inner=e["inner"],
+            model_file=snapshot_path(run_dir, e["snapshot"]) if e["snapshot"] else None,
+            save=eval_path(run_dir, e["key"]).stem,
+        )
+    return trained
+
+
+def frames_so_far(run_dir: str | Path) -> int:
+    """The newest frame count in a run's ``progress.csv`` (0 before its first row)."""
+    path = Path(run_dir) / "progress.csv"
+    try:
+        with path.open("rb") as f:
+            header = f.readline().decode().strip().split(",")
+            f.seek(0, os.SEEK_END)
+            f.seek(max(0, f.tell() - 4096))
+            last = f.read().decode(errors="replace").strip().splitlines()[-1].split(",")
+        value = last[header.index("time/total_timesteps")]
+        return int(float(value)) if value else 0
+    except (OSError, ValueError, IndexError):
+        return 0
+
+
+# ------------------------------------------------------------------------------------------- backends
+
+
+class PoolBackend:
+    """A local process pool: one fresh process per task (a worker holds nothing from an earlier cell)."""
+
+    def __init__(self, workers: int):
+        self.workers = workers
+        self._pool = self._new()
+
+    def _new(self) -> cf.ProcessPoolExecutor:
+        return cf.ProcessPoolExecutor(
+            max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"), max_tasks_per_child=1
+        )
+
+    def submit(self, task: Task) -> Any:
+        return self._pool.submit(run_task, task)
+
+    def wait(self, handles: list[Any], timeout: float) -> list[tuple[Any, dict[str, Any] | None]]:
+        """The finished handles with their results; None where the worker process died."""
+        done, _ = cf.wait(handles, timeout=timeout, return_when=cf.FIRST_COMPLETED)
+        out = []
+        broken = False
+        for h in done:
+            try:
+                out.append((h, h.result()))
+            except cf.process.BrokenProcessPool:
+                out.append((h, None))
+                broken = True
+        if broken:  # every task in flight is lost with the pool; the caller submits them again
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = self._new()
+        return out
+
+    def shutdown(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+class RayBackend:
+    """The same tasks as Ray tasks, one CPU each, on the cluster at ``address`` (None: a local Ray)."""
+
+    def __init__(self, address: str | None, workers: int):
+        try:
+            import ray
+        except ImportError as e:
+            raise ConfigError("--ray needs Ray: pip install 'kgrl[ray]'") from e
+        self.ray = ray
+        if not ray.is_initialized():
+            if address:
+                ray.init(address=address, log_to_driver=False)
+            else:
+                # Ray runs its workers at nice 15, where any other load on the machine starves them (a cell
+                # ran 25 times slower beside a busy process here); a local Ray's workers run at normal priority.
+                os.environ.setdefault("RAY_worker_niceness", "0")
+                ray.init(num_cpus=workers, log_to_driver=False, include_dashboard=False)
+        # A task whose worker process dies is retried once by Ray itself.
+        self._remote = ray.remote(num_cpus=1, max_retries=1)(run_task)
+        self.workers = max(1, int(ray.cluster_resources().get("CPU", workers)))
+
+    def submit(self, task: Task) -> Any:
+        return self._remote.remote(task)
+
+    def wait(self, handles: list[Any], timeout: float) -> list[tuple[Any, dict[str, Any] | None]]:
+        done, _ = self.ray.wait(handles, num_returns=1, timeout=timeout)
+        out = []
+        for h in done:
+            try:
+                out.append((h, self.ray.get(h)))
+            except self.ray.exceptions.RayError:
+                out.append((h, None))
+        return out
+
+    def shutdown(self) -> None:
+        pass  # a local Ray is shut down when the process exits; a cluster stays up
+
+
+# ---------------------------------------------------------------------------------------------- sweep
+
+
+@dataclasses.dataclass
+class Outcome:
+    task: Task
+    status: str  # done | skipped (finished before) | failed | blocked (a cell it reads failed)
+    seconds: float = 0.0
+    frames: int = 0
+    error: str = ""
+
+
+def dedupe(tasks: Iterable[Task]) -> list[Task]:
+    """One task per run directory (experiments share cells); the evaluations of all of them."""
+    by_dir: dict[str, Task] = {}
+    for t in tasks:
+        if t.run_dir in by_dir:
+            kept = by_dir[t.run_dir]
+            keys = {e["key"] for e in kept.evals}
+            kept.evals += [e for e in t.evals if e["key"] not in keys]
+        else:
+            by_dir[t.run_dir] = dataclasses.replace(t, evals=list(t.evals))
+    return list(by_dir.values())
+
+
+def run_sweep(
+    tasks: list[Task],
+    workers: int = 2,
+    ray_address: str | None = None,
+    use_ray: bool = False,
+    progress: bool = True,
+    log: Callable[[str], None] | None = None,
+) -> list[Outcome]:
+    """Run every task not complete yet, ``workers`` at a time, in dependency order."""
+    from tqdm.auto import tqdm
+
+    tasks = dedupe(tasks)
+    outcomes: dict[str, Outcome] = {}
+    pending = []
+    for t in tasks:
+        if is_complete(t):
+            outcomes[t.run_dir] = Outcome(t, "skipped")
+        else:
+            pending.append(t)
+    bar = tqdm(total=len(tasks), initial=len(outcomes), desc="cells", unit="cell", disable=not progress, smoothing=0)
+    say = log or bar.write
+    for o in outcomes.values():
+        say(f"finished already: {o.task.name} ({o.task.run_dir})")
+    if not pending:
+        bar.close()
+        return [outcomes[t.run_dir] for t in tasks]
+    backend: PoolBackend | RayBackend = RayBackend(ray_address, workers) if use_ray else PoolBackend(workers)
+    running: dict[Any, Task] = {}
+    attempts: dict[str, int] = {}
+    base_frames: dict[str, int] = {}
+    trained = 0
+    start = time.perf_counter()
+
+    def finish(o: Outcome) -> None:
+        outcomes[o.task.run_dir] = o
+        bar.update(1)
+        if o.status == "done":
+            say(f"done: {o.task.name} in {o.seconds:.0f} s ({o.task.run_dir})")
+        else:
+            say(f"{o.status.upper()}: {o.task.name}: {o.error}")
+
+    try:
+        while pending or running:
+            for t in list(pending):
+                deps = [outcomes.get(d) for d in t.deps.values()]
+                if any(o is not None and o.status in ("failed", "blocked") for o in deps):
+                    pending.remove(t)
+                    finish(Outcome(t, "blocked", error="a cell whose agent it reads as knowledge failed"))
+                elif all(o is not None for o in deps) and len(running) < backend.workers:
+                    pending.remove(t)
+                    running[backend.submit(t)] = t
+                    base_frames.setdefault(t.run_dir, frames_so_far(t.run_dir))
+            if not running:  # what is left waits for a cell that is not in this sweep
+                for t in pending:
+                    finish(Outcome(t, "blocked", error="a cell whose agent it reads is not in this sweep"))
+                break
+            for handle, result in backend.wait(list(running), timeout=2.0):
+                t = running.pop(handle)
+                if result is None:  # the worker process died (killed, out of memory)
+                    attempts[t.run_dir] = attempts.get(t.run_dir, 0) + 1
+                    if attempts[t.run_dir] < 2:
+                        say(f"worker died while running {t.name}; starting it again from its last checkpoint")
+                        pending.insert(0, t)
+                    else:
+                        finish(Outcome(t, "failed", error="its worker process died twice (killed, or out of memory?)"))
+                    continue
+                if result["status"] == "done":
+                    trained += result["frames"]
+                finish(
+                    Outcome(
+                        t,
+                        result["status"],
+                        seconds=result["seconds"],
+                        frames=result.get("frames", 0),
+                        error=result.get("error", ""),
+                    )
+                )
+            now = sum(max(0, frames_so_far(t.run_dir) - base_frames.get(t.run_dir, 0)) for t in running.values())
+            fps = (trained + now) / max(time.perf_counter() - start, 1e-9)
+            bar.set_postfix_str(f"running {len(running)}, left {len(pending)}, {fps:,.0f} frames/s", refresh=True)
+    finally:
+        backend.shutdown()
+        bar.close()
+    return [outcomes[t.run_dir] for t in tasks if t.run_dir in outcomes]
+
+
+def command_line() -> str:
+    return shlex.join(["kgrl", *sys.argv[1:]]) if sys.argv and sys.argv[0].endswith("kgrl") else shlex.join(sys.argv)
+
+
+def record_sweep(
+    out: Path,
+    experiment: Any,
+    tasks: list[Task],
+    outcomes: list[Outcome],
+    budget_scale: float,
+    seeds: int,
+    command: str,
+) -> Path:
+    """``OUT/sweeps/<experiment>_x<scale>.json``: what was run, how, where and when, and how each task
+    ended; a later sweep of the same experiment and scale adds to it (``kgrl report`` reads these)."""
+    from kgrl.machine import machine_info
+
+    path = out / SWEEPS / f"{experiment.name}_x{budget_scale:g}.json"
+    old = json.loads(path.read_text()) if path.is_file() else {}
+    status = {o.task.run_dir: o for o in outcomes}
+    rows = {(r["cell_id"], r["seed"]): r for r in old.get("tasks", [])}
+    for t in tasks:
+        o = status.get(t.run_dir)
+        rows[(t.cell_id, t.seed)] = {
+            **dataclasses.asdict(t),
+            "run_dir": os.path.relpath(t.run_dir, out),
+            "status": o.status if o else "not run",
+            "error": o.error if o else "",
+        }
+    data = {
+        "experiment": experiment.name,
+        "title": experiment.title,
+        "source": experiment.source,
+        "metric": experiment.metric,
+        "threshold": experiment.threshold,
+        "notes": experiment.notes,
+        "report": experiment.report,
+        "budget_scale": budget_scale,
+        "seeds": max(seeds, old.get("seeds", 0)),
+        "commands": [*old.get("commands", []), {"command": command, "machine": machine_info()}],
+        "tasks": sorted(rows.values(), key=lambda r: (r["cell_id"], r["seed"])),
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(data, indent=2, default=str))
+    os.replace(tmp, path)
+    return path

@@ -1,0 +1,41 @@
+"""Knowledge for the sweep tests (tests/test_reproduce.py), given to the cells as ``tests.sweep_knowledge:NAME``."""
+
+from __future__ import annotations
+
+import glob
+import os
+import signal
+
+import torch as th
+
+
+def lean(obs: th.Tensor) -> th.Tensor:
+    """CartPole: push the cart the way the pole leans (a mask over the 2 actions)."""
+    mask = th.zeros(obs.shape[0], 2, device=obs.device)
+    mask[obs[:, 2] > 0, 1] = 1
+    mask[obs[:, 2] <= 0, 0] = 1
+    return mask
+
+
+def lean_or_die(obs: th.Tensor) -> th.Tensor:
+    """``lean``; but once a checkpoint matches the glob $KGRL_TEST_KILL_AFTER, the first time only (while the
+    marker file $KGRL_TEST_KILL_MARKER does not exist), it kills its own process with SIGKILL, as the OOM
+    killer would."""
+    marker, after = os.environ.get("KGRL_TEST_KILL_MARKER"), os.environ.get("KGRL_TEST_KILL_AFTER")
+    if marker and after and not os.path.exists(marker) and glob.glob(after):
+        with open(marker, "w") as f:
+            f.write(str(os.getpid()))
+        os.kill(os.getpid(), signal.SIGKILL)
+    return lean(obs)
+
+
+lean.kgrl_kind = "mask"  # type: ignore[attr-defined]
+lean_or_die.kgrl_kind = "mask"  # type: ignore[attr-defined]
+
+
+def broken(obs: th.Tensor) -> th.Tensor:
+    """A knowledge function with a bug: the failed-cell test."""
+    raise RuntimeError("this rule is broken on purpose")
+
+
+broken.kgrl_kind = "mask"  # type: ignore[attr-defined]

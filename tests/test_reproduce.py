@@ -1,0 +1,243 @@
+"""`kgrl reproduce` and `kgrl report`: experiments as data, a sweep that skips, resumes and reports
+failures, on a process pool and on a local Ray; and the evaluation during training they read."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch as th
+
+from kgrl.callbacks import EVALUATIONS, read_curve
+from kgrl.errors import ConfigError
+from kgrl.experiments.config import resolve_config
+from kgrl.experiments.runner import resume, train
+from kgrl.reproduce.report import bootstrap_band, write_reports
+from kgrl.reproduce.spec import EXPERIMENTS, expand, load_experiment
+from kgrl.reproduce.sweep import eval_path, export_path, record_sweep, run_sweep, snapshot_path
+
+TINY = Path(__file__).parent / "data" / "tiny_experiment.yml"
+SMALL = {"n_envs": 2, "eval_episodes": 3, "algo_kwargs": {"n_steps": 64, "batch_size": 64, "n_epochs": 1}}
+
+
+def _sweep(tmp_path: Path, **kwargs):
+    exp = load_experiment(str(TINY))
+    tasks = expand(exp, tmp_path)
+    outcomes = run_sweep(tasks, workers=2, progress=False, log=lambda _: None, **kwargs)
+    record_sweep(tmp_path, exp, tasks, outcomes, 1.0, 1, "pytest")
+    return tasks, {o.task.cell_id: o for o in outcomes}
+
+
+# ------------------------------------------------------------------------------------ experiments
+
+
+@pytest.mark.parametrize("name", EXPERIMENTS)
+def test_every_paper_experiment_loads_and_expands(name: str, tmp_path: Path) -> None:
+    exp = load_experiment(name)
+    tasks = expand(exp, tmp_path, seeds=2, budget_scale=0.1)
+    assert len(tasks) == 2 * len(exp.cells)
+    assert len({t.run_dir for t in tasks}) == len(tasks)
+    for t in tasks:
+        assert t.overrides["method"] in ("kgrl", "rl", "bc", "rl+bc")
+        if t.overrides["method"] == "bc":
+            assert t.overrides["timesteps"] == 0
+        else:
+            assert t.overrides["timesteps"] > 0
+
+
+def test_the_papers_cells_and_values() -> None:
+    table1 = load_experiment("table1")
+    paper = {row["name"]: row["paper"] for row in table1.report["tables"][0]["rows"]}
+    assert paper["PPO-KGRL"] == ["0.94 (0.77)", "0.88 (0.55)", "0.90 (0.55)", "0.54 (0)", "0.85 (0)"]
+    fig3 = load_experiment("fig3")
+    envs = {c.env for c in fig3.cells}
+    assert {e.removeprefix("MiniGrid-") for e in envs} == {
+        "Empty-5x5-v0", "Empty-Random-5x5-v0", "Empty-16x16-v0", "Unlock-v0", "DoorKey-5x5-v0", "DoorKey-8x8-v0"
+    }  # fmt: skip
+    for env in envs:
+        assert {c.method for c in fig3.cells if c.env == env} == {"bc", "rl", "rl+bc", "kgrl"}
+    table3 = load_experiment("table3")
+    assert [r["paper"] for r in table3.report["tables"][0]["rows"]][1] == ["0.61", "0.99", "0.99", "0.98"]
+
+
+def test_budget_scale_scales_budgets_snapshots_and_schedules(tmp_path: Path) -> None:
+    exp = load_experiment("table3")
+    full = {t.cell_id: t for t in expand(exp, tmp_path, seeds=1)}
+    tenth = {t.cell_id: t for t in expand(exp, tmp_path, seeds=1, budget_scale=0.1)}
+    assert full["pnp-sac"].overrides["timesteps"] == 1_000_000
+    assert tenth["pnp-sac"].overrides["timesteps"] == 100_000
+    assert tenth["pnp-sac"].snapshots == [10_000, 20_000]
+    assert [e["snapshot"] for e in tenth["pnp-sac"].evals] == [10_000, 20_000, None]
+    assert tenth["pnp-sac"].overrides["eval_every"] == 5_000  # 20 evaluations either way
+    # Below scale 1 the PickAndPlace cells take the smaller nets; at scale 1, the paper's.
+    assert tenth["pnp-sac"].overrides["policy_kwargs"]["net_arch"] == [256, 256, 256]
+    assert "policy_kwargs" not in full["pnp-sac"].overrides
+    assert full["pnp-sac"].run_dir != tenth["pnp-sac"].run_dir
+
+
+def test_experiments_share_the_cells_they_both_define(tmp_path: Path) -> None:
+    dirs = {
+        name: {t.cell_id: t.run_dir for t in expand(load_experiment(name), tmp_path, seeds=1)}
+        for name in ("fig6", "table2", "table3")
+    }
+    assert dirs["fig6"]["pnp-kgrl-all"] == dirs["table2"]["pnp-kgrl-all"] == dirs["table3"]["pnp-kgrl-all"]
+    assert dirs["fig6"]["reach-kgrl"] == dirs["table2"]["reach-kgrl"]
+    assert dirs["fig6"]["pnp-sac"] == dirs["table3"]["pnp-sac"]
+
+
+def test_only_selects_cells_and_the_cells_they_read(tmp_path: Path) -> None:
+    tasks = expand(load_experiment("fig5"), tmp_path, seeds=2, only="reuse-unlock-kg3")
+    assert sorted({t.cell_id for t in tasks}) == ["reuse-unlock-kg3", "unlock"]
+    reuse = next(t for t in tasks if t.cell_id == "reuse-unlock-kg3" and t.seed == 1)
+    assert reuse.deps == {"unlock": next(t.run_dir for t in tasks if t.cell_id == "unlock" and t.seed == 1)}
+    by_env = expand(load_experiment("fig3"), tmp_path, seeds=1, only="DoorKey-5x5")
+    assert {t.env for t in by_env} == {"MiniGrid-DoorKey-5x5-v0"} and len(by_env) == 4
+
+
+def test_bad_experiments_are_refused_by_name(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match=r"unknown experiment 'fig9'.*fig3"):
+        load_experiment("fig9")
+    with pytest.raises(ConfigError, match="matches no cell"):
+        expand(load_experiment("table1"), tmp_path, only="Nothing-Like-This")
+    bad = tmp_path / "bad.yml"
+    bad.write_text(TINY.read_text().replace('"tests.sweep_knowledge:lean_or_die"', '"@nowhere"'))
+    with pytest.raises(ConfigError, match=r"'@nowhere'.*no cell has id 'nowhere'"):
+        load_experiment(str(bad))
+    bad.write_text(TINY.read_text().replace('"plain:short"', '"plain:long"'))
+    with pytest.raises(ConfigError, match="eval 'long' of cell plain"):
+        load_experiment(str(bad))
+    bad.write_text(TINY.read_text().replace("timesteps: 512\n    config: *small\n    export", "stepz: 5\n    export"))
+    with pytest.raises(ConfigError, match=r"unknown key.*stepz"):
+        load_experiment(str(bad))
+
+
+# ------------------------------------------------------------------------------------------ sweeps
+
+
+@pytest.mark.expensive
+def test_sweep_runs_resumes_a_killed_cell_skips_and_reports(tmp_path: Path, monkeypatch) -> None:
+    marker = tmp_path / "killed"
+    monkeypatch.setenv("KGRL_TEST_KILL_MARKER", str(marker))
+    monkeypatch.setenv("KGRL_TEST_KILL_AFTER", str(tmp_path / "runs" / "*" / "ppo-kgrl_*" / "s0" / "checkpoints" / "*"
+                                                    / "manifest.json"))
+    tasks, outcomes = _sweep(tmp_path)
+    assert marker.is_file()  # the lean cell's worker was killed (SIGKILL) once in the middle of training...
+    assert {c: o.status for c, o in outcomes.items()} == {"plain": "done", "lean": "done"}
+    by_id = {t.cell_id: t for t in tasks}
+    lean = Path(by_id["lean"].run_dir)
+    info = json.loads((lean / "train.json").read_text())
+    assert info["resumed_from"] is not None  # ...and went on from its checkpoint, to the frame count
+    assert info["timesteps"] == 512
+    assert export_path(lean, "lean_agent").is_file()
+    plain = Path(by_id["plain"].run_dir)
+    assert json.loads(eval_path(plain, "short").read_text())["episodes"] == 2
+    frames = [p["frames"] for p in read_curve(plain / EVALUATIONS)]
+    assert frames[0] == 0 and frames[-1] == 512 and frames == sorted(frames)
+
+    mtimes = {t.cell_id: (Path(t.run_dir) / "model.zip").stat().st_mtime_ns for t in tasks}
+    _, again = _sweep(tmp_path)
+    assert {c: o.status for c, o in again.items()} == {"plain": "skipped", "lean": "skipped"}
+    assert {t.cell_id: (Path(t.run_dir) / "model.zip").stat().st_mtime_ns for t in tasks} == mtimes
+
+    written = write_reports(tmp_path)
+    md = next(p for p in written if p.suffix == ".md").read_text()
+    assert "| PPO | " in md and "| 9.9 |" in md and "| 8.8 |" in md  # the paper's column beside ours
+    row = next(line for line in md.splitlines() if line.startswith("| PPO | "))
+    plain_final = json.loads((plain / "eval.json").read_text())
+    assert f"{plain_final['mean_return']:.2f} ({plain_final['min_return']:.2f}) [1]" in row
+    assert "Frames to mean return 20" in md and "`pytest`" in md
+    png = next(p for p in written if p.name.endswith("_curves.png"))
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5_000
+
+
+@pytest.mark.expensive
+def test_a_failed_cell_is_reported_and_the_others_go_on(tmp_path: Path) -> None:
+    text = TINY.read_text().replace("lean_or_die", "broken")
+    text = text.replace("report:", "  - {id: reuse, env: CartPole-v1, timesteps: 128, knowledge: ['@lean']}\nreport:")
+    exp_file = tmp_path / "broken.yml"
+    exp_file.write_text(text)
+    exp = load_experiment(str(exp_file))
+    outcomes = {o.task.cell_id: o for o in run_sweep(expand(exp, tmp_path), workers=2, progress=False)}
+    assert outcomes["plain"].status == "done"
+    assert outcomes["lean"].status == "failed" and "broken on purpose" in outcomes["lean"].error
+    assert outcomes["reuse"].status == "blocked"
+
+
+@pytest.mark.expensive
+def test_the_same_sweep_on_a_local_ray(tmp_path: Path) -> None:
+    pytest.importorskip("ray")  # the test extra installs it
+    import ray
+
+    text = TINY.read_text().replace("tests.sweep_knowledge:lean_or_die", "tests.sweep_knowledge:lean")
+    exp_file = tmp_path / "ray.yml"
+    exp_file.write_text(text)
+    exp = load_experiment(str(exp_file))
+    try:
+        outcomes = run_sweep(expand(exp, tmp_path), workers=2, use_ray=True, progress=False)
+    finally:
+        ray.shutdown()
+    assert [o.status for o in outcomes] == ["done", "done"]
+    assert all((Path(o.task.run_dir) / "train.json").is_file() for o in outcomes)
+    assert export_path(outcomes[1].task.run_dir, "lean_agent").is_file()
+
+
+# ------------------------------------------------------------------------------ evaluation curves
+
+
+def _cfg(**over):
+    return resolve_config(env="CartPole-v1", algo="ppo", overrides={"method": "rl", "timesteps": 384, **SMALL, **over})
+
+
+def test_evaluation_during_training_changes_nothing_in_the_training(tmp_path: Path) -> None:
+    train(_cfg(), tmp_path / "plain", progress_bar=False)
+    train(_cfg(eval_every=128, eval_curve_episodes=2), tmp_path / "curve", progress_bar=False)
+    from stable_baselines3 import PPO
+
+    a = PPO.load(tmp_path / "plain" / "model.zip").policy.state_dict()
+    b = PPO.load(tmp_path / "curve" / "model.zip").policy.state_dict()
+    for k in a:
+        assert th.equal(a[k], b[k]), k  # the evaluation's random draws are put back
+    points = read_curve(tmp_path / "curve" / EVALUATIONS)
+    assert [p["frames"] for p in points] == [0, 128, 256, 384]
+    assert all(p["episodes"] == 2 and p["deterministic"] is True for p in points)
+    assert not (tmp_path / "plain" / EVALUATIONS).exists()
+
+
+def test_a_resumed_run_keeps_the_curve_up_to_its_checkpoint(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    cfg = _cfg(eval_every=128, eval_curve_episodes=2, checkpoint_freq=128, keep_checkpoints=10)
+    train(cfg, run, progress_bar=False)
+    whole = read_curve(run / EVALUATIONS)
+    # As if killed after frame 384 with the last checkpoint at 256: the points after it are redone.
+    for name in ("model.zip", "train.json"):
+        (run / name).unlink()
+    for ckpt in (run / "checkpoints").iterdir():
+        if int(ckpt.name.split("-")[-1]) > 256:
+            shutil.rmtree(ckpt)
+    with (run / EVALUATIONS).open("a") as f:
+        f.write('{"frames": 999, "mean_return": 0.0')  # a line cut short by the kill
+    resume(run, progress_bar=False)
+    again = read_curve(run / EVALUATIONS)
+    assert [p["frames"] for p in again] == [p["frames"] for p in whole]
+    assert np.allclose([p["mean_return"] for p in again], [p["mean_return"] for p in whole])
+
+
+def test_snapshots_are_saved_at_their_frames(tmp_path: Path) -> None:
+    from kgrl.reproduce.sweep import Snapshots
+
+    train(_cfg(), tmp_path / "run", progress_bar=False, callbacks=[Snapshots(tmp_path / "run", [100, 256])])
+    assert snapshot_path(tmp_path / "run", 100).is_file() and snapshot_path(tmp_path / "run", 256).is_file()
+
+
+def test_bootstrap_band_holds_the_mean() -> None:
+    rng = np.random.default_rng(0)
+    values = rng.random((5, 7))
+    low, high = bootstrap_band(values)
+    mean = values.mean(axis=0)
+    assert np.all(low <= mean) and np.all(mean <= high) and np.all(high - low > 0)
+    assert bootstrap_band(values[:1]) is None
+    same = bootstrap_band(np.ones((3, 4)))
+    assert np.all(same[0] == 1) and np.all(same[1] == 1)
