@@ -241,3 +241,18 @@ def test_bootstrap_band_holds_the_mean() -> None:
     assert bootstrap_band(values[:1]) is None
     same = bootstrap_band(np.ones((3, 4)))
     assert np.all(same[0] == 1) and np.all(same[1] == 1)
+
+
+def test_cli_lists_cells_and_names_bad_input(tmp_path: Path, capsys) -> None:
+    from kgrl.cli import main
+
+    assert main(["reproduce", str(TINY), "--list", "--out", str(tmp_path)]) == 0
+    listed = capsys.readouterr().out
+    assert "tiny_experiment/plain/s0" in listed and "512 frames" in listed and str(tmp_path) in listed
+    assert main(["reproduce", "fig9"]) == 2
+    assert "unknown experiment 'fig9'" in capsys.readouterr().err
+    assert main(["reproduce", "table1", "--only", "Nothing-Like-This", "--list"]) == 2
+    assert main(["reproduce", "table1", "--budget-scale", "0", "--list"]) == 2
+    assert "--budget-scale must be > 0" in capsys.readouterr().err
+    assert main(["report", str(tmp_path)]) == 2
+    assert "holds no sweep records" in capsys.readouterr().err

@@ -373,6 +373,7 @@ def record_sweep(
             "status": o.status if o else "not run",
             "error": o.error if o else "",
         }
+    order = {c.id: i for i, c in enumerate(experiment.cells)}  # the report follows the file's order
     data = {
         "experiment": experiment.name,
         "title": experiment.title,
@@ -384,7 +385,7 @@ def record_sweep(
         "budget_scale": budget_scale,
         "seeds": max(seeds, old.get("seeds", 0)),
         "commands": [*old.get("commands", []), {"command": command, "machine": machine_info()}],
-        "tasks": sorted(rows.values(), key=lambda r: (r["cell_id"], r["seed"])),
+        "tasks": sorted(rows.values(), key=lambda r: (order.get(r["cell_id"], len(order)), r["seed"])),
     }
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp")
