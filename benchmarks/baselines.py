@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from stable_baselines3.common.callbacks import BaseCallback
+from kgrl.callbacks import EVALUATIONS  # what kgrl train's --eval-every writes
 
 MINIGRID = ("MiniGrid-DoorKey-5x5-v0", "MiniGrid-Unlock-v0")
 FETCH = ("FetchReach-v4",)
@@ -44,52 +44,6 @@ DEFAULT_METHODS = {"minigrid": ("BC", "RL", "RL+BC", "KGRL", "A2T", "KoGuN"), "f
 THRESHOLD = 0.9
 
 
-CURVE_SEED_OFFSET = 30_000  # evaluation-curve episodes: seeds apart from training and the final evaluation
-EVALUATIONS = "evaluations.jsonl"
-
-
-class PeriodicEval(BaseCallback):
-    """Every ``every`` frames, ``episodes`` evaluation episodes on envs of their own (the same seeds each
-    time), as the run's own evaluation acts (greedy on Fetch, sampled on MiniGrid); one JSON line each in
-    ``RUN_DIR/evaluations.jsonl``."""
-
-    def __init__(self, cfg: Any, run_dir: Path, every: int, episodes: int):
-        super().__init__()
-        self.cfg, self.path, self.every, self.episodes = cfg, run_dir / EVALUATIONS, every, episodes
-        self._bucket = -1
-
-    def _on_training_start(self) -> None:
-        self.path.unlink(missing_ok=True)
-        self._evaluate()
-
-    def _on_step(self) -> bool:
-        if self.num_timesteps // self.every > self._bucket:
-            self._evaluate()
-        return True
-
-    def _on_training_end(self) -> None:
-        self._evaluate()
-
-    def _evaluate(self) -> None:
-        from kgrl.envs import is_minigrid, make_env
-        from kgrl.evaluation import evaluate
-        from kgrl.experiments.runner import env_spec
-
-        self._bucket = self.num_timesteps // self.every
-        seed = self.cfg.seed + CURVE_SEED_OFFSET
-        env = make_env(env_spec(self.cfg), n_envs=min(self.episodes, 10), seed=seed)
-        greedy = (
-            self.cfg.deterministic_eval if self.cfg.deterministic_eval is not None else not is_minigrid(self.cfg.env)
-        )
-        result = evaluate(self.model, env, self.episodes, deterministic=greedy)
-        env.close()
-        point = {
-            "frames": int(self.num_timesteps),
-            "mean_return": result.mean_return,
-            "success_rate": result.success_rate,
-        }
-        with self.path.open("a") as f:
-            f.write(json.dumps(point) + "\n")
 
 
 def _family(env: str) -> str:
@@ -130,10 +84,11 @@ def cmd_run(args: argparse.Namespace) -> int:
         if is_finished(run_dir):
             print(f"[{i}/{len(cells)}] {env} {label} seed {seed}: finished already", flush=True)
             continue
-        cfg = resolve_config(env=env, algo=algo, overrides={**METHODS[label], "seed": seed, "threads": 1})
+        curve = {"eval_every": args.eval_every, "eval_curve_episodes": args.eval_episodes} if args.eval_every else {}
+        overrides = {**METHODS[label], "seed": seed, "threads": 1, **curve}
+        cfg = resolve_config(env=env, algo=algo, overrides=overrides)
         start = time.perf_counter()
-        callbacks = [PeriodicEval(cfg, run_dir, args.eval_every, args.eval_episodes)] if args.eval_every else []
-        _, result = train(cfg, run_dir, progress_bar=False, overwrite=True, callbacks=callbacks)
+        _, result = train(cfg, run_dir, progress_bar=False, overwrite=True)
         print(
             f"[{i}/{len(cells)}] {env} {label} seed {seed}: {cfg.timesteps} frames in "
             f"{time.perf_counter() - start:.0f} s; {result.summary()}",
