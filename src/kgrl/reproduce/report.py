@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import statistics
+import textwrap
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -245,7 +246,8 @@ def plot_curves(sweep: Sweep, path: Path) -> Path | None:
     for ax in list(axes.flat)[len(groups) :]:
         ax.axis("off")
     scale = "" if sweep.scale == 1 else f", budget scale {sweep.scale:g}"
-    fig.suptitle(f"{sweep.data['title']}{scale}: mean over seeds (n), 95% bootstrap band", fontsize=10)
+    title = f"{sweep.data['title']}{scale}: mean over seeds (n), 95% bootstrap band"
+    fig.suptitle(textwrap.fill(title, width=55 * cols), fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
