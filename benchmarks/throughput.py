@@ -3,7 +3,9 @@
 Both models are built exactly as ``kgrl train`` builds them (``resolve_config`` with the ppo preset,
 ``method`` kgrl or rl, then ``build_model``): MiniGridCNN, net_arch pi [64] / vf [64], tanh, the same
 PPO hyperparameters, a DummyVecEnv of 16 envs; PPO-KGRL attends over get_key, open_door, go_to_goal.
-The raw-env rate steps the same kind of vec env with random actions and no model at all.
+The raw-env rate steps the same kind of vec env with random actions and no model at all. "PPO-KGRL, SB3's
+PPO" is the same KGRL policy on SB3's own PPO class, which calls the knowledge again in every epoch;
+``kgrl train`` uses :class:`kgrl.algos.KGRLPPO`, which computes it once per collected state (issue 12).
 Variants are interleaved (raw, PPO, PPO-KGRL, raw, ...) and medians reported, because a shared
 machine's load drifts.
 """
@@ -51,14 +53,27 @@ def train_fps(model: Any, frames: int) -> float:
     return (model.num_timesteps - before) / (time.perf_counter() - start)
 
 
+def on_sb3_ppo(model: Any) -> Any:
+    """The same policy (class, settings and weights) and env on SB3's own ``PPO`` class."""
+    from stable_baselines3 import PPO
+
+    kwargs = {k: getattr(model, k) for k in ("n_steps", "batch_size", "n_epochs", "gamma", "gae_lambda", "ent_coef")}
+    kwargs.update(vf_coef=model.vf_coef, max_grad_norm=model.max_grad_norm, learning_rate=model.learning_rate)
+    kwargs.update(clip_range=model.clip_range, device=model.device)
+    other = PPO(type(model.policy), model.env, policy_kwargs=model.policy_kwargs, **kwargs)
+    other.policy.load_state_dict(model.policy.state_dict())
+    return other
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     set_threads(args.threads)
     models = {"ppo": build(args.env, "rl", n_envs=args.n_envs), "kgrl": build(args.env, "kgrl", n_envs=args.n_envs)}
+    models["kgrl_sb3"] = on_sb3_ppo(build(args.env, "kgrl", n_envs=args.n_envs))
     for m in models.values():  # warm-up: first rollout, allocator, lazy imports
         m.learn(m.n_steps * m.n_envs, reset_num_timesteps=False)
-    fps: dict[str, list[float]] = {"raw": [], "ppo": [], "kgrl": []}
+    fps: dict[str, list[float]] = {"raw": [], "ppo": [], "kgrl": [], "kgrl_sb3": []}
     for r in range(args.repeats):
-        order = ["raw", "ppo", "kgrl"] if r % 2 == 0 else ["kgrl", "ppo", "raw"]
+        order = ["raw", "ppo", "kgrl", "kgrl_sb3"] if r % 2 == 0 else ["kgrl_sb3", "kgrl", "ppo", "raw"]
         for name in order:
             if name == "raw":
                 fps["raw"].append(raw_env_fps(args.env, args.frames, args.n_envs, seed=r))
@@ -73,8 +88,15 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "kgrl_over_raw_env": med["kgrl"] / med["raw"],
         # ratio of the paired (same repeat) measurements, less sensitive to load drift between repeats
         "kgrl_over_ppo_paired_median": median([k / p for k, p in zip(fps["kgrl"], fps["ppo"])]),
+        "kgrl_sb3_over_ppo": med["kgrl_sb3"] / med["ppo"],
+        "kgrl_over_kgrl_sb3_paired_median": median([k / p for k, p in zip(fps["kgrl"], fps["kgrl_sb3"])]),
     }
-    labels = {"raw": "raw env (random actions)", "ppo": "PPO (SB3)", "kgrl": "PPO-KGRL (3 rules)"}
+    labels = {
+        "raw": "raw env (random actions)",
+        "ppo": "PPO (SB3)",
+        "kgrl": "PPO-KGRL (3 rules; KGRLPPO: knowledge once per state)",
+        "kgrl_sb3": "PPO-KGRL on SB3's PPO (knowledge in every epoch)",
+    }
     print_table(
         f"Training throughput on {args.env}, {args.n_envs} envs, {args.frames} frames x {args.repeats} "
         f"(torch threads {args.threads or 'default'})",

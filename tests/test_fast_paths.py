@@ -3,6 +3,7 @@
 - MiniGrid rules: one matrix product per rule vs a per-direction reference written here.
 - Knowledge validation: one combined check per call, still catching a bad output on the first call.
 - ``KGRLHead``: one stacked log-softmax for all mask knowledge vs one per knowledge.
+- ``KGRLPPO``: each knowledge computed once per collected state vs SB3's PPO calling it in every epoch.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from kgrl.errors import KnowledgeOutputError
 from kgrl.knowledge import Knowledge, get_knowledge
 from kgrl.knowledge.minigrid import DOOR, DOOR_OPEN, FORWARD, GOAL, KEY, LEFT, PICKUP, RIGHT, TOGGLE
 from kgrl.policies.core import KGRLHead
+from tests.user_knowledge import CALLS
 
 
 def reference_mask(target: th.Tensor, act_in_front: int | None) -> th.Tensor:
@@ -122,3 +124,74 @@ def test_mixed_kinds_still_work():
     assert out.shape == (2, 2, 3)
     assert th.allclose(out[:, 0], th.tensor([0.2, 0.3, 0.5]))
     assert th.allclose(out[:, 1], F.softmax(th.tensor([1.0, 0.0, 0.0]), dim=-1))
+
+
+# ----------------------------------------------------------------------- knowledge once per state
+
+def _ppo_pair(env_id: str, knowledge: list[str] | None = None, n_envs: int = 4):
+    """The same PPO-KGRL run twice: SB3's PPO and KGRLPPO, same seed, policy and settings."""
+    from stable_baselines3 import PPO
+
+    from kgrl.algos import KGRLPPO
+    from kgrl.envs import make_env
+    from kgrl.experiments.config import resolve_config
+    from kgrl.experiments.runner import build_model, env_spec
+
+    over = {"n_envs": n_envs, "seed": 3, "algo_kwargs": {"n_steps": 32, "batch_size": 32, "n_epochs": 3}}
+    if knowledge is not None:
+        over["knowledge"] = knowledge
+    cfg = resolve_config(env=env_id, algo="ppo", overrides=over)
+    fast = build_model(cfg, make_env(env_spec(cfg), n_envs=n_envs, seed=cfg.seed))
+    assert isinstance(fast, KGRLPPO)
+    env = make_env(env_spec(cfg), n_envs=n_envs, seed=cfg.seed)
+    plain = PPO(type(fast.policy), env, seed=cfg.seed, policy_kwargs=fast.policy_kwargs, **cfg.algo_kwargs)
+    plain.policy.load_state_dict(fast.policy.state_dict())
+    return plain, fast
+
+
+def _learn(model, frames: int) -> None:
+    model.set_random_seed(3)  # each from the same random state, whichever learns first
+    model.learn(frames)
+
+
+@pytest.mark.parametrize("env_id", ["MiniGrid-DoorKey-5x5-v0", "FetchReach-v4"])
+def test_knowledge_once_per_state_trains_exactly_as_sb3_ppo(env_id: str) -> None:
+    if env_id.startswith("Fetch"):
+        pytest.importorskip("gymnasium_robotics")
+    plain, fast = _ppo_pair(env_id)  # MiniGrid: the three rules, one group; Fetch: dict obs, a Gaussian
+    _learn(plain, 256)
+    _learn(fast, 256)
+    a, b = plain.policy.state_dict(), fast.policy.state_dict()
+    assert a.keys() == b.keys()
+    for k in a:
+        assert th.equal(a[k], b[k]), k  # bit for bit, after 2 rollouts of 3 epochs
+
+
+def test_knowledge_is_called_once_per_rollout_in_training() -> None:
+    spec = "tests.user_knowledge:counted_lean"
+    plain, fast = _ppo_pair("CartPole-v1", knowledge=[spec], n_envs=2)
+    for model, trained in ((plain, []), (fast, [])):
+        CALLS.clear()
+        _learn(model, 64)  # one rollout of 2 envs x 32 steps, then 3 epochs of 2 minibatches of 32
+        trained.extend(n for n in CALLS if n != 2)  # acting calls it on the 2 envs' states
+        if model is plain:
+            assert trained == [32] * 6  # SB3's PPO: every minibatch of every epoch
+        else:
+            assert trained == [64]  # KGRLPPO: once, for all 64 collected states
+    assert plain.policy.state_dict().keys() == fast.policy.state_dict().keys()
+    for k, v in plain.policy.state_dict().items():
+        assert th.equal(v, fast.policy.state_dict()[k]), k
+
+
+def test_cached_outputs_serve_only_their_own_batch() -> None:
+    head = KGRLHead(
+        [get_knowledge("go_to_goal")], gym.spaces.Discrete(7), latent_dim=4, features_dim=4, d_k=4, beta="one"
+    )
+    obs = th.zeros(3, 3, 7, 7)
+    other = obs.clone()
+    fake = th.full((3, 1, 7), 0.5)
+    head.cache_outputs(obs, fake)
+    assert head._outputs(obs, 3, th.float32) is fake
+    assert th.equal(head._outputs(other, 3, th.float32), head.knowledge_outputs(other))  # same values, recomputed
+    head.set_knowledge([get_knowledge("go_to_goal"), get_knowledge("get_key")])
+    assert head._outputs(obs, 3, th.float32).shape == (3, 2, 7)  # a new set forgets the old outputs

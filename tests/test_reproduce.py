@@ -103,7 +103,7 @@ def test_bad_experiments_are_refused_by_name(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="matches no cell"):
         expand(load_experiment("table1"), tmp_path, only="Nothing-Like-This")
     bad = tmp_path / "bad.yml"
-    bad.write_text(TINY.read_text().replace('"tests.sweep_knowledge:lean_or_die"', '"@nowhere"'))
+    bad.write_text(TINY.read_text().replace('"tests.user_knowledge:lean_or_die"', '"@nowhere"'))
     with pytest.raises(ConfigError, match=r"'@nowhere'.*no cell has id 'nowhere'"):
         load_experiment(str(bad))
     bad.write_text(TINY.read_text().replace('"plain:short"', '"plain:long"'))
@@ -171,7 +171,7 @@ def test_the_same_sweep_on_a_local_ray(tmp_path: Path) -> None:
     pytest.importorskip("ray")  # the test extra installs it
     import ray
 
-    text = TINY.read_text().replace("tests.sweep_knowledge:lean_or_die", "tests.sweep_knowledge:lean")
+    text = TINY.read_text().replace("tests.user_knowledge:lean_or_die", "tests.user_knowledge:lean")
     exp_file = tmp_path / "ray.yml"
     exp_file.write_text(text)
     exp = load_experiment(str(exp_file))

@@ -26,6 +26,7 @@ def _kgrl_classes() -> dict[str, type[BaseAlgorithm]]:
 
     return {
         "bc": algos.KnowledgeOnly,
+        "ppo_kgrl": algos.KGRLPPO,
         "ppo_bc": algos.PPOBC,
         "a2c_bc": algos.A2CBC,
         "sac_bc": algos.SACBC,
@@ -34,7 +35,7 @@ def _kgrl_classes() -> dict[str, type[BaseAlgorithm]]:
 
 def algo_class(algo: str | type[BaseAlgorithm], data: dict[str, Any] | None = None) -> type[BaseAlgorithm]:
     """The algorithm class for ``algo``, or kgrl's subclass of it that saved ``data``: each records itself
-    as ``kgrl_algo`` (``bc``, ``ppo_bc``, ``a2c_bc``, ``sac_bc``); a SAC model whose data says it trained
+    as ``kgrl_algo`` (``bc``, ``ppo_kgrl``, ``ppo_bc``, ``a2c_bc``, ``sac_bc``); a SAC model whose data says it trained
     its inner policy apart (``inner_target_entropy``) is an :class:`~kgrl.algos.InnerPolicySAC`."""
     if not isinstance(algo, str):
         return algo

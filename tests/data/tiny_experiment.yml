@@ -17,7 +17,7 @@ cells:
     label: PPO-KGRL
     env: CartPole-v1
     method: kgrl
-    knowledge: ["tests.sweep_knowledge:lean_or_die"]
+    knowledge: ["tests.user_knowledge:lean_or_die"]
     timesteps: 512
     config: *small
     export: lean_agent

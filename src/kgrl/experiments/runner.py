@@ -233,7 +233,8 @@ def uses_inner_sac(cfg: RunConfig) -> bool:
 
 def algo_class_for(cfg: RunConfig) -> type[BaseAlgorithm]:
     """The algorithm class for the config: SB3's, or kgrl's subclass of it for the method
-    (:class:`~kgrl.algos.InnerPolicySAC` with ``inner_sac``, PPO-BC / A2C-BC / SAC-BC for ``rl+bc``,
+    (:class:`~kgrl.algos.KGRLPPO` for PPO-KGRL, :class:`~kgrl.algos.InnerPolicySAC` with ``inner_sac``,
+    PPO-BC / A2C-BC / SAC-BC for ``rl+bc``,
     :class:`~kgrl.algos.KnowledgeOnly` for ``bc``)."""
     from kgrl import algos
 
@@ -243,6 +244,8 @@ def algo_class_for(cfg: RunConfig) -> type[BaseAlgorithm]:
         return {"ppo": algos.PPOBC, "a2c": algos.A2CBC, "sac": algos.SACBC}[cfg.algo]
     if uses_inner_sac(cfg):
         return algos.InnerPolicySAC
+    if cfg.method == "kgrl" and cfg.algo == "ppo":
+        return algos.KGRLPPO  # each knowledge computed once per collected state, not once per epoch
     return ALGO_CLASSES[cfg.algo]
 
 

@@ -162,6 +162,7 @@ class KGRLHead(nn.Module):
 
         :return: ``(added, removed)`` names.
         """
+        self.cache_outputs(None)  # outputs of another set
         ks = resolve(knowledge)
         if not ks and not self.use_inner:
             raise ValueError("without the inner policy the knowledge set cannot be empty: nothing would act")
@@ -226,7 +227,7 @@ class KGRLHead(nn.Module):
         if self.beta == "norm":
             keys = self.keys.matrix(self.names) if keys is None else keys
             beta = query.norm(dim=-1, keepdim=True) * keys.norm(dim=-1)  # (B, n)
-        stacked = evaluate_stacked(self.knowledge, obs, self.n_actions, query.dtype)  # a group of rules runs once
+        stacked = self._outputs(obs, batch, query.dtype)
         if all(k.kind == "probs" for k in self.knowledge):
             return stacked
         # Masks become softmax(beta * mask); probability outputs pass through as they are.
@@ -242,12 +243,33 @@ class KGRLHead(nn.Module):
         if not self.knowledge:
             empty = like.new_zeros(batch, 0, self.action_dim)
             return empty, empty
+        return self._outputs(obs, batch, like.dtype)
+
+    def knowledge_outputs(self, obs: Obs, dtype: th.dtype = th.float32) -> Any:
+        """What the knowledge says for a batch, before any learned parameter is read: discrete, the outputs
+        stacked ``(B, n, A)`` (masks as given, probabilities as given; each knowledge, or group of rules,
+        called once); continuous, the components' pre-tanh means and log-stds, each ``(B, n, D)``."""
+        if self.discrete:
+            return evaluate_stacked(self.knowledge, obs, self.n_actions, dtype)
         means, log_stds = [], []
         for mean, log_std in evaluate_knowledge(self.knowledge, obs, self.action_dim):
-            scaled = 2.0 * (mean.to(like.dtype) - self._low) / self._span - 1.0
+            scaled = 2.0 * (mean.to(dtype) - self._low) / self._span - 1.0
             means.append(knowledge_pre_tanh_mean(scaled))
-            log_stds.append(log_std.to(like.dtype).expand_as(mean))
+            log_stds.append(log_std.to(dtype).expand_as(mean))
         return th.stack(means, dim=1), th.stack(log_stds, dim=1)
+
+    def cache_outputs(self, obs: Obs | None, outputs: Any = None) -> None:
+        """Use ``outputs`` (:meth:`knowledge_outputs` of ``obs``, computed earlier) instead of calling the
+        knowledge again, for this very ``obs`` object only (checked by identity, so no other batch can
+        read them); ``None`` forgets them. A rollout buffer that computed them once per collected state
+        hands them over this way (:class:`kgrl.algos.KGRLPPO`)."""
+        self._cached = None if obs is None else (obs, outputs)
+
+    def _outputs(self, obs: Obs, batch: int, dtype: th.dtype) -> Any:
+        cached = getattr(self, "_cached", None)
+        if cached is not None and cached[0] is obs:
+            return cached[1]
+        return self.knowledge_outputs(obs, dtype)
 
     def distribution(
         self,

@@ -1,4 +1,4 @@
-"""Knowledge for the sweep tests (tests/test_reproduce.py), given to the cells as ``tests.sweep_knowledge:NAME``."""
+"""Knowledge that tests give as ``tests.user_knowledge:NAME``, as a user gives their own (``module:function``)."""
 
 from __future__ import annotations
 
@@ -7,6 +7,8 @@ import os
 import signal
 
 import torch as th
+
+CALLS: list[int] = []  # the batch size of each call of counted_lean
 
 
 def lean(obs: th.Tensor) -> th.Tensor:
@@ -39,3 +41,12 @@ def broken(obs: th.Tensor) -> th.Tensor:
 
 
 broken.kgrl_kind = "mask"  # type: ignore[attr-defined]
+
+
+def counted_lean(obs: th.Tensor) -> th.Tensor:
+    """``lean``, recording each call's batch size in ``CALLS``."""
+    CALLS.append(obs.shape[0])
+    return lean(obs)
+
+
+counted_lean.kgrl_kind = "mask"  # type: ignore[attr-defined]
