@@ -345,7 +345,8 @@ def run_sweep(
 
 
 def command_line() -> str:
-    return shlex.join(["kgrl", *sys.argv[1:]]) if sys.argv and sys.argv[0].endswith("kgrl") else shlex.join(sys.argv)
+    """The command as a user types it (``kgrl ...``, also when run as ``python -m kgrl.cli``)."""
+    return shlex.join(["kgrl", *sys.argv[1:]])
 
 
 def record_sweep(
