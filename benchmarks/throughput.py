@@ -26,6 +26,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", type=int, default=32_768, help="training frames per repeat (multiple of 2048)")
     p.add_argument("--repeats", type=int, default=3, help="interleaved repeats; medians are reported")
     p.add_argument("--n-envs", type=int, default=16, help="envs in the DummyVecEnv")
+    p.add_argument(
+        "--knowledge",
+        nargs="+",
+        default=None,
+        help="PPO-KGRL's knowledge (default: the preset's three rules), e.g. an exported agent's .kgrl file",
+    )
 
 
 def raw_env_fps(env_id: str, frames: int, n_envs: int, seed: int = 0) -> float:
@@ -67,8 +73,9 @@ def on_sb3_ppo(model: Any) -> Any:
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     set_threads(args.threads)
-    models = {"ppo": build(args.env, "rl", n_envs=args.n_envs), "kgrl": build(args.env, "kgrl", n_envs=args.n_envs)}
-    models["kgrl_sb3"] = on_sb3_ppo(build(args.env, "kgrl", n_envs=args.n_envs))
+    kgrl = {"n_envs": args.n_envs, "knowledge": args.knowledge}
+    models = {"ppo": build(args.env, "rl", n_envs=args.n_envs), "kgrl": build(args.env, "kgrl", **kgrl)}
+    models["kgrl_sb3"] = on_sb3_ppo(build(args.env, "kgrl", **kgrl))
     for m in models.values():  # warm-up: first rollout, allocator, lazy imports
         m.learn(m.n_steps * m.n_envs, reset_num_timesteps=False)
     fps: dict[str, list[float]] = {"raw": [], "ppo": [], "kgrl": [], "kgrl_sb3": []}
@@ -94,7 +101,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     labels = {
         "raw": "raw env (random actions)",
         "ppo": "PPO (SB3)",
-        "kgrl": "PPO-KGRL (3 rules; KGRLPPO: knowledge once per state)",
+        "kgrl": f"PPO-KGRL ({', '.join(args.knowledge) if args.knowledge else '3 rules'}; KGRLPPO)",
         "kgrl_sb3": "PPO-KGRL on SB3's PPO (knowledge in every epoch)",
     }
     print_table(
