@@ -193,16 +193,17 @@ def _add_reproduce(sub: argparse._SubParsersAction) -> None:
         "the tables and figures.",
     )
     p.add_argument("experiment", help=f"{', '.join(EXPERIMENTS)}, all, or an experiment YAML file")
-    p.add_argument("--seeds", type=int, default=None, help="seeds per cell (default: the experiment's, 5)")
+    p.add_argument("--seeds", type=int, default=None, metavar="N", help="seeds per cell (default: the experiment's, 5)")
     p.add_argument(
         "--budget-scale",
         type=float,
         default=1.0,
+        metavar="F",
         help="scale every training budget (and evaluation schedule and snapshot) by F for a quicker, smaller "
         "version; reports say so (default 1: the paper's protocol)",
     )
     p.add_argument("--only", default=None, metavar="PATTERN", help="only the cells whose id, env or label matches")
-    p.add_argument("--workers", type=int, default=None, help="processes at a time (default: the CPU count)")
+    p.add_argument("--workers", type=int, default=None, metavar="N", help="processes at a time (default: CPU count)")
     p.add_argument(
         "--ray",
         nargs="?",
@@ -224,7 +225,7 @@ def _add_report(sub: argparse._SubParsersAction) -> None:
         description="Read DIR/sweeps/*.json and the runs they name; write, per experiment, a Markdown report "
         "(tables in the paper's layout with the paper's values beside, frames to the threshold, the command, "
         "budget scale, seeds, machine and date) and its PNG figures (learning curves: the mean over seeds with "
-        "a 95%% bootstrap band).",
+        "a 95% bootstrap band).",
     )
     p.add_argument("dir", help="the --out of `kgrl reproduce` (runs/reproduce)")
     p.add_argument("--out", default=None, help="where the reports go (default DIR/report)")
