@@ -149,8 +149,11 @@ def test_sweep_runs_resumes_a_killed_cell_skips_and_reports(tmp_path: Path, monk
     plain_final = json.loads((plain / "eval.json").read_text())
     assert f"{plain_final['mean_return']:.2f} ({plain_final['min_return']:.2f}) [1]" in row
     assert "Frames to mean return 20" in md and "`pytest`" in md
-    png = next(p for p in written if p.name.endswith("_curves.png"))
-    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5_000
+    for suffix in ("_curves.png", "_sweep1.png"):
+        png = next(p for p in written if p.name.endswith(suffix))
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5_000
+    short = json.loads(eval_path(plain, "short").read_text())["mean_return"]
+    assert f"| PPO [1] | {short:.2f} | {plain_final['mean_return']:.2f} |" in md  # the sweep's table
 
 
 @pytest.mark.expensive

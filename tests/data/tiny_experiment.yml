@@ -29,3 +29,6 @@ report:
       rows:
         - {name: PPO, cells: ["plain:final", "plain:short"], paper: ["9.9", "—"]}
         - {name: PPO-KGRL, cells: ["lean:final", "lean:final"], paper: ["8.8", "—"]}
+  sweeps:
+    - {title: "Return against evaluation episodes", x: episodes, cells: [plain], points: {2: short, 3: final},
+       paper: "No paper value."}
