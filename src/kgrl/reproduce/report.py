@@ -301,6 +301,16 @@ def plot_sweeps(sweep: Sweep, out_dir: Path) -> list[tuple[dict[str, Any], Path,
     return written
 
 
+def missing_cells(sweep: Sweep) -> list[str]:
+    """The cells of a built-in experiment that the sweep record has no task of (``--only`` left them out)."""
+    from kgrl.reproduce.spec import EXPERIMENTS, load_experiment
+
+    if sweep.name not in EXPERIMENTS:
+        return []
+    have = {t["cell_id"] for t in sweep.tasks}
+    return [c.id for c in load_experiment(sweep.name).cells if c.id not in have]
+
+
 def header_md(sweep: Sweep) -> list[str]:
     d = sweep.data
     done = sum(t["status"] in ("done", "skipped") for t in sweep.tasks)
@@ -324,6 +334,9 @@ def header_md(sweep: Sweep) -> list[str]:
             f"kgrl {m.get('kgrl', '?')}, torch {m.get('torch', '?')}, SB3 {m.get('stable_baselines3', '?')}"
         )
     lines.append(f"- Report: `kgrl report {sweep.root}`.")
+    missing = missing_cells(sweep)
+    if missing:
+        lines.append(f"- **Not run** (this report covers part of the experiment): {', '.join(missing)}.")
     failed = [t for t in sweep.tasks if t["status"] in ("failed", "blocked")]
     for t in failed:
         lines.append(f"- {t['status']}: {t['cell_id']} seed {t['seed']}: {t['error']}")
