@@ -209,6 +209,7 @@ def plot_curves(sweep: Sweep, path: Path) -> Path | None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import EngFormatter
 
     cells = sweep.curve_cells()
     groups = [g for g, labels in cells.items() if any(sweep.curve(t) for ts in labels.values() for t in ts)]
@@ -239,6 +240,7 @@ def plot_curves(sweep: Sweep, path: Path) -> Path | None:
             x_max = max(x_max, int(frames[-1]))
         ax.set_title(group)
         ax.set_xlabel("frames")
+        ax.xaxis.set_major_formatter(EngFormatter(sep=""))  # 5k, 10k, 1M: no run-together tick labels
         ax.set_ylabel(ylabel)
         ax.set_xlim(0, x_max)
         ax.grid(alpha=0.3)
