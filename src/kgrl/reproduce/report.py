@@ -282,7 +282,8 @@ def plot_sweeps(sweep: Sweep, out_dir: Path) -> list[tuple[dict[str, Any], Path,
                 lines.append(f"| {label} | " + " | ".join("—" for _ in xs) + " |")
                 continue
             values = np.array(rows)
-            ax.plot(xs, values.mean(axis=0), marker="o", color=f"C{i}", label=f"{label} ({len(rows)})")
+            style = {"marker": "os^dv"[i % 5], "linestyle": ["-", "--", ":"][i % 3], "markersize": 7 - 1.5 * (i % 3)}
+            ax.plot(xs, values.mean(axis=0), color=f"C{i}", label=f"{label} ({len(rows)})", **style)
             band = bootstrap_band(values)
             if band is not None:
                 ax.fill_between(xs, band[0], band[1], color=f"C{i}", alpha=0.2, linewidth=0)
@@ -291,7 +292,10 @@ def plot_sweeps(sweep: Sweep, out_dir: Path) -> list[tuple[dict[str, Any], Path,
         ax.set_ylabel("success rate" if sweep.metric == "success" else "mean return")
         ax.set_ylim(-0.02, 1.02)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8)
+        else:
+            ax.text(0.5, 0.5, "not run yet", ha="center", va="center", transform=ax.transAxes)
         ax.set_title(spec["title"], fontsize=9)
         fig.tight_layout()
         path = out_dir / f"{sweep.stem}_sweep{j + 1}.png"
