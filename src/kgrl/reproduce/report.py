@@ -157,6 +157,12 @@ def tables_md(sweep: Sweep) -> list[str]:
                 entries.append(f"{text}{f' [{n}]' if n else ''} | {p}")
             lines.append(f"| {row['name']} | " + " | ".join(entries) + " |")
         lines += ["", "[n]: the seeds behind an entry. —: not run yet (or failed).", ""]
+        if sweep.scale != 1:
+            lines += [
+                f"Row and column names give the paper's budgets; these runs had {sweep.scale:g} times them "
+                "(a snapshot named 100k was taken at 100k times the scale).",
+                "",
+            ]
         if table.get("note"):
             lines += [table["note"], ""]
     return lines
