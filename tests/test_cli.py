@@ -6,6 +6,7 @@ import json
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import pytest
 import yaml
@@ -182,6 +183,21 @@ def test_user_knowledge_for_a_new_env_trains_from_the_command_line(tmp_path):
     out = kgrl("train", "--env", "CartPole-v1", "--knowledge", spec, "--out", str(run), *TINY)
     assert "CartPole-v1: mean return" in out
     assert f"knowledge: {spec}" in kgrl("eval", str(run), "--episodes", "2")
+
+    # The console script, as the README runs it: the module is found in the current directory, with no
+    # PYTHONPATH (the script itself puts only its own directory on the path).
+    script = Path(sys.executable).with_name("kgrl")
+    if script.is_file():
+        done = subprocess.run(
+            [str(script), "eval", str(run), "--episodes", "2"],
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+            env={"PATH": "/usr/bin:/bin"},
+            timeout=300,
+        )
+        assert done.returncode == 0, done.stderr
+        assert f"knowledge: {spec}" in done.stdout
 
 
 @pytest.mark.parametrize(("flag", "on"), [([], True), (["--no-inner-sac"], False)])

@@ -435,7 +435,19 @@ def _one_line_warning(message: Warning | str, category: type[Warning], *_: Any, 
     print(f"warning: {message}", file=sys.stderr)
 
 
+def _import_from_cwd() -> None:
+    """Let ``--knowledge my_rules:push`` find ``my_rules.py`` in the current directory, as ``python -m`` would:
+    the console script puts only its own directory on the path. Appended, so that a local file cannot
+    shadow an installed package."""
+    import os
+
+    cwd = os.getcwd()
+    if cwd not in sys.path and "" not in sys.path:
+        sys.path.append(cwd)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    _import_from_cwd()
     parser = build_parser()
     args = parser.parse_args(argv)
     handlers = {
