@@ -371,7 +371,7 @@ def record_sweep(
         rows[(t.cell_id, t.seed)] = {
             **dataclasses.asdict(t),
             "run_dir": os.path.relpath(t.run_dir, out),
-            "status": o.status if o else "not run",
+            "status": o.status if o else ("done" if is_complete(t) else "not run"),  # o: None after Ctrl-C
             "error": o.error if o else "",
         }
     order = {c.id: i for i, c in enumerate(experiment.cells)}  # the report follows the file's order
