@@ -402,13 +402,15 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     print(f"kgrl reproduce {args.experiment}: {sum(len(t) for _, t in plan)} tasks{scale}; runs in {out}")
     workers = args.workers or os.cpu_count() or 1
     all_tasks = [t for _, tasks in plan for t in tasks]
-    outcomes = []
+    outcomes, interrupted = [], False
     try:
         outcomes = run_sweep(
             all_tasks, workers=workers, use_ray=args.ray is not None, ray_address=args.ray or None,
             progress=not args.no_progress,
         )
-    finally:
+    except KeyboardInterrupt:  # the workers got it too: each writes a checkpoint and stops
+        interrupted = True
+    finally:  # what ran is recorded, whatever stopped the sweep
         seeds = args.seeds
         for exp, tasks in plan:
             path = record_sweep(out, exp, tasks, outcomes, args.budget_scale, seeds or exp.seeds, command_line())
@@ -416,7 +418,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     failed = [o for o in outcomes if o.status in ("failed", "blocked")]
     for o in failed:
         print(f"{o.status}: {o.task.name}: {o.error}", file=sys.stderr)
-    if any("KeyboardInterrupt" in o.error or "interrupted" in o.error for o in failed):
+    if interrupted or any("KeyboardInterrupt" in o.error or "interrupted" in o.error for o in failed):
         print("interrupted: run the same command again to go on where it stopped", file=sys.stderr)
         return 130
     return 1 if failed else 0
