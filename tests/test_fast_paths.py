@@ -191,7 +191,7 @@ def test_cached_outputs_serve_only_their_own_batch() -> None:
     other = obs.clone()
     fake = th.full((3, 1, 7), 0.5)
     head.cache_outputs(obs, fake)
-    assert head._outputs(obs, 3, th.float32) is fake
-    assert th.equal(head._outputs(other, 3, th.float32), head.knowledge_outputs(other))  # same values, recomputed
+    assert head._outputs(obs, th.float32) is fake
+    assert th.equal(head._outputs(other, th.float32), head.knowledge_outputs(other))  # same values, recomputed
     head.set_knowledge([get_knowledge("go_to_goal"), get_knowledge("get_key")])
-    assert head._outputs(obs, 3, th.float32).shape == (3, 2, 7)  # a new set forgets the old outputs
+    assert head._outputs(obs, th.float32).shape == (3, 2, 7)  # a new set forgets the old outputs

@@ -49,13 +49,19 @@ class _KnowledgeOnce:
     n_envs: int
     device: th.device
 
-    def _reset_outputs(self) -> None:
+    def reset(self) -> None:
+        super().reset()  # type: ignore[misc]
         self._outputs = None
         if self.head is not None:
             self.head.cache_outputs(None)
 
     def _obs_rows(self, start: int, stop: int) -> Any:
         raise NotImplementedError
+
+    def _get_samples(self, batch_inds: np.ndarray, env: Any = None) -> Any:
+        samples = super()._get_samples(batch_inds, env)  # type: ignore[misc]
+        self._hand_over(samples.observations, batch_inds)
+        return samples
 
     def _hand_over(self, observations: Any, batch_inds: np.ndarray) -> None:
         if self.head is None or not self.head.knowledge:
@@ -73,33 +79,15 @@ class _KnowledgeOnce:
 class KnowledgeRolloutBuffer(_KnowledgeOnce, RolloutBuffer):
     """SB3's ``RolloutBuffer`` that also computes the knowledge's outputs once per stored state."""
 
-    def reset(self) -> None:
-        super().reset()
-        self._reset_outputs()
-
     def _obs_rows(self, start: int, stop: int) -> th.Tensor:
         return self.to_torch(self.observations[start:stop])  # flattened by get() before any minibatch
-
-    def _get_samples(self, batch_inds: np.ndarray, env: Any = None) -> Any:
-        samples = super()._get_samples(batch_inds, env)
-        self._hand_over(samples.observations, batch_inds)
-        return samples
 
 
 class DictKnowledgeRolloutBuffer(_KnowledgeOnce, DictRolloutBuffer):
     """The same for dict observations (SB3's ``DictRolloutBuffer``)."""
 
-    def reset(self) -> None:
-        super().reset()
-        self._reset_outputs()
-
     def _obs_rows(self, start: int, stop: int) -> dict[str, th.Tensor]:
         return {k: self.to_torch(v[start:stop]) for k, v in self.observations.items()}
-
-    def _get_samples(self, batch_inds: np.ndarray, env: Any = None) -> Any:
-        samples = super()._get_samples(batch_inds, env)
-        self._hand_over(samples.observations, batch_inds)
-        return samples
 
 
 class KGRLPPO(PPO):

@@ -227,7 +227,7 @@ class KGRLHead(nn.Module):
         if self.beta == "norm":
             keys = self.keys.matrix(self.names) if keys is None else keys
             beta = query.norm(dim=-1, keepdim=True) * keys.norm(dim=-1)  # (B, n)
-        stacked = self._outputs(obs, batch, query.dtype)
+        stacked = self._outputs(obs, query.dtype)
         if all(k.kind == "probs" for k in self.knowledge):
             return stacked
         # Masks become softmax(beta * mask); probability outputs pass through as they are.
@@ -243,7 +243,7 @@ class KGRLHead(nn.Module):
         if not self.knowledge:
             empty = like.new_zeros(batch, 0, self.action_dim)
             return empty, empty
-        return self._outputs(obs, batch, like.dtype)
+        return self._outputs(obs, like.dtype)
 
     def knowledge_outputs(self, obs: Obs, dtype: th.dtype = th.float32) -> Any:
         """What the knowledge says for a batch, before any learned parameter is read: discrete, the outputs
@@ -265,7 +265,7 @@ class KGRLHead(nn.Module):
         hands them over this way (:class:`kgrl.algos.KGRLPPO`)."""
         self._cached = None if obs is None else (obs, outputs)
 
-    def _outputs(self, obs: Obs, batch: int, dtype: th.dtype) -> Any:
+    def _outputs(self, obs: Obs, dtype: th.dtype) -> Any:
         cached = getattr(self, "_cached", None)
         if cached is not None and cached[0] is obs:
             return cached[1]
