@@ -80,6 +80,7 @@ class Sweep:
         self.metric: str = data.get("metric", "return")
         self.threshold: float = float(data.get("threshold", 0.9))
         self.tasks = data["tasks"]
+        self._curves: dict[Path, list[tuple[int, float]]] = {}
 
     @property
     def stem(self) -> str:
@@ -104,11 +105,18 @@ class Sweep:
         return out
 
     def curve(self, task: dict[str, Any]) -> list[tuple[int, float]]:
+        """A run's evaluation curve as ``(frames, metric)``, read once (every section asks for it)."""
         from kgrl.callbacks import EVALUATIONS, read_curve
 
-        points = read_curve(self.run_dir(task) / EVALUATIONS)
-        by_frame = {int(p["frames"]): metric_of(p, self.metric) for p in points}
-        return sorted(by_frame.items())
+        run_dir = self.run_dir(task)
+        if run_dir not in self._curves:
+            points = read_curve(run_dir / EVALUATIONS)
+            self._curves[run_dir] = sorted({int(p["frames"]): metric_of(p, self.metric) for p in points}.items())
+        return self._curves[run_dir]
+
+    def finals(self, tasks: list[dict[str, Any]]) -> list[float]:
+        """The metric of the evaluation after training, for each of ``tasks`` that has one."""
+        return [metric_of(r, self.metric) for t in tasks if (r := read_eval(self.run_dir(t), "final"))]
 
 
 # ------------------------------------------------------------------------------------------ sections
@@ -197,7 +205,7 @@ def frames_to_threshold_md(sweep: Sweep) -> list[str]:
                 per_seed.append("never" if hit is None else f"{hit:,}")
                 if hit is not None:
                     reached.append(hit)
-            finals = [metric_of(r, sweep.metric) for t in tasks if (r := read_eval(sweep.run_dir(t), "final"))]
+            finals = sweep.finals(tasks)
             median = f"{int(statistics.median(reached)):,}" if reached else "never"
             final = _fmt(statistics.fmean(finals)) if finals else "—"
             lines.append(
@@ -232,7 +240,7 @@ def plot_curves(sweep: Sweep, path: Path) -> Path | None:
             color = f"C{i % 10}"
             curves = [c for c in (sweep.curve(t) for t in tasks) if c]
             if not curves:
-                finals = [metric_of(r, sweep.metric) for t in tasks if (r := read_eval(sweep.run_dir(t), "final"))]
+                finals = sweep.finals(tasks)
                 if finals:  # BC: no training, its evaluation as a level
                     ax.axhline(statistics.fmean(finals), color=color, linestyle="--", label=f"{label} ({len(finals)})")
                 continue
