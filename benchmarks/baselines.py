@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from kgrl.callbacks import EVALUATIONS  # what kgrl train's --eval-every writes
+from kgrl.callbacks import EVALUATIONS, read_curve  # what kgrl train's --eval-every writes
 
 MINIGRID = ("MiniGrid-DoorKey-5x5-v0", "MiniGrid-Unlock-v0")
 FETCH = ("FetchReach-v4",)
@@ -133,7 +133,7 @@ def read_cells(out: Path) -> list[dict[str, Any]]:
             elif (run_dir / EVALUATIONS).is_file():
                 curve = "periodic evaluation"
                 key = "success_rate" if fetch else "mean_return"
-                points = [json.loads(line) for line in (run_dir / EVALUATIONS).read_text().splitlines()]
+                points = read_curve(run_dir / EVALUATIONS)
                 reached = next((p["frames"] for p in points if p[key] >= THRESHOLD), None)
             else:
                 column = "rollout/success_rate" if fetch else "rollout/ep_rew_mean"
@@ -229,7 +229,7 @@ def plot(rows: list[dict[str, Any]], path: Path) -> Path:
             label = r["method"] if r["seed"] == 0 else None
             evaluations = Path(r["run_dir"]) / EVALUATIONS
             if evaluations.is_file():
-                points = [json.loads(line) for line in evaluations.read_text().splitlines()]
+                points = read_curve(evaluations)
                 key = "success_rate" if r["metric"] == "success rate" else "mean_return"
                 xs, ys = [p["frames"] for p in points], [p[key] for p in points]
             else:

@@ -262,10 +262,10 @@ def cell_training(exp: Experiment, cell: Cell, budget_scale: float) -> dict[str,
     from kgrl.experiments.config import preset
 
     algo = cell.algo or default_algo(cell.env)
-    settings = {**preset(algo, cell.env), **cell.config, **(cell.scaled if budget_scale < 1 else {})}
-    timesteps = 0 if cell.method == "bc" else int(cell.timesteps or settings.get("timesteps") or 0)
-    timesteps = scale_frames(timesteps, budget_scale) if timesteps else 0
     overrides: dict[str, Any] = {**cell.config, **(cell.scaled if budget_scale < 1 else {})}
+    given = cell.timesteps or {**preset(algo, cell.env), **overrides}.get("timesteps")
+    timesteps = 0 if cell.method == "bc" else int(given or 0)
+    timesteps = scale_frames(timesteps, budget_scale) if timesteps else 0
     overrides.update(method=cell.method, timesteps=timesteps)
     if cell.knowledge is not None:
         overrides["knowledge"] = list(cell.knowledge)
