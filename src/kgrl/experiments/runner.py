@@ -499,9 +499,7 @@ def _learn_and_finish(
     _close_quietly(env)
     # model.zip is written whole (to a temporary file, renamed); train.json, written last, marks the run
     # finished: a run stopped before it resumes from its checkpoints.
-    tmp = run_dir / "model.zip.tmp.zip"
-    model.save(tmp)
-    os.replace(tmp, run_dir / "model.zip")
+    save_whole(model, run_dir / "model.zip")
     from kgrl.plots import plot_learning_curve
 
     plot_learning_curve(
@@ -519,6 +517,14 @@ def _learn_and_finish(
     tmp_info.write_text(json.dumps(info, indent=2))
     os.replace(tmp_info, run_dir / "train.json")
     return run_dir, result
+
+
+def save_whole(model: BaseAlgorithm, path: Path) -> None:
+    """``model.save(path)`` written to a temporary file and renamed: a kill leaves the old file or the new
+    one, never half of one."""
+    tmp = path.with_name(path.name + ".tmp.zip")  # SB3 adds .zip to a name without it
+    model.save(tmp)
+    os.replace(tmp, path)
 
 
 def _close_quietly(env: Any) -> None:

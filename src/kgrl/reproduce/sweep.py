@@ -53,10 +53,10 @@ class Snapshots(BaseCallback):
         while self.frames and self.num_timesteps >= self.frames[0]:
             path = snapshot_path(self.run_dir, self.frames.pop(0))
             if not path.is_file():  # a resumed run keeps what the stopped one saved
+                from kgrl.experiments.runner import save_whole
+
                 path.parent.mkdir(parents=True, exist_ok=True)
-                tmp = path.with_name(path.stem + ".tmp.zip")
-                self.model.save(tmp)
-                os.replace(tmp, path)
+                save_whole(self.model, path)
         return True
 
 
