@@ -170,6 +170,30 @@ def test_a_failed_cell_is_reported_and_the_others_go_on(tmp_path: Path) -> None:
 
 
 @pytest.mark.expensive
+def test_an_interrupted_cell_stops_the_sweep_where_it_can_go_on(tmp_path: Path, monkeypatch) -> None:
+    marker = tmp_path / "interrupted"
+    monkeypatch.setenv("KGRL_TEST_KILL_MARKER", str(marker))
+    monkeypatch.setenv("KGRL_TEST_KILL_SIGNAL", "SIGINT")
+    monkeypatch.setenv("KGRL_TEST_KILL_AFTER", str(tmp_path / "runs" / "*" / "ppo-kgrl_*" / "s0" / "checkpoints" / "*"
+                                                    / "manifest.json"))
+    text = TINY.read_text().replace("report:", "  - {id: later, env: CartPole-v1, timesteps: 128}\nreport:")
+    exp_file = tmp_path / "three.yml"
+    exp_file.write_text(text)
+    tasks = expand(load_experiment(str(exp_file)), tmp_path)
+    order = [t.cell_id for t in tasks]
+    assert order.index("lean") < order.index("later")
+    outcomes = {o.task.cell_id: o for o in run_sweep(tasks, workers=1, progress=False)}
+    assert marker.is_file()  # the lean cell's worker got a Ctrl-C in the middle of training
+    assert outcomes["lean"].status == "interrupted" and "checkpoint written" in outcomes["lean"].error
+    assert "later" not in outcomes  # no cell starts after it
+    lean = Path(next(t.run_dir for t in tasks if t.cell_id == "lean"))
+    assert list((lean / "checkpoints").glob("ckpt-*")) and not (lean / "train.json").exists()
+    again = {o.task.cell_id: o.status for o in run_sweep(tasks, workers=1, progress=False)}
+    assert again == {"plain": "skipped", "lean": "done", "later": "done"}
+    assert json.loads((lean / "train.json").read_text())["resumed_from"] is not None
+
+
+@pytest.mark.expensive
 def test_the_same_sweep_on_a_local_ray(tmp_path: Path) -> None:
     pytest.importorskip("ray")  # the test extra installs it
     import ray

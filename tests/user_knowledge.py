@@ -22,12 +22,12 @@ def lean(obs: th.Tensor) -> th.Tensor:
 def lean_or_die(obs: th.Tensor) -> th.Tensor:
     """``lean``; but once a checkpoint matches the glob $KGRL_TEST_KILL_AFTER, the first time only (while the
     marker file $KGRL_TEST_KILL_MARKER does not exist), it kills its own process with SIGKILL, as the OOM
-    killer would."""
+    killer would (or sends it the signal named by $KGRL_TEST_KILL_SIGNAL, e.g. SIGINT: a Ctrl-C)."""
     marker, after = os.environ.get("KGRL_TEST_KILL_MARKER"), os.environ.get("KGRL_TEST_KILL_AFTER")
     if marker and after and not os.path.exists(marker) and glob.glob(after):
         with open(marker, "w") as f:
             f.write(str(os.getpid()))
-        os.kill(os.getpid(), signal.SIGKILL)
+        os.kill(os.getpid(), getattr(signal, os.environ.get("KGRL_TEST_KILL_SIGNAL", "SIGKILL")))
     return lean(obs)
 
 

@@ -415,10 +415,10 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         for exp, tasks in plan:
             path = record_sweep(out, exp, tasks, outcomes, args.budget_scale, seeds or exp.seeds, command_line())
         print(f"recorded {path.parent}; make the tables and figures with `kgrl report {out}`")
-    failed = [o for o in outcomes if o.status in ("failed", "blocked")]
+    failed = [o for o in outcomes if o.status in ("failed", "blocked", "interrupted")]
     for o in failed:
         print(f"{o.status}: {o.task.name}: {o.error}", file=sys.stderr)
-    if interrupted or any("KeyboardInterrupt" in o.error or "interrupted" in o.error for o in failed):
+    if interrupted or any(o.status == "interrupted" for o in failed):
         print("interrupted: run the same command again to go on where it stopped", file=sys.stderr)
         return 130
     return 1 if failed else 0

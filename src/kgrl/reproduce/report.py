@@ -357,7 +357,7 @@ def header_md(sweep: Sweep) -> list[str]:
     missing = missing_cells(sweep)
     if missing:
         lines.append(f"- **Not run** (this report covers part of the experiment): {', '.join(missing)}.")
-    failed = [t for t in sweep.tasks if t["status"] in ("failed", "blocked")]
+    failed = [t for t in sweep.tasks if t["status"] in ("failed", "blocked", "interrupted")]
     for t in failed:
         lines.append(f"- {t['status']}: {t['cell_id']} seed {t['seed']}: {t['error']}")
     if d.get("notes"):

@@ -23,7 +23,7 @@ from typing import Any
 
 from stable_baselines3.common.callbacks import BaseCallback
 
-from kgrl.errors import ConfigError
+from kgrl.errors import ConfigError, TrainingInterrupted
 from kgrl.reproduce.spec import REF, Task
 
 SNAPSHOTS = "snapshots"
@@ -93,8 +93,9 @@ def run_task(task: Task) -> dict[str, Any]:
     try:
         frames = _run(task)
     except BaseException as e:  # a worker reports every failure, Ctrl-C included
+        stopped = isinstance(e, (KeyboardInterrupt, TrainingInterrupted))
         return {
-            "status": "failed",
+            "status": "interrupted" if stopped else "failed",
             "error": f"{type(e).__name__}: {e}",
             "traceback": traceback.format_exc(),
             "seconds": time.perf_counter() - start,
@@ -239,7 +240,9 @@ class RayBackend:
 @dataclasses.dataclass
 class Outcome:
     task: Task
-    status: str  # done | skipped (finished before) | failed | blocked (a cell it reads failed)
+    # done | skipped (finished before) | failed | blocked (a cell it reads failed) | interrupted (Ctrl-C:
+    # its checkpoint is written; the sweep starts no other cell)
+    status: str
     seconds: float = 0.0
     frames: int = 0
     error: str = ""
@@ -299,9 +302,10 @@ def run_sweep(
         else:
             say(f"{o.status.upper()}: {o.task.name}: {o.error}")
 
+    stopping = False  # a cell was interrupted: let the running ones end, start no other
     try:
-        while pending or running:
-            for t in list(pending):
+        while running or (pending and not stopping):
+            for t in [] if stopping else list(pending):
                 deps = [outcomes.get(d) for d in t.deps.values()]
                 if any(o is not None and o.status in ("failed", "blocked") for o in deps):
                     pending.remove(t)
@@ -326,6 +330,9 @@ def run_sweep(
                     continue
                 if result["status"] == "done":
                     trained += result["frames"]
+                elif result["status"] == "interrupted" and not stopping:
+                    stopping = True
+                    say("a cell was interrupted: waiting for the running cells to stop; no other cell starts")
                 finish(
                     Outcome(
                         t,
