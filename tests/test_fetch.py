@@ -497,3 +497,77 @@ def test_inner_sac_is_chosen_by_the_config_and_refuses_other_policies():
         InnerPolicySAC("MultiInputPolicy", make_env(REACH, seed=0), learning_starts=10, buffer_size=100)
     with pytest.raises(ConfigError, match=r"inner_sac.*algo sac"):
         resolve_config(env="MiniGrid-Empty-5x5-v0", algo="ppo", overrides={"inner_sac": True})
+
+
+# ------------------------------------------------------------------------------------------ handover
+
+
+def test_closed_handover_acts_with_the_knowledge_and_measurement_rows_act_greedily():
+    from kgrl.policies.sac import MEASURE_INNER, MEASURE_KNOWLEDGE, TRAIN
+
+    model = tiny_sac(["move_to_goal"], algo=InnerPolicySAC, handover_episodes=0.2)
+    actor = model.actor
+    assert not model.handover_open and not actor.inner_may_act  # closed until the inner policy earns it
+    obs = model.policy.obs_to_tensor(make_env(REACH, n_envs=3, seed=5).reset())[0]
+    with th.no_grad():
+        dist = actor.get_distribution(obs)
+        means = th.tanh(dist.means)  # (3, 2, 4): the inner policy's mean, then the rule's
+        log_w = dist.log_weights.clone()  # the attention's own (the distribution object is reused)
+        for _ in range(20):
+            actor(obs, deterministic=False)
+            assert (actor.action_dist._choice[:, 0] == 0).all()  # the inner component is never drawn
+        th.testing.assert_close(actor(obs, deterministic=True), means[:, 1])
+        weights = model.policy.knowledge_weights(obs)  # what the agent acts by: the inner policy's is 0
+        assert (weights["inner"] == 0).all() and np.allclose(weights["move_to_goal"], 1.0)
+        actor.episode_kinds = np.array([TRAIN, MEASURE_INNER, MEASURE_KNOWLEDGE])
+        actions = actor(obs, deterministic=False)
+        actor.episode_kinds = None
+    th.testing.assert_close(actions[1], means[1, 0])  # the inner policy alone, at its mean
+    th.testing.assert_close(actions[2], means[2, 1])  # the knowledge alone, at its mean
+    assert not th.allclose(actions[0], means[0, 1])  # a training row samples
+    actor.inner_may_act = True  # open: the attention chooses among all components again
+    weights = model.policy.knowledge_weights(obs)
+    np.testing.assert_allclose(weights["inner"], log_w[:, 0].exp().numpy(), rtol=1e-6)
+    with th.no_grad():
+        greedy = actor(obs, deterministic=True)
+    th.testing.assert_close(greedy, means[th.arange(3), log_w.argmax(dim=1)])
+
+
+def test_handover_opens_when_the_inner_policy_scores_as_well_as_the_knowledge():
+    from stable_baselines3.common.logger import configure
+
+    model = tiny_sac(["move_to_goal"], algo=InnerPolicySAC, handover_episodes=0.3, handover_window=3)
+    model.num_timesteps = model.learning_starts  # past the warm-up
+    model.set_logger(configure(None, []))
+    model._episode_counted[:] = True
+
+    def episode(kind: int, ret: float) -> None:
+        model._episode_kinds[0] = kind
+        model._episode_counted[0] = True
+        model._track_handover(np.array([ret]), np.array([True]))
+
+    for _ in range(3):
+        episode(2, -20.0)  # the knowledge alone
+        episode(1, -50.0)  # the inner policy alone, worse
+    assert not model.handover_open and not model.actor.inner_may_act
+    for ret in (-25.0, -15.0, -10.0):  # its last 3 average -16.7 >= the knowledge's -20
+        episode(1, ret)
+    assert model.handover_open and model.actor.inner_may_act
+    assert model._handover_returns["knowledge"] == [-20.0] * 3
+    for _ in range(3):
+        episode(1, -45.0)  # it got worse again: the knowledge takes back over
+    assert not model.handover_open
+    episode(0, -5.0)  # a training episode measures nothing
+    assert model._handover_returns["inner"] == [-45.0] * 3 and model._handover_returns["knowledge"] == [-20.0] * 3
+
+
+def test_handover_state_survives_save_and_load(tmp_path):
+    model = tiny_sac(["move_to_goal"], algo=InnerPolicySAC, learning_starts=60, handover_episodes=0.3)
+    model.learn(400)
+    kinds = [k for k in model._handover_returns if model._handover_returns[k]]
+    assert kinds  # some measurement episodes ran after the warm-up
+    model.handover_open = True
+    model.save(tmp_path / "model.zip")
+    loaded = load(tmp_path / "model.zip", "sac")
+    assert loaded.handover_open and loaded.actor.inner_may_act and loaded.handover_episodes == 0.3
+    assert loaded._handover_returns == model._handover_returns

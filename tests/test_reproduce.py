@@ -192,6 +192,19 @@ def test_an_interrupted_cell_stops_the_sweep_where_it_can_go_on(tmp_path: Path, 
     assert again == {"plain": "skipped", "lean": "done", "later": "done"}
     assert json.loads((lean / "train.json").read_text())["resumed_from"] is not None
 
+    # A run trained with another configuration than this kgrl gives its cell (a preset changed since) is
+    # neither skipped as done nor trained on: it fails by name, and its files are left as they are.
+    plain = Path(next(t.run_dir for t in tasks if t.cell_id == "plain"))
+    saved = (plain / "config.yaml").read_text()
+    assert "learning_rate: 0.001\n" in saved
+    (plain / "config.yaml").write_text(saved.replace("learning_rate: 0.001\n", "learning_rate: 0.0003\n"))
+    files = {p: p.stat().st_mtime_ns for p in plain.rglob("*")}
+    third = {o.task.cell_id: o for o in run_sweep(tasks, workers=1, progress=False)}
+    assert third["plain"].status == "failed" and "algo_kwargs" in third["plain"].error
+    assert "0.0003" in third["plain"].error and str(plain) in third["plain"].error
+    assert {c: o.status for c, o in third.items() if c != "plain"} == {"lean": "skipped", "later": "skipped"}
+    assert {p: p.stat().st_mtime_ns for p in plain.rglob("*")} == files
+
 
 @pytest.mark.expensive
 def test_the_same_sweep_on_a_local_ray(tmp_path: Path) -> None:

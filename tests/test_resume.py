@@ -279,8 +279,12 @@ def test_truncated_and_foreign_model_files_get_one_line(tmp_path, capsys):
     assert main(["eval", str(run)]) == 0
 
 
-def test_sac_kgrl_with_inner_sac_resumes_exactly(tmp_path):
-    """Replay buffer, inner temperature and its optimizer, env and random states all come back."""
+@pytest.mark.parametrize("handover", [0.0, 0.4])
+def test_sac_kgrl_with_inner_sac_resumes_exactly(tmp_path, handover):
+    """Replay buffer, inner temperature and its optimizer, env and random states all come back; with the
+    handover on, also each env's kind of episode, its return so far and the handover's own random state
+    (seed 0: frames 200-400 measure the knowledge greedily, so the checkpoint at 300 is inside one; the
+    inner policy's measurement starts at 400)."""
 
     def damp(obs):  # Pendulum: torque against the angular velocity
         mean = (-0.8 * obs[:, 2:3]).clamp(-1.9, 1.9)
@@ -299,7 +303,7 @@ def test_sac_kgrl_with_inner_sac_resumes_exactly(tmp_path):
             "eval_episodes": 2,
         },
     )
-    cfg.algo_kwargs.update(learning_starts=250, batch_size=32, buffer_size=1_000)
+    cfg.algo_kwargs.update(learning_starts=250, batch_size=32, buffer_size=1_000, handover_episodes=handover)
     cfg.policy_kwargs.update(net_arch=[32, 32], key_query_arch=[16])
     a, result_a = train(cfg, tmp_path / "a", progress_bar=False)
     for frames in (200, 300):
@@ -313,6 +317,7 @@ def test_sac_kgrl_with_inner_sac_resumes_exactly(tmp_path):
             assert th.equal(p, q), f"{name}, resumed from frame {frames}"
         assert th.equal(one.inner_log_ent_coef, two.inner_log_ent_coef)
         assert th.equal(one.log_ent_coef, two.log_ent_coef)
+        assert one._handover_returns == two._handover_returns
         assert result_a.returns == result_b.returns
 
 

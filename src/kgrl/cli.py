@@ -44,6 +44,7 @@ TRAIN_FLAGS = (
     "view_size",
     "goal_scale",
     "inner_sac",
+    "handover",
     "attention_entropy",
     "bc_coef",
     "demo_steps",

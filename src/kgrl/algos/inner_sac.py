@@ -28,7 +28,7 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.distributions import SquashedDiagGaussianDistribution
 
 from kgrl.errors import ConfigError
-from kgrl.policies.sac import KGRLSACPolicy
+from kgrl.policies.sac import MEASURE_INNER, MEASURE_KNOWLEDGE, TRAIN, KGRLSACPolicy
 
 
 class InnerPolicySAC(SAC):
@@ -51,10 +51,18 @@ class InnerPolicySAC(SAC):
         *args: Any,
         inner_target_entropy: str | float = "auto",
         inner_ent_coef_init: float = 1.0,
+        handover_episodes: float = 0.0,
+        handover_window: int = 10,
         **kwargs: Any,
     ):
+        if not 0.0 <= handover_episodes < 0.5:
+            raise ConfigError(f"handover_episodes is a fraction of episodes in [0, 0.5), got {handover_episodes}")
+        if handover_window < 1:
+            raise ConfigError(f"handover_window must be at least 1 episode, got {handover_window}")
         self.inner_target_entropy = inner_target_entropy
         self.inner_ent_coef_init = inner_ent_coef_init
+        self.handover_episodes = handover_episodes
+        self.handover_window = handover_window
         super().__init__(policy, env, *args, **kwargs)
 
     def _setup_model(self) -> None:
@@ -73,6 +81,14 @@ class InnerPolicySAC(SAC):
         self.inner_log_ent_coef = th.full((1,), init, device=self.device).requires_grad_(True)
         self.inner_ent_coef_optimizer = th.optim.Adam([self.inner_log_ent_coef], lr=self.lr_schedule(1))
         self._inner_dist = SquashedDiagGaussianDistribution(dim)
+        if not hasattr(self, "handover_open"):  # a loaded model keeps its own
+            self.handover_open = self.handover_episodes == 0
+            self._episode_kinds = np.zeros(self.n_envs, dtype=np.int64)
+            self._episode_return = np.zeros(self.n_envs)
+            self._episode_counted = np.zeros(self.n_envs, dtype=bool)
+            self._handover_returns: dict[str, list[float]] = {"inner": [], "knowledge": []}
+            self._handover_rng = np.random.default_rng(self.seed)
+        self.actor.inner_may_act = self.handover_open  # type: ignore[attr-defined]
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_inner_dist"]
@@ -80,6 +96,52 @@ class InnerPolicySAC(SAC):
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()
         return [*state_dicts, "inner_ent_coef_optimizer"], [*variables, "inner_log_ent_coef"]
+
+    # -- handover: the knowledge acts until the inner policy alone scores as well -----------------------
+    def _sample_action(self, learning_starts: int, action_noise: Any = None, n_envs: int = 1) -> Any:
+        if self.handover_episodes > 0:
+            self.actor.episode_kinds = self._episode_kinds  # type: ignore[attr-defined]
+        try:
+            return super()._sample_action(learning_starts, action_noise, n_envs)
+        finally:
+            self.actor.episode_kinds = None  # type: ignore[attr-defined]
+
+    def _store_transition(
+        self, replay_buffer: Any, buffer_action: Any, new_obs: Any, reward: Any, dones: Any, infos: Any
+    ) -> None:
+        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+        if self.handover_episodes > 0:
+            self._track_handover(np.asarray(reward, dtype=float), np.asarray(dones, dtype=bool))
+
+    def _track_handover(self, reward: np.ndarray, dones: np.ndarray) -> None:
+        """Count each finished measurement episode's return for its kind, choose the next episode's kind,
+        and open the handover once the inner policy's last ``handover_window`` greedy episodes score on
+        average at least as well as the knowledge's (measured while it was closed)."""
+        self._episode_return += reward
+        for i in np.flatnonzero(dones):
+            kind = int(self._episode_kinds[i])
+            if self._episode_counted[i] and kind != TRAIN:  # it ran wholly after the random warm-up
+                returns = self._handover_returns["inner" if kind == MEASURE_INNER else "knowledge"]
+                returns.append(float(self._episode_return[i]))
+                del returns[: -self.handover_window]
+            self._episode_return[i] = 0.0
+            self._episode_counted[i] = self.num_timesteps >= self.learning_starts
+            u = self._handover_rng.random()
+            if u < self.handover_episodes:
+                self._episode_kinds[i] = MEASURE_INNER
+            elif u < 2 * self.handover_episodes and not self.handover_open:
+                self._episode_kinds[i] = MEASURE_KNOWLEDGE
+            else:
+                self._episode_kinds[i] = TRAIN
+        inner, knowledge = self._handover_returns["inner"], self._handover_returns["knowledge"]
+        if len(inner) == self.handover_window and len(knowledge) == self.handover_window:
+            self.handover_open = bool(np.mean(inner) >= np.mean(knowledge))
+            self.actor.inner_may_act = self.handover_open  # type: ignore[attr-defined]
+        if dones.any():
+            self.logger.record("rollout/handover_open", int(self.handover_open))
+            for kind, returns in self._handover_returns.items():
+                if returns:
+                    self.logger.record(f"rollout/handover_{kind}_return", float(np.mean(returns)))
 
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
         super().train(gradient_steps, batch_size)

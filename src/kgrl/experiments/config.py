@@ -77,6 +77,15 @@ class RunConfig:
             "default_text": "the preset's",
         },
     )
+    handover: float = dataclasses.field(
+        default=0.0,
+        metadata={
+            "help": "SAC-KGRL with inner_sac: the fraction of episodes, each, that measure the inner policy alone "
+            "and the knowledge alone (greedily); the inner policy acts only once its last 10 such episodes score "
+            "on average at least as well as the knowledge's (kgrl's addition, issue 14; 0: off)",
+            "default_text": "the preset's",
+        },
+    )
     attention_entropy: bool = dataclasses.field(
         default=True,
         metadata={
@@ -166,6 +175,8 @@ class RunConfig:
             raise ConfigError(f"{where}: checkpoint_freq and checkpoint_minutes must be >= 0")
         if self.inner_sac and self.algo != "sac":
             raise ConfigError(f"{where}: inner_sac trains SAC-KGRL's inner policy; it needs algo sac, not {self.algo}")
+        if not 0.0 <= self.handover < 0.5:
+            raise ConfigError(f"{where}: handover is a fraction of episodes in [0, 0.5), got {self.handover}")
         if not isinstance(self.knowledge, list):
             raise ConfigError(f"{where}: knowledge must be a list of names, got {self.knowledge!r}")
 
@@ -234,6 +245,13 @@ def resolve_config(
         merged["knowledge"] = []
     if merged.get("method") != "kgrl":
         merged["inner_sac"] = False  # SAC-KGRL's own; the Fetch presets turn it on for method kgrl
+    if not merged.get("inner_sac"):
+        if ("handover" in overrides or "handover" in file_data) and merged.get("handover"):
+            raise ConfigError(
+                f"handover {merged['handover']} measures and trains the inner policy apart: it needs inner_sac "
+                "(method kgrl, algo sac, --inner-sac)"
+            )
+        merged["handover"] = 0.0  # the preset's, for a run without inner_sac
     if merged.get("method") == "bc":
         merged["timesteps"] = 0  # the knowledge acts; nothing is trained
     return RunConfig.from_dict(merged, where=str(config_file or "preset"))

@@ -159,6 +159,8 @@ def algo_kwargs_for(cfg: RunConfig, env: Any) -> dict[str, Any]:
         kwargs = dict(cfg.algo_kwargs)
     if cfg.method == "rl+bc":
         kwargs.update(bc_knowledge=list(cfg.knowledge), bc_coef=cfg.bc_coef, **demo_kwargs(cfg))
+    if uses_inner_sac(cfg) and cfg.handover > 0:
+        kwargs["handover_episodes"] = cfg.handover
     return kwargs
 
 

@@ -19,6 +19,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 import torch as th
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, CombinedExtractor, FlattenExtractor
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
@@ -30,6 +31,9 @@ from kgrl.nn.distributions import KGRLSquashedMixtureDistribution
 from kgrl.policies.core import KGRLHead, KnowledgeSetMixin, kgrl_kwargs
 
 DEFAULT_KEY_QUERY_ARCH = (32,)  # A.2.4, Reach: one hidden layer of 32 units
+# Kinds of training episode (KGRLActor.episode_kinds): SAC's own, or a greedy measurement episode of
+# the inner policy alone or of the knowledge alone (kgrl.algos.InnerPolicySAC's handover).
+TRAIN, MEASURE_INNER, MEASURE_KNOWLEDGE = 0, 1, 2
 
 
 class KGRLActor(Actor):
@@ -109,6 +113,10 @@ class KGRLActor(Actor):
         )
         self.action_dist = KGRLSquashedMixtureDistribution(self.kgrl.action_dim)  # type: ignore[assignment]
         self.attention_entropy = attention_entropy
+        # Set by kgrl.algos.InnerPolicySAC's handover (never by the policy itself): whether the inner
+        # policy may act, and, while SAC collects, each env's kind of episode (see MEASURE_INNER).
+        self.inner_may_act = True
+        self.episode_kinds: np.ndarray | None = None
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -138,8 +146,39 @@ class KGRLActor(Actor):
         return dist
 
     def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
-        """Actions in [-1, 1] (SB3 rescales them to the action space)."""
-        return self.get_distribution(obs).get_actions(deterministic=deterministic)
+        """Actions in [-1, 1] (SB3 rescales them to the action space).
+
+        With the handover closed (``inner_may_act`` False) the inner policy does not act: the component
+        is chosen among the knowledge alone, by their attention weights. While InnerPolicySAC collects,
+        ``episode_kinds`` (one per env) marks the envs whose episode measures the inner policy alone
+        (:data:`MEASURE_INNER`) or the knowledge alone (:data:`MEASURE_KNOWLEDGE`), each acting greedily.
+        """
+        dist = self.get_distribution(obs)
+        kinds = self.episode_kinds
+        if kinds is not None and len(kinds) != dist.log_weights.shape[0]:
+            kinds = None
+        if not self.inner_may_act or kinds is not None:
+            dist.log_weights = self._acting_log_weights(dist.log_weights, kinds)
+        actions = dist.get_actions(deterministic=deterministic)
+        if kinds is not None and not deterministic and (kinds != 0).any():
+            rows = th.as_tensor(kinds != 0, device=actions.device)
+            actions = th.where(rows.unsqueeze(1), dist.mode(), actions)
+        return actions
+
+    def _acting_log_weights(self, log_w: th.Tensor, kinds: np.ndarray | None) -> th.Tensor:
+        if log_w.shape[1] == 1:
+            return log_w  # no knowledge: the inner policy acts
+        blocked = th.zeros_like(log_w, dtype=th.bool)
+        if not self.inner_may_act:
+            blocked[:, 0] = True
+        if kinds is not None:
+            inner = th.as_tensor(kinds == MEASURE_INNER, device=log_w.device)
+            blocked[:, 0] |= th.as_tensor(kinds == MEASURE_KNOWLEDGE, device=log_w.device)
+            blocked[inner] = True
+            blocked[inner, 0] = False
+        out = th.log_softmax(log_w.masked_fill(blocked, -th.inf), dim=1)
+        none_left = ~th.isfinite(out).any(dim=1)  # e.g. an inner-only row while the head leaves the inner out
+        return th.where(none_left.unsqueeze(1), log_w, out)
 
     def action_log_prob(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
         """Reparameterised actions and the exact mixture log-density at them, ``(B, D)`` and ``(B,)``."""
@@ -231,3 +270,12 @@ class KGRLSACPolicy(KnowledgeSetMixin, SACPolicy):
 
     def _attention_input(self, obs: PyTorchObs) -> th.Tensor:
         return self.actor.attention_input(obs)
+
+    def knowledge_weights(self, obs: np.ndarray | dict | th.Tensor) -> dict[str, np.ndarray]:
+        """The weights the agent acts by: the attention's, except that while InnerPolicySAC's handover is
+        closed the inner policy's is 0 and the knowledge's share the rest in proportion."""
+        weights = super().knowledge_weights(obs)
+        if self.actor.inner_may_act or len(weights) == 1:
+            return weights
+        rest = sum(w for name, w in weights.items() if name != "inner")
+        return {name: np.zeros_like(w) if name == "inner" else w / rest for name, w in weights.items()}

@@ -103,10 +103,62 @@ def run_task(task: Task) -> dict[str, Any]:
     return {"status": "done", "frames": frames, "seconds": time.perf_counter() - start}
 
 
+# RunConfig keys that do not change what a run trains: where and how often it is saved, how it is run
+# and how its final evaluation is made.
+NOT_TRAINING = frozenset(
+    {
+        "checkpoint_freq",
+        "checkpoint_minutes",
+        "keep_checkpoints",
+        "device",
+        "threads",
+        "eval_episodes",
+        "deterministic_eval",
+        "demo_cache",
+    }
+)
+
+
+def task_config(task: Task) -> Any:
+    """The :class:`~kgrl.experiments.config.RunConfig` this kgrl trains the task with."""
+    from kgrl.experiments.config import resolve_config
+
+    overrides = {**task.overrides, "seed": task.seed, "threads": 1}
+    knowledge = _knowledge(task)
+    if knowledge is not None:
+        overrides["knowledge"] = knowledge
+    return resolve_config(env=task.env, algo=task.algo, overrides=overrides)
+
+
+def config_change(task: Task) -> str | None:
+    """Where the run already in the task's directory was (or is being) trained with another configuration
+    than this kgrl gives the task (a preset changed since it started): what differs; else None."""
+    import yaml
+
+    from kgrl.experiments.config import RunConfig
+
+    path = Path(task.run_dir) / "config.yaml"
+    if not path.is_file():
+        return None
+
+    def normal(cfg: Any) -> dict[str, Any]:
+        return yaml.safe_load(yaml.safe_dump(cfg.to_dict()))
+
+    saved = normal(RunConfig.from_dict(yaml.safe_load(path.read_text()), where=str(path)))
+    now = normal(task_config(task))
+    changed = [k for k in now if k not in NOT_TRAINING and saved.get(k) != now[k]]
+    if not changed:
+        return None
+    what = "; ".join(f"{k}: {saved.get(k)!r} there, {now[k]!r} now" for k in changed)
+    return (
+        f"the run in {task.run_dir} was trained with another configuration ({what}): finish or report it with "
+        "the kgrl that started it, or give this sweep another --out (the run is left as it is)"
+    )
+
+
 def _run(task: Task) -> int:
     """The frames this call trained."""
     from kgrl.experiments.checkpoints import latest_checkpoint
-    from kgrl.experiments.config import resolve_config
     from kgrl.experiments.runner import evaluate_run, export_run, is_finished, resume, train
 
     run_dir = Path(task.run_dir)
@@ -118,11 +170,7 @@ def _run(task: Task) -> int:
             resume(run_dir, progress_bar=False, callbacks=callbacks)
             trained = task.overrides["timesteps"] - last.frames
         else:
-            overrides = {**task.overrides, "seed": task.seed, "threads": 1}
-            knowledge = _knowledge(task)
-            if knowledge is not None:
-                overrides["knowledge"] = knowledge
-            cfg = resolve_config(env=task.env, algo=task.algo, overrides=overrides)
+            cfg = task_config(task)
             train(cfg, run_dir, progress_bar=False, overwrite=True, callbacks=callbacks)
             trained = cfg.timesteps
     if task.export and not export_path(run_dir, task.export).is_file():
@@ -276,14 +324,23 @@ def run_sweep(
     outcomes: dict[str, Outcome] = {}
     pending = []
     for t in tasks:
-        if is_complete(t):
+        try:
+            change = config_change(t)
+        except Exception as e:  # an unreadable config.yaml is this cell's failure, not the sweep's
+            change = f"its run's config.yaml cannot be read ({type(e).__name__}: {e})"
+        if change:
+            outcomes[t.run_dir] = Outcome(t, "failed", error=change)
+        elif is_complete(t):
             outcomes[t.run_dir] = Outcome(t, "skipped")
         else:
             pending.append(t)
     bar = tqdm(total=len(tasks), initial=len(outcomes), desc="cells", unit="cell", disable=not progress, smoothing=0)
     say = log or bar.write
     for o in outcomes.values():
-        say(f"finished already: {o.task.name} ({o.task.run_dir})")
+        if o.status == "skipped":
+            say(f"finished already: {o.task.name} ({o.task.run_dir})")
+        else:
+            say(f"FAILED: {o.task.name}: {o.error}")
     if not pending:
         bar.close()
         return [outcomes[t.run_dir] for t in tasks]

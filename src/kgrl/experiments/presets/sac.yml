@@ -48,6 +48,12 @@ default:
   # at once (greedy success 0.00-0.05 at 2k-4k steps, >= 0.9 from 10k-12k), where the paper's gradient
   # keeps it at 1.0 until a dip at 6k-10k. So Fetch keeps the paper's gradient.
   attention_entropy: true
+  # The handover (kgrl's addition, issue 14): 20% of episodes measure the inner policy alone and 20% the
+  # knowledge alone, greedily; the inner policy acts only once its last 10 measured episodes score on
+  # average at least as well as the knowledge's. Without it the attention moves to an inner policy that
+  # cannot act alone yet (FetchReach, 3 of 3 seeds: greedy success 1.00 at 5k, 0.00-0.15 at 6k, back
+  # to 1.00 at 11k-13k); with it every curve point is 1.00 (BENCHMARKS.md). `handover: 0` turns it off.
+  handover: 0.2
   algo_kwargs:
     replay_buffer_class: her
     replay_buffer_kwargs:
