@@ -497,6 +497,14 @@ def test_inner_sac_is_chosen_by_the_config_and_refuses_other_policies():
         InnerPolicySAC("MultiInputPolicy", make_env(REACH, seed=0), learning_starts=10, buffer_size=100)
     with pytest.raises(ConfigError, match=r"inner_sac.*algo sac"):
         resolve_config(env="MiniGrid-Empty-5x5-v0", algo="ppo", overrides={"inner_sac": True})
+    # The handover comes with inner_sac on Fetch, and goes with it.
+    assert resolve_config(env=REACH, algo="sac").handover == 0.2
+    assert resolve_config(env=REACH, algo="sac", overrides={"inner_sac": False}).handover == 0.0
+    assert resolve_config(env=REACH, algo="sac", overrides={"method": "rl"}).handover == 0.0
+    with pytest.raises(ConfigError, match=r"handover 0.3 .*needs inner_sac"):
+        resolve_config(env=REACH, algo="sac", overrides={"inner_sac": False, "handover": 0.3})
+    with pytest.raises(ConfigError, match=r"handover is a fraction.*0.6"):
+        resolve_config(env=REACH, algo="sac", overrides={"handover": 0.6})
 
 
 # ------------------------------------------------------------------------------------------ handover
