@@ -6,7 +6,8 @@ velocity is >= 0, else -0.9; log-std -1: it alone scores about 91, the task coun
 next to plain SAC, and every ``--every`` steps records, over a fixed batch of states (the first 256
 random-action states of the replay buffer):
 
-- ``weight``: the mean attention weight on the rule;
+- ``weight``: the mean attention weight on the rule (the weight the agent acts by: 1 while a closed
+  handover keeps the inner policy from acting);
 - ``alpha``: SAC's entropy coefficient;
 - ``entropy``: the mixture's entropy, estimated as ``-mean log pi(a)`` of sampled actions;
 - ``alpha_log_pi`` and ``minus_q``: the two parts of SAC's actor loss, ``alpha * log pi(a)`` and
@@ -20,6 +21,8 @@ Variants (``--variants``):
   alone (``attention_entropy: false``, the SAC preset's default off Fetch);
 - ``alpha0.1``: the paper's method with SAC's entropy coefficient starting at 0.1 (``ent_coef: auto_0.1``);
 - ``q_only+alpha0.1``: both;
+- ``handover``: ``q_only`` with ``inner_sac`` and the handover (``handover: 0.2``): the rule acts until the
+  inner policy, measured alone in greedy episodes, scores as well (the Fetch presets' setting);
 - ``sac``: plain SAC, no knowledge.
 
 Hyperparameters as issue 14 sets them: gamma 0.99, tau 0.01, lr 7.3e-4, batch 256, 1000 random steps
@@ -63,6 +66,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "q_only": {"method": "kgrl", "attention_entropy": False},
     "alpha0.1": {"method": "kgrl", "attention_entropy": True, "algo_kwargs": {"ent_coef": "auto_0.1"}},
     "q_only+alpha0.1": {"method": "kgrl", "attention_entropy": False, "algo_kwargs": {"ent_coef": "auto_0.1"}},
+    "handover": {"method": "kgrl", "attention_entropy": False, "inner_sac": True, "handover": 0.2},
     "sac": {"method": "rl"},
 }
 HYPERPARAMETERS = {
@@ -128,6 +132,8 @@ class Probe(BaseCallback):
                 if hasattr(model.policy, "knowledge_weights"):
                     weights = model.policy.knowledge_weights(obs)
                     point["weight"] = float(weights[RULE].mean()) if RULE in weights else None
+        if hasattr(model, "handover_open"):
+            point["handover_open"] = bool(model.handover_open)
         self.eval_env.seed(self.eval_seed)
         point["return"] = evaluate(model, self.eval_env, self.episodes, deterministic=True).mean_return
         return point
