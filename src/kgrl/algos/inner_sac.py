@@ -13,6 +13,14 @@ inner policy has its own entropy temperature ``alpha_in``, tuned as SAC tunes it
 mixture's temperature collapses while a fixed-variance knowledge is followed. The attention, the keys
 and the critics are not moved by this step.
 
+The handover (``handover_episodes > 0``; the Fetch presets use 0.2) keeps the knowledge acting until
+the inner policy has shown, over whole episodes, that it can act alone. A fraction of the training
+episodes is run greedily by the inner policy alone, as many greedily by the knowledge alone (while the
+handover is closed), and the inner policy acts only once its last ``handover_window`` episodes average at
+least the knowledge's last ``handover_window`` returns. The critic cannot decide this: on FetchReach it
+rates the inner policy's actions higher, one step at a time, while the inner policy alone still fails
+(BENCHMARKS.md, issue 14). Everything trains as before; only which component acts is gated.
+
 This is kgrl's addition, not the paper's method: plain ``SAC`` with ``KGRLSACPolicy`` is the paper's.
 It is built as sb3-contrib builds its algorithms (a subclass whose ``train`` adds to SAC's), with SB3
 itself unmodified.
@@ -42,6 +50,9 @@ class InnerPolicySAC(SAC):
     :param inner_target_entropy: the inner policy's target entropy; ``"auto"`` is ``-dim(A)``, SAC's
         default for its own temperature.
     :param inner_ent_coef_init: the inner temperature's initial value.
+    :param handover_episodes: the fraction of episodes, each, that measure the inner policy alone and
+        the knowledge alone; 0 (the default here) acts as before, with no measurement episodes.
+    :param handover_window: how many of the newest measured episodes of each kind are compared.
     """
 
     def __init__(
