@@ -191,7 +191,7 @@ def _fmt_frames(f: int | None) -> str:
 
 
 def markdown(table: list[dict[str, Any]], command: str) -> str:
-    from benchmarks.common import cpu_model
+    from kgrl.machine import cpu_model
 
     lines = [
         f"Command: `{command}`; machine: {cpu_model()}, {os.cpu_count()} cores; {time.strftime('%Y-%m-%d')}.",

@@ -44,11 +44,11 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
 import kgrl
-from benchmarks.common import cpu_model
 from kgrl.envs import make_env
 from kgrl.evaluation import evaluate
 from kgrl.experiments.config import resolve_config
 from kgrl.experiments.runner import EVAL_SEED_OFFSET, build_model, env_spec, set_threads
+from kgrl.machine import cpu_model
 
 ENV_ID = "MountainCarContinuous-v0"
 RULE = "push_with_velocity"

@@ -71,3 +71,15 @@ def test_fetch_reach_benchmark_records_curves_and_merges(tmp_path, capsys):
     with pytest.raises(SystemExit):  # the same run twice
         fetch_reach.main(["--merge", str(first), str(first), "--out", str(merged)])
     assert "more than once" in capsys.readouterr().err
+
+
+def test_every_benchmark_module_imports():
+    import importlib
+    import pkgutil
+
+    import benchmarks
+
+    names = [m.name for m in pkgutil.iter_modules(benchmarks.__path__) if m.name != "__main__"]
+    assert {"throughput", "sac_attention", "baselines", "fetch_reach"} <= set(names)
+    for name in names:
+        importlib.import_module(f"benchmarks.{name}")  # an import error (a moved helper) fails here, by name
