@@ -297,13 +297,14 @@ def test_sac_kgrl_with_inner_sac_resumes_exactly(tmp_path, handover):
         overrides={
             "knowledge": ["test_damp"],
             "inner_sac": True,
+            "handover": handover,
             "timesteps": 500,
             "checkpoint_freq": 100,  # 200: inside the warm-up, whose random actions come from the action space
             "keep_checkpoints": 10,
             "eval_episodes": 2,
         },
     )
-    cfg.algo_kwargs.update(learning_starts=250, batch_size=32, buffer_size=1_000, handover_episodes=handover)
+    cfg.algo_kwargs.update(learning_starts=250, batch_size=32, buffer_size=1_000)
     cfg.policy_kwargs.update(net_arch=[32, 32], key_query_arch=[16])
     a, result_a = train(cfg, tmp_path / "a", progress_bar=False)
     for frames in (200, 300):
@@ -317,6 +318,7 @@ def test_sac_kgrl_with_inner_sac_resumes_exactly(tmp_path, handover):
             assert th.equal(p, q), f"{name}, resumed from frame {frames}"
         assert th.equal(one.inner_log_ent_coef, two.inner_log_ent_coef)
         assert th.equal(one.log_ent_coef, two.log_ent_coef)
+        assert one.handover_episodes == two.handover_episodes == handover
         assert one._handover_returns == two._handover_returns
         assert result_a.returns == result_b.returns
 
