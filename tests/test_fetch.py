@@ -579,3 +579,7 @@ def test_handover_state_survives_save_and_load(tmp_path):
     loaded = load(tmp_path / "model.zip", "sac")
     assert loaded.handover_open and loaded.actor.inner_may_act and loaded.handover_episodes == 0.3
     assert loaded._handover_returns == model._handover_returns
+    # Loaded with another number of envs, it measures per env as before, from fresh episodes.
+    more = load(tmp_path / "model.zip", "sac", env=make_env(REACH, n_envs=2, seed=3))
+    assert more._episode_kinds.shape == (2,) and more._handover_returns == model._handover_returns
+    more.learn(120)

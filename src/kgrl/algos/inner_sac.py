@@ -94,11 +94,12 @@ class InnerPolicySAC(SAC):
         self._inner_dist = SquashedDiagGaussianDistribution(dim)
         if not hasattr(self, "handover_open"):  # a loaded model keeps its own
             self.handover_open = self.handover_episodes == 0
-            self._episode_kinds = np.zeros(self.n_envs, dtype=np.int64)
-            self._episode_return = np.zeros(self.n_envs)
-            self._episode_counted = np.zeros(self.n_envs, dtype=bool)
             self._handover_returns: dict[str, list[float]] = {"inner": [], "knowledge": []}
             self._handover_rng = np.random.default_rng(self.seed)
+        if getattr(self, "_episode_kinds", np.zeros(0)).shape != (self.n_envs,):  # new, or loaded with other envs
+            self._episode_kinds = np.full(self.n_envs, TRAIN, dtype=np.int64)
+            self._episode_return = np.zeros(self.n_envs)
+            self._episode_counted = np.zeros(self.n_envs, dtype=bool)
         self.actor.inner_may_act = self.handover_open  # type: ignore[attr-defined]
 
     def _excluded_save_params(self) -> list[str]:

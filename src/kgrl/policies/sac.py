@@ -160,8 +160,8 @@ class KGRLActor(Actor):
         if not self.inner_may_act or kinds is not None:
             dist.log_weights = self._acting_log_weights(dist.log_weights, kinds)
         actions = dist.get_actions(deterministic=deterministic)
-        if kinds is not None and not deterministic and (kinds != 0).any():
-            rows = th.as_tensor(kinds != 0, device=actions.device)
+        if kinds is not None and not deterministic and (kinds != TRAIN).any():
+            rows = th.as_tensor(kinds != TRAIN, device=actions.device)
             actions = th.where(rows.unsqueeze(1), dist.mode(), actions)
         return actions
 
