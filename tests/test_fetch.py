@@ -582,4 +582,6 @@ def test_handover_state_survives_save_and_load(tmp_path):
     # Loaded with another number of envs, it measures per env as before, from fresh episodes.
     more = load(tmp_path / "model.zip", "sac", env=make_env(REACH, n_envs=2, seed=3))
     assert more._episode_kinds.shape == (2,) and more._handover_returns == model._handover_returns
-    more.learn(120)
+    more.learning_starts = 120  # HER samples only finished episodes: 2 envs x 60 steps, one episode each
+    more.learn(240)
+    assert more.num_timesteps == 240
