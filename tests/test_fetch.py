@@ -569,6 +569,19 @@ def test_handover_opens_when_the_inner_policy_scores_as_well_as_the_knowledge():
     assert model._handover_returns["inner"] == [-45.0] * 3 and model._handover_returns["knowledge"] == [-20.0] * 3
 
 
+def test_handover_starts_its_episodes_again_when_sb3_resets_the_env():
+    model = tiny_sac(["move_to_goal"], algo=InnerPolicySAC, learning_starts=60, handover_episodes=0.3)
+    model.learn(130)  # 30 steps into the third episode
+    assert model._episode_return[0] < 0 and model._episode_counted[0]
+    # Loaded without its env state (force_reset), SB3 resets the env at the next learn: the partial
+    # return of the episode that is gone must not be added to the next one.
+    model._last_obs = None
+    model._setup_learn(10, reset_num_timesteps=False)
+    assert model._episode_return[0] == 0.0 and model._episode_counted[0]  # past the warm-up: it counts
+    model._setup_learn(10, reset_num_timesteps=True)  # a fresh count: inside the warm-up again
+    assert model._episode_return[0] == 0.0 and not model._episode_counted[0]
+
+
 def test_handover_state_survives_save_and_load(tmp_path):
     model = tiny_sac(["move_to_goal"], algo=InnerPolicySAC, learning_starts=60, handover_episodes=0.3)
     model.learn(400)
