@@ -380,7 +380,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from kgrl.reproduce.spec import EXPERIMENTS, expand, load_experiment
-    from kgrl.reproduce.sweep import command_line, record_sweep, run_sweep
+    from kgrl.reproduce.sweep import UNFINISHED, command_line, record_sweep, run_sweep
 
     out = Path(args.out)
     names = list(EXPERIMENTS) if args.experiment == "all" else [args.experiment]
@@ -416,7 +416,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         for exp, tasks in plan:
             path = record_sweep(out, exp, tasks, outcomes, args.budget_scale, seeds or exp.seeds, command_line())
         print(f"recorded {path.parent}; make the tables and figures with `kgrl report {out}`")
-    failed = [o for o in outcomes if o.status in ("failed", "blocked", "interrupted")]
+    failed = [o for o in outcomes if o.status in UNFINISHED]
     for o in failed:
         print(f"{o.status}: {o.task.name}: {o.error}", file=sys.stderr)
     if interrupted or any(o.status == "interrupted" for o in failed):

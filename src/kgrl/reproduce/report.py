@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from kgrl.errors import ConfigError
-from kgrl.reproduce.sweep import SWEEPS, eval_path
+from kgrl.reproduce.sweep import SWEEPS, UNFINISHED, eval_path
 
 BOOTSTRAP_RESAMPLES = 2000
 
@@ -357,7 +357,7 @@ def header_md(sweep: Sweep) -> list[str]:
     missing = missing_cells(sweep)
     if missing:
         lines.append(f"- **Not run** (this report covers part of the experiment): {', '.join(missing)}.")
-    failed = [t for t in sweep.tasks if t["status"] in ("failed", "blocked", "interrupted")]
+    failed = [t for t in sweep.tasks if t["status"] in UNFINISHED]
     for t in failed:
         lines.append(f"- {t['status']}: {t['cell_id']} seed {t['seed']}: {t['error']}")
     if d.get("notes"):

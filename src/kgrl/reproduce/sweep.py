@@ -285,6 +285,9 @@ class RayBackend:
 # ---------------------------------------------------------------------------------------------- sweep
 
 
+UNFINISHED = ("failed", "blocked", "interrupted")  # the outcomes a sweep and its report name as not done
+
+
 @dataclasses.dataclass
 class Outcome:
     task: Task
