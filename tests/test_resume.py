@@ -90,6 +90,14 @@ def cut_after(run: Path, frames: int) -> None:
 def test_resume_from_each_checkpoint_gives_the_uninterrupted_curve(tmp_path):
     a, _ = train(small_cfg(keep_checkpoints=10), tmp_path / "a", progress_bar=False)
     frames = [c.frames for c in list_checkpoints(a)]
+    # the shared-memory vec env trains the same run, and its checkpoints keep the envs' states too
+    shm, _ = train(small_cfg(keep_checkpoints=10, vec_env="shm"), tmp_path / "shm", progress_bar=False)
+    pd.testing.assert_frame_equal(curve(shm), curve(a), check_exact=True, obj="vec_env shm")
+    shutil.copytree(shm, tmp_path / "shm-resumed")
+    cut_after(tmp_path / "shm-resumed", 1024)
+    assert list_checkpoints(tmp_path / "shm-resumed")[-1].manifest["env_state"]
+    resume(tmp_path / "shm-resumed", progress_bar=False)
+    pd.testing.assert_frame_equal(curve(tmp_path / "shm-resumed"), curve(a), check_exact=True, obj="shm resumed")
     assert frames == [0, 512, 1024, 1536]  # the start, then every 512 frames (at rollout starts)
     for f in (0, 1024):
         b = tmp_path / f"b{f}"

@@ -7,7 +7,10 @@
   (paper Figure 7) and kgrl's *modified Reach* (A.2.1), id ``FetchReachModified-v4``.
 - Anything else registered with Gymnasium: as it is, wrapped in a ``Monitor``.
 
-Vectorised envs are ``DummyVecEnv`` by default: on 2 cores it measured faster than ``SubprocVecEnv``.
+Vectorised envs: ``DummyVecEnv`` (``"dummy"``, every env in this process), SB3's ``SubprocVecEnv``
+(``"subproc"``, a process per env) or :class:`~kgrl.envs.shm_vec_env.SharedMemoryVecEnv` (``"shm"``, one
+worker process per CPU core, each stepping a slice of the envs, observations in shared memory; the same
+trajectories as ``DummyVecEnv``).
 """
 
 from __future__ import annotations
@@ -24,7 +27,10 @@ import numpy as np
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
+from kgrl.envs.shm_vec_env import SharedMemoryVecEnv
 from kgrl.errors import EnvNotFoundError
+
+VEC_ENVS = {"dummy": DummyVecEnv, "subproc": SubprocVecEnv, "shm": SharedMemoryVecEnv}
 
 MODIFIED_REACH = "FetchReachModified-v4"
 _MODIFIED_REACH_BASE = "FetchReach-v4"
@@ -163,12 +169,13 @@ def make_env(
 ) -> VecEnv:
     """A vectorised, monitored env; env ``i`` is seeded ``seed + i``.
 
-    :param vec_env: ``"dummy"`` (default: faster on few cores) or ``"subproc"``.
+    :param vec_env: ``"dummy"`` (default), ``"subproc"`` or ``"shm"`` (see the module).
     """
     spec = EnvSpec(spec) if isinstance(spec, str) else spec
     check_env_id(spec.env_id)  # fail here, with a clear message, not inside a worker
-    if vec_env not in ("dummy", "subproc"):
-        raise ValueError(f"vec_env must be 'dummy' or 'subproc', got {vec_env!r}")
+    if vec_env not in VEC_ENVS:
+        raise ValueError(f"vec_env must be one of {', '.join(map(repr, VEC_ENVS))}, got {vec_env!r}")
+
     def build() -> VecEnv:
         return make_vec_env(
             make_single_env,
@@ -176,7 +183,7 @@ def make_env(
             seed=seed,
             env_kwargs={"spec": spec, "render_mode": render_mode},
             monitor_dir=monitor_dir,
-            vec_env_cls=DummyVecEnv if vec_env == "dummy" else SubprocVecEnv,
+            vec_env_cls=VEC_ENVS[vec_env],
         )
 
     if vec_env == "dummy" or threading.current_thread() is not threading.main_thread():

@@ -47,6 +47,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
+from kgrl.envs.shm_vec_env import SharedMemoryVecEnv
 from kgrl.errors import CheckpointError
 
 CHECKPOINTS = "checkpoints"
@@ -83,8 +84,10 @@ def _dump(obj: Any, path: Path) -> None:
 
 
 def env_state_restorable(env: VecEnv) -> bool:
-    """Whether pickling ``env`` keeps its envs' states: a DummyVecEnv of envs that do not rebuild
-    themselves on unpickling (``EzPickle`` envs do)."""
+    """Whether pickling ``env`` keeps its envs' states: a DummyVecEnv or SharedMemoryVecEnv of envs that
+    do not rebuild themselves on unpickling (``EzPickle`` envs do)."""
+    if isinstance(env, SharedMemoryVecEnv):
+        return env.states_restorable()
     if not isinstance(env, DummyVecEnv):
         return False  # SubprocVecEnv's envs live in other processes
     return not any(isinstance(e.unwrapped, EzPickle) for e in env.envs)

@@ -1,0 +1,458 @@
+"""A vectorised env whose envs are stepped by a few worker processes, observations in shared memory.
+
+SB3's ``SubprocVecEnv`` starts one process per env and pickles every observation through a pipe; on
+2 cores with 16 cheap MiniGrid envs that measured slower than stepping them all in one process
+(``DummyVecEnv``). :class:`SharedMemoryVecEnv` starts ``n_workers`` processes (default: one per CPU
+core, at most one per env), each stepping a contiguous slice of the envs one after another as
+``DummyVecEnv`` does. Observations, rewards and dones are written into shared arrays, actions are read
+from one, and a step costs each worker one short message each way: the infos, which are empty dicts
+for most steps. The main process waits while the workers step, so W workers use W cores.
+
+The semantics are ``DummyVecEnv``'s, env by env: the same seeds, the same automatic reset with
+``terminal_observation`` and ``TimeLimit.truncated`` in the infos, the same dtypes (float32 rewards,
+bool dones, observations cast to the space's dtype), so the same trajectories for the same seeds
+(``tests/test_shm_vec_env.py``). Pickling the vec env (as kgrl's checkpoints do) pickles the envs in
+their workers and a copy starts workers of its own from them, so a resumed run steps on from the same
+env states.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import pickle
+import traceback
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import cloudpickle
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
+from stable_baselines3.common.vec_env.patch_gym import _patch_env
+from stable_baselines3.common.vec_env.util import dict_to_obs, obs_space_info
+
+
+class WorkerError(RuntimeError):
+    """An env raised inside a :class:`SharedMemoryVecEnv` worker; the message carries its traceback."""
+
+
+def _action_layout(space: spaces.Space) -> tuple[tuple[int, ...], np.dtype] | None:
+    """Shape and dtype of one env's action as SB3's algorithms pass it, or None (sent by message)."""
+    if isinstance(space, spaces.Discrete):
+        return (), np.dtype(np.int64)
+    if isinstance(space, spaces.Box):
+        return tuple(space.shape), np.dtype(np.float32)
+    if isinstance(space, (spaces.MultiDiscrete, spaces.MultiBinary)):
+        return tuple(space.shape), np.dtype(np.int64)
+    return None
+
+
+class _Buffers:
+    """Numpy views on the shared arrays (made again in each process from the raw arrays)."""
+
+    def __init__(self, raw: dict[str, Any], layout: dict[str, tuple[tuple[int, ...], str]]):
+        self.raw, self.layout = raw, layout
+        self.arrays = {
+            name: np.frombuffer(raw[name], dtype=np.dtype(dtype)).reshape(shape)
+            for name, (shape, dtype) in layout.items()
+        }
+
+    @classmethod
+    def allocate(cls, ctx: Any, layout: dict[str, tuple[tuple[int, ...], str]]) -> _Buffers:
+        raw = {
+            name: ctx.RawArray("b", max(int(np.prod(shape)) * np.dtype(dtype).itemsize, 1))
+            for name, (shape, dtype) in layout.items()
+        }
+        return cls(raw, layout)
+
+
+class _Slice:
+    """One worker's envs, stepping them into the shared arrays; its answers are ``(status, value)``."""
+
+    def __init__(self, envs: list[gym.Env], arrays: dict[str, np.ndarray], start: int):
+        self.envs, self.arrays, self.start = envs, arrays, start
+        self.obs_keys = [k for k in arrays if k.startswith("obs")]
+
+    def _save_obs(self, i: int, obs: Any) -> None:
+        for key in self.obs_keys:
+            self.arrays[key][self.start + i] = obs if key == "obs" else obs[key[4:]]
+
+    def handle(self, cmd: str, data: Any) -> tuple[str, Any]:
+        from stable_baselines3.common.env_util import is_wrapped
+
+        try:
+            if cmd == "step":
+                return "ok", self._step(data)
+            if cmd == "reset":
+                seeds, options = data
+                reset_infos = {}
+                for i, env in enumerate(self.envs):
+                    extra = {"options": options[i]} if options[i] else {}
+                    obs, reset_infos[i] = env.reset(seed=seeds[i], **extra)
+                    self._save_obs(i, obs)
+                return "ok", reset_infos
+            if cmd == "call":  # (local indices, function of one env)
+                local, fn = data
+                return "ok", [fn(self.envs[i], is_wrapped) for i in local]
+            if cmd == "pickle":
+                return "ok", pickle.dumps(self.envs, protocol=pickle.HIGHEST_PROTOCOL)
+            if cmd == "close":
+                for env in self.envs:
+                    env.close()
+                return "ok", None
+            return "error", f"unknown command {cmd!r}"
+        except Exception:  # noqa: BLE001 -- reported to the vec env, which raises it
+            return "error", traceback.format_exc()
+
+    def _step(self, actions: np.ndarray | None) -> tuple[list[dict[str, Any]], dict[int, dict[str, Any]]]:
+        """DummyVecEnv.step_wait's loop over this slice's envs."""
+        if actions is None:
+            actions = self.arrays["actions"][self.start : self.start + len(self.envs)]
+        rewards, dones = self.arrays["rewards"], self.arrays["dones"]
+        infos, reset_infos = [], {}
+        for i, env in enumerate(self.envs):
+            obs, reward, terminated, truncated, info = env.step(actions[i])
+            done = terminated or truncated
+            info["TimeLimit.truncated"] = truncated and not terminated
+            if done:
+                info["terminal_observation"] = obs
+                obs, reset_infos[i] = env.reset()
+            rewards[self.start + i] = reward
+            dones[self.start + i] = done
+            self._save_obs(i, obs)
+            infos.append(info)
+        return infos, reset_infos
+
+
+def _build(payload: bytes, from_states: bool) -> list[gym.Env]:
+    return pickle.loads(payload) if from_states else [_patch_env(fn()) for fn in cloudpickle.loads(payload)]
+
+
+def _worker(
+    conn: Any, parent_conn: Any, payload: bytes, from_states: bool, raw: dict[str, Any], layout: Any, start: int
+) -> None:
+    """A worker process: build (or unpickle) its envs, then answer commands until ``close``."""
+    parent_conn.close()
+    try:
+        part = _Slice(_build(payload, from_states), _Buffers(raw, layout).arrays, start)
+    except Exception:  # noqa: BLE001 -- reported to the vec env, which raises it
+        conn.send(("error", traceback.format_exc()))
+        return
+    conn.send(("ok", None))
+    while True:
+        try:
+            cmd, data = conn.recv()
+        except (EOFError, KeyboardInterrupt):
+            break
+        conn.send(part.handle(cmd, data))
+        if cmd == "close":
+            break
+    conn.close()
+
+
+class _InProcess:
+    """The first slice, stepped by this process itself: a connection whose ``send`` does the work, so
+    that it runs while the worker processes (sent their commands first) step theirs."""
+
+    exitcode = None
+
+    def __init__(self, part: _Slice):
+        self.part, self.answer = part, None
+
+    def send(self, message: tuple[str, Any]) -> None:
+        self.answer = self.part.handle(*message)
+
+    def recv(self) -> tuple[str, Any]:
+        answer, self.answer = self.answer, None
+        return answer
+
+    def close(self) -> None:
+        pass
+
+    def is_alive(self) -> bool:
+        return False
+
+    def terminate(self) -> None:
+        pass
+
+    def join(self, timeout: float | None = None) -> None:
+        pass
+
+
+class _Call:
+    """A function of one env for the "call" command (a picklable class, so that spawned workers can load it)."""
+
+    def __init__(self, kind: str, name: Any, args: tuple = (), kwargs: dict | None = None, value: Any = None):
+        self.kind, self.name, self.args, self.kwargs, self.value = kind, name, args, kwargs or {}, value
+
+    def __call__(self, env: gym.Env, is_wrapped: Callable[..., bool]) -> Any:
+        if self.kind == "get":
+            return env.get_wrapper_attr(self.name)
+        if self.kind == "has":
+            try:
+                env.get_wrapper_attr(self.name)
+                return True
+            except AttributeError:
+                return False
+        if self.kind == "set":
+            return setattr(env, self.name, self.value)
+        if self.kind == "method":
+            return env.get_wrapper_attr(self.name)(*self.args, **self.kwargs)
+        if self.kind == "wrapped":
+            return is_wrapped(env, self.name)
+        if self.kind == "render":
+            return env.render()
+        if self.kind == "ezpickle":
+            return isinstance(env.unwrapped, gym.utils.EzPickle)
+        raise ValueError(self.kind)
+
+
+class SharedMemoryVecEnv(VecEnv):
+    """``DummyVecEnv``'s semantics, stepped by ``n_workers`` processes through shared memory (see the module).
+
+    :param env_fns: functions that each build one env (as for ``DummyVecEnv``; pickled with cloudpickle).
+    :param n_workers: worker processes (default: the CPU cores this process may use, at most one per env).
+    :param start_method: ``multiprocessing`` start method (default ``forkserver`` where available, else
+        ``spawn``; ``fork`` is not safe once torch has started its threads).
+    """
+
+    def __init__(
+        self,
+        env_fns: Sequence[Callable[[], gym.Env]],
+        n_workers: int | None = None,
+        start_method: str | None = None,
+        *,
+        _env_states: list[bytes] | None = None,
+    ):
+        n_envs = len(env_fns) if _env_states is None else sum(len(pickle.loads(s)) for s in _env_states)
+        if n_envs < 1:
+            raise ValueError("SharedMemoryVecEnv needs at least one env")
+        if n_workers is None:
+            n_workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        if _env_states is not None:
+            n_workers = len(_env_states)
+        if n_workers < 1:
+            raise ValueError(f"n_workers must be >= 1, got {n_workers}")
+        n_workers = min(n_workers, n_envs)
+        if start_method is None:
+            start_method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
+        self.start_method = start_method
+        ctx = mp.get_context(start_method)
+        if _env_states is None:
+            sizes = [len(part) for part in np.array_split(np.arange(n_envs), n_workers)]
+        else:
+            sizes = [len(pickle.loads(s)) for s in _env_states]
+        self._starts = np.cumsum([0, *sizes[:-1]]).tolist()
+        self._sizes = sizes
+        self.waiting = False
+        self.closed = False
+
+        self._conns: list[Any] = []  # one per slice; the first is this process's own (_InProcess)
+        self._processes: list[Any] = []
+        self._ctx = ctx
+        from_states = _env_states is not None
+        payloads = (
+            _env_states
+            if from_states
+            else [cloudpickle.dumps(list(env_fns[s : s + n])) for s, n in zip(self._starts, sizes)]
+        )
+        local = _build(payloads[0], from_states)  # the first slice's envs give the spaces
+        first = local[0]
+        observation_space, action_space = first.observation_space, first.action_space
+        self.keys, shapes, dtypes = obs_space_info(observation_space)
+        layout: dict[str, tuple[tuple[int, ...], str]] = {
+            ("obs" if k is None else f"obs:{k}"): ((n_envs, *shapes[k]), np.dtype(dtypes[k]).str) for k in self.keys
+        }
+        layout["rewards"] = ((n_envs,), np.dtype(np.float32).str)
+        layout["dones"] = ((n_envs,), np.dtype(bool).str)
+        self._action_layout = _action_layout(action_space)
+        if self._action_layout is not None:
+            shape, dtype = self._action_layout
+            layout["actions"] = ((n_envs, *shape), dtype.str)
+        self._bufs = _Buffers.allocate(ctx, layout)
+        self._conns.append(_InProcess(_Slice(local, self._bufs.arrays, 0)))
+        self._processes.append(self._conns[0])
+        self.num_envs = n_envs  # VecEnv.__init__ asks the envs for their render modes
+        try:
+            for payload, start in zip(payloads[1:], self._starts[1:]):
+                self._start_worker(payload, from_states, start)
+            self._gather("starting its envs", range(1, len(payloads)))
+        except BaseException:
+            self._terminate()
+            raise
+        super().__init__(n_envs, observation_space, action_space)
+        self.metadata = first.metadata
+
+    # -- workers ---------------------------------------------------------------------------------
+    def _start_worker(self, payload: bytes, from_states: bool, start: int) -> None:
+        parent, child = self._ctx.Pipe()
+        args = (child, parent, payload, from_states, self._bufs.raw, self._bufs.layout, start)
+        process = self._ctx.Process(target=_worker, args=args, daemon=True)
+        process.start()
+        child.close()
+        self._conns.append(parent)
+        self._processes.append(process)
+
+    def _receive(self, w: int, doing: str) -> Any:
+        try:
+            status, value = self._conns[w].recv()
+        except (EOFError, ConnectionError) as e:
+            code = self._processes[w].exitcode
+            raise WorkerError(
+                f"SharedMemoryVecEnv worker {w} (envs {self._starts[w]}-{self._starts[w] + self._sizes[w] - 1}) "
+                f"died while {doing} (exit code {code}); rerun with vec_env='dummy' to see the env's own error"
+            ) from e
+        if status == "error":
+            raise WorkerError(
+                f"SharedMemoryVecEnv worker {w} (envs {self._starts[w]}-{self._starts[w] + self._sizes[w] - 1}) "
+                f"failed while {doing}:\n{value}"
+            )
+        return value
+
+    def _gather(self, doing: str, workers: Sequence[int] | None = None) -> list[Any]:
+        """Every worker's answer (each has to be read, so that the pipes stay in step); then the first
+        failure, if any, is raised."""
+        answers, error = [], None
+        for w in range(len(self._conns)) if workers is None else workers:
+            try:
+                answers.append(self._receive(w, doing))
+            except WorkerError as e:
+                answers.append(None)
+                error = error or e
+        if error is not None:
+            raise error
+        return answers
+
+    def _terminate(self) -> None:
+        for p in self._processes:
+            if p.is_alive():
+                p.terminate()
+        for p in self._processes:
+            p.join(timeout=5)
+        for c in self._conns:
+            c.close()
+        self.closed = True
+
+    def _by_worker(self, indices: VecEnvIndices) -> list[tuple[int, list[int]]]:
+        """``(worker, local indices)`` for the envs ``indices``, in the order of ``indices``' workers."""
+        groups: dict[int, list[int]] = {}
+        for i in self._get_indices(indices):
+            w = int(np.searchsorted(self._starts, i, side="right")) - 1
+            groups.setdefault(w, []).append(i - self._starts[w])
+        return list(groups.items())
+
+    def _call(self, fn: _Call, indices: VecEnvIndices = None) -> list[Any]:
+        groups = self._by_worker(indices)
+        for w, local in reversed(groups):
+            self._conns[w].send(("call", (local, fn)))
+        answers = self._gather(f"calling {fn.kind} {fn.name!r}", [w for w, _ in groups])
+        return [x for answer in answers for x in answer]
+
+    # -- VecEnv ----------------------------------------------------------------------------------
+    def step_async(self, actions: np.ndarray) -> None:
+        actions = np.asarray(actions)
+        shared = self._action_layout is not None and actions.dtype == self._action_layout[1]
+        shared = shared and actions.shape == self._bufs.arrays["actions"].shape
+        if shared:
+            self._bufs.arrays["actions"][...] = actions
+        for w in reversed(range(len(self._conns))):  # the worker processes first, then this process's slice
+            s, n = self._starts[w], self._sizes[w]
+            self._conns[w].send(("step", None if shared else actions[s : s + n]))
+        self.waiting = True
+
+    def step_wait(self) -> VecEnvStepReturn:
+        self.waiting = False
+        infos: list[dict[str, Any]] = []
+        for w, (worker_infos, reset_infos) in enumerate(self._gather("stepping")):
+            infos.extend(worker_infos)
+            for i, info in reset_infos.items():
+                self.reset_infos[self._starts[w] + i] = info
+        arrays = self._bufs.arrays
+        return self._obs(), arrays["rewards"].copy(), arrays["dones"].copy(), infos
+
+    def reset(self) -> VecEnvObs:
+        for w in reversed(range(len(self._conns))):
+            s, n = self._starts[w], self._sizes[w]
+            self._conns[w].send(("reset", (self._seeds[s : s + n], self._options[s : s + n])))
+        for w, reset_infos in enumerate(self._gather("resetting")):
+            for i, info in reset_infos.items():
+                self.reset_infos[self._starts[w] + i] = info
+        self._reset_seeds()
+        self._reset_options()
+        return self._obs()
+
+    def _obs(self) -> VecEnvObs:
+        arrays = self._bufs.arrays
+        bufs = {k: arrays["obs" if k is None else f"obs:{k}"].copy() for k in self.keys}
+        return dict_to_obs(self.observation_space, bufs)
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        try:
+            if self.waiting:
+                self._gather("stepping")
+        except WorkerError:
+            pass
+        try:
+            for conn in self._conns:
+                conn.send(("close", None))
+            self._gather("closing")
+        except (WorkerError, OSError):
+            pass
+        self._terminate()
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        if self.render_mode != "rgb_array":
+            return [None] * self.num_envs
+        return self._call(_Call("render", None))
+
+    def has_attr(self, attr_name: str) -> bool:
+        return all(self._call(_Call("has", attr_name)))
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        return self._call(_Call("get", attr_name), indices)
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        self._call(_Call("set", attr_name, value=value), indices)
+
+    def env_method(
+        self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any
+    ) -> list[Any]:
+        return self._call(_Call("method", method_name, method_args, method_kwargs), indices)
+
+    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
+        return self._call(_Call("wrapped", wrapper_class), indices)
+
+    def states_restorable(self) -> bool:
+        """Whether pickling keeps the envs' states (none of them rebuilds itself on unpickling, as
+        ``EzPickle`` envs such as MuJoCo's do)."""
+        return not any(self._call(_Call("ezpickle", None)))
+
+    # -- pickling (checkpoints) ------------------------------------------------------------------
+    def __getstate__(self) -> dict[str, Any]:
+        if self.waiting:
+            raise RuntimeError("cannot pickle a SharedMemoryVecEnv between step_async and step_wait")
+        for conn in self._conns:
+            conn.send(("pickle", None))
+        try:
+            states = self._gather("pickling its envs")
+        except WorkerError as e:  # an env holding a lock, a socket, ...
+            raise pickle.PicklingError(str(e)) from e
+        return {
+            "env_states": states,
+            "start_method": self.start_method,
+            "seeds": self._seeds,
+            "options": self._options,
+            "reset_infos": self.reset_infos,
+            "buffers": {k: v.copy() for k, v in self._bufs.arrays.items()},
+        }
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__init__([], start_method=state["start_method"], _env_states=state["env_states"])  # type: ignore[misc]
+        self._seeds, self._options = state["seeds"], state["options"]
+        self.reset_infos = state["reset_infos"]
+        for k, v in state["buffers"].items():
+            self._bufs.arrays[k][...] = v

@@ -1,0 +1,157 @@
+"""``SharedMemoryVecEnv`` steps the same trajectories as ``DummyVecEnv`` (issue 12).
+
+Each test starts worker processes (about a second each, forkserver), so the envs are few and small.
+"""
+
+from __future__ import annotations
+
+import pickle
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from kgrl.envs import make_env
+from kgrl.envs.factory import make_single_env
+from kgrl.envs.shm_vec_env import SharedMemoryVecEnv, WorkerError
+from kgrl.experiments.checkpoints import env_state_restorable
+
+
+def both(env_id: str, n_envs: int, n_workers: int) -> tuple[DummyVecEnv, SharedMemoryVecEnv]:
+    def make(cls, **kwargs):
+        return make_vec_env(
+            make_single_env, n_envs=n_envs, seed=3, env_kwargs={"spec": env_id}, vec_env_cls=cls, vec_env_kwargs=kwargs
+        )
+
+    return make(DummyVecEnv), make(SharedMemoryVecEnv, n_workers=n_workers)
+
+
+def same_obs(a, b) -> bool:
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(same_obs(a[k], b[k]) for k in a)
+    return a.dtype == b.dtype and a.shape == b.shape and np.array_equal(a, b)
+
+
+def same_infos(a: list[dict], b: list[dict]) -> bool:
+    for x, y in zip(a, b, strict=True):
+        if x.keys() != y.keys():
+            return False
+        for k in x:
+            if k == "terminal_observation":
+                if not same_obs(x[k], y[k]):
+                    return False
+            elif k == "episode":
+                if (x[k]["r"], x[k]["l"]) != (y[k]["r"], y[k]["l"]):  # "t" is the wall-clock time
+                    return False
+            elif x[k] != y[k]:
+                return False
+    return True
+
+
+def step_both(dummy, shm, actions) -> int:
+    """Step both envs with the same actions; assert every output agrees; return the episodes ended."""
+    ended = 0
+    for t, a in enumerate(actions):
+        (oa, ra, da, ia), (ob, rb, db, ib) = dummy.step(a), shm.step(a)
+        assert same_obs(oa, ob), t
+        assert ra.dtype == rb.dtype and np.array_equal(ra, rb), t
+        assert da.dtype == db.dtype and np.array_equal(da, db), t
+        assert same_infos(ia, ib), t
+        ended += int(da.sum())
+    return ended
+
+
+def test_minigrid_trajectories_are_dummy_vec_envs_across_resets_and_a_pickle():
+    # 5 envs on 3 workers: slices of 2, 2 and 1; DoorKey-5x5 ends episodes often (time limit 250)
+    dummy, shm = both("MiniGrid-DoorKey-5x5-v0", 5, 3)
+    try:
+        assert shm._sizes == [2, 2, 1]
+        assert same_obs(dummy.reset(), shm.reset())
+        rng = np.random.default_rng(0)
+        ended = step_both(dummy, shm, rng.integers(0, 7, (260, 5)))
+        assert ended >= 5  # every env has been through an automatic reset
+        assert dummy.reset_infos == shm.reset_infos
+        # a checkpoint pickles the vec env: the copy steps on from the same env states
+        assert env_state_restorable(shm)
+        copy = pickle.loads(pickle.dumps(shm))
+        shm.close()
+        shm = copy
+        step_both(dummy, shm, rng.integers(0, 7, (40, 5)))
+        dummy.seed(11)
+        shm.seed(11)
+        assert same_obs(dummy.reset(), shm.reset())
+        step_both(dummy, shm, rng.integers(0, 7, (20, 5)))
+    finally:
+        dummy.close()
+        shm.close()
+
+
+def test_box_actions_shared_or_sent_and_the_attribute_calls():
+    dummy, shm = both("Pendulum-v1", 3, 2)
+    try:
+        assert same_obs(dummy.reset(), shm.reset())
+        rng = np.random.default_rng(1)
+        f32 = rng.uniform(-2, 2, (30, 3, 1)).astype(np.float32)  # the dtype SB3 passes: shared memory
+        f64 = rng.uniform(-2, 2, (30, 3, 1))  # another dtype: sent as it is, as DummyVecEnv passes it
+        step_both(dummy, shm, f32)
+        step_both(dummy, shm, f64)
+        assert shm.get_attr("spec", indices=[2])[0].id == "Pendulum-v1"
+        shm.set_attr("marker", 7, indices=[0, 2])
+        assert shm.get_attr("marker", indices=[0, 2]) == [7, 7]
+        assert not shm.has_attr("marker")  # env 1 has none
+        assert shm.env_method("get_wrapper_attr", "marker", indices=2) == [7]
+        assert shm.env_is_wrapped(Monitor) == [True, True, True]
+    finally:
+        dummy.close()
+        shm.close()
+
+
+def test_fetch_dict_observations_and_no_env_state_to_pickle():
+    pytest.importorskip("gymnasium_robotics")
+    dummy, shm = both("FetchReach-v4", 2, 2)
+    try:
+        assert same_obs(dummy.reset(), shm.reset())
+        actions = np.random.default_rng(2).uniform(-1, 1, (55, 2, 4)).astype(np.float32)
+        assert step_both(dummy, shm, actions) == 2  # the 50-step time limit, then the automatic reset
+        assert not env_state_restorable(shm)  # MuJoCo envs rebuild themselves on unpickling
+    finally:
+        dummy.close()
+        shm.close()
+
+
+class FailsAtStep(gym.Wrapper):
+    def step(self, action):
+        raise ValueError("broken env")
+
+
+def _broken() -> gym.Env:
+    return FailsAtStep(gym.make("CartPole-v1"))
+
+
+def test_an_env_error_names_the_worker_and_its_envs_and_the_vec_env_still_closes():
+    env = SharedMemoryVecEnv([lambda: gym.make("CartPole-v1"), _broken], n_workers=2)
+    env.reset()
+    with pytest.raises(WorkerError, match=r"worker 1 \(envs 1-1\) failed while stepping(.|\n)*broken env"):
+        env.step(np.zeros(2, dtype=np.int64))
+    env.close()
+    assert all(not p.is_alive() for p in env._processes)
+
+
+def test_ppo_trains_the_same_on_both_vec_envs():
+    from kgrl.experiments.config import resolve_config
+    from kgrl.experiments.runner import build_model, env_spec
+
+    params = {}
+    for vec_env in ("dummy", "shm"):
+        overrides = {"n_envs": 4, "vec_env": vec_env, "algo_kwargs": {"n_steps": 32, "batch_size": 64}}
+        cfg = resolve_config("MiniGrid-DoorKey-5x5-v0", "ppo", overrides=overrides)
+        env = make_env(env_spec(cfg), n_envs=cfg.n_envs, seed=cfg.seed, vec_env=cfg.vec_env)
+        model = build_model(cfg, env)
+        model.learn(256)
+        params[vec_env] = [p.detach().clone() for p in model.policy.parameters()]
+        env.close()
+    assert all(th.equal(a, b) for a, b in zip(params["dummy"], params["shm"], strict=True))
