@@ -44,8 +44,6 @@ DEFAULT_METHODS = {"minigrid": ("BC", "RL", "RL+BC", "KGRL", "A2T", "KoGuN"), "f
 THRESHOLD = 0.9
 
 
-
-
 def _family(env: str) -> str:
     return "fetch" if env.startswith("Fetch") else "minigrid"
 

@@ -101,4 +101,3 @@ def _restore_registries():
     for env_id in set(gym.registry) - set(envs):
         del gym.registry[env_id]
     gym.registry.update(envs)
-

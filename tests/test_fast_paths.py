@@ -128,6 +128,7 @@ def test_mixed_kinds_still_work():
 
 # ----------------------------------------------------------------------- knowledge once per state
 
+
 def _ppo_pair(env_id: str, knowledge: list[str] | None = None, n_envs: int = 4):
     """The same PPO-KGRL run twice: SB3's PPO and KGRLPPO, same seed, policy and settings."""
     from stable_baselines3 import PPO

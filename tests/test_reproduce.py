@@ -121,8 +121,10 @@ def test_bad_experiments_are_refused_by_name(tmp_path: Path) -> None:
 def test_sweep_runs_resumes_a_killed_cell_skips_and_reports(tmp_path: Path, monkeypatch) -> None:
     marker = tmp_path / "killed"
     monkeypatch.setenv("KGRL_TEST_KILL_MARKER", str(marker))
-    monkeypatch.setenv("KGRL_TEST_KILL_AFTER", str(tmp_path / "runs" / "*" / "ppo-kgrl_*" / "s0" / "checkpoints" / "*"
-                                                    / "manifest.json"))
+    monkeypatch.setenv(
+        "KGRL_TEST_KILL_AFTER",
+        str(tmp_path / "runs" / "*" / "ppo-kgrl_*" / "s0" / "checkpoints" / "*" / "manifest.json"),
+    )
     tasks, outcomes = _sweep(tmp_path)
     assert marker.is_file()  # the lean cell's worker was killed (SIGKILL) once in the middle of training...
     assert {c: o.status for c, o in outcomes.items()} == {"plain": "done", "lean": "done"}
@@ -174,8 +176,10 @@ def test_an_interrupted_cell_stops_the_sweep_where_it_can_go_on(tmp_path: Path, 
     marker = tmp_path / "interrupted"
     monkeypatch.setenv("KGRL_TEST_KILL_MARKER", str(marker))
     monkeypatch.setenv("KGRL_TEST_KILL_SIGNAL", "SIGINT")
-    monkeypatch.setenv("KGRL_TEST_KILL_AFTER", str(tmp_path / "runs" / "*" / "ppo-kgrl_*" / "s0" / "checkpoints" / "*"
-                                                    / "manifest.json"))
+    monkeypatch.setenv(
+        "KGRL_TEST_KILL_AFTER",
+        str(tmp_path / "runs" / "*" / "ppo-kgrl_*" / "s0" / "checkpoints" / "*" / "manifest.json"),
+    )
     text = TINY.read_text().replace("report:", "  - {id: later, env: CartPole-v1, timesteps: 128}\nreport:")
     exp_file = tmp_path / "three.yml"
     exp_file.write_text(text)

@@ -105,9 +105,10 @@ def test_resume_from_each_checkpoint_gives_the_uninterrupted_curve(tmp_path):
         cut_after(b, f)
         resume(b, progress_bar=False)
         pd.testing.assert_frame_equal(curve(b), curve(a), check_exact=True, obj=f"resumed from frame {f}")
-        for (name, p), q in zip(kgrl.load(a / "model.zip").policy.state_dict().items(), kgrl.load(
-            b / "model.zip"
-        ).policy.state_dict().values()):
+        for (name, p), q in zip(
+            kgrl.load(a / "model.zip").policy.state_dict().items(),
+            kgrl.load(b / "model.zip").policy.state_dict().values(),
+        ):
             assert th.equal(p, q), name
 
 

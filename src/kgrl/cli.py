@@ -260,8 +260,11 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     if args.resume is not None:
         given = [f"--{n.replace('_', '-')}" for n in TRAIN_FLAGS if getattr(args, n) is not None]
-        given += [flag for flag, value in (("--out", args.out), ("--config", args.config), ("--init", args.init))
-                  if value is not None]
+        given += [
+            flag
+            for flag, value in (("--out", args.out), ("--config", args.config), ("--init", args.init))
+            if value is not None
+        ]
         given += ["--overwrite"] if args.overwrite else []
         if given:
             raise ConfigError(f"--resume continues a run with its own config.yaml; leave out {', '.join(given)}")
@@ -295,9 +298,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             f"training {method_label(cfg)}{extra} on {cfg.env} for {cfg.timesteps} frames "
             f"(seed {cfg.seed}, {cfg.n_envs} envs, knowledge: {kg})"
         )
-    run_dir, result = train(
-        cfg, args.out, progress_bar=not args.no_progress, overwrite=args.overwrite, init=args.init
-    )
+    run_dir, result = train(cfg, args.out, progress_bar=not args.no_progress, overwrite=args.overwrite, init=args.init)
     _print_finish(run_dir, result)
     return 0
 
@@ -406,7 +407,10 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     outcomes, interrupted = [], False
     try:
         outcomes = run_sweep(
-            all_tasks, workers=workers, use_ray=args.ray is not None, ray_address=args.ray or None,
+            all_tasks,
+            workers=workers,
+            use_ray=args.ray is not None,
+            ray_address=args.ray or None,
             progress=not args.no_progress,
         )
     except KeyboardInterrupt:  # the workers got it too: each writes a checkpoint and stops

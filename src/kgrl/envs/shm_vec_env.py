@@ -103,7 +103,7 @@ class _Slice:
                     env.close()
                 return "ok", None
             return "error", f"unknown command {cmd!r}"
-        except Exception:  # noqa: BLE001 -- reported to the vec env, which raises it
+        except Exception:  # reported to the vec env, which raises it
             return "error", traceback.format_exc()
 
     def _step(self, actions: np.ndarray | None) -> tuple[list[dict[str, Any]], dict[int, dict[str, Any]]]:
@@ -137,7 +137,7 @@ def _worker(
     parent_conn.close()
     try:
         part = _Slice(_build(payload, from_states), _Buffers(raw, layout).arrays, start)
-    except Exception:  # noqa: BLE001 -- reported to the vec env, which raises it
+    except Exception:  # reported to the vec env, which raises it
         conn.send(("error", traceback.format_exc()))
         return
     conn.send(("ok", None))

@@ -151,8 +151,10 @@ def _compact_buffer(buffer: ReplayBuffer) -> ReplayBuffer:
         if isinstance(value, np.ndarray) and value.ndim and value.shape[0] == size:
             setattr(out, name, value[:upper].copy())
             sliced.append(name)
-        elif isinstance(value, dict) and value and all(
-            isinstance(v, np.ndarray) and v.ndim and v.shape[0] == size for v in value.values()
+        elif (
+            isinstance(value, dict)
+            and value
+            and all(isinstance(v, np.ndarray) and v.ndim and v.shape[0] == size for v in value.values())
         ):
             setattr(out, name, {k: v[:upper].copy() for k, v in value.items()})
             sliced.append(name)

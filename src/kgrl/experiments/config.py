@@ -47,11 +47,12 @@ class RunConfig:
     seed: int = dataclasses.field(default=0, metadata={"help": "random seed"})
     n_envs: int = dataclasses.field(default=16, metadata={"help": "parallel envs", "default_text": "the preset's"})
     vec_env: str = dataclasses.field(
-        default="dummy", metadata={
+        default="dummy",
+        metadata={
             "help": "vectorised env: dummy (all in this process), subproc (a process per env) or shm "
             "(a worker process per CPU core, shared memory; the same trajectories as dummy)",
             "choices": ("dummy", "subproc", "shm"),
-        }
+        },
     )
     view_size: int = dataclasses.field(default=7, metadata={"help": "MiniGrid agent view size (odd, >= 3)"})
     goal_scale: float = dataclasses.field(default=1.0, metadata={"help": "Fetch goal-range scale (paper Figure 7)"})

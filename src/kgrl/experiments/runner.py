@@ -326,9 +326,7 @@ def _init_model(cfg: RunConfig, init: Path, env: Any) -> BaseAlgorithm:
     algo_kwargs = algo_kwargs_for(cfg, env)
     try:
         # The new run's training settings (learning rate, rollout length, ...) replace the saved ones.
-        model = load(
-            init / "model.zip", init_cfg.algo, knowledge=knowledge, env=env, device=cfg.device, **algo_kwargs
-        )
+        model = load(init / "model.zip", init_cfg.algo, knowledge=knowledge, env=env, device=cfg.device, **algo_kwargs)
     except ValueError as e:  # SB3's check of the spaces on load
         if isinstance(e, KgrlError):
             raise
@@ -504,9 +502,7 @@ def _learn_and_finish(
     save_whole(model, run_dir / "model.zip")
     from kgrl.plots import plot_learning_curve
 
-    plot_learning_curve(
-        run_dir / PROGRESS, run_dir / "learning_curve.png", title=f"{cfg.env} {cfg.algo}-{cfg.method}"
-    )
+    plot_learning_curve(run_dir / PROGRESS, run_dir / "learning_curve.png", title=f"{cfg.env} {cfg.algo}-{cfg.method}")
     result = evaluate_run(run_dir, model=model, save="eval")
     info = {
         "timesteps": int(model.num_timesteps),
@@ -562,8 +558,10 @@ def _stop_on_sigint(checkpoints: RunCheckpoints) -> Iterator[None]:
         return
 
     def handler(signum: int, frame: Any) -> None:
-        print("\nCtrl-C: writing a checkpoint at the next rollout start, then stopping (Ctrl-C again: now)",
-              file=sys.stderr)
+        print(
+            "\nCtrl-C: writing a checkpoint at the next rollout start, then stopping (Ctrl-C again: now)",
+            file=sys.stderr,
+        )
         checkpoints.request_stop()
         signal.signal(signal.SIGINT, previous)
 

@@ -108,9 +108,7 @@ def inner_actor_of(model: BaseAlgorithm) -> InnerActor:
         parts = (policy.pi_features_extractor, policy.mlp_extractor.policy_net, policy.action_net, log_std)
         normalize = policy.normalize_images
     extractor, latent, head, log_std = (copy.deepcopy(p) for p in parts)
-    actor = InnerActor(
-        policy.observation_space, policy.action_space, extractor, latent, head, log_std, normalize
-    ).cpu()
+    actor = InnerActor(policy.observation_space, policy.action_space, extractor, latent, head, log_std, normalize).cpu()
     actor.eval()
     for p in actor.parameters():
         p.requires_grad_(False)

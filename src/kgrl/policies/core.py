@@ -53,9 +53,7 @@ def action_size(space: gym.Space) -> tuple[int | None, int | None]:
     raise TypeError(f"KGRL policies support Discrete and 1-D Box action spaces, got {space}")
 
 
-def actor_critic_latents(
-    policy: ActorCriticPolicy, obs: PyTorchObs
-) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+def actor_critic_latents(policy: ActorCriticPolicy, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
     """``(actor's features, latent_pi, latent_vf)`` of an SB3 actor-critic for a batch, in one pass
     (what its ``forward`` computes before the action and value heads)."""
     features = policy.extract_features(obs)
