@@ -4,9 +4,12 @@
 - Knowledge validation: one combined check per call, still catching a bad output on the first call.
 - ``KGRLHead``: one stacked log-softmax for all mask knowledge vs one per knowledge.
 - ``KGRLPPO``: each knowledge computed once per collected state vs SB3's PPO calling it in every epoch.
+  Its rollouts run in inference mode; the compiled rollouts (an option) act as the eager ones up to rounding.
 """
 
 from __future__ import annotations
+
+import shutil
 
 import gymnasium as gym
 import pytest
@@ -196,3 +199,46 @@ def test_cached_outputs_serve_only_their_own_batch() -> None:
     assert th.equal(head._outputs(other, th.float32), head.knowledge_outputs(other))  # same values, recomputed
     head.set_knowledge([get_knowledge("go_to_goal"), get_knowledge("get_key")])
     assert head._outputs(obs, th.float32).shape == (3, 2, 7)  # a new set forgets the old outputs
+
+
+# ----------------------------------------------------------------------- compiled rollouts (an option)
+
+
+@pytest.mark.skipif(shutil.which("g++") is None and shutil.which("c++") is None, reason="no C++ compiler")
+def test_compiled_rollouts_act_as_the_eager_forward_up_to_rounding() -> None:
+    from kgrl.algos.kgrl_ppo import compiled_forward
+
+    _, fast = _ppo_pair("MiniGrid-DoorKey-5x5-v0", n_envs=2)
+    obs = th.as_tensor(fast.env.reset())
+    policy = fast.policy
+    policy.set_training_mode(False)
+    compiled = compiled_forward(policy)  # a real torch.compile: 10-30 s
+    with th.inference_mode():
+        th.manual_seed(0)
+        a1, v1, l1 = policy(obs)
+        th.manual_seed(0)
+        a2, v2, l2 = compiled(obs)
+    assert th.equal(a1, a2)  # the same draws: sampled with torch's generator, as eagerly
+    assert th.allclose(v1, v2, atol=1e-5) and th.allclose(l1, l2, atol=1e-5)
+    fast.compile_rollouts = True
+    fast._compiled_forward = compiled
+    fast.learn(64)
+    assert "forward" not in vars(fast.policy)  # the eager forward is back after each rollout
+    assert fast.policy.evaluate_actions(obs, a1.clone())[1].requires_grad  # and training has its gradients
+
+
+def test_compiled_rollouts_fall_back_to_eager_with_a_warning(monkeypatch) -> None:
+    def failing(fn, **kwargs):
+        def call(*args, **kw):
+            raise RuntimeError("no C++ compiler here")
+
+        return call
+
+    monkeypatch.setattr(th, "compile", failing)
+    plain, fast = _ppo_pair("MiniGrid-DoorKey-5x5-v0")
+    fast.compile_rollouts = True
+    _learn(plain, 256)
+    with pytest.warns(RuntimeWarning, match="torch.compile failed .*no C\\+\\+ compiler here.*acting eagerly"):
+        _learn(fast, 256)
+    for k, v in plain.policy.state_dict().items():
+        assert th.equal(v, fast.policy.state_dict()[k]), k  # eagerly: exactly SB3's PPO

@@ -41,6 +41,7 @@ TRAIN_FLAGS = (
     "timesteps",
     "seed",
     "n_envs",
+    "vec_env",
     "view_size",
     "goal_scale",
     "inner_sac",
@@ -58,6 +59,7 @@ TRAIN_FLAGS = (
     "eval_curve_episodes",
     "device",
     "threads",
+    "compile",
 )
 
 

@@ -6,8 +6,8 @@ more while acting. The knowledge reads no learned parameter, so its outputs on a
 between epochs: :class:`KnowledgeRolloutBuffer` computes them once per rollout, for every state of the
 buffer in a few large batches, and hands each minibatch's rows to the policy's head
 (:meth:`~kgrl.policies.core.KGRLHead.cache_outputs`), which uses them for that minibatch's observation
-object only. Everything else is SB3's ``PPO``, unchanged: only ``_setup_model`` is extended, to give the
-buffer the head.
+object only. Everything else is SB3's ``PPO``: ``_setup_model`` is extended, to give the
+buffer the head, and ``collect_rollouts``, to collect in inference mode (and, as an option, compiled).
 
 Exact: the same functions of the same states, so a rule gives the same bits as it would again in the
 minibatch; a knowledge that is itself a network (an exported agent) may differ in the last bit where
@@ -92,11 +92,20 @@ class DictKnowledgeRolloutBuffer(_KnowledgeOnce, DictRolloutBuffer):
 
 class KGRLPPO(PPO):
     """SB3's ``PPO`` whose rollout buffer computes each knowledge once per collected state (see the
-    module). Takes every argument of ``PPO``; with a policy that has no knowledge head (method ``rl``)
-    it is plain PPO."""
+    module), and which collects its rollouts in ``torch.inference_mode`` (SB3's ``no_grad`` also keeps
+    autograd's version counters; the values are the same). Takes every argument of ``PPO``; with a
+    policy that has no knowledge head (method ``rl``) it is plain PPO.
 
-    def __init__(self, *args: Any, **kwargs: Any):
+    :param compile_rollouts: act in the rollouts with ``torch.compile`` of the policy's forward pass
+        (compiled at the first rollout, about 10-30 s; not saved with the model). The compiled kernels
+        may round differently from the eager ones, so a run is not the same as without it; without a
+        C++ compiler, or where compiling fails, it warns once and acts eagerly.
+    """
+
+    def __init__(self, *args: Any, compile_rollouts: bool = False, **kwargs: Any):
         self.kgrl_algo = "ppo_kgrl"  # saved with the model: kgrl.load finds the class by it
+        self.compile_rollouts = compile_rollouts
+        self._compiled_forward: Any = None
         super().__init__(*args, **kwargs)
 
     def _setup_model(self) -> None:
@@ -106,3 +115,50 @@ class KGRLPPO(PPO):
         super()._setup_model()
         if isinstance(self.rollout_buffer, _KnowledgeOnce):
             self.rollout_buffer.head = getattr(self.policy, "kgrl", None)
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_compiled_forward"]
+
+    def collect_rollouts(self, *args: Any, **kwargs: Any) -> bool:
+        compiled = None
+        if self.compile_rollouts:
+            if self._compiled_forward is None:
+                self._compiled_forward = compiled_forward(self.policy)
+            compiled = self._compiled_forward
+            self.policy.forward = compiled  # type: ignore[method-assign]
+        try:
+            with th.inference_mode():
+                return super().collect_rollouts(*args, **kwargs)
+        finally:
+            if compiled is not None:
+                del self.policy.forward
+
+
+def compiled_forward(policy: th.nn.Module) -> Any:
+    """``policy.forward`` through ``torch.compile``; where compiling fails at the first call (no C++
+    compiler, an unsupported operation), a warning and the eager forward from then on."""
+    import warnings
+
+    import torch._inductor.config as inductor_config
+
+    inductor_config.fallback_random = True  # sample actions with torch's own generator, as eagerly
+    forward = th.compile(policy.forward, dynamic=False)
+
+    def first_call(*args: Any, **kwargs: Any) -> Any:
+        nonlocal call
+        try:
+            out = forward(*args, **kwargs)
+        except Exception as e:  # the compiler's many error types; acting eagerly is always right
+            warnings.warn(
+                f"compile_rollouts: torch.compile failed ({type(e).__name__}: {str(e).splitlines()[0][:200]}); "
+                "acting eagerly",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+            call = type(policy).forward.__get__(policy)
+            return call(*args, **kwargs)
+        call = forward
+        return out
+
+    call = first_call
+    return lambda *args, **kwargs: call(*args, **kwargs)

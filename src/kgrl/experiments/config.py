@@ -135,6 +135,14 @@ class RunConfig:
     threads: int = dataclasses.field(
         default=1, metadata={"help": "torch intra-op threads (0: torch's default); 1 is fastest for these small nets"}
     )
+    compile: bool = dataclasses.field(
+        default=False,
+        metadata={
+            "help": "PPO-KGRL: act in the rollouts with torch.compile of the policy's forward pass (compiled at "
+            "the start, 10-30 s; needs a C++ compiler, else it warns and acts eagerly; rounds differently, so "
+            "not the same run as without)"
+        },
+    )
     init_from: str | None = dataclasses.field(
         default=None, metadata={"help": "the run whose agent this one started from (kgrl train --init)"}
     )
@@ -180,6 +188,11 @@ class RunConfig:
             raise ConfigError(f"{where}: checkpoint_freq and checkpoint_minutes must be >= 0")
         if self.inner_sac and self.algo != "sac":
             raise ConfigError(f"{where}: inner_sac trains SAC-KGRL's inner policy; it needs algo sac, not {self.algo}")
+        if self.compile and not (self.algo == "ppo" and self.method == "kgrl"):
+            raise ConfigError(
+                f"{where}: compile compiles PPO-KGRL's rollouts (kgrl.algos.KGRLPPO); it needs algo ppo and "
+                f"method kgrl, not {self.algo} {self.method}"
+            )
         if not 0.0 <= self.handover < 0.5:
             raise ConfigError(f"{where}: handover is a fraction of episodes in [0, 0.5), got {self.handover}")
         if not isinstance(self.knowledge, list):
