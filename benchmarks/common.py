@@ -56,18 +56,26 @@ def set_threads(n: int | None) -> None:
 
 
 def build(
-    env_id: str, method: str, n_envs: int = 16, seed: int = 0, algo: str = "ppo", knowledge: list[str] | None = None
+    env_id: str,
+    method: str,
+    n_envs: int | None = 16,
+    seed: int = 0,
+    algo: str = "ppo",
+    knowledge: list[str] | None = None,
+    **overrides: Any,
 ) -> Any:
     """An SB3 model exactly as ``kgrl train`` builds it: preset config, kgrl's env factory, build_model.
 
+    :param n_envs: None: the preset's.
     :param knowledge: the knowledge set (None: the preset's), e.g. an exported agent's ``.kgrl`` file.
+    :param overrides: more RunConfig settings (``vec_env``, ``compile``, ``policy_kwargs``, ...).
     """
     from kgrl.envs import make_env
     from kgrl.experiments.config import resolve_config
     from kgrl.experiments.runner import build_model, env_spec
 
-    overrides = {"method": method, "seed": seed, "n_envs": n_envs, "device": "cpu", "knowledge": knowledge}
-    cfg = resolve_config(env_id, algo, overrides=overrides)
+    overrides = {"method": method, "seed": seed, "n_envs": n_envs, "device": "cpu", "knowledge": knowledge, **overrides}
+    cfg = resolve_config(env_id, algo, overrides=overrides)  # None: the preset's
     env = make_env(env_spec(cfg), n_envs=cfg.n_envs, seed=cfg.seed, vec_env=cfg.vec_env)
     return build_model(cfg, env)
 

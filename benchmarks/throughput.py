@@ -1,13 +1,32 @@
-"""Training throughput: PPO-KGRL vs plain PPO vs the raw environment (the ceiling).
+"""Training throughput: PPO-KGRL vs plain PPO vs the raw environment (the ceiling), and SAC-KGRL vs SAC.
 
-Both models are built exactly as ``kgrl train`` builds them (``resolve_config`` with the ppo preset,
-``method`` kgrl or rl, then ``build_model``): MiniGridCNN, net_arch pi [64] / vf [64], tanh, the same
-PPO hyperparameters, a DummyVecEnv of 16 envs; PPO-KGRL attends over get_key, open_door, go_to_goal.
-The raw-env rate steps the same kind of vec env with random actions and no model at all. "PPO-KGRL, SB3's
-PPO" is the same KGRL policy on SB3's own PPO class, which calls the knowledge again in every epoch;
-``kgrl train`` uses :class:`kgrl.algos.KGRLPPO`, which computes it once per collected state (issue 12).
-Variants are interleaved (raw, PPO, PPO-KGRL, raw, ...) and medians reported, because a shared
-machine's load drifts.
+Every model is built exactly as ``kgrl train`` builds it (``resolve_config`` with the preset, ``method``
+kgrl or rl, then ``build_model``): MiniGridCNN, net_arch pi [64] / vf [64], tanh, the same PPO
+hyperparameters, 16 envs; PPO-KGRL attends over get_key, open_door, go_to_goal. The variants:
+
+- ``raw``, ``raw_shm``: the vec env alone, random actions, no model: ``DummyVecEnv`` (every env in this
+  process; the issue's ceiling) and kgrl's ``SharedMemoryVecEnv`` (``vec_env: shm``).
+- ``ppo``: SB3's ``PPO`` on a ``DummyVecEnv``, as SB3 runs by default ("plain SB3 PPO").
+- ``ppo_shm``: the same on the shared-memory vec env: PPO with the env pipeline of ``kgrl_shm``.
+- ``kgrl``: PPO-KGRL as ``kgrl train`` runs it by default (``KGRLPPO``: the knowledge once per collected
+  state, rollouts in inference mode).
+- ``kgrl_shm``: the same on the shared-memory vec env (``--vec-env shm``).
+- ``kgrl_shm_compile``: that plus ``--compile`` (the rollouts' forward pass through ``torch.compile``);
+  compiled before the timing starts.
+- ``kgrl_sb3`` (``--variants`` only): the KGRL policy on SB3's own ``PPO``, which calls the knowledge
+  again in every epoch.
+
+With ``--sac``, also SAC-KGRL with inner_sac (the Fetch preset's, handover included) against plain SAC on
+FetchReach: steps per second of ``learn`` with updates on (after the preset's warm-up without them).
+
+Variants are interleaved (in one order, then the reverse) and medians reported, because a shared
+machine's load drifts; each repeat's value is kept in the JSON. ``--paper-beta`` runs PPO-KGRL with the
+authors' published settings exactly: the preset's hyperparameters are rl-starter-files', which their code
+uses, and only beta differs (``beta: one``, as in the paper, instead of the preset's ``norm``).
+
+The authors' released code cannot be run from here (it is not a package); its rate is the issue's
+measurement on a quiet 2-core Intel Xeon, 2026-12-14 (``--authors-fps``, 2260 frames/s with its
+attention model), and the ratio to it is labelled as taken from that measurement, not from this run.
 """
 
 from __future__ import annotations
@@ -20,34 +39,74 @@ import numpy as np
 
 from benchmarks.common import DOORKEY_8, build, median, print_table, set_threads, write_result
 
+PPO_VARIANTS = ("raw", "raw_shm", "ppo", "ppo_shm", "kgrl", "kgrl_shm", "kgrl_shm_compile", "kgrl_sb3")
+DEFAULT_VARIANTS = PPO_VARIANTS[:-1]
+AUTHORS_FPS = 2260.0  # issue 12: the authors' code, its attention model, quiet 2-core Intel Xeon, 2026-12-14
+LABELS = {
+    "raw": "raw env, DummyVecEnv (random actions)",
+    "raw_shm": "raw env, SharedMemoryVecEnv (random actions)",
+    "ppo": "PPO (SB3, DummyVecEnv)",
+    "ppo_shm": "PPO (SB3, SharedMemoryVecEnv)",
+    "kgrl": "PPO-KGRL (kgrl train's default)",
+    "kgrl_shm": "PPO-KGRL, --vec-env shm",
+    "kgrl_shm_compile": "PPO-KGRL, --vec-env shm --compile",
+    "kgrl_sb3": "PPO-KGRL on SB3's PPO (knowledge in every epoch)",
+    "sac": "SAC (FetchReach, HER)",
+    "sac_kgrl": "SAC-KGRL + inner_sac (FetchReach, HER)",
+}
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--env", default=DOORKEY_8, help="MiniGrid env id")
     p.add_argument("--frames", type=int, default=32_768, help="training frames per repeat (multiple of 2048)")
     p.add_argument("--repeats", type=int, default=3, help="interleaved repeats; medians are reported")
-    p.add_argument("--n-envs", type=int, default=16, help="envs in the DummyVecEnv")
+    p.add_argument("--n-envs", type=int, default=16, help="envs in the vec env")
+    p.add_argument(
+        "--variants",
+        nargs="+",
+        default=list(DEFAULT_VARIANTS),
+        choices=PPO_VARIANTS,
+        help="which PPO variants to run (default: all but kgrl_sb3)",
+    )
     p.add_argument(
         "--knowledge",
         nargs="+",
         default=None,
         help="PPO-KGRL's knowledge (default: the preset's three rules), e.g. an exported agent's .kgrl file",
     )
+    p.add_argument(
+        "--paper-beta",
+        action="store_true",
+        help="PPO-KGRL with beta: one, the paper's and the authors' code's setting (the preset's is norm); "
+        "with it every hyperparameter is the authors' published one",
+    )
+    p.add_argument(
+        "--authors-fps",
+        type=float,
+        default=AUTHORS_FPS,
+        help="the authors' code's frames/s with its attention model on this kind of machine (default: issue "
+        "12's measurement, 2026-12-14)",
+    )
+    p.add_argument("--sac", action="store_true", help="also SAC-KGRL (inner_sac) vs SAC on FetchReach")
+    p.add_argument("--sac-steps", type=int, default=600, help="SAC steps per repeat, updates on")
 
 
-def raw_env_fps(env_id: str, frames: int, n_envs: int, seed: int = 0) -> float:
-    """Frames/s of random actions through kgrl's vec env (Monitor, DummyVecEnv), no model."""
+def raw_env_fps(env_id: str, frames: int, n_envs: int, seed: int = 0, vec_env: str = "dummy") -> float:
+    """Frames/s of random actions through kgrl's vec env (Monitor and ``vec_env``), no model."""
     from kgrl.envs import make_env
 
-    env = make_env(env_id, n_envs=n_envs, seed=seed)
-    rng = np.random.default_rng(seed)
-    env.reset()
-    steps = max(frames // n_envs, 1)
-    actions = rng.integers(0, env.action_space.n, size=(steps, n_envs))
-    start = time.perf_counter()
-    for a in actions:
-        env.step(a)
-    elapsed = time.perf_counter() - start
-    env.close()
+    env = make_env(env_id, n_envs=n_envs, seed=seed, vec_env=vec_env)
+    try:
+        rng = np.random.default_rng(seed)
+        env.reset()
+        steps = max(frames // n_envs, 1)
+        actions = rng.integers(0, env.action_space.n, size=(steps, n_envs))
+        start = time.perf_counter()
+        for a in actions:
+            env.step(a)
+        elapsed = time.perf_counter() - start
+    finally:
+        env.close()
     return steps * n_envs / elapsed
 
 
@@ -71,49 +130,110 @@ def on_sb3_ppo(model: Any) -> Any:
     return other
 
 
+def build_variant(name: str, args: argparse.Namespace) -> Any:
+    """The model a PPO variant trains (None for the raw-env variants)."""
+    if name.startswith("raw"):
+        return None
+    shm = {"vec_env": "shm"} if "shm" in name else {}
+    if name.startswith("ppo"):
+        return build(args.env, "rl", n_envs=args.n_envs, **shm)
+    kgrl: dict[str, Any] = {"n_envs": args.n_envs, "knowledge": args.knowledge, **shm}
+    if args.paper_beta:
+        kgrl["policy_kwargs"] = {"beta": "one"}
+    if name == "kgrl_sb3":
+        return on_sb3_ppo(build(args.env, "kgrl", **kgrl))
+    return build(args.env, "kgrl", compile=name.endswith("compile") or None, **kgrl)
+
+
+def sac_models() -> dict[str, Any]:
+    """Plain SAC and SAC-KGRL (inner_sac, the preset's handover) on FetchReach-v4, as ``kgrl train`` builds
+    them, each past the preset's warm-up (``learning_starts``) so that every timed step updates."""
+    models = {"sac": build("FetchReach-v4", "rl", n_envs=None, algo="sac")}
+    models["sac_kgrl"] = build("FetchReach-v4", "kgrl", n_envs=None, algo="sac")
+    for m in models.values():
+        m.learn(m.learning_starts + 200, reset_num_timesteps=False)
+    return models
+
+
+def _interleaved(names: list[str], repeats: int, measure: Any) -> dict[str, list[float]]:
+    out: dict[str, list[float]] = {n: [] for n in names}
+    for r in range(repeats):
+        for name in names if r % 2 == 0 else names[::-1]:
+            out[name].append(measure(name, r))
+        done = ", ".join(f"{k} {v[-1]:.0f}" for k, v in out.items())
+        print(f"repeat {r + 1}/{repeats}: {done}", flush=True)
+    return out
+
+
+def ratios(med: dict[str, float], fps: dict[str, list[float]], authors_fps: float) -> dict[str, float]:
+    """The issue's targets, for every variant present (``paired``: the median of same-repeat ratios)."""
+    out: dict[str, float] = {}
+
+    def put(name: str, a: str, b: str) -> None:
+        if a in med and b in med:
+            out[name] = med[a] / med[b]
+            out[name + "_paired"] = median([x / y for x, y in zip(fps[a], fps[b])])
+
+    # the knowledge's cost, PPO with the same network and env pipeline (target >= 0.97)
+    put("kgrl_over_ppo", "kgrl", "ppo")
+    put("kgrl_shm_over_ppo_shm", "kgrl_shm", "ppo_shm")
+    for k in ("kgrl_shm", "kgrl_shm_compile"):
+        put(f"{k}_over_ppo", k, "ppo")  # against plain SB3 PPO as SB3 runs it (DummyVecEnv)
+    for k in ("kgrl", "kgrl_shm", "kgrl_shm_compile"):
+        put(f"{k}_over_raw_env", k, "raw")  # target >= 0.6
+    for k in ("kgrl", "kgrl_shm", "kgrl_shm_compile"):
+        if k in med:
+            out[f"{k}_over_authors"] = med[k] / authors_fps  # target >= 2.5 (the authors' rate: not this run)
+    put("ppo_over_raw_env", "ppo", "raw")
+    put("kgrl_shm_over_raw_shm", "kgrl_shm", "raw_shm")
+    put("raw_shm_over_raw", "raw_shm", "raw")
+    put("kgrl_over_kgrl_sb3", "kgrl", "kgrl_sb3")
+    put("sac_kgrl_over_sac", "sac_kgrl", "sac")  # target >= 0.8
+    return out
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     set_threads(args.threads)
-    kgrl = {"n_envs": args.n_envs, "knowledge": args.knowledge}
-    models = {"ppo": build(args.env, "rl", n_envs=args.n_envs), "kgrl": build(args.env, "kgrl", **kgrl)}
-    models["kgrl_sb3"] = on_sb3_ppo(build(args.env, "kgrl", **kgrl))
-    for m in models.values():  # warm-up: first rollout, allocator, lazy imports
-        m.learn(m.n_steps * m.n_envs, reset_num_timesteps=False)
-    fps: dict[str, list[float]] = {"raw": [], "ppo": [], "kgrl": [], "kgrl_sb3": []}
-    for r in range(args.repeats):
-        order = ["raw", "ppo", "kgrl", "kgrl_sb3"] if r % 2 == 0 else ["kgrl_sb3", "kgrl", "ppo", "raw"]
-        for name in order:
-            if name == "raw":
-                fps["raw"].append(raw_env_fps(args.env, args.frames, args.n_envs, seed=r))
-            else:
-                fps[name].append(train_fps(models[name], args.frames))
-        done = ", ".join(f"{k} {v[-1]:.0f} fps" for k, v in fps.items())
-        print(f"repeat {r + 1}/{args.repeats}: {done}", flush=True)
+    names = [n for n in PPO_VARIANTS if n in args.variants]
+    models = {n: build_variant(n, args) for n in names}
+    for m in models.values():  # warm-up: first rollout, allocator, lazy imports, the compiled forward
+        if m is not None:
+            m.learn(m.n_steps * m.n_envs, reset_num_timesteps=False)
+
+    def measure(name: str, r: int) -> float:
+        if name.startswith("raw"):
+            return raw_env_fps(args.env, args.frames, args.n_envs, seed=r, vec_env="shm" if "shm" in name else "dummy")
+        return train_fps(models[name], args.frames)
+
+    fps = _interleaved(names, args.repeats, measure)
+    for m in models.values():
+        if m is not None:
+            m.env.close()
+    if args.sac:
+        sac = sac_models()
+
+        def measure_sac(name: str, r: int) -> float:
+            return train_fps(sac[name], args.sac_steps)
+
+        fps.update(_interleaved(list(sac), args.repeats, measure_sac))
     med = {k: median(v) for k, v in fps.items()}
-    ratios = {
-        "kgrl_over_ppo": med["kgrl"] / med["ppo"],
-        "ppo_over_raw_env": med["ppo"] / med["raw"],
-        "kgrl_over_raw_env": med["kgrl"] / med["raw"],
-        # ratio of the paired (same repeat) measurements, less sensitive to load drift between repeats
-        "kgrl_over_ppo_paired_median": median([k / p for k, p in zip(fps["kgrl"], fps["ppo"])]),
-        "kgrl_sb3_over_ppo": med["kgrl_sb3"] / med["ppo"],
-        "kgrl_over_kgrl_sb3_paired_median": median([k / p for k, p in zip(fps["kgrl"], fps["kgrl_sb3"])]),
-    }
-    labels = {
-        "raw": "raw env (random actions)",
-        "ppo": "PPO (SB3)",
-        "kgrl": f"PPO-KGRL ({', '.join(args.knowledge) if args.knowledge else '3 rules'}; KGRLPPO)",
-        "kgrl_sb3": "PPO-KGRL on SB3's PPO (knowledge in every epoch)",
-    }
+    out_ratios = ratios(med, fps, args.authors_fps)
+    beta = ", beta one (the authors' settings)" if args.paper_beta else ""
     print_table(
-        f"Training throughput on {args.env}, {args.n_envs} envs, {args.frames} frames x {args.repeats} "
-        f"(torch threads {args.threads or 'default'})",
+        f"Training throughput on {args.env}, {args.n_envs} envs, {args.frames} frames x {args.repeats}{beta} "
+        f"(torch threads {args.threads or 'default'}); SAC: FetchReach, {args.sac_steps} steps",
         ["variant", "median frames/s", "per repeat"],
-        [[labels[k], med[k], " ".join(f"{x:.0f}" for x in v)] for k, v in fps.items()],
+        [[LABELS[k], med[k], " ".join(f"{x:.0f}" for x in v)] for k, v in fps.items()],
     )
-    print_table("Ratios (of medians)", ["ratio", "value"], [[k, v] for k, v in ratios.items()])
+    print_table(
+        f"Ratios (of medians; _paired: median of same-repeat ratios; _over_authors: against {args.authors_fps:.0f} "
+        "frames/s, the issue's measurement of the authors' code, not this run)",
+        ["ratio", "value"],
+        [[k, v] for k, v in out_ratios.items()],
+    )
     settings = {k: v for k, v in vars(args).items() if k not in ("func", "command", "results_dir")}
     path = write_result(
-        "throughput", {"settings": settings, "fps": fps, "median_fps": med, "ratios": ratios}, args.results_dir
+        "throughput", {"settings": settings, "fps": fps, "median_fps": med, "ratios": out_ratios}, args.results_dir
     )
     print(f"\nwrote {path}")
-    return {"median_fps": med, "ratios": ratios}
+    return {"median_fps": med, "ratios": out_ratios}

@@ -6,6 +6,8 @@ Each test starts worker processes (about a second each, forkserver), so the envs
 from __future__ import annotations
 
 import pickle
+import subprocess
+import sys
 
 import gymnasium as gym
 import numpy as np
@@ -138,7 +140,7 @@ def test_an_env_error_names_the_worker_and_its_envs_and_the_vec_env_still_closes
     with pytest.raises(WorkerError, match=r"worker 1 \(envs 1-1\) failed while stepping(.|\n)*broken env"):
         env.step(np.zeros(2, dtype=np.int64))
     env.close()
-    assert all(not p.is_alive() for p in env._processes)
+    assert all(p.poll() is not None for p in env._processes)  # every worker has exited
 
 
 def test_ppo_trains_the_same_on_both_vec_envs():
@@ -155,3 +157,35 @@ def test_ppo_trains_the_same_on_both_vec_envs():
         params[vec_env] = [p.detach().clone() for p in model.policy.parameters()]
         env.close()
     assert all(th.equal(a, b) for a, b in zip(params["dummy"], params["shm"], strict=True))
+
+
+def test_auto_is_shm_for_many_envs_on_several_cores_and_dummy_otherwise(monkeypatch):
+    from kgrl.envs import factory
+
+    monkeypatch.setattr(factory, "_cpus_per_run", None)
+    monkeypatch.setattr(factory.os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    assert factory.resolve_vec_env("auto", 16) == "shm"
+    assert factory.resolve_vec_env("auto", 4) == "dummy"  # test-sized runs: the messages would cost more
+    factory.set_cpus_per_run(1)  # a sweep's cell: one core
+    assert factory.resolve_vec_env("auto", 16) == "dummy"
+    assert factory.resolve_vec_env("shm", 16) == "shm"  # asked for by name: as asked
+    with pytest.raises(ValueError, match="vec_env must be 'auto' or one of 'dummy', 'subproc', 'shm'"):
+        factory.resolve_vec_env("threads", 16)
+
+
+def test_a_script_without_a_main_guard_runs_once(tmp_path):
+    # multiprocessing's spawn would import this script again in each worker and run it twice
+    script = tmp_path / "train_here.py"
+    script.write_text(
+        "import numpy as np\n"
+        "from kgrl.envs import make_env\n"
+        "print('started', flush=True)\n"
+        "env = make_env('MiniGrid-Empty-5x5-v0', n_envs=4, vec_env='shm')\n"
+        "env.reset()\n"
+        "for a in np.zeros((20, 4), dtype=np.int64):\n"
+        "    env.step(a)\n"
+        "env.close()\n"
+        "print('done')\n"
+    )
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120, check=True)
+    assert out.stdout.split() == ["started", "done"]

@@ -8,9 +8,10 @@
 - Anything else registered with Gymnasium: as it is, wrapped in a ``Monitor``.
 
 Vectorised envs: ``DummyVecEnv`` (``"dummy"``, every env in this process), SB3's ``SubprocVecEnv``
-(``"subproc"``, a process per env) or :class:`~kgrl.envs.shm_vec_env.SharedMemoryVecEnv` (``"shm"``, one
-worker process per CPU core, each stepping a slice of the envs, observations in shared memory; the same
-trajectories as ``DummyVecEnv``).
+(``"subproc"``, a process per env), :class:`~kgrl.envs.shm_vec_env.SharedMemoryVecEnv` (``"shm"``, a
+slice of the envs per CPU core, this process stepping one, worker processes the others, observations in
+shared memory; the same trajectories as ``DummyVecEnv``), or ``"auto"`` (``kgrl train``'s default):
+``shm`` for 8 envs or more where this process may use 2 cores or more, else ``dummy``.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import importlib
+import os
 import signal
 import threading
 from typing import Any
@@ -31,6 +33,35 @@ from kgrl.envs.shm_vec_env import SharedMemoryVecEnv
 from kgrl.errors import EnvNotFoundError
 
 VEC_ENVS = {"dummy": DummyVecEnv, "subproc": SubprocVecEnv, "shm": SharedMemoryVecEnv}
+AUTO_SHM_MIN_ENVS = 8  # below, a step's slices are small and the messages cost more than they save
+
+
+_cpus_per_run: int | None = None  # set_cpus_per_run's
+
+
+def set_cpus_per_run(cpus: int | None) -> None:
+    """The cores one run may use where this process runs several side by side (a sweep's worker: one
+    cell per core, so ``"auto"`` is ``"dummy"`` there); None: every core this process may use."""
+    global _cpus_per_run
+    _cpus_per_run = cpus
+
+
+def usable_cpus() -> int:
+    if _cpus_per_run is not None:
+        return _cpus_per_run
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+def resolve_vec_env(vec_env: str, n_envs: int) -> str:
+    """The vec env ``vec_env`` names; ``"auto"``: ``"shm"`` for ``AUTO_SHM_MIN_ENVS`` envs or more on 2
+    usable cores or more (POSIX), else ``"dummy"``."""
+    if vec_env == "auto":
+        parallel = n_envs >= AUTO_SHM_MIN_ENVS and usable_cpus() >= 2 and os.name == "posix"
+        return "shm" if parallel else "dummy"
+    if vec_env not in VEC_ENVS:
+        raise ValueError(f"vec_env must be 'auto' or one of {', '.join(map(repr, VEC_ENVS))}, got {vec_env!r}")
+    return vec_env
+
 
 MODIFIED_REACH = "FetchReachModified-v4"
 _MODIFIED_REACH_BASE = "FetchReach-v4"
@@ -169,12 +200,11 @@ def make_env(
 ) -> VecEnv:
     """A vectorised, monitored env; env ``i`` is seeded ``seed + i``.
 
-    :param vec_env: ``"dummy"`` (default), ``"subproc"`` or ``"shm"`` (see the module).
+    :param vec_env: ``"dummy"`` (default), ``"subproc"``, ``"shm"`` or ``"auto"`` (see the module).
     """
     spec = EnvSpec(spec) if isinstance(spec, str) else spec
     check_env_id(spec.env_id)  # fail here, with a clear message, not inside a worker
-    if vec_env not in VEC_ENVS:
-        raise ValueError(f"vec_env must be one of {', '.join(map(repr, VEC_ENVS))}, got {vec_env!r}")
+    vec_env = resolve_vec_env(vec_env, n_envs)
 
     def build() -> VecEnv:
         return make_vec_env(
@@ -186,7 +216,7 @@ def make_env(
             vec_env_cls=VEC_ENVS[vec_env],
         )
 
-    if vec_env == "dummy" or threading.current_thread() is not threading.main_thread():
+    if vec_env != "subproc" or threading.current_thread() is not threading.main_thread():
         return build()
     # Worker processes inherit an ignored SIGINT, so that Ctrl-C in a terminal (sent to the whole process
     # group) reaches only the trainer, which checkpoints and stops them itself.

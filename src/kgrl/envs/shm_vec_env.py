@@ -2,11 +2,16 @@
 
 SB3's ``SubprocVecEnv`` starts one process per env and pickles every observation through a pipe; on
 2 cores with 16 cheap MiniGrid envs that measured slower than stepping them all in one process
-(``DummyVecEnv``). :class:`SharedMemoryVecEnv` starts ``n_workers`` processes (default: one per CPU
-core, at most one per env), each stepping a contiguous slice of the envs one after another as
-``DummyVecEnv`` does. Observations, rewards and dones are written into shared arrays, actions are read
-from one, and a step costs each worker one short message each way: the infos, which are empty dicts
-for most steps. The main process waits while the workers step, so W workers use W cores.
+(``DummyVecEnv``). :class:`SharedMemoryVecEnv` splits the envs into ``n_workers`` contiguous slices
+(default: one per CPU core), each stepped one env after another as ``DummyVecEnv`` does: the first by
+this process itself, the others by worker processes. Observations, rewards, dones and actions are
+arrays in one memory-mapped file (in ``/dev/shm``); a step costs each worker one short message each
+way, its infos (empty dicts on most steps). The workers are sent the step first, then this process
+steps its own slice while they step theirs, so a worker's wake-up is hidden behind this process's work.
+
+The workers are fresh interpreters (``python -c``), not forks (torch's threads) nor multiprocessing's
+spawn, which imports the caller's ``__main__`` again: a script without ``if __name__ == "__main__"``
+works as with ``DummyVecEnv``. The env functions travel by cloudpickle, with the caller's ``sys.path``.
 
 The semantics are ``DummyVecEnv``'s, env by env: the same seeds, the same automatic reset with
 ``terminal_observation`` and ``TimeLimit.truncated`` in the infos, the same dtypes (float32 rewards,
@@ -18,11 +23,16 @@ env states.
 
 from __future__ import annotations
 
-import multiprocessing as mp
+import contextlib
 import os
 import pickle
+import socket
+import subprocess
+import sys
+import tempfile
 import traceback
 from collections.abc import Callable, Sequence
+from multiprocessing.connection import Connection
 from typing import Any
 
 import cloudpickle
@@ -50,22 +60,36 @@ def _action_layout(space: spaces.Space) -> tuple[tuple[int, ...], np.dtype] | No
 
 
 class _Buffers:
-    """Numpy views on the shared arrays (made again in each process from the raw arrays)."""
+    """The shared arrays: numpy views of one memory-mapped file (in ``/dev/shm`` where there is one), which
+    each worker maps again by its path."""
 
-    def __init__(self, raw: dict[str, Any], layout: dict[str, tuple[tuple[int, ...], str]]):
-        self.raw, self.layout = raw, layout
-        self.arrays = {
-            name: np.frombuffer(raw[name], dtype=np.dtype(dtype)).reshape(shape)
-            for name, (shape, dtype) in layout.items()
-        }
+    def __init__(self, path: str, layout: dict[str, tuple[tuple[int, ...], str]]):
+        self.path, self.layout = path, layout
+        self.arrays: dict[str, np.ndarray] = {}
+        offset = 0
+        for name, (shape, dtype) in layout.items():
+            self.arrays[name] = np.memmap(path, dtype=np.dtype(dtype), mode="r+", offset=offset, shape=shape)
+            offset += _aligned(int(np.prod(shape)) * np.dtype(dtype).itemsize)
 
     @classmethod
-    def allocate(cls, ctx: Any, layout: dict[str, tuple[tuple[int, ...], str]]) -> _Buffers:
-        raw = {
-            name: ctx.RawArray("b", max(int(np.prod(shape)) * np.dtype(dtype).itemsize, 1))
-            for name, (shape, dtype) in layout.items()
-        }
-        return cls(raw, layout)
+    def allocate(cls, layout: dict[str, tuple[tuple[int, ...], str]]) -> _Buffers:
+        size = sum(_aligned(int(np.prod(shape)) * np.dtype(dtype).itemsize) for shape, dtype in layout.values())
+        folder = "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else None
+        fd, path = tempfile.mkstemp(prefix="kgrl-vec-env-", dir=folder)
+        try:
+            os.ftruncate(fd, max(size, 1))
+        finally:
+            os.close(fd)
+        return cls(path, layout)
+
+    def remove(self) -> None:
+        """Unlink the file (the mappings stay valid)."""
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(self.path)
+
+
+def _aligned(n: int) -> int:
+    return (n + 63) // 64 * 64
 
 
 class _Slice:
@@ -130,13 +154,14 @@ def _build(payload: bytes, from_states: bool) -> list[gym.Env]:
     return pickle.loads(payload) if from_states else [_patch_env(fn()) for fn in cloudpickle.loads(payload)]
 
 
-def _worker(
-    conn: Any, parent_conn: Any, payload: bytes, from_states: bool, raw: dict[str, Any], layout: Any, start: int
-) -> None:
-    """A worker process: build (or unpickle) its envs, then answer commands until ``close``."""
-    parent_conn.close()
+def _worker_main(fd: int) -> None:
+    """A worker process (``python -c``, a fresh interpreter: nothing of the parent's ``__main__`` runs
+    again): read its envs and buffers, then answer commands until ``close``."""
+    conn = Connection(fd)
     try:
-        part = _Slice(_build(payload, from_states), _Buffers(raw, layout).arrays, start)
+        sys_path, path, layout, payload, from_states, start = pickle.loads(conn.recv_bytes())
+        sys.path[:] = sys_path  # the parent's, so that its envs' modules import here too
+        part = _Slice(_build(payload, from_states), _Buffers(path, layout).arrays, start)
     except Exception:  # reported to the vec env, which raises it
         conn.send(("error", traceback.format_exc()))
         return
@@ -156,7 +181,7 @@ class _InProcess:
     """The first slice, stepped by this process itself: a connection whose ``send`` does the work, so
     that it runs while the worker processes (sent their commands first) step theirs."""
 
-    exitcode = None
+    returncode = None
 
     def __init__(self, part: _Slice):
         self.part, self.answer = part, None
@@ -171,14 +196,14 @@ class _InProcess:
     def close(self) -> None:
         pass
 
-    def is_alive(self) -> bool:
-        return False
+    def poll(self) -> int | None:
+        return 0
 
-    def terminate(self) -> None:
+    def kill(self) -> None:
         pass
 
-    def join(self, timeout: float | None = None) -> None:
-        pass
+    def wait(self, timeout: float | None = None) -> int:
+        return 0
 
 
 class _Call:
@@ -213,16 +238,14 @@ class SharedMemoryVecEnv(VecEnv):
     """``DummyVecEnv``'s semantics, stepped by ``n_workers`` processes through shared memory (see the module).
 
     :param env_fns: functions that each build one env (as for ``DummyVecEnv``; pickled with cloudpickle).
-    :param n_workers: worker processes (default: the CPU cores this process may use, at most one per env).
-    :param start_method: ``multiprocessing`` start method (default ``forkserver`` where available, else
-        ``spawn``; ``fork`` is not safe once torch has started its threads).
+    :param n_workers: processes stepping envs, this one included (default: the CPU cores this process may
+        use; at most one per env). 1 steps every env here, as ``DummyVecEnv`` does.
     """
 
     def __init__(
         self,
         env_fns: Sequence[Callable[[], gym.Env]],
         n_workers: int | None = None,
-        start_method: str | None = None,
         *,
         _env_states: list[bytes] | None = None,
     ):
@@ -236,10 +259,8 @@ class SharedMemoryVecEnv(VecEnv):
         if n_workers < 1:
             raise ValueError(f"n_workers must be >= 1, got {n_workers}")
         n_workers = min(n_workers, n_envs)
-        if start_method is None:
-            start_method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
-        self.start_method = start_method
-        ctx = mp.get_context(start_method)
+        if n_workers > 1 and os.name != "posix":
+            raise ValueError("SharedMemoryVecEnv's worker processes need a POSIX system; use vec_env 'dummy'")
         if _env_states is None:
             sizes = [len(part) for part in np.array_split(np.arange(n_envs), n_workers)]
         else:
@@ -251,7 +272,6 @@ class SharedMemoryVecEnv(VecEnv):
 
         self._conns: list[Any] = []  # one per slice; the first is this process's own (_InProcess)
         self._processes: list[Any] = []
-        self._ctx = ctx
         from_states = _env_states is not None
         payloads = (
             _env_states
@@ -271,7 +291,7 @@ class SharedMemoryVecEnv(VecEnv):
         if self._action_layout is not None:
             shape, dtype = self._action_layout
             layout["actions"] = ((n_envs, *shape), dtype.str)
-        self._bufs = _Buffers.allocate(ctx, layout)
+        self._bufs = _Buffers.allocate(layout)
         self._conns.append(_InProcess(_Slice(local, self._bufs.arrays, 0)))
         self._processes.append(self._conns[0])
         self.num_envs = n_envs  # VecEnv.__init__ asks the envs for their render modes
@@ -279,6 +299,7 @@ class SharedMemoryVecEnv(VecEnv):
             for payload, start in zip(payloads[1:], self._starts[1:]):
                 self._start_worker(payload, from_states, start)
             self._gather("starting its envs", range(1, len(payloads)))
+            self._bufs.remove()  # every worker has mapped it: nothing is left behind, even after a kill
         except BaseException:
             self._terminate()
             raise
@@ -287,19 +308,24 @@ class SharedMemoryVecEnv(VecEnv):
 
     # -- workers ---------------------------------------------------------------------------------
     def _start_worker(self, payload: bytes, from_states: bool, start: int) -> None:
-        parent, child = self._ctx.Pipe()
-        args = (child, parent, payload, from_states, self._bufs.raw, self._bufs.layout, start)
-        process = self._ctx.Process(target=_worker, args=args, daemon=True)
-        process.start()
-        child.close()
-        self._conns.append(parent)
+        """A fresh interpreter, not a fork (torch's threads) nor multiprocessing's spawn (which imports the
+        parent's ``__main__`` again: a script without ``if __name__ == "__main__"`` would run twice)."""
+        ours, theirs = socket.socketpair()
+        code = f"from kgrl.envs.shm_vec_env import _worker_main; _worker_main({theirs.fileno()})"
+        # A session of its own: Ctrl-C in a terminal reaches only the trainer, which closes the workers
+        # (and a worker whose trainer died reads the end of its socket and exits).
+        process = subprocess.Popen([sys.executable, "-c", code], pass_fds=(theirs.fileno(),), start_new_session=True)
+        theirs.close()
+        conn = Connection(ours.detach())
+        self._conns.append(conn)
         self._processes.append(process)
+        conn.send_bytes(pickle.dumps((sys.path, self._bufs.path, self._bufs.layout, payload, from_states, start)))
 
     def _receive(self, w: int, doing: str) -> Any:
         try:
             status, value = self._conns[w].recv()
         except (EOFError, ConnectionError) as e:
-            code = self._processes[w].exitcode
+            code = self._processes[w].poll()
             raise WorkerError(
                 f"SharedMemoryVecEnv worker {w} (envs {self._starts[w]}-{self._starts[w] + self._sizes[w] - 1}) "
                 f"died while {doing} (exit code {code}); rerun with vec_env='dummy' to see the env's own error"
@@ -326,13 +352,15 @@ class SharedMemoryVecEnv(VecEnv):
         return answers
 
     def _terminate(self) -> None:
-        for p in self._processes:
-            if p.is_alive():
-                p.terminate()
-        for p in self._processes:
-            p.join(timeout=5)
         for c in self._conns:
-            c.close()
+            c.close()  # a worker still waiting for a command reads the end and exits
+        for p in self._processes:
+            try:
+                p.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        self._bufs.remove()
         self.closed = True
 
     def _by_worker(self, indices: VecEnvIndices) -> list[tuple[int, list[int]]]:
@@ -443,7 +471,6 @@ class SharedMemoryVecEnv(VecEnv):
             raise pickle.PicklingError(str(e)) from e
         return {
             "env_states": states,
-            "start_method": self.start_method,
             "seeds": self._seeds,
             "options": self._options,
             "reset_infos": self.reset_infos,
@@ -451,7 +478,7 @@ class SharedMemoryVecEnv(VecEnv):
         }
 
     def __setstate__(self, state: dict[str, Any]) -> None:
-        self.__init__([], start_method=state["start_method"], _env_states=state["env_states"])  # type: ignore[misc]
+        self.__init__([], _env_states=state["env_states"])  # type: ignore[misc]
         self._seeds, self._options = state["seeds"], state["options"]
         self.reset_infos = state["reset_infos"]
         for k, v in state["buffers"].items():

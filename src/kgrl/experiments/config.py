@@ -47,11 +47,12 @@ class RunConfig:
     seed: int = dataclasses.field(default=0, metadata={"help": "random seed"})
     n_envs: int = dataclasses.field(default=16, metadata={"help": "parallel envs", "default_text": "the preset's"})
     vec_env: str = dataclasses.field(
-        default="dummy",
+        default="auto",
         metadata={
-            "help": "vectorised env: dummy (all in this process), subproc (a process per env) or shm "
-            "(a worker process per CPU core, shared memory; the same trajectories as dummy)",
-            "choices": ("dummy", "subproc", "shm"),
+            "help": "vectorised env: dummy (all in this process), subproc (a process per env), shm (a slice of the "
+            "envs per core, in shared memory; the same trajectories as dummy) or auto (shm for 8 envs or more on 2 "
+            "cores or more, else dummy)",
+            "choices": ("auto", "dummy", "subproc", "shm"),
         },
     )
     view_size: int = dataclasses.field(default=7, metadata={"help": "MiniGrid agent view size (odd, >= 3)"})

@@ -89,6 +89,9 @@ def _knowledge(task: Task) -> list[str] | None:
 
 def run_task(task: Task) -> dict[str, Any]:
     """Train, export and evaluate one task (in a worker). Never raises: a failure is returned."""
+    from kgrl.envs.factory import set_cpus_per_run
+
+    set_cpus_per_run(1)  # a cell has one core (the pool runs one cell per core; Ray gives each one CPU)
     start = time.perf_counter()
     try:
         frames = _run(task)
