@@ -17,7 +17,8 @@ hyperparameters, 16 envs; PPO-KGRL attends over get_key, open_door, go_to_goal. 
   again in every epoch.
 
 With ``--sac``, also SAC-KGRL with inner_sac (the Fetch preset's, handover included) against plain SAC on
-FetchReach: steps per second of ``learn`` with updates on (after the preset's warm-up without them).
+FetchReach: steps per second of ``learn`` with updates on (after the preset's warm-up without them), and
+the same with ``inner_batch: shared`` (the inner step on SAC's own replay batch: one sample per update).
 
 Variants are interleaved (in one order, then the reverse) and medians reported, because a shared
 machine's load drifts; each repeat's value is kept in the JSON. ``--paper-beta`` runs PPO-KGRL with the
@@ -53,6 +54,7 @@ LABELS = {
     "kgrl_sb3": "PPO-KGRL on SB3's PPO (knowledge in every epoch)",
     "sac": "SAC (FetchReach, HER)",
     "sac_kgrl": "SAC-KGRL + inner_sac (FetchReach, HER)",
+    "sac_kgrl_shared": "SAC-KGRL + inner_sac, inner_batch shared",
 }
 
 
@@ -150,6 +152,8 @@ def sac_models() -> dict[str, Any]:
     them, each past the preset's warm-up (``learning_starts``) so that every timed step updates."""
     models = {"sac": build("FetchReach-v4", "rl", n_envs=None, algo="sac")}
     models["sac_kgrl"] = build("FetchReach-v4", "kgrl", n_envs=None, algo="sac")
+    shared = {"inner_batch": "shared"}
+    models["sac_kgrl_shared"] = build("FetchReach-v4", "kgrl", n_envs=None, algo="sac", algo_kwargs=shared)
     for m in models.values():
         m.learn(m.learning_starts + 200, reset_num_timesteps=False)
     return models
@@ -189,6 +193,7 @@ def ratios(med: dict[str, float], fps: dict[str, list[float]], authors_fps: floa
     put("raw_shm_over_raw", "raw_shm", "raw")
     put("kgrl_over_kgrl_sb3", "kgrl", "kgrl_sb3")
     put("sac_kgrl_over_sac", "sac_kgrl", "sac")  # target >= 0.8
+    put("sac_kgrl_shared_over_sac", "sac_kgrl_shared", "sac")
     return out
 
 

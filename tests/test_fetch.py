@@ -381,9 +381,9 @@ def counting_inner_steps(model: InnerPolicySAC) -> list[int]:
     seen: list[int] = []
     step = model.inner_step
 
-    def counted(batch_size: int) -> tuple[float, float]:
+    def counted(batch_size: int, batch=None) -> tuple[float, float]:
         seen.append(model._n_updates)
-        return step(batch_size)
+        return step(batch_size, batch)
 
     model.inner_step = counted  # type: ignore[method-assign]
     return seen
@@ -457,6 +457,31 @@ def test_inner_sac_follows_sacs_schedule_in_episodes_and_gradient_steps():
     seen = counting_inner_steps(model)
     model.learn(100)
     assert len(seen) == model._n_updates == 100 - 60
+
+
+def test_shared_inner_batch_is_sacs_own_batch_of_the_same_update():
+    model = tiny_sac(["move_to_goal"], algo=InnerPolicySAC, learning_starts=60, gradient_steps=2, inner_batch="shared")
+    drawn, given = [], []
+    sample, step = model.replay_buffer.sample, model.inner_step
+
+    def counted_sample(*args, **kwargs):
+        drawn.append(sample(*args, **kwargs))
+        return drawn[-1]
+
+    def recorded_step(batch_size, batch=None):
+        given.append(batch)
+        return step(batch_size, batch)
+
+    model.replay_buffer.sample = counted_sample
+    model.inner_step = recorded_step
+    model.learn(70)  # 10 rounds of 2 updates
+    assert len(drawn) == len(given) == 20  # one sample per update, where "fresh" draws two
+    assert all(g is d for g, d in zip(given, drawn))
+    assert model.replay_buffer.sample is counted_sample  # put back as it was after each round
+    from kgrl.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="inner_batch must be 'fresh' or 'shared'"):
+        tiny_sac(["move_to_goal"], algo=InnerPolicySAC, learning_starts=60, inner_batch="both")
 
 
 def test_inner_sac_save_load_keeps_its_temperature_and_optimizer(tmp_path):

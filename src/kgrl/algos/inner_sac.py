@@ -53,6 +53,10 @@ class InnerPolicySAC(SAC):
     :param handover_episodes: the fraction of episodes, each, that measure the inner policy alone and
         the knowledge alone; 0 (the default here) acts as before, with no measurement episodes.
     :param handover_window: how many of the newest measured episodes of each kind are compared.
+    :param inner_batch: ``"fresh"`` (the default): each inner step draws a replay batch of its own;
+        ``"shared"``: it takes the batch SAC's gradient step of the same index drew (one replay sample
+        per update instead of two, HER's relabelling included). The losses are the same functions; the
+        inner step then sees SAC's batch rather than an independent one, so a run differs from a fresh one.
     """
 
     def __init__(
@@ -64,8 +68,11 @@ class InnerPolicySAC(SAC):
         inner_ent_coef_init: float = 1.0,
         handover_episodes: float = 0.0,
         handover_window: int = 10,
+        inner_batch: str = "fresh",
         **kwargs: Any,
     ):
+        if inner_batch not in ("fresh", "shared"):
+            raise ConfigError(f"inner_batch must be 'fresh' or 'shared', got {inner_batch!r}")
         if not 0.0 <= handover_episodes < 0.5:
             raise ConfigError(f"handover_episodes is a fraction of episodes in [0, 0.5), got {handover_episodes}")
         if handover_window < 1:
@@ -74,6 +81,7 @@ class InnerPolicySAC(SAC):
         self.inner_ent_coef_init = inner_ent_coef_init
         self.handover_episodes = handover_episodes
         self.handover_window = handover_window
+        self.inner_batch = inner_batch
         super().__init__(policy, env, *args, **kwargs)
 
     def _setup_model(self) -> None:
@@ -171,24 +179,43 @@ class InnerPolicySAC(SAC):
                     self.logger.record(f"rollout/handover_{kind}_return", float(np.mean(returns)))
 
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
-        super().train(gradient_steps, batch_size)
+        batches: list[Any] = []  # SAC's own, for the inner steps to share
+        shared = getattr(self, "inner_batch", "fresh") == "shared"  # (models saved before the option: fresh)
+        buffer = self.replay_buffer
+        own = vars(buffer).get("sample")  # an instance's own sample, if someone set one: put back after
+        if shared:
+            sample = buffer.sample  # type: ignore[union-attr]
+
+            def recorded(*args: Any, **kwargs: Any) -> Any:
+                batches.append(sample(*args, **kwargs))
+                return batches[-1]
+
+            buffer.sample = recorded  # type: ignore[union-attr,method-assign]
+        try:
+            super().train(gradient_steps, batch_size)
+        finally:
+            if shared and own is not None:
+                buffer.sample = own  # type: ignore[union-attr,method-assign]
+            elif shared:
+                del buffer.sample  # type: ignore[union-attr]
         self._update_learning_rate([self.inner_ent_coef_optimizer])
         losses, coefs = [], []
-        for _ in range(gradient_steps):
-            loss, coef = self.inner_step(batch_size)
+        for i in range(gradient_steps):
+            loss, coef = self.inner_step(batch_size, batches[i] if batches else None)
             losses.append(loss)
             coefs.append(coef)
         if gradient_steps > 0:
             self.logger.record("train/inner_actor_loss", float(np.mean(losses)))
             self.logger.record("train/inner_ent_coef", float(np.mean(coefs)))
 
-    def inner_step(self, batch_size: int) -> tuple[float, float]:
-        """One SAC actor step of the inner policy alone on a fresh replay batch.
+    def inner_step(self, batch_size: int, batch: Any = None) -> tuple[float, float]:
+        """One SAC actor step of the inner policy alone on ``batch`` (None: a fresh replay batch).
 
         :return: the inner actor loss and the inner temperature it used.
         """
         actor, critic = self.actor, self.critic
-        batch = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+        if batch is None:
+            batch = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
         mean, log_std = actor.inner_params(batch.observations)  # type: ignore[attr-defined]
         # SB3's own squashed Gaussian, as SB3's SAC actor scores its actions.
         actions, log_prob = self._inner_dist.log_prob_from_params(mean, log_std)
