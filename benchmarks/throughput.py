@@ -7,12 +7,14 @@ hyperparameters, 16 envs; PPO-KGRL attends over get_key, open_door, go_to_goal. 
 - ``raw``, ``raw_shm``: the vec env alone, random actions, no model: ``DummyVecEnv`` (every env in this
   process; the issue's ceiling) and kgrl's ``SharedMemoryVecEnv`` (``vec_env: shm``).
 - ``ppo``: SB3's ``PPO`` on a ``DummyVecEnv``, as SB3 runs by default ("plain SB3 PPO").
-- ``ppo_shm``: the same on the shared-memory vec env: PPO with the env pipeline of ``kgrl_shm``.
-- ``kgrl``: PPO-KGRL as ``kgrl train`` runs it by default (``KGRLPPO``: the knowledge once per collected
-  state, rollouts in inference mode).
-- ``kgrl_shm``: the same on the shared-memory vec env (``--vec-env shm``).
-- ``kgrl_shm_compile``: that plus ``--compile`` (the rollouts' forward pass through ``torch.compile``);
-  compiled before the timing starts.
+- ``ppo_shm``: the same on the shared-memory vec env: PPO with the env pipeline of ``kgrl``.
+- ``kgrl_dummy``: PPO-KGRL (``KGRLPPO``: the knowledge once per collected state, rollouts in inference
+  mode) on a ``DummyVecEnv``: PPO-KGRL with the env pipeline of ``ppo``.
+- ``kgrl``: PPO-KGRL as ``kgrl train`` runs it by default: ``vec_env: auto``, which is ``shm`` for 16
+  envs on 2 cores or more (``dummy`` on one core).
+- ``kgrl_fast``: that plus the options that are not the default because they change the rounding:
+  ``--compile`` (the rollouts' forward pass through ``torch.compile``, compiled before the timing starts)
+  and ``--train-threads 2`` (PPO's updates on 2 threads while the env workers idle).
 - ``kgrl_sb3`` (``--variants`` only): the KGRL policy on SB3's own ``PPO``, which calls the knowledge
   again in every epoch.
 
@@ -40,7 +42,7 @@ import numpy as np
 
 from benchmarks.common import DOORKEY_8, build, median, print_table, set_threads, write_result
 
-PPO_VARIANTS = ("raw", "raw_shm", "ppo", "ppo_shm", "kgrl", "kgrl_shm", "kgrl_shm_compile", "kgrl_sb3")
+PPO_VARIANTS = ("raw", "raw_shm", "ppo", "ppo_shm", "kgrl_dummy", "kgrl", "kgrl_fast", "kgrl_sb3")
 DEFAULT_VARIANTS = PPO_VARIANTS[:-1]
 AUTHORS_FPS = 2260.0  # issue 12: the authors' code, its attention model, quiet 2-core Intel Xeon, 2026-12-14
 LABELS = {
@@ -48,9 +50,9 @@ LABELS = {
     "raw_shm": "raw env, SharedMemoryVecEnv (random actions)",
     "ppo": "PPO (SB3, DummyVecEnv)",
     "ppo_shm": "PPO (SB3, SharedMemoryVecEnv)",
-    "kgrl": "PPO-KGRL (kgrl train's default)",
-    "kgrl_shm": "PPO-KGRL, --vec-env shm",
-    "kgrl_shm_compile": "PPO-KGRL, --vec-env shm --compile",
+    "kgrl_dummy": "PPO-KGRL, --vec-env dummy",
+    "kgrl": "PPO-KGRL (kgrl train's default: vec_env auto)",
+    "kgrl_fast": "PPO-KGRL, --compile --train-threads 2",
     "kgrl_sb3": "PPO-KGRL on SB3's PPO (knowledge in every epoch)",
     "sac": "SAC (FetchReach, HER)",
     "sac_kgrl": "SAC-KGRL + inner_sac (FetchReach, HER)",
@@ -136,15 +138,18 @@ def build_variant(name: str, args: argparse.Namespace) -> Any:
     """The model a PPO variant trains (None for the raw-env variants)."""
     if name.startswith("raw"):
         return None
-    shm = {"vec_env": "shm"} if "shm" in name else {}
     if name.startswith("ppo"):
-        return build(args.env, "rl", n_envs=args.n_envs, **shm)
-    kgrl: dict[str, Any] = {"n_envs": args.n_envs, "knowledge": args.knowledge, **shm}
+        return build(args.env, "rl", n_envs=args.n_envs, vec_env="shm" if name == "ppo_shm" else "dummy")
+    kgrl: dict[str, Any] = {"n_envs": args.n_envs, "knowledge": args.knowledge}
     if args.paper_beta:
         kgrl["policy_kwargs"] = {"beta": "one"}
+    if name in ("kgrl_dummy", "kgrl_sb3"):
+        kgrl["vec_env"] = "dummy"
+    if name == "kgrl_fast":
+        kgrl.update(compile=True, train_threads=2)
     if name == "kgrl_sb3":
         return on_sb3_ppo(build(args.env, "kgrl", **kgrl))
-    return build(args.env, "kgrl", compile=name.endswith("compile") or None, **kgrl)
+    return build(args.env, "kgrl", **kgrl)
 
 
 def sac_models() -> dict[str, Any]:
@@ -178,20 +183,20 @@ def ratios(med: dict[str, float], fps: dict[str, list[float]], authors_fps: floa
             out[name] = med[a] / med[b]
             out[name + "_paired"] = median([x / y for x, y in zip(fps[a], fps[b])])
 
-    # the knowledge's cost, PPO with the same network and env pipeline (target >= 0.97)
-    put("kgrl_over_ppo", "kgrl", "ppo")
-    put("kgrl_shm_over_ppo_shm", "kgrl_shm", "ppo_shm")
-    for k in ("kgrl_shm", "kgrl_shm_compile"):
+    # the knowledge's cost: against PPO with the same network and env pipeline (target >= 0.97)
+    put("kgrl_dummy_over_ppo", "kgrl_dummy", "ppo")
+    put("kgrl_over_ppo_shm", "kgrl", "ppo_shm")
+    for k in ("kgrl", "kgrl_fast"):
         put(f"{k}_over_ppo", k, "ppo")  # against plain SB3 PPO as SB3 runs it (DummyVecEnv)
-    for k in ("kgrl", "kgrl_shm", "kgrl_shm_compile"):
+    for k in ("kgrl_dummy", "kgrl", "kgrl_fast"):
         put(f"{k}_over_raw_env", k, "raw")  # target >= 0.6
-    for k in ("kgrl", "kgrl_shm", "kgrl_shm_compile"):
+    for k in ("kgrl_dummy", "kgrl", "kgrl_fast"):
         if k in med:
             out[f"{k}_over_authors"] = med[k] / authors_fps  # target >= 2.5 (the authors' rate: not this run)
     put("ppo_over_raw_env", "ppo", "raw")
-    put("kgrl_shm_over_raw_shm", "kgrl_shm", "raw_shm")
+    put("kgrl_over_raw_shm", "kgrl", "raw_shm")
     put("raw_shm_over_raw", "raw_shm", "raw")
-    put("kgrl_over_kgrl_sb3", "kgrl", "kgrl_sb3")
+    put("kgrl_dummy_over_kgrl_sb3", "kgrl_dummy", "kgrl_sb3")
     put("sac_kgrl_over_sac", "sac_kgrl", "sac")  # target >= 0.8
     put("sac_kgrl_shared_over_sac", "sac_kgrl_shared", "sac")
     return out

@@ -242,3 +242,26 @@ def test_compiled_rollouts_fall_back_to_eager_with_a_warning(monkeypatch) -> Non
         _learn(fast, 256)
     for k, v in plain.policy.state_dict().items():
         assert th.equal(v, fast.policy.state_dict()[k]), k  # eagerly: exactly SB3's PPO
+
+
+def test_train_threads_hold_for_the_updates_only(monkeypatch) -> None:
+    from stable_baselines3 import PPO
+
+    from kgrl.errors import ConfigError
+    from kgrl.experiments.config import resolve_config
+
+    seen: list[int] = []
+    plain_train = PPO.train
+
+    def counted(self) -> None:
+        seen.append(th.get_num_threads())
+        plain_train(self)
+
+    monkeypatch.setattr(PPO, "train", counted)
+    _, fast = _ppo_pair("MiniGrid-DoorKey-5x5-v0")
+    fast.train_threads = 2
+    before = th.get_num_threads()
+    fast.learn(256)  # 2 rollouts of 4 envs x 32 steps
+    assert seen == [2, 2] and th.get_num_threads() == before
+    with pytest.raises(ConfigError, match="train_threads is an option of PPO-KGRL's algorithm"):
+        resolve_config("MiniGrid-DoorKey-5x5-v0", "ppo", overrides={"method": "rl", "train_threads": 2})

@@ -59,6 +59,7 @@ TRAIN_FLAGS = (
     "eval_curve_episodes",
     "device",
     "threads",
+    "train_threads",
     "compile",
 )
 

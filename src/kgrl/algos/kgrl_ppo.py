@@ -100,11 +100,16 @@ class KGRLPPO(PPO):
         (compiled at the first rollout, about 10-30 s; not saved with the model). The compiled kernels
         may round differently from the eager ones, so a run is not the same as without it; without a
         C++ compiler, or where compiling fails, it warns once and acts eagerly.
+    :param train_threads: torch's intra-op threads during PPO's updates (None: as set for the process).
+        With envs stepped in worker processes (``vec_env: shm``) the other cores idle while PPO updates,
+        so 2 uses the second core there. Threads split some sums differently, so the run differs in the
+        last bits from a one-thread run, and then in its trajectory.
     """
 
-    def __init__(self, *args: Any, compile_rollouts: bool = False, **kwargs: Any):
+    def __init__(self, *args: Any, compile_rollouts: bool = False, train_threads: int | None = None, **kwargs: Any):
         self.kgrl_algo = "ppo_kgrl"  # saved with the model: kgrl.load finds the class by it
         self.compile_rollouts = compile_rollouts
+        self.train_threads = train_threads
         self._compiled_forward: Any = None
         super().__init__(*args, **kwargs)
 
@@ -115,6 +120,16 @@ class KGRLPPO(PPO):
         super()._setup_model()
         if isinstance(self.rollout_buffer, _KnowledgeOnce):
             self.rollout_buffer.head = getattr(self.policy, "kgrl", None)
+
+    def train(self) -> None:
+        threads, previous = getattr(self, "train_threads", None), th.get_num_threads()
+        if not threads or threads == previous:
+            return super().train()
+        th.set_num_threads(threads)
+        try:
+            super().train()
+        finally:
+            th.set_num_threads(previous)
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_compiled_forward"]

@@ -144,6 +144,13 @@ class RunConfig:
             "not the same run as without)"
         },
     )
+    train_threads: int = dataclasses.field(
+        default=0,
+        metadata={
+            "help": "PPO-KGRL: torch threads during PPO's updates (0: as --threads); with vec_env shm the other "
+            "cores idle then, so 2 uses the second core (another rounding: not the same run as with 1)"
+        },
+    )
     init_from: str | None = dataclasses.field(
         default=None, metadata={"help": "the run whose agent this one started from (kgrl train --init)"}
     )
@@ -189,11 +196,14 @@ class RunConfig:
             raise ConfigError(f"{where}: checkpoint_freq and checkpoint_minutes must be >= 0")
         if self.inner_sac and self.algo != "sac":
             raise ConfigError(f"{where}: inner_sac trains SAC-KGRL's inner policy; it needs algo sac, not {self.algo}")
-        if self.compile and not (self.algo == "ppo" and self.method == "kgrl"):
-            raise ConfigError(
-                f"{where}: compile compiles PPO-KGRL's rollouts (kgrl.algos.KGRLPPO); it needs algo ppo and "
-                f"method kgrl, not {self.algo} {self.method}"
-            )
+        for name in ("compile", "train_threads"):
+            if getattr(self, name) and not (self.algo == "ppo" and self.method == "kgrl"):
+                raise ConfigError(
+                    f"{where}: {name} is an option of PPO-KGRL's algorithm (kgrl.algos.KGRLPPO); it needs algo ppo "
+                    f"and method kgrl, not {self.algo} {self.method}"
+                )
+        if self.train_threads < 0:
+            raise ConfigError(f"{where}: train_threads must be >= 0, got {self.train_threads}")
         if not 0.0 <= self.handover < 0.5:
             raise ConfigError(f"{where}: handover is a fraction of episodes in [0, 0.5), got {self.handover}")
         if not isinstance(self.knowledge, list):

@@ -163,6 +163,8 @@ def algo_kwargs_for(cfg: RunConfig, env: Any) -> dict[str, Any]:
         kwargs["handover_episodes"] = cfg.handover
     if cfg.compile:
         kwargs["compile_rollouts"] = True
+    if cfg.train_threads:
+        kwargs["train_threads"] = cfg.train_threads
     return kwargs
 
 

@@ -115,6 +115,7 @@ NOT_TRAINING = frozenset(
         "keep_checkpoints",
         "device",
         "threads",
+        "train_threads",
         "eval_episodes",
         "deterministic_eval",
         "demo_cache",
