@@ -143,6 +143,15 @@ def test_an_env_error_names_the_worker_and_its_envs_and_the_vec_env_still_closes
     assert all(p.poll() is not None for p in env._processes)  # every worker has exited
 
 
+def _unbuildable() -> gym.Env:
+    raise ValueError("this env cannot be built")
+
+
+def test_an_env_that_cannot_be_built_in_a_worker_is_named():
+    with pytest.raises(WorkerError, match=r"worker 1 \(envs 1-1\) failed while starting(.|\n)*cannot be built"):
+        SharedMemoryVecEnv([lambda: gym.make("CartPole-v1"), _unbuildable], n_workers=2)
+
+
 def test_ppo_trains_the_same_on_both_vec_envs():
     from kgrl.experiments.config import resolve_config
     from kgrl.experiments.runner import build_model, env_spec

@@ -302,6 +302,8 @@ class SharedMemoryVecEnv(VecEnv):
             self._bufs.remove()  # every worker has mapped it: nothing is left behind, even after a kill
         except BaseException:
             self._terminate()
+            for e in local:
+                e.close()
             raise
         super().__init__(n_envs, observation_space, action_space)
         self.metadata = first.metadata
@@ -314,7 +316,11 @@ class SharedMemoryVecEnv(VecEnv):
         code = f"from kgrl.envs.shm_vec_env import _worker_main; _worker_main({theirs.fileno()})"
         # A session of its own: Ctrl-C in a terminal reaches only the trainer, which closes the workers
         # (and a worker whose trainer died reads the end of its socket and exits).
-        process = subprocess.Popen([sys.executable, "-c", code], pass_fds=(theirs.fileno(),), start_new_session=True)
+        # The parent's import path, so that the worker imports this same kgrl (and the envs' modules) first.
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
+        process = subprocess.Popen(
+            [sys.executable, "-c", code], pass_fds=(theirs.fileno(),), start_new_session=True, env=env
+        )
         theirs.close()
         conn = Connection(ours.detach())
         self._conns.append(conn)
