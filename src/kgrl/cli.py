@@ -257,6 +257,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def cmd_train(args: argparse.Namespace) -> int:
     from kgrl.envs import check_env_id
+    from kgrl.envs.factory import VEC_ENVS, resolve_vec_env
     from kgrl.experiments.config import method_label, resolve_config
     from kgrl.experiments.runner import resume, train, uses_inner_sac
     from kgrl.knowledge.base import resolve
@@ -299,7 +300,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         extra = " + inner_sac (--no-inner-sac for the paper's method)" if uses_inner_sac(cfg) else ""
         print(
             f"training {method_label(cfg)}{extra} on {cfg.env} for {cfg.timesteps} frames "
-            f"(seed {cfg.seed}, {cfg.n_envs} envs, knowledge: {kg})"
+            f"(seed {cfg.seed}, {cfg.n_envs} envs in {VEC_ENVS[resolve_vec_env(cfg.vec_env, cfg.n_envs)].__name__}, "
+            f"knowledge: {kg})"
         )
     run_dir, result = train(cfg, args.out, progress_bar=not args.no_progress, overwrite=args.overwrite, init=args.init)
     _print_finish(run_dir, result)
