@@ -41,6 +41,26 @@ def test_raw_env_rate_and_result_file(tmp_path):
     assert data["x"] == 1 and data["machine"]["kgrl"] == info["kgrl"]
 
 
+def test_throughput_variants_and_target_ratios():
+    from benchmarks import throughput
+
+    assert throughput.raw_env_fps("MiniGrid-DoorKey-5x5-v0", frames=32, n_envs=4, vec_env="shm") > 0
+    args = argparse.Namespace(env="MiniGrid-DoorKey-5x5-v0", n_envs=8, knowledge=None, paper_beta=True)
+    ppo, kgrl = throughput.build_variant("ppo", args), throughput.build_variant("kgrl_fast", args)
+    try:
+        assert type(ppo.env).__name__ == "DummyVecEnv"  # plain SB3 PPO as SB3 runs it
+        assert kgrl.compile_rollouts and kgrl.train_threads == 2 and kgrl.policy.kgrl.beta == "one"
+    finally:
+        ppo.env.close()
+        kgrl.env.close()
+    fps = {"raw": [1000.0, 1000.0], "ppo": [400.0, 500.0], "kgrl": [480.0, 450.0], "sac": [10.0], "sac_kgrl": [6.0]}
+    med = {k: float(sum(v) / len(v)) for k, v in fps.items()}
+    out = throughput.ratios(med, fps, authors_fps=200.0)
+    assert out["kgrl_over_ppo"] == 465.0 / 450.0 and out["kgrl_over_ppo_paired"] == (1.2 + 0.9) / 2
+    assert out["kgrl_over_raw_env"] == 0.465 and out["kgrl_over_authors"] == 465.0 / 200.0
+    assert out["sac_kgrl_over_sac"] == 0.6 and "kgrl_fast_over_ppo" not in out  # only what was run
+
+
 def test_median_frames_counts_unreached_seeds_past_the_cap():
     from benchmarks.sample_efficiency import _median_frames
 
