@@ -6,6 +6,7 @@ Paper Figure 5 (reuse), Table 2 (the inner actor removed), and the attention log
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import pandas as pd
@@ -16,7 +17,7 @@ from torch.nn import functional as F
 import kgrl
 from kgrl.callbacks import AttentionLogger
 from kgrl.cli import main
-from kgrl.errors import KnowledgeSpaceError
+from kgrl.errors import KnowledgeNotFoundError, KnowledgeSpaceError
 from kgrl.experiments.config import resolve_config
 from kgrl.experiments.runner import _init_model, export_run, train
 from kgrl.knowledge.learned import artifact_knowledge, export_agent, save_artifact
@@ -245,6 +246,14 @@ def test_artifacts_combine_and_export_needs_no_knowledge_code(source, tmp_path):
     spec = str(artifact)
     both = kgrl.get_knowledge(f"go_to_goal+{spec}")  # an artifact as the last part
     assert both.observation_space is not None and set(both.carried_keys or {}) == set(ABC)
+    # A file whose path has a '+' (kgrl reproduce names run directories after combinations) is a file.
+    odd = tmp_path / "ppo-kgrl_kg1+kg2|x" / "agent.kgrl"
+    odd.parent.mkdir()
+    shutil.copy(artifact, odd)
+    assert kgrl.get_knowledge(str(odd)).carried_keys.keys() == both.carried_keys.keys()
+    assert kgrl.get_knowledge(f"go_to_goal+({odd})").name == f"go_to_goal+({odd})"
+    with pytest.raises(KnowledgeNotFoundError, match="is the combination of"):
+        kgrl.get_knowledge(str(tmp_path / "missing+dir" / "agent.kgrl"))  # no such file: read as before
     # A run whose knowledge code is gone still exports its inner actor and keys.
     kgrl.register(kgrl.Knowledge("test_gone", kgrl.get_knowledge("go_to_goal").fn, kind="mask", n_actions=7))
     cfg = resolve_config(ENV, overrides={"knowledge": ["test_gone"], "n_envs": 4, "timesteps": 256, "eval_episodes": 2})

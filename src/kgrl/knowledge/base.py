@@ -26,6 +26,7 @@ import functools
 import importlib
 import itertools
 from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
 from typing import Any, Union
 
 import torch as th
@@ -433,7 +434,10 @@ def get_knowledge(spec: str | Knowledge) -> Knowledge:
     _load_builtins()
     if spec in _REGISTRY:
         return _REGISTRY[spec]
-    combined = _parse_combined(spec) if ("+" in spec or "|" in spec) else None
+    # An exported agent's file is read as a file even where its path has a '+' or '|' in it (a run
+    # directory named after a combination, as `kgrl reproduce` names them).
+    is_file = spec.endswith(".kgrl") and Path(spec).is_file()
+    combined = _parse_combined(spec) if ("+" in spec or "|" in spec) and not is_file else None
     if combined is not None:
         return combined
     if spec.endswith(".kgrl"):  # an exported agent (kgrl.knowledge.learned)
