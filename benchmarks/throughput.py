@@ -231,7 +231,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     beta = ", beta one (the authors' settings)" if args.paper_beta else ""
     print_table(
         f"Training throughput on {args.env}, {args.n_envs} envs, {args.frames} frames x {args.repeats}{beta} "
-        f"(torch threads {args.threads or 'default'}); SAC: FetchReach, {args.sac_steps} steps",
+        f"(torch threads {args.threads or 'default'})"
+        + (f"; SAC: FetchReach, {args.sac_steps} steps" if args.sac else ""),
         ["variant", "median frames/s", "per repeat"],
         [[LABELS[k], med[k], " ".join(f"{x:.0f}" for x in v)] for k, v in fps.items()],
     )
