@@ -190,7 +190,6 @@ def ratios(med: dict[str, float], fps: dict[str, list[float]], authors_fps: floa
         put(f"{k}_over_ppo", k, "ppo")  # against plain SB3 PPO as SB3 runs it (DummyVecEnv)
     for k in ("kgrl_dummy", "kgrl", "kgrl_fast"):
         put(f"{k}_over_raw_env", k, "raw")  # target >= 0.6
-    for k in ("kgrl_dummy", "kgrl", "kgrl_fast"):
         if k in med:
             out[f"{k}_over_authors"] = med[k] / authors_fps  # target >= 2.5 (the authors' rate: not this run)
     put("ppo_over_raw_env", "ppo", "raw")

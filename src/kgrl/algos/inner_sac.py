@@ -28,6 +28,8 @@ itself unmodified.
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -179,25 +181,8 @@ class InnerPolicySAC(SAC):
                     self.logger.record(f"rollout/handover_{kind}_return", float(np.mean(returns)))
 
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
-        batches: list[Any] = []  # SAC's own, for the inner steps to share
-        shared = getattr(self, "inner_batch", "fresh") == "shared"  # (models saved before the option: fresh)
-        buffer = self.replay_buffer
-        own = vars(buffer).get("sample")  # an instance's own sample, if someone set one: put back after
-        if shared:
-            sample = buffer.sample  # type: ignore[union-attr]
-
-            def recorded(*args: Any, **kwargs: Any) -> Any:
-                batches.append(sample(*args, **kwargs))
-                return batches[-1]
-
-            buffer.sample = recorded  # type: ignore[union-attr,method-assign]
-        try:
+        with self._sac_batches() as batches:
             super().train(gradient_steps, batch_size)
-        finally:
-            if shared and own is not None:
-                buffer.sample = own  # type: ignore[union-attr,method-assign]
-            elif shared:
-                del buffer.sample  # type: ignore[union-attr]
         self._update_learning_rate([self.inner_ent_coef_optimizer])
         losses, coefs = [], []
         for i in range(gradient_steps):
@@ -207,6 +192,32 @@ class InnerPolicySAC(SAC):
         if gradient_steps > 0:
             self.logger.record("train/inner_actor_loss", float(np.mean(losses)))
             self.logger.record("train/inner_ent_coef", float(np.mean(coefs)))
+
+    @contextlib.contextmanager
+    def _sac_batches(self) -> Iterator[list[Any]]:
+        """With ``inner_batch="shared"``, the replay batches SAC's own updates draw, recorded as they are
+        drawn (the buffer's ``sample`` is wrapped meanwhile, then put back as it was); else an empty list:
+        each inner step draws its own."""
+        batches: list[Any] = []
+        if self.inner_batch != "shared":
+            yield batches
+            return
+        buffer = self.replay_buffer
+        own = vars(buffer).get("sample")  # an instance's own sample, if someone set one
+        sample = buffer.sample  # type: ignore[union-attr]
+
+        def recorded(*args: Any, **kwargs: Any) -> Any:
+            batches.append(sample(*args, **kwargs))
+            return batches[-1]
+
+        buffer.sample = recorded  # type: ignore[union-attr,method-assign]
+        try:
+            yield batches
+        finally:
+            if own is not None:
+                buffer.sample = own  # type: ignore[union-attr,method-assign]
+            else:
+                del buffer.sample  # type: ignore[union-attr]
 
     def inner_step(self, batch_size: int, batch: Any = None) -> tuple[float, float]:
         """One SAC actor step of the inner policy alone on ``batch`` (None: a fresh replay batch).

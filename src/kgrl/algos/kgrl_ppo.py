@@ -122,7 +122,7 @@ class KGRLPPO(PPO):
             self.rollout_buffer.head = getattr(self.policy, "kgrl", None)
 
     def train(self) -> None:
-        threads, previous = getattr(self, "train_threads", None), th.get_num_threads()
+        threads, previous = self.train_threads, th.get_num_threads()
         if not threads or threads == previous:
             return super().train()
         th.set_num_threads(threads)

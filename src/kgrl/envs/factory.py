@@ -29,7 +29,7 @@ import numpy as np
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
-from kgrl.envs.shm_vec_env import SharedMemoryVecEnv
+from kgrl.envs.shm_vec_env import SharedMemoryVecEnv, available_cpus
 from kgrl.errors import EnvNotFoundError
 
 VEC_ENVS = {"dummy": DummyVecEnv, "subproc": SubprocVecEnv, "shm": SharedMemoryVecEnv}
@@ -47,9 +47,7 @@ def set_cpus_per_run(cpus: int | None) -> None:
 
 
 def usable_cpus() -> int:
-    if _cpus_per_run is not None:
-        return _cpus_per_run
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return _cpus_per_run if _cpus_per_run is not None else available_cpus()
 
 
 def resolve_vec_env(vec_env: str, n_envs: int) -> str:

@@ -11,7 +11,8 @@ steps its own slice while they step theirs, so a worker's wake-up is hidden behi
 
 The workers are fresh interpreters (``python -c``), not forks (torch's threads) nor multiprocessing's
 spawn, which imports the caller's ``__main__`` again: a script without ``if __name__ == "__main__"``
-works as with ``DummyVecEnv``. The env functions travel by cloudpickle, with the caller's ``sys.path``.
+works as with ``DummyVecEnv``. The env functions travel by cloudpickle; the workers import with the
+caller's ``sys.path`` (as ``PYTHONPATH``).
 
 The semantics are ``DummyVecEnv``'s, env by env: the same seeds, the same automatic reset with
 ``terminal_observation`` and ``TimeLimit.truncated`` in the infos, the same dtypes (float32 rewards,
@@ -65,15 +66,15 @@ class _Buffers:
 
     def __init__(self, path: str, layout: dict[str, tuple[tuple[int, ...], str]]):
         self.path, self.layout = path, layout
-        self.arrays: dict[str, np.ndarray] = {}
-        offset = 0
-        for name, (shape, dtype) in layout.items():
-            self.arrays[name] = np.memmap(path, dtype=np.dtype(dtype), mode="r+", offset=offset, shape=shape)
-            offset += _aligned(int(np.prod(shape)) * np.dtype(dtype).itemsize)
+        offsets, _ = _offsets(layout)
+        self.arrays: dict[str, np.ndarray] = {
+            name: np.memmap(path, dtype=np.dtype(dtype), mode="r+", offset=offsets[name], shape=shape)
+            for name, (shape, dtype) in layout.items()
+        }
 
     @classmethod
     def allocate(cls, layout: dict[str, tuple[tuple[int, ...], str]]) -> _Buffers:
-        size = sum(_aligned(int(np.prod(shape)) * np.dtype(dtype).itemsize) for shape, dtype in layout.values())
+        _, size = _offsets(layout)
         folder = "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else None
         fd, path = tempfile.mkstemp(prefix="kgrl-vec-env-", dir=folder)
         try:
@@ -88,8 +89,18 @@ class _Buffers:
             os.unlink(self.path)
 
 
-def _aligned(n: int) -> int:
-    return (n + 63) // 64 * 64
+def _offsets(layout: dict[str, tuple[tuple[int, ...], str]]) -> tuple[dict[str, int], int]:
+    """Each array's byte offset in the file (64-byte aligned) and the file's size."""
+    offsets, end = {}, 0
+    for name, (shape, dtype) in layout.items():
+        offsets[name] = end
+        end += (int(np.prod(shape)) * np.dtype(dtype).itemsize + 63) // 64 * 64
+    return offsets, end
+
+
+def available_cpus() -> int:
+    """The CPU cores this process may run on."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
 class _Slice:
@@ -159,8 +170,7 @@ def _worker_main(fd: int) -> None:
     again): read its envs and buffers, then answer commands until ``close``."""
     conn = Connection(fd)
     try:
-        sys_path, path, layout, payload, from_states, start = pickle.loads(conn.recv_bytes())
-        sys.path[:] = sys_path  # the parent's, so that its envs' modules import here too
+        path, layout, payload, from_states, start = pickle.loads(conn.recv_bytes())
         part = _Slice(_build(payload, from_states), _Buffers(path, layout).arrays, start)
     except Exception:  # reported to the vec env, which raises it
         conn.send(("error", traceback.format_exc()))
@@ -180,8 +190,6 @@ def _worker_main(fd: int) -> None:
 class _InProcess:
     """The first slice, stepped by this process itself: a connection whose ``send`` does the work, so
     that it runs while the worker processes (sent their commands first) step theirs."""
-
-    returncode = None
 
     def __init__(self, part: _Slice):
         self.part, self.answer = part, None
@@ -253,7 +261,7 @@ class SharedMemoryVecEnv(VecEnv):
         if n_envs < 1:
             raise ValueError("SharedMemoryVecEnv needs at least one env")
         if n_workers is None:
-            n_workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+            n_workers = available_cpus()
         if _env_states is not None:
             n_workers = len(_env_states)
         if n_workers < 1:
@@ -325,7 +333,7 @@ class SharedMemoryVecEnv(VecEnv):
         conn = Connection(ours.detach())
         self._conns.append(conn)
         self._processes.append(process)
-        conn.send_bytes(pickle.dumps((sys.path, self._bufs.path, self._bufs.layout, payload, from_states, start)))
+        conn.send_bytes(pickle.dumps((self._bufs.path, self._bufs.layout, payload, from_states, start)))
 
     def _receive(self, w: int, doing: str) -> Any:
         try:
