@@ -20,7 +20,12 @@ hyperparameters, 16 envs; PPO-KGRL attends over get_key, open_door, go_to_goal. 
 
 With ``--sac``, also SAC-KGRL with inner_sac (the Fetch preset's, handover included) against plain SAC on
 FetchReach: steps per second of ``learn`` with updates on (after the preset's warm-up without them), and
-the same with ``inner_batch: shared`` (the inner step on SAC's own replay batch: one sample per update).
+the same with ``inner_batch: shared`` (the inner step on SAC's own replay batch: one sample per update),
+and the paper's SAC-KGRL (``inner_sac`` off: the mixture's cost alone). The inner step itself is then
+timed alone, on the SAC-KGRL model, and ``sac_kgrl_bound`` is what SAC-KGRL with inner_sac would reach
+against SAC if everything but that step were free: SAC's step time over SAC's plus the inner step's. The
+inner step is one more SAC actor update (a replay sample, the inner actor's forward, the critics' forward,
+a backward pass and an Adam step), so this bound holds for any implementation that keeps its maths.
 
 Variants are interleaved (in one order, then the reverse) and medians reported, because a shared
 machine's load drifts; each repeat's value is kept in the JSON. ``--paper-beta`` runs PPO-KGRL with the
@@ -57,6 +62,7 @@ LABELS = {
     "sac": "SAC (FetchReach, HER)",
     "sac_kgrl": "SAC-KGRL + inner_sac (FetchReach, HER)",
     "sac_kgrl_shared": "SAC-KGRL + inner_sac, inner_batch shared",
+    "sac_kgrl_paper": "SAC-KGRL, inner_sac off (the paper's method)",
 }
 
 
@@ -159,9 +165,21 @@ def sac_models() -> dict[str, Any]:
     models["sac_kgrl"] = build("FetchReach-v4", "kgrl", n_envs=None, algo="sac")
     shared = {"inner_batch": "shared"}
     models["sac_kgrl_shared"] = build("FetchReach-v4", "kgrl", n_envs=None, algo="sac", algo_kwargs=shared)
+    models["sac_kgrl_paper"] = build("FetchReach-v4", "kgrl", n_envs=None, algo="sac", inner_sac=False)
     for m in models.values():
         m.learn(m.learning_starts + 200, reset_num_timesteps=False)
     return models
+
+
+def inner_step_seconds(model: Any, steps: int, shared: bool = False) -> float:
+    """Seconds per inner-policy step of an InnerPolicySAC model, timed alone: on a fresh replay batch
+    each, or (``shared``) on one batch drawn beforehand, as ``inner_batch: shared`` hands SAC's over."""
+    batch = model.replay_buffer.sample(model.batch_size, env=model._vec_normalize_env) if shared else None
+    model.policy.set_training_mode(True)
+    start = time.perf_counter()
+    for _ in range(steps):
+        model.inner_step(model.batch_size, batch)
+    return (time.perf_counter() - start) / steps
 
 
 def _interleaved(names: list[str], repeats: int, measure: Any) -> dict[str, list[float]]:
@@ -174,8 +192,13 @@ def _interleaved(names: list[str], repeats: int, measure: Any) -> dict[str, list
     return out
 
 
-def ratios(med: dict[str, float], fps: dict[str, list[float]], authors_fps: float) -> dict[str, float]:
-    """The issue's targets, for every variant present (``paired``: the median of same-repeat ratios)."""
+def ratios(
+    med: dict[str, float], fps: dict[str, list[float]], authors_fps: float, inner_ms: dict[str, float] | None = None
+) -> dict[str, float]:
+    """The issue's targets, for every variant present (``paired``: the median of same-repeat ratios).
+
+    :param inner_ms: ``inner_step_{fresh,shared}_ms``, the inner step timed alone (medians), for the bound.
+    """
     out: dict[str, float] = {}
 
     def put(name: str, a: str, b: str) -> None:
@@ -198,6 +221,11 @@ def ratios(med: dict[str, float], fps: dict[str, list[float]], authors_fps: floa
     put("kgrl_dummy_over_kgrl_sb3", "kgrl_dummy", "kgrl_sb3")
     put("sac_kgrl_over_sac", "sac_kgrl", "sac")  # target >= 0.8
     put("sac_kgrl_shared_over_sac", "sac_kgrl_shared", "sac")
+    put("sac_kgrl_paper_over_sac", "sac_kgrl_paper", "sac")
+    for kind in ("fresh", "shared"):
+        inner = (inner_ms or {}).get(f"inner_step_{kind}_ms")
+        if inner is not None and "sac" in med:  # SAC's step time over SAC's plus the inner step's
+            out[f"sac_kgrl_bound_{kind}"] = (1 / med["sac"]) / (1 / med["sac"] + inner / 1000)
     return out
 
 
@@ -225,8 +253,18 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             return train_fps(sac[name], args.sac_steps)
 
         fps.update(_interleaved(list(sac), args.repeats, measure_sac))
+        inner_ms = {
+            f"inner_step_{kind}_ms": [
+                1000 * inner_step_seconds(sac["sac_kgrl"], args.sac_steps, shared=kind == "shared")
+                for _ in range(args.repeats)
+            ]
+            for kind in ("fresh", "shared")
+        }
+        for m in sac.values():
+            m.env.close()
     med = {k: median(v) for k, v in fps.items()}
-    out_ratios = ratios(med, fps, args.authors_fps)
+    inner_med = {k: median(v) for k, v in inner_ms.items()} if args.sac else {}
+    out_ratios = ratios(med, fps, args.authors_fps, inner_med)
     beta = ", beta one (the authors' settings)" if args.paper_beta else ""
     print_table(
         f"Training throughput on {args.env}, {args.n_envs} envs, {args.frames} frames x {args.repeats}{beta} "
@@ -241,9 +279,16 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         ["ratio", "value"],
         [[k, v] for k, v in out_ratios.items()],
     )
+    if args.sac:
+        print_table(
+            "SAC-KGRL's inner step timed alone (ms; fresh: its own replay sample, shared: SAC's batch)",
+            ["step", "median ms", "per repeat"],
+            [[k, inner_med[k], " ".join(f"{x:.2f}" for x in v)] for k, v in inner_ms.items()],
+        )
     settings = {k: v for k, v in vars(args).items() if k not in ("func", "command", "results_dir")}
-    path = write_result(
-        "throughput", {"settings": settings, "fps": fps, "median_fps": med, "ratios": out_ratios}, args.results_dir
-    )
+    result = {"settings": settings, "fps": fps, "median_fps": med, "ratios": out_ratios}
+    if args.sac:
+        result["inner_step_ms"] = inner_ms
+    path = write_result("throughput", result, args.results_dir)
     print(f"\nwrote {path}")
     return {"median_fps": med, "ratios": out_ratios}

@@ -59,6 +59,27 @@ def test_throughput_variants_and_target_ratios():
     assert out["kgrl_over_ppo"] == 465.0 / 450.0 and out["kgrl_over_ppo_paired"] == (1.2 + 0.9) / 2
     assert out["kgrl_over_raw_env"] == 0.465 and out["kgrl_over_authors"] == 465.0 / 200.0
     assert out["sac_kgrl_over_sac"] == 0.6 and "kgrl_fast_over_ppo" not in out  # only what was run
+    # SAC at 10 steps/s is 100 ms a step; an inner step of 25 ms alone caps SAC-KGRL at 100 / 125 of it
+    bound = throughput.ratios(med, fps, 200.0, {"inner_step_fresh_ms": 25.0})
+    assert bound["sac_kgrl_bound_fresh"] == 0.8 and "sac_kgrl_bound_shared" not in bound
+
+
+def test_inner_step_timing_draws_a_batch_only_when_fresh():
+    from benchmarks import throughput
+    from benchmarks.common import build
+
+    model = build(
+        "FetchReach-v4", "kgrl", n_envs=None, algo="sac", algo_kwargs={"learning_starts": 120, "batch_size": 8}
+    )
+    try:
+        model.learn(150)
+        buffer, draws = model.replay_buffer, []
+        sample = buffer.sample
+        buffer.sample = lambda *a, **k: draws.append(1) or sample(*a, **k)
+        assert throughput.inner_step_seconds(model, 3) > 0 and len(draws) == 3
+        assert throughput.inner_step_seconds(model, 3, shared=True) > 0 and len(draws) == 4  # one, beforehand
+    finally:
+        model.env.close()
 
 
 def test_median_frames_counts_unreached_seeds_past_the_cap():
