@@ -3,6 +3,7 @@
 - MiniGrid rules: one matrix product per rule vs a per-direction reference written here.
 - Knowledge validation: one combined check per call, still catching a bad output on the first call.
 - ``KGRLHead``: one stacked log-softmax for all mask knowledge vs one per knowledge.
+- ``MaxPool2x2``: the CNN's pooling on channels-last memory vs ``nn.MaxPool2d(2)``, outputs and gradients.
 - ``KGRLPPO``: each knowledge computed once per collected state vs SB3's PPO calling it in every epoch.
   Its rollouts run in inference mode; the compiled rollouts (an option) act as the eager ones up to rounding.
 """
@@ -19,6 +20,8 @@ from torch.nn import functional as F
 from kgrl.errors import KnowledgeOutputError
 from kgrl.knowledge import Knowledge, get_knowledge
 from kgrl.knowledge.minigrid import DOOR, DOOR_OPEN, FORWARD, GOAL, KEY, LEFT, PICKUP, RIGHT, TOGGLE
+from kgrl.nn import MiniGridCNN
+from kgrl.nn.extractors import MaxPool2x2
 from kgrl.policies.core import KGRLHead
 from tests.user_knowledge import CALLS
 
@@ -60,6 +63,39 @@ def test_rules_match_the_reference(view, dtype):
             out = get_knowledge(name)(obs, 7)
             assert out.dtype == th.float32
             assert th.equal(out, mask), name
+
+
+@pytest.mark.parametrize("size", [6, 7, 8, 9])  # even and odd maps (odd: the last row and column are dropped)
+def test_max_pool_matches_torch_bit_for_bit(size):
+    gen = th.Generator().manual_seed(size)
+    # Few distinct values, so most windows hold ties: the first maximum must get the gradient, as in torch.
+    x = th.randint(0, 3, (32, 16, size, size), generator=gen).float()
+    grad = th.randn(32, 16, size // 2, size // 2, generator=gen)
+    a, b = x.clone().requires_grad_(), x.clone().requires_grad_()
+    ours, theirs = MaxPool2x2()(a), th.nn.MaxPool2d(2)(b)
+    ours.backward(grad)
+    theirs.backward(grad)
+    assert th.equal(ours, theirs) and ours.is_contiguous()
+    assert th.equal(a.grad, b.grad)
+    with th.inference_mode():
+        assert th.equal(MaxPool2x2()(x), F.max_pool2d(x, 2))
+    with pytest.raises(ValueError, match=r"\(B, C, H, W\)"):
+        MaxPool2x2()(x[0])
+
+
+def test_minigrid_cnn_keeps_torch_pooling_outputs_and_gradients():
+    cnn = MiniGridCNN(gym.spaces.Box(0, 10, (3, 7, 7)))
+    reference = th.nn.Sequential(*[th.nn.MaxPool2d(2) if isinstance(m, MaxPool2x2) else m for m in cnn.cnn])
+    obs = th.randint(0, 6, (64, 3, 7, 7), generator=th.Generator().manual_seed(0)).float()
+    weights = th.arange(cnn.features_dim, dtype=th.float32) - 20  # gradients of both signs
+    grads = []
+    for net in (cnn, reference):
+        net.zero_grad()
+        out = net(obs)
+        (out * weights).sum().backward()
+        grads.append((out.detach(), [p.grad.clone() for p in cnn.parameters()]))
+    (out_a, grads_a), (out_b, grads_b) = grads
+    assert th.equal(out_a, out_b) and all(th.equal(g, h) for g, h in zip(grads_a, grads_b))
 
 
 @pytest.mark.parametrize(
