@@ -32,10 +32,10 @@ class _MaxPool2x2(th.autograd.Function):
 class MaxPool2x2(nn.Module):
     """``nn.MaxPool2d(2)`` with the same outputs and gradients, bit for bit, and faster on the CPU.
 
-    PyTorch's CPU kernel for channel-first tensors takes about 0.6 ms for a batch of 256 of the CNN's
-    16 x 6 x 6 maps (2026-12-15, one thread), its channels-last kernel about 0.2 ms; pooling chooses the
-    first maximum of a window on either layout, so the indices, and the gradient routed by them, agree.
-    The output is channel-first again, so the next convolution sees the layout it always saw.
+    PyTorch's CPU pooling kernel is several times faster on channels-last memory than on channel-first
+    for the CNN's small maps at PPO's minibatch size. It chooses the first maximum of a window on either
+    layout, so the indices, and the gradient routed by them, agree (tests/test_fast_paths.py). The output
+    is channel-first again, so the next convolution sees the layout it always saw.
     """
 
     def forward(self, x: th.Tensor) -> th.Tensor:
