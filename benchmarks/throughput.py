@@ -15,6 +15,8 @@ hyperparameters, 16 envs; PPO-KGRL attends over get_key, open_door, go_to_goal. 
 - ``kgrl_fast``: that plus the options that are not the default because they change the rounding:
   ``--compile`` (the rollouts' forward pass through ``torch.compile``, compiled before the timing starts)
   and ``--train-threads 2`` (PPO's updates on 2 threads while the env workers idle).
+- ``ppo_torchpool`` (``--variants`` only): ``ppo`` with ``torch.nn.MaxPool2d(2)`` in the CNN where kgrl's
+  ``MaxPool2x2`` (the same outputs and gradients, on channels-last memory) is: what that change saves.
 - ``kgrl_sb3`` (``--variants`` only): the KGRL policy on SB3's own ``PPO``, which calls the knowledge
   again in every epoch.
 
@@ -47,8 +49,8 @@ import numpy as np
 
 from benchmarks.common import DOORKEY_8, build, median, print_table, set_threads, write_result
 
-PPO_VARIANTS = ("raw", "raw_shm", "ppo", "ppo_shm", "kgrl_dummy", "kgrl", "kgrl_fast", "kgrl_sb3")
-DEFAULT_VARIANTS = PPO_VARIANTS[:-1]
+PPO_VARIANTS = ("raw", "raw_shm", "ppo", "ppo_shm", "kgrl_dummy", "kgrl", "kgrl_fast", "ppo_torchpool", "kgrl_sb3")
+DEFAULT_VARIANTS = PPO_VARIANTS[:-2]
 AUTHORS_FPS = 2260.0  # issue 12: the authors' code, its attention model, quiet 2-core Intel Xeon, 2026-12-14
 LABELS = {
     "raw": "raw env, DummyVecEnv (random actions)",
@@ -58,6 +60,7 @@ LABELS = {
     "kgrl_dummy": "PPO-KGRL, --vec-env dummy",
     "kgrl": "PPO-KGRL (kgrl train's default: vec_env auto)",
     "kgrl_fast": "PPO-KGRL, --compile --train-threads 2",
+    "ppo_torchpool": "PPO (SB3, DummyVecEnv), torch's MaxPool2d",
     "kgrl_sb3": "PPO-KGRL on SB3's PPO (knowledge in every epoch)",
     "sac": "SAC (FetchReach, HER)",
     "sac_kgrl": "SAC-KGRL + inner_sac (FetchReach, HER)",
@@ -76,7 +79,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         nargs="+",
         default=list(DEFAULT_VARIANTS),
         choices=PPO_VARIANTS,
-        help="which PPO variants to run (default: all but kgrl_sb3)",
+        help="which PPO variants to run (default: all but ppo_torchpool and kgrl_sb3)",
     )
     p.add_argument(
         "--knowledge",
@@ -140,12 +143,26 @@ def on_sb3_ppo(model: Any) -> Any:
     return other
 
 
+def with_torch_pooling(model: Any) -> Any:
+    """``model`` with ``torch.nn.MaxPool2d(2)`` wherever its CNN has kgrl's ``MaxPool2x2``."""
+    import torch
+
+    from kgrl.nn.extractors import MaxPool2x2
+
+    for module in model.policy.modules():
+        for name, child in module.named_children():
+            if isinstance(child, MaxPool2x2):
+                setattr(module, name, torch.nn.MaxPool2d(2))
+    return model
+
+
 def build_variant(name: str, args: argparse.Namespace) -> Any:
     """The model a PPO variant trains (None for the raw-env variants)."""
     if name.startswith("raw"):
         return None
     if name.startswith("ppo"):
-        return build(args.env, "rl", n_envs=args.n_envs, vec_env="shm" if name == "ppo_shm" else "dummy")
+        model = build(args.env, "rl", n_envs=args.n_envs, vec_env="shm" if name == "ppo_shm" else "dummy")
+        return with_torch_pooling(model) if name == "ppo_torchpool" else model
     kgrl: dict[str, Any] = {"n_envs": args.n_envs, "knowledge": args.knowledge}
     if args.paper_beta:
         kgrl["policy_kwargs"] = {"beta": "one"}
@@ -216,6 +233,7 @@ def ratios(
         if k in med:
             out[f"{k}_over_authors"] = med[k] / authors_fps  # target >= 2.5 (the authors' rate: not this run)
     put("ppo_over_raw_env", "ppo", "raw")
+    put("ppo_over_ppo_torchpool", "ppo", "ppo_torchpool")
     put("kgrl_over_raw_shm", "kgrl", "raw_shm")
     put("raw_shm_over_raw", "raw_shm", "raw")
     put("kgrl_dummy_over_kgrl_sb3", "kgrl_dummy", "kgrl_sb3")

@@ -47,12 +47,16 @@ def test_throughput_variants_and_target_ratios():
     assert throughput.raw_env_fps("MiniGrid-DoorKey-5x5-v0", frames=32, n_envs=4, vec_env="shm") > 0
     args = argparse.Namespace(env="MiniGrid-DoorKey-5x5-v0", n_envs=8, knowledge=None, paper_beta=True)
     ppo, kgrl = throughput.build_variant("ppo", args), throughput.build_variant("kgrl_fast", args)
+    torchpool = throughput.build_variant("ppo_torchpool", args)
     try:
         assert type(ppo.env).__name__ == "DummyVecEnv"  # plain SB3 PPO as SB3 runs it
         assert kgrl.compile_rollouts and kgrl.train_threads == 2 and kgrl.policy.kgrl.beta == "one"
+        pools = [type(m).__name__ for m in torchpool.policy.modules() if "Pool" in type(m).__name__]
+        assert pools and set(pools) == {"MaxPool2d"}  # every one swapped (DoorKey-5x5's 7x7 view pools)
+        assert any(type(m).__name__ == "MaxPool2x2" for m in ppo.policy.modules())
     finally:
-        ppo.env.close()
-        kgrl.env.close()
+        for m in (ppo, kgrl, torchpool):
+            m.env.close()
     fps = {"raw": [1000.0, 1000.0], "ppo": [400.0, 500.0], "kgrl": [480.0, 450.0], "sac": [10.0], "sac_kgrl": [6.0]}
     med = {k: float(sum(v) / len(v)) for k, v in fps.items()}
     out = throughput.ratios(med, fps, authors_fps=200.0)
