@@ -210,6 +210,15 @@ def test_sac_kgrl_save_load_round_trip_predicts_the_same(saved_sac):
         th.testing.assert_close(loaded.policy.actor.kgrl.state_dict()[name], p, rtol=0, atol=0)
 
 
+def test_a_sac_model_loads_without_naming_its_algorithm(saved_sac):
+    from kgrl.errors import ConfigError
+
+    _, path, _ = saved_sac
+    assert type(load(path)) is SAC
+    with pytest.raises(ConfigError, match=r"saved by SAC, not PPO; load it with algo='sac'"):
+        load(path, "ppo")
+
+
 def test_sac_kgrl_loads_with_other_knowledge_sets(saved_sac):
     model, path, obs = saved_sac
     key = model.policy.kgrl.keys.keys["move_to_goal"].detach().clone()

@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch as th
-from stable_baselines3 import PPO
+from stable_baselines3 import A2C, PPO
 from stable_baselines3.common.callbacks import BaseCallback
 
 from kgrl import KGRLActorCriticPolicy
 from kgrl.envs import make_env
-from kgrl.errors import KnowledgeNotFoundError, RunDirError
+from kgrl.errors import ConfigError, KnowledgeNotFoundError, RunDirError
 from kgrl.experiments.config import resolve_config
 from kgrl.experiments.runner import build_model
 from kgrl.loading import load
@@ -40,6 +40,16 @@ def probs(model, obs) -> th.Tensor:
     t, _ = model.policy.obs_to_tensor(obs)
     with th.no_grad():
         return model.policy.get_distribution(t).probs
+
+
+def test_load_finds_the_algorithm_that_saved_the_model(trained, tmp_path):
+    model, path, _ = trained
+    assert type(load(path)) is type(model)  # kgrl's KGRLPPO, found by what it saved
+    a2c = tiny_model(algo="a2c")
+    a2c.save(tmp_path / "a2c.zip")
+    assert type(load(tmp_path / "a2c.zip")) is A2C
+    with pytest.raises(ConfigError, match=r"saved by A2C, not PPO; load it with algo='a2c'"):
+        load(tmp_path / "a2c.zip", "ppo")
 
 
 def test_save_load_round_trip(trained):

@@ -12,6 +12,7 @@ from stable_baselines3 import A2C, PPO, SAC, HerReplayBuffer
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.buffers import DictReplayBuffer
 from stable_baselines3.common.save_util import load_from_zip_file
+from stable_baselines3.sac.policies import SACPolicy
 
 from kgrl.errors import ConfigError, KnowledgeNotFoundError, RunDirError
 from kgrl.knowledge.base import Knowledge, get_knowledge, spec_names, unbound
@@ -51,6 +52,19 @@ def algo_class(algo: str | type[BaseAlgorithm], data: dict[str, Any] | None = No
     return ALGO_CLASSES[algo]
 
 
+def saved_algo(data: dict[str, Any]) -> str | None:
+    """Which of SB3's algorithms saved ``data``, as far as it tells: ``"sac"`` for a SAC policy, ``"ppo"``
+    where PPO's clip range is saved, ``"a2c"`` for another actor-critic; None if it does not say."""
+    policy_class = data.get("policy_class")
+    if isinstance(policy_class, type) and issubclass(policy_class, SACPolicy):
+        return "sac"
+    if "clip_range" in data:
+        return "ppo"
+    if "n_steps" in data:
+        return "a2c"
+    return None
+
+
 def policy_knowledge(policy: Any) -> list[Knowledge]:
     """The knowledge a policy holds: a KGRL policy's head's, or a baseline policy's own (BC, A2T, KoGuN)."""
     return list(policy.kgrl.knowledge) if hasattr(policy, "kgrl") else list(getattr(policy, "knowledge", []))
@@ -81,7 +95,7 @@ def _names_with_keys(names: list[str], params: dict[str, Any]) -> tuple[list[str
 
 def load(
     path: str | Path,
-    algo: str | type[BaseAlgorithm] = "ppo",
+    algo: str | type[BaseAlgorithm] | None = None,
     *,
     knowledge: Sequence[str | Knowledge] | None = None,
     env: Any = None,
@@ -92,7 +106,7 @@ def load(
     """Load ``path`` (an SB3 ``.zip``) with its knowledge re-bound by name.
 
     :param algo: ``"ppo"``, ``"a2c"``, ``"sac"`` (SB3's ``SAC``, or :class:`~kgrl.algos.InnerPolicySAC`
-        for a model saved by it) or an SB3 algorithm class.
+        for a model saved by it) or an SB3 algorithm class; None (the default): the one that saved it.
     :param knowledge: a new knowledge set (None: the saved one). Names in both keep their learned
         keys; new names get fresh keys (a warning says so); names left out are dropped. A saved name
         whose code cannot be found is fine as long as the new set leaves it out.
@@ -113,6 +127,14 @@ def load(
     if not data or "policy_kwargs" not in data:
         raise RunDirError(
             f"model file '{path}' holds no SB3 model data (truncated, or not an SB3 model); retrain or restore it"
+        )
+    found = saved_algo(data)
+    if algo is None:
+        algo = found or "ppo"
+    elif isinstance(algo, str) and found is not None and algo != found and data.get("kgrl_algo") is None:
+        raise ConfigError(
+            f"model file '{path}' was saved by {found.upper()}, not {algo.upper()}; "
+            f"load it with algo='{found}' (or leave algo out)"
         )
     cls = algo_class(algo, data)
     policy_kwargs = dict(data["policy_kwargs"])
