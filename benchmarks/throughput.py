@@ -261,6 +261,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         return train_fps(models[name], args.frames)
 
     fps = _interleaved(names, args.repeats, measure)
+    inner_ms: dict[str, list[float]] = {}  # the inner step timed alone (with --sac)
     for m in models.values():
         if m is not None:
             m.env.close()
@@ -271,17 +272,15 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             return train_fps(sac[name], args.sac_steps)
 
         fps.update(_interleaved(list(sac), args.repeats, measure_sac))
-        inner_ms = {
-            f"inner_step_{kind}_ms": [
+        for kind in ("fresh", "shared"):
+            inner_ms[f"inner_step_{kind}_ms"] = [
                 1000 * inner_step_seconds(sac["sac_kgrl"], args.sac_steps, shared=kind == "shared")
                 for _ in range(args.repeats)
             ]
-            for kind in ("fresh", "shared")
-        }
         for m in sac.values():
             m.env.close()
     med = {k: median(v) for k, v in fps.items()}
-    inner_med = {k: median(v) for k, v in inner_ms.items()} if args.sac else {}
+    inner_med = {k: median(v) for k, v in inner_ms.items()}
     out_ratios = ratios(med, fps, args.authors_fps, inner_med)
     beta = ", beta one (the authors' settings)" if args.paper_beta else ""
     print_table(
@@ -297,7 +296,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         ["ratio", "value"],
         [[k, v] for k, v in out_ratios.items()],
     )
-    if args.sac:
+    if inner_ms:
         print_table(
             "SAC-KGRL's inner step timed alone (ms; fresh: its own replay sample, shared: SAC's batch)",
             ["step", "median ms", "per repeat"],
@@ -305,7 +304,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         )
     settings = {k: v for k, v in vars(args).items() if k not in ("func", "command", "results_dir")}
     result = {"settings": settings, "fps": fps, "median_fps": med, "ratios": out_ratios}
-    if args.sac:
+    if inner_ms:
         result["inner_step_ms"] = inner_ms
     path = write_result("throughput", result, args.results_dir)
     print(f"\nwrote {path}")
