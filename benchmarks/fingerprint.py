@@ -67,10 +67,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", required=True, help="JSON file of the hashes")
     p.add_argument("--compare", default=None, help="an earlier --out: report each case that differs")
     p.add_argument("--only", default=None, help="only the cases whose name contains this")
+    p.add_argument("--keep", default=None, help="keep the run directories here (default: a temporary directory)")
     args = p.parse_args(argv)
     cases = {k: v for k, v in CASES.items() if not args.only or args.only in k}
     result: dict[str, dict[str, str]] = {}
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp_dir:
+        tmp = args.keep or tmp_dir
         for i, (name, flags) in enumerate(cases.items(), 1):
             run_dir = Path(tmp) / name
             cmd = [sys.executable, "-m", "kgrl.cli", "train", *flags, "--out", str(run_dir), "--no-progress"]
