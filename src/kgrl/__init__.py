@@ -8,8 +8,7 @@ weights say at every step which knowledge the agent follows.
 from kgrl.knowledge import Knowledge, combine, get_knowledge, knowledge, knowledge_group, list_knowledge, register
 from kgrl.loading import load
 from kgrl.policies import KGRLActorCriticPolicy
-
-__version__ = "0.1.0"
+from kgrl.version import __version__
 
 __all__ = [
     "KGRLActorCriticPolicy",

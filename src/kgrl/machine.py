@@ -25,7 +25,7 @@ def machine_info() -> dict[str, Any]:
     import stable_baselines3
     import torch as th
 
-    import kgrl
+    from kgrl.version import __version__
 
     try:
         load = [round(x, 2) for x in os.getloadavg()]
@@ -40,5 +40,5 @@ def machine_info() -> dict[str, Any]:
         "python": platform.python_version(),
         "torch": th.__version__,
         "stable_baselines3": stable_baselines3.__version__,
-        "kgrl": kgrl.__version__,
+        "kgrl": __version__,
     }
