@@ -78,9 +78,6 @@ class AttentionLogger(BaseCallback):
             self.logger.record(f"rollout/weight/{name}", value)
 
 
-EVALUATIONS = "evaluations.jsonl"  # a run's evaluation curve: one JSON line per periodic evaluation
-
-
 class EvalCurve(BaseCallback):
     """Evaluate the agent every ``every`` frames on envs of its own, one JSON line each in ``path``
     (``RUN_DIR/evaluations.jsonl``): ``frames``, ``mean_return``, ``min_return``, ``success_rate``,
@@ -137,7 +134,7 @@ class EvalCurve(BaseCallback):
 
     def _evaluate(self) -> None:
         from kgrl.evaluation import evaluate
-        from kgrl.experiments.checkpoints import rng_state, set_rng_state
+        from kgrl.rng import rng_state, set_rng_state
 
         state = rng_state(self.model)
         env = self.make_env()
@@ -173,3 +170,21 @@ def read_curve(path: Any) -> list[dict[str, Any]]:
         except json.JSONDecodeError:
             continue
     return points
+
+
+class RunLogSchedule(BaseCallback):
+    """Write a log row every ``interval`` rollouts counted from the run's start (what SB3's
+    ``log_interval`` does, counted from each ``learn`` call), with ``time/iterations`` for the whole run."""
+
+    def __init__(self, interval: int):
+        super().__init__()
+        self.interval = interval
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        model = self.model
+        iteration = model.num_timesteps // (model.n_steps * model.n_envs)  # type: ignore[attr-defined]
+        if iteration % self.interval == 0:
+            model.dump_logs(iteration)  # type: ignore[attr-defined]

@@ -31,7 +31,6 @@ import errno
 import json
 import os
 import pickle
-import random
 import shutil
 import time
 from pathlib import Path
@@ -49,9 +48,14 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from kgrl.envs.shm_vec_env import SharedMemoryVecEnv
 from kgrl.errors import CheckpointError
+from kgrl.experiments.run_dir import CHECKPOINTS, MODEL
+from kgrl.rng import rng_state
 
-CHECKPOINTS = "checkpoints"
 MANIFEST = "manifest.json"
+REPLAY_BUFFER = "replay_buffer.pkl"
+RNG = "rng.pt"
+ENV_STATE = "env.pkl"
+LOG_STATE = "logger.json"
 _PREFIX = "ckpt-"
 _TMP_PREFIX = ".tmp-"
 
@@ -63,6 +67,27 @@ class Checkpoint:
     path: Path
     frames: int
     manifest: dict[str, Any]
+
+    @property
+    def model(self) -> Path:
+        return self.path / MODEL
+
+    @property
+    def replay_buffer(self) -> Path:
+        return self.path / REPLAY_BUFFER
+
+    @property
+    def env_state(self) -> Path | None:
+        """The pickled vec env, where the checkpoint could save it (else its run resumes with fresh episodes)."""
+        return self.path / ENV_STATE if self.manifest.get("env_state") else None
+
+    @property
+    def rng(self) -> Path:
+        return self.path / RNG
+
+    @property
+    def log_state(self) -> Path:
+        return self.path / LOG_STATE
 
 
 # --------------------------------------------------------------------------------------------------
@@ -91,39 +116,6 @@ def env_state_restorable(env: VecEnv) -> bool:
     if not isinstance(env, DummyVecEnv):
         return False  # SubprocVecEnv's envs live in other processes
     return not any(isinstance(e.unwrapped, EzPickle) for e in env.envs)
-
-
-def rng_state(model: BaseAlgorithm | None = None) -> dict[str, Any]:
-    """The random states SB3 draws from (torch for actions, numpy's legacy global for replay sampling,
-    Python's, and the action space's own generator, which SAC's warm-up samples), as tensors and
-    numbers only, for a resumed run to go on with them."""
-    kind, keys, pos, has_gauss, cached = np.random.get_state()  # noqa: NPY002
-    version, internal, gauss_next = random.getstate()
-    state: dict[str, Any] = {
-        "torch": th.get_rng_state(),
-        "numpy": {"kind": kind, "keys": th.from_numpy(keys.astype(np.int64)), "pos": int(pos)},
-        "numpy_gauss": [int(has_gauss), float(cached)],
-        "python": {"version": version, "internal": th.tensor(internal, dtype=th.int64), "gauss_next": gauss_next},
-    }
-    if th.cuda.is_available():
-        state["cuda"] = th.cuda.get_rng_state_all()
-    space_rng = getattr(getattr(model, "action_space", None), "np_random", None)
-    if space_rng is not None:
-        state["action_space"] = space_rng.bit_generator.state
-    return state
-
-
-def set_rng_state(state: dict[str, Any], model: BaseAlgorithm | None = None) -> None:
-    th.set_rng_state(state["torch"])
-    n = state["numpy"]
-    has_gauss, cached = state["numpy_gauss"]
-    np.random.set_state((n["kind"], n["keys"].numpy().astype(np.uint32), n["pos"], has_gauss, cached))  # noqa: NPY002
-    p = state["python"]
-    random.setstate((p["version"], tuple(int(x) for x in p["internal"].tolist()), p["gauss_next"]))
-    if "cuda" in state and th.cuda.is_available():
-        th.cuda.set_rng_state_all(state["cuda"])
-    if "action_space" in state and model is not None:
-        model.action_space.np_random.bit_generator.state = state["action_space"]
 
 
 def _plain(value: Any) -> Any:
@@ -208,20 +200,20 @@ def write_checkpoint(
         root.mkdir(parents=True, exist_ok=True)
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir()
-        model.save(tmp / "model.zip")
-        files = ["model.zip"]
+        model.save(tmp / MODEL)
+        files = [MODEL]
         if isinstance(model, OffPolicyAlgorithm) and model.replay_buffer is not None:
-            _dump(_compact_buffer(model.replay_buffer), tmp / "replay_buffer.pkl")
-            files.append("replay_buffer.pkl")
-        th.save(rng_state(model), tmp / "rng.pt")
-        files.append("rng.pt")
+            _dump(_compact_buffer(model.replay_buffer), tmp / REPLAY_BUFFER)
+            files.append(REPLAY_BUFFER)
+        th.save(rng_state(model), tmp / RNG)
+        files.append(RNG)
         env_saved = env_state_restorable(env)
         if env_saved:
             try:
-                _dump(env, tmp / "env.pkl")
-                files.append("env.pkl")
+                _dump(env, tmp / ENV_STATE)
+                files.append(ENV_STATE)
             except (pickle.PicklingError, TypeError, AttributeError):  # an env holding a lock, a socket, ...
-                (tmp / "env.pkl").unlink(missing_ok=True)
+                (tmp / ENV_STATE).unlink(missing_ok=True)
                 env_saved = False  # resumes with fresh episodes, as for Fetch
         logger = model.logger
         pending = {
@@ -229,8 +221,8 @@ def write_checkpoint(
             "name_to_count": dict(logger.name_to_count),
             "name_to_excluded": {k: list(v) if v is not None else None for k, v in logger.name_to_excluded.items()},
         }
-        (tmp / "logger.json").write_text(json.dumps(pending))
-        files.append("logger.json")
+        (tmp / LOG_STATE).write_text(json.dumps(pending))
+        files.append(LOG_STATE)
         manifest = {
             "frames": frames,
             "log_rows": log_rows,
