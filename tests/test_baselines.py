@@ -11,14 +11,14 @@ import torch as th
 import yaml
 
 import kgrl
-from kgrl.algos import A2CBC, PPOBC, SACBC, KnowledgeOnly
+from kgrl.algos import A2CBC, PPOBC, SACBC, KnowledgeOnlyAgent
 from kgrl.algos.on_policy_bc import KL_FLOOR, kl_to_knowledge
 from kgrl.algos.sac_bc import q_filter
 from kgrl.cli import main
 from kgrl.envs import make_env
 from kgrl.errors import ConfigError
+from kgrl.experiments.build import build_model, env_spec
 from kgrl.experiments.config import resolve_config
-from kgrl.experiments.runner import build_model, env_spec
 from kgrl.knowledge.base import Knowledge, as_one, as_policy, combine
 from kgrl.policies.fusion import A2TPolicy, KoGuNPolicy
 
@@ -125,7 +125,7 @@ def test_rl_bc_refuses_what_it_cannot_clone():
 # -- BC: the knowledge alone ------------------------------------------------------------------------------
 def test_bc_trains_nothing_and_acts_as_the_combined_knowledge():
     cfg, model = _minigrid("bc")
-    assert isinstance(model, KnowledgeOnly) and cfg.timesteps == 0
+    assert isinstance(model, KnowledgeOnlyAgent) and cfg.timesteps == 0
     assert list(model.policy.parameters()) == []
     model.learn(1000)
     assert model.num_timesteps == 0
@@ -283,7 +283,7 @@ def _box_spaces():
 @pytest.mark.parametrize(
     ("argv", "algo_class"),
     [
-        (["--method", "bc"], KnowledgeOnly),
+        (["--method", "bc"], KnowledgeOnlyAgent),
         (["--method", "rl+bc"], PPOBC),
         (["--method", "rl+bc", "--algo", "a2c"], A2CBC),
         (["--method", "a2t"], None),

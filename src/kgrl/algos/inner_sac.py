@@ -37,11 +37,12 @@ import torch as th
 from stable_baselines3 import SAC
 from stable_baselines3.common.distributions import SquashedDiagGaussianDistribution
 
+from kgrl.algos.base import KGRLAlgorithm
 from kgrl.errors import ConfigError
 from kgrl.policies.sac import MEASURE_INNER, MEASURE_KNOWLEDGE, TRAIN, KGRLSACPolicy
 
 
-class InnerPolicySAC(SAC):
+class InnerPolicySAC(KGRLAlgorithm, SAC):
     """SAC whose KGRL actor's inner policy also takes a SAC actor step of its own on every update.
 
     Takes every argument of SB3's ``SAC``; the policy must be :class:`~kgrl.policies.sac.KGRLSACPolicy`.
@@ -60,6 +61,8 @@ class InnerPolicySAC(SAC):
         per update instead of two, HER's relabelling included). The losses are the same functions; the
         inner step then sees SAC's batch rather than an independent one, so a run differs from a fresh one.
     """
+
+    kgrl_algo = "sac_inner"
 
     def __init__(
         self,

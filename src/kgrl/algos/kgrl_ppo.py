@@ -25,6 +25,8 @@ from gymnasium import spaces
 from stable_baselines3 import PPO
 from stable_baselines3.common.buffers import DictRolloutBuffer, RolloutBuffer
 
+from kgrl.algos.base import KGRLAlgorithm
+
 CHUNK = 4096  # states per knowledge call when the buffer computes its outputs
 
 
@@ -90,7 +92,7 @@ class DictKnowledgeRolloutBuffer(_KnowledgeOnce, DictRolloutBuffer):
         return {k: self.to_torch(v[start:stop]) for k, v in self.observations.items()}
 
 
-class KGRLPPO(PPO):
+class KGRLPPO(KGRLAlgorithm, PPO):
     """SB3's ``PPO`` whose rollout buffer computes each knowledge once per collected state (see the
     module), and which collects its rollouts in ``torch.inference_mode`` (SB3's ``no_grad`` also keeps
     autograd's version counters; the values are the same). Takes every argument of ``PPO``; with a
@@ -106,8 +108,9 @@ class KGRLPPO(PPO):
         last bits from a one-thread run, and then in its trajectory.
     """
 
+    kgrl_algo = "ppo_kgrl"
+
     def __init__(self, *args: Any, compile_rollouts: bool = False, train_threads: int | None = None, **kwargs: Any):
-        self.kgrl_algo = "ppo_kgrl"  # saved with the model: kgrl.load finds the class by it
         self.compile_rollouts = compile_rollouts
         self.train_threads = train_threads
         self._compiled_forward: Any = None

@@ -1,4 +1,5 @@
-"""``KnowledgeOnly``: the BC baseline as an SB3 algorithm that trains nothing (``--method bc``).
+"""``KnowledgeOnlyAgent``: the paper's BC baseline, an SB3 algorithm that acts with the knowledge and
+trains nothing (``--method bc``).
 
 It holds a :class:`~kgrl.policies.knowledge_only.KnowledgePolicy`, saves and loads as any SB3 model
 (the knowledge by name) and evaluates like any agent; :meth:`learn` collects no frames. The paper's
@@ -12,10 +13,11 @@ from typing import Any
 import gymnasium as gym
 from stable_baselines3.common.base_class import BaseAlgorithm
 
+from kgrl.algos.base import KGRLAlgorithm
 from kgrl.policies.knowledge_only import KnowledgePolicy
 
 
-class KnowledgeOnly(BaseAlgorithm):
+class KnowledgeOnlyAgent(KGRLAlgorithm, BaseAlgorithm):
     """An algorithm whose policy is its knowledge: nothing is learned, ``num_timesteps`` stays 0.
 
     :param policy: :class:`KnowledgePolicy` (or its name, ``"KnowledgePolicy"``).
@@ -23,6 +25,7 @@ class KnowledgeOnly(BaseAlgorithm):
     :param policy_kwargs: ``knowledge``: the knowledge to follow, combined in order.
     """
 
+    kgrl_algo = "bc"
     policy_aliases = {"KnowledgePolicy": KnowledgePolicy}  # noqa: RUF012 (SB3's own class attribute)
     policy: KnowledgePolicy
 
@@ -51,7 +54,6 @@ class KnowledgeOnly(BaseAlgorithm):
             seed=seed,
             supported_action_spaces=(gym.spaces.Discrete, gym.spaces.Box),
         )
-        self.kgrl_algo = "bc"  # saved with the model: kgrl.load finds this class by it
         if _init_setup_model:
             self._setup_model()
 
@@ -70,6 +72,6 @@ class KnowledgeOnly(BaseAlgorithm):
         tb_log_name: str = "BC",
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
-    ) -> KnowledgeOnly:
+    ) -> KnowledgeOnlyAgent:
         """Train nothing: the knowledge is the policy."""
         return self

@@ -33,12 +33,12 @@ from stable_baselines3.common.type_aliases import PyTorchObs
 from stable_baselines3.common.utils import explained_variance
 from torch.nn import functional as F
 
+from kgrl.algos.base import DEFAULT_BC_COEF, KGRLAlgorithm, KnowledgeCloning
 from kgrl.errors import ConfigError
 from kgrl.knowledge.base import Knowledge, as_one, as_policy, spec_names
 from kgrl.policies.core import actor_critic_latents
 
 KL_FLOOR = 1e-8  # where pi_KG is 0, KL(pi || pi_KG) reads log(1e-8) ~ -18.4 instead of -inf
-DEFAULT_BC_COEF = 1e-3  # A.1.4: c_BC = 1e-3 for all environments
 
 
 def kl_to_knowledge(policy_probs: th.Tensor, knowledge_probs: th.Tensor, suggests: th.Tensor) -> th.Tensor:
@@ -55,11 +55,10 @@ def kl_to_knowledge(policy_probs: th.Tensor, knowledge_probs: th.Tensor, suggest
     return th.where(suggests, kl, th.zeros_like(kl))
 
 
-class OnPolicyBCMixin:
+class OnPolicyBCMixin(KnowledgeCloning):
     """What PPO-BC and A2C-BC share: the knowledge target, the BC term, and one forward pass that
     gives SB3's ``evaluate_actions`` outputs together with the policy's probabilities."""
 
-    kgrl_algo_name = ""  # saved with the model as ``kgrl_algo``: kgrl.load finds the class by it
     policy: ActorCriticPolicy
     action_space: spaces.Space
 
@@ -74,7 +73,6 @@ class OnPolicyBCMixin:
     ):
         self.bc_knowledge = spec_names(bc_knowledge)
         self.bc_coef = float(bc_coef)
-        self.kgrl_algo = self.kgrl_algo_name
         super().__init__(policy, env, *args, **kwargs)  # type: ignore[call-arg]
 
     def _setup_model(self) -> None:
@@ -121,14 +119,14 @@ def _entropy_loss(entropy: th.Tensor | None, log_prob: th.Tensor) -> th.Tensor:
     return -th.mean(-log_prob) if entropy is None else -th.mean(entropy)
 
 
-class PPOBC(OnPolicyBCMixin, PPO):
+class PPOBC(KGRLAlgorithm, OnPolicyBCMixin, PPO):
     """SB3's ``PPO`` plus ``c_BC * KL(pi || pi_KG)`` (PPO-BC, paper eq. 5). Takes every argument of ``PPO``.
 
     :param bc_knowledge: the knowledge to clone, combined in order (names or ``module:function``).
     :param bc_coef: ``c_BC`` (paper: 1e-3).
     """
 
-    kgrl_algo_name = "ppo_bc"
+    kgrl_algo = "ppo_bc"
 
     def train(self) -> None:
         """PPO's clipped update (SB3's, term for term) with the BC term in each minibatch's loss."""
@@ -198,14 +196,14 @@ class PPOBC(OnPolicyBCMixin, PPO):
             self.logger.record("train/clip_range_vf", clip_range_vf)
 
 
-class A2CBC(OnPolicyBCMixin, A2C):
+class A2CBC(KGRLAlgorithm, OnPolicyBCMixin, A2C):
     """SB3's ``A2C`` plus ``c_BC * KL(pi || pi_KG)`` (paper eq. 5 on A2C). Takes every argument of ``A2C``.
 
     :param bc_knowledge: the knowledge to clone, combined in order (names or ``module:function``).
     :param bc_coef: ``c_BC`` (paper: 1e-3).
     """
 
-    kgrl_algo_name = "a2c_bc"
+    kgrl_algo = "a2c_bc"
 
     def train(self) -> None:
         """A2C's single update over the rollout (SB3's, term for term) with the BC term in the loss."""

@@ -40,10 +40,10 @@ from stable_baselines3.common.utils import polyak_update
 from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
+from kgrl.algos.base import DEFAULT_BC_COEF, KGRLAlgorithm, KnowledgeCloning
 from kgrl.errors import ConfigError, RunDirError
 from kgrl.knowledge.base import Knowledge, as_one, spec_names
 
-DEFAULT_BC_COEF = 1e-3  # A.2.3
 DEFAULT_DEMO_BATCH = 128  # A.2.3
 DEMO_FORMAT = 1  # bumped when a cached demonstration file can no longer be read
 
@@ -161,7 +161,7 @@ def _fill(buffer: ReplayBuffer, data: Any) -> None:
             value[...] = data[prefix]
 
 
-class SACBC(SAC):
+class SACBC(KGRLAlgorithm, KnowledgeCloning, SAC):
     """SB3's ``SAC`` plus Nair et al.'s Q-filtered behaviour cloning on demonstrations of the knowledge.
 
     Takes every argument of ``SAC`` (HER included) and:
@@ -176,6 +176,8 @@ class SACBC(SAC):
         apart from the training env so that its episodes are untouched; None: ``gym.make`` of the
         training env's id.
     """
+
+    kgrl_algo = "sac_bc"
 
     def __init__(
         self,
@@ -197,7 +199,6 @@ class SACBC(SAC):
         self.demo_cache = None if demo_cache is None else str(demo_cache)
         self.demo_env = demo_env
         self.demo_buffer: ReplayBuffer | None = None
-        self.kgrl_algo = "sac_bc"  # saved with the model: kgrl.load finds this class by it
         super().__init__(policy, env, *args, **kwargs)
 
     def _setup_model(self) -> None:
