@@ -26,7 +26,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from kgrl.callbacks import EVALUATIONS, read_curve  # what kgrl train's --eval-every writes
+from kgrl.callbacks import read_curve  # what kgrl train's --eval-every writes
+from kgrl.experiments.run_dir import RunDir
 
 MINIGRID = ("MiniGrid-DoorKey-5x5-v0", "MiniGrid-Unlock-v0")
 FETCH = ("FetchReach-v4",)
@@ -67,7 +68,7 @@ def _slug(label: str) -> str:
 
 def cmd_run(args: argparse.Namespace) -> int:
     from kgrl.experiments.config import resolve_config
-    from kgrl.experiments.runner import is_finished, train
+    from kgrl.experiments.runner import train
 
     out = Path(args.out)
     cells = [
@@ -79,7 +80,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     for i, (env, label, seed) in enumerate(cells, 1):
         algo = "sac" if _family(env) == "fetch" else "ppo"
         run_dir = out / env / f"{_slug(label)}_s{seed}"
-        if is_finished(run_dir):
+        if RunDir(run_dir).is_finished():
             print(f"[{i}/{len(cells)}] {env} {label} seed {seed}: finished already", flush=True)
             continue
         curve = {"eval_every": args.eval_every, "eval_curve_episodes": args.eval_episodes} if args.eval_every else {}
@@ -110,12 +111,11 @@ def frames_to(progress: Path, column: str, threshold: float) -> int | None:
 
 def read_cells(out: Path) -> list[dict[str, Any]]:
     """One record per finished run under ``out``."""
-    from kgrl.experiments.runner import is_finished, read_run_config
 
     rows = []
     for env_dir in sorted(p for p in out.iterdir() if p.is_dir()):
-        for run_dir in sorted(p for p in env_dir.iterdir() if p.is_dir() and is_finished(p)):
-            cfg = read_run_config(run_dir)
+        for run_dir in sorted(p for p in env_dir.iterdir() if p.is_dir() and RunDir(p).is_finished()):
+            cfg = RunDir(run_dir).read_config()
             label = next(
                 lab
                 for lab, o in METHODS.items()
@@ -128,10 +128,10 @@ def read_cells(out: Path) -> list[dict[str, Any]]:
             if cfg.method == "bc":
                 curve = "none: trains nothing (its own evaluation)"
                 reached = 0 if final >= THRESHOLD else None
-            elif (run_dir / EVALUATIONS).is_file():
+            elif RunDir(run_dir).evaluations.is_file():
                 curve = "periodic evaluation"
                 key = "success_rate" if fetch else "mean_return"
-                points = read_curve(run_dir / EVALUATIONS)
+                points = read_curve(RunDir(run_dir).evaluations)
                 reached = next((p["frames"] for p in points if p[key] >= THRESHOLD), None)
             else:
                 column = "rollout/success_rate" if fetch else "rollout/ep_rew_mean"
@@ -225,7 +225,7 @@ def plot(rows: list[dict[str, Any]], path: Path) -> Path:
                 ax.axhline(r["final"], color=colour, ls="--", lw=1, label=r["method"] if r["seed"] == 0 else None)
                 continue
             label = r["method"] if r["seed"] == 0 else None
-            evaluations = Path(r["run_dir"]) / EVALUATIONS
+            evaluations = RunDir(r["run_dir"]).evaluations
             if evaluations.is_file():
                 points = read_curve(evaluations)
                 key = "success_rate" if r["metric"] == "success rate" else "mean_return"

@@ -71,8 +71,8 @@ def build(
     :param overrides: more RunConfig settings (``vec_env``, ``compile``, ``policy_kwargs``, ...).
     """
     from kgrl.envs import make_env
+    from kgrl.experiments.build import build_model, env_spec
     from kgrl.experiments.config import resolve_config
-    from kgrl.experiments.runner import build_model, env_spec
 
     overrides = {"method": method, "seed": seed, "n_envs": n_envs, "device": "cpu", "knowledge": knowledge, **overrides}
     cfg = resolve_config(env_id, algo, overrides=overrides)  # None: the preset's

@@ -34,8 +34,8 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
 from kgrl.envs import make_env
 from kgrl.evaluation import evaluate
+from kgrl.experiments.build import EVAL_SEED_OFFSET, build_model, env_spec, uses_inner_sac
 from kgrl.experiments.config import resolve_config
-from kgrl.experiments.runner import EVAL_SEED_OFFSET, build_model, env_spec, uses_inner_sac
 
 ENV_ID = "FetchReach-v4"
 # kgrl: the preset (inner_sac on); kgrl-paper: the same without inner_sac (the paper's method); rl: plain SAC

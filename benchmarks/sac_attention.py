@@ -46,8 +46,8 @@ from stable_baselines3.common.callbacks import BaseCallback
 import kgrl
 from kgrl.envs import make_env
 from kgrl.evaluation import evaluate
+from kgrl.experiments.build import EVAL_SEED_OFFSET, build_model, env_spec, set_threads
 from kgrl.experiments.config import resolve_config
-from kgrl.experiments.runner import EVAL_SEED_OFFSET, build_model, env_spec, set_threads
 from kgrl.machine import cpu_model
 
 ENV_ID = "MountainCarContinuous-v0"

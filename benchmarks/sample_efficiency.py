@@ -45,7 +45,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def _evaluate(model: Any, env_id: str, seed: int, episodes: int) -> float:
     from kgrl.envs import make_env
     from kgrl.evaluation import evaluate
-    from kgrl.experiments.runner import EVAL_SEED_OFFSET
+    from kgrl.experiments.build import EVAL_SEED_OFFSET
 
     env = make_env(env_id, n_envs=min(episodes, 10), seed=seed + EVAL_SEED_OFFSET)
     try:

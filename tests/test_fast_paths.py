@@ -174,8 +174,8 @@ def _ppo_pair(env_id: str, knowledge: list[str] | None = None, n_envs: int = 4):
 
     from kgrl.algos import KGRLPPO
     from kgrl.envs import make_env
+    from kgrl.experiments.build import build_model, env_spec
     from kgrl.experiments.config import resolve_config
-    from kgrl.experiments.runner import build_model, env_spec
 
     over = {"n_envs": n_envs, "seed": 3, "algo_kwargs": {"n_steps": 32, "batch_size": 32, "n_epochs": 3}}
     if knowledge is not None:

@@ -519,8 +519,8 @@ def test_inner_sac_save_load_keeps_its_temperature_and_optimizer(tmp_path):
 
 def test_inner_sac_is_chosen_by_the_config_and_refuses_other_policies():
     from kgrl.errors import ConfigError
+    from kgrl.experiments.build import algo_class_for
     from kgrl.experiments.config import resolve_config
-    from kgrl.experiments.runner import algo_class_for
 
     assert resolve_config(env=REACH, algo="sac").inner_sac  # the Fetch presets turn it on
     assert algo_class_for(resolve_config(env=REACH, algo="sac")) is InnerPolicySAC

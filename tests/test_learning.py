@@ -13,8 +13,8 @@ import pytest
 
 from kgrl.envs import make_env
 from kgrl.evaluation import evaluate
+from kgrl.experiments.build import EVAL_SEED_OFFSET, build_model
 from kgrl.experiments.config import resolve_config
-from kgrl.experiments.runner import EVAL_SEED_OFFSET, build_model
 from tests.helpers import learn_until
 
 

@@ -19,7 +19,9 @@ from kgrl.callbacks import AttentionLogger
 from kgrl.cli import main
 from kgrl.errors import KnowledgeNotFoundError, KnowledgeSpaceError
 from kgrl.experiments.config import resolve_config
-from kgrl.experiments.runner import _init_model, export_run, train
+from kgrl.experiments.inspect import export_run
+from kgrl.experiments.run_dir import RunDir
+from kgrl.experiments.runner import init_model, train
 from kgrl.knowledge.learned import artifact_knowledge, export_agent, save_artifact
 from kgrl.loading import load
 from tests.test_policy import ABC, ENV, probs, tiny_model
@@ -78,7 +80,7 @@ def test_an_artifact_for_other_spaces_is_refused_naming_both(source, capsys):
     with pytest.raises(KnowledgeSpaceError, match=both):
         cfg = resolve_config(ENV, overrides={"knowledge": [spec], "view_size": 5, "n_envs": 2})
         from kgrl.envs import EnvSpec, make_env
-        from kgrl.experiments.runner import build_model
+        from kgrl.experiments.build import build_model
 
         build_model(cfg, make_env(EnvSpec(ENV, view_size=5), n_envs=2))
     assert main(["train", "--env", "CartPole-v1", "--knowledge", spec, "--timesteps", "64"]) == 2
@@ -116,7 +118,7 @@ def test_init_keeps_the_surviving_keys_and_their_optimizer_state(source, tmp_pat
     from kgrl.envs import make_env
 
     with pytest.warns(UserWarning, match="test_fresh_rule had no learned key"):
-        started = _init_model(cfg, run, make_env(ENV, n_envs=4, seed=5))
+        started = init_model(cfg, RunDir(run), make_env(ENV, n_envs=4, seed=5))
     assert started.policy.knowledge_names == ["get_key", "go_to_goal", "test_fresh_rule"]
     old, new = dict(model.policy.named_parameters()), dict(started.policy.named_parameters())
     for name, p in new.items():
@@ -232,13 +234,13 @@ def test_init_takes_the_new_runs_training_settings_and_refuses_another_network(s
     run, _, _ = source
     cfg = resolve_config(ENV, overrides={"n_envs": 4})
     cfg.algo_kwargs.update(n_steps=32, learning_rate=1e-5, ent_coef=0.5)
-    started = _init_model(cfg, run, make_env(ENV, n_envs=4))
+    started = init_model(cfg, RunDir(run), make_env(ENV, n_envs=4))
     assert (started.n_steps, started.ent_coef) == (32, 0.5)
     assert started.lr_schedule(1.0) == pytest.approx(1e-5)  # SB3 sets the optimizer's rate from it each update
     other = resolve_config(ENV, overrides={"n_envs": 4})
     other.policy_kwargs["temperature"] = 2.0
     with pytest.raises(ConfigError, match=r"policy_kwargs cannot change \(temperature\)"):
-        _init_model(other, run, make_env(ENV, n_envs=4))
+        init_model(other, RunDir(run), make_env(ENV, n_envs=4))
 
 
 def test_artifacts_combine_and_export_needs_no_knowledge_code(source, tmp_path):

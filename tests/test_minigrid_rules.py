@@ -15,8 +15,8 @@ from stable_baselines3 import PPO
 from kgrl import KGRLActorCriticPolicy
 from kgrl.envs import EnvSpec, make_env
 from kgrl.errors import KnowledgeOutputError
+from kgrl.experiments.build import build_model
 from kgrl.experiments.config import resolve_config
-from kgrl.experiments.runner import build_model
 from kgrl.knowledge import combine, get_knowledge
 from kgrl.knowledge.minigrid import FORWARD, LEFT, PICKUP, RIGHT, TOGGLE
 from kgrl.nn import MiniGridCNN

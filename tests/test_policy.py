@@ -11,8 +11,8 @@ from stable_baselines3.common.callbacks import BaseCallback
 from kgrl import KGRLActorCriticPolicy
 from kgrl.envs import make_env
 from kgrl.errors import ConfigError, KnowledgeNotFoundError, RunDirError
+from kgrl.experiments.build import build_model
 from kgrl.experiments.config import resolve_config
-from kgrl.experiments.runner import build_model
 from kgrl.loading import load
 from kgrl.nn.attention import param_name
 

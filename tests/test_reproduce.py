@@ -11,13 +11,14 @@ import numpy as np
 import pytest
 import torch as th
 
-from kgrl.callbacks import EVALUATIONS, read_curve
+from kgrl.callbacks import read_curve
 from kgrl.errors import ConfigError
 from kgrl.experiments.config import resolve_config
+from kgrl.experiments.run_dir import RunDir
 from kgrl.experiments.runner import resume, train
 from kgrl.reproduce.report import bootstrap_band, write_reports
 from kgrl.reproduce.spec import EXPERIMENTS, expand, load_experiment
-from kgrl.reproduce.sweep import eval_path, export_path, record_sweep, run_sweep, snapshot_path
+from kgrl.reproduce.sweep import eval_stem, record_sweep, run_sweep
 
 TINY = Path(__file__).parent / "data" / "tiny_experiment.yml"
 SMALL = {"n_envs": 2, "eval_episodes": 3, "algo_kwargs": {"n_steps": 64, "batch_size": 64, "n_epochs": 1}}
@@ -133,10 +134,10 @@ def test_sweep_runs_resumes_a_killed_cell_skips_and_reports(tmp_path: Path, monk
     info = json.loads((lean / "train.json").read_text())
     assert info["resumed_from"] is not None  # ...and went on from its checkpoint, to the frame count
     assert info["timesteps"] == 512
-    assert export_path(lean, "lean_agent").is_file()
+    assert RunDir(lean).export_file("lean_agent").is_file()
     plain = Path(by_id["plain"].run_dir)
-    assert json.loads(eval_path(plain, "short").read_text())["episodes"] == 2
-    frames = [p["frames"] for p in read_curve(plain / EVALUATIONS)]
+    assert json.loads(RunDir(plain).eval_file(eval_stem("short")).read_text())["episodes"] == 2
+    frames = [p["frames"] for p in read_curve(RunDir(plain).evaluations)]
     assert frames[0] == 0 and frames[-1] == 512 and frames == sorted(frames)
 
     mtimes = {t.cell_id: (Path(t.run_dir) / "model.zip").stat().st_mtime_ns for t in tasks}
@@ -154,7 +155,7 @@ def test_sweep_runs_resumes_a_killed_cell_skips_and_reports(tmp_path: Path, monk
     for suffix in ("_curves.png", "_sweep1.png"):
         png = next(p for p in written if p.name.endswith(suffix))
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5_000
-    short = json.loads(eval_path(plain, "short").read_text())["mean_return"]
+    short = json.loads(RunDir(plain).eval_file(eval_stem("short")).read_text())["mean_return"]
     assert f"| PPO [1] | {short:.2f} | {plain_final['mean_return']:.2f} |" in md  # the sweep's table
 
 
@@ -225,7 +226,7 @@ def test_the_same_sweep_on_a_local_ray(tmp_path: Path) -> None:
         ray.shutdown()
     assert [o.status for o in outcomes] == ["done", "done"]
     assert all((Path(o.task.run_dir) / "train.json").is_file() for o in outcomes)
-    assert export_path(outcomes[1].task.run_dir, "lean_agent").is_file()
+    assert RunDir(outcomes[1].task.run_dir).export_file("lean_agent").is_file()
 
 
 # ------------------------------------------------------------------------------ evaluation curves
@@ -244,27 +245,27 @@ def test_evaluation_during_training_changes_nothing_in_the_training(tmp_path: Pa
     b = PPO.load(tmp_path / "curve" / "model.zip").policy.state_dict()
     for k in a:
         assert th.equal(a[k], b[k]), k  # the evaluation's random draws are put back
-    points = read_curve(tmp_path / "curve" / EVALUATIONS)
+    points = read_curve(RunDir(tmp_path / "curve").evaluations)
     assert [p["frames"] for p in points] == [0, 128, 256, 384]
     assert all(p["episodes"] == 2 and p["deterministic"] is True for p in points)
-    assert not (tmp_path / "plain" / EVALUATIONS).exists()
+    assert not (RunDir(tmp_path / "plain").evaluations).exists()
 
 
 def test_a_resumed_run_keeps_the_curve_up_to_its_checkpoint(tmp_path: Path) -> None:
     run = tmp_path / "run"
     cfg = _cfg(eval_every=128, eval_curve_episodes=2, checkpoint_freq=128, keep_checkpoints=10)
     train(cfg, run, progress_bar=False)
-    whole = read_curve(run / EVALUATIONS)
+    whole = read_curve(RunDir(run).evaluations)
     # As if killed after frame 384 with the last checkpoint at 256: the points after it are redone.
     for name in ("model.zip", "train.json"):
         (run / name).unlink()
     for ckpt in (run / "checkpoints").iterdir():
         if int(ckpt.name.split("-")[-1]) > 256:
             shutil.rmtree(ckpt)
-    with (run / EVALUATIONS).open("a") as f:
+    with (RunDir(run).evaluations).open("a") as f:
         f.write('{"frames": 999, "mean_return": 0.0')  # a line cut short by the kill
     resume(run, progress_bar=False)
-    again = read_curve(run / EVALUATIONS)
+    again = read_curve(RunDir(run).evaluations)
     assert [p["frames"] for p in again] == [p["frames"] for p in whole]
     assert np.allclose([p["mean_return"] for p in again], [p["mean_return"] for p in whole])
 
@@ -273,7 +274,7 @@ def test_snapshots_are_saved_at_their_frames(tmp_path: Path) -> None:
     from kgrl.reproduce.sweep import Snapshots
 
     train(_cfg(), tmp_path / "run", progress_bar=False, callbacks=[Snapshots(tmp_path / "run", [100, 256])])
-    assert snapshot_path(tmp_path / "run", 100).is_file() and snapshot_path(tmp_path / "run", 256).is_file()
+    assert RunDir(tmp_path / "run").snapshot(100).is_file() and RunDir(tmp_path / "run").snapshot(256).is_file()
 
 
 def test_bootstrap_band_holds_the_mean() -> None:

@@ -7,8 +7,8 @@ import torch as th
 
 from kgrl.envs import make_env
 from kgrl.evaluation import evaluate
+from kgrl.experiments.build import EVAL_SEED_OFFSET, build_model, env_spec, set_threads
 from kgrl.experiments.config import resolve_config
-from kgrl.experiments.runner import EVAL_SEED_OFFSET, build_model, env_spec, set_threads
 from kgrl.knowledge.base import Knowledge, register
 from tests.helpers import learn_until
 

@@ -153,8 +153,8 @@ def test_an_env_that_cannot_be_built_in_a_worker_is_named():
 
 
 def test_ppo_trains_the_same_on_both_vec_envs():
+    from kgrl.experiments.build import build_model, env_spec
     from kgrl.experiments.config import resolve_config
-    from kgrl.experiments.runner import build_model, env_spec
 
     params = {}
     for vec_env in ("dummy", "shm"):

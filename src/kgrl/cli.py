@@ -22,8 +22,6 @@ from typing import Any
 
 from kgrl.errors import ConfigError, KgrlError, TrainingInterrupted
 
-DEFAULT_ENV = "MiniGrid-DoorKey-5x5-v0"
-
 
 def _knowledge_list(text: str) -> list[str]:
     """``a,b,c``; an empty string or ``none`` is the empty set."""
@@ -190,7 +188,7 @@ def _add_reproduce(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "reproduce",
         help="run an experiment of the paper (all its cells and seeds)",
-        description="Train and evaluate every cell of a paper experiment (src/kgrl/reproduce/experiments/NAME.yml, "
+        description="Train and evaluate every cell of a paper experiment (src/kgrl/reproduce/paper/NAME.yml, "
         "or a YAML file of the same form) on a local process pool or on Ray. Finished cells are skipped, "
         "interrupted ones resume from their last checkpoint, and a failed cell is reported without stopping the "
         "others. Runs go under OUT/runs, one record per experiment under OUT/sweeps; `kgrl report OUT` makes "
@@ -258,8 +256,10 @@ def build_parser() -> argparse.ArgumentParser:
 def cmd_train(args: argparse.Namespace) -> int:
     from kgrl.envs import check_env_id
     from kgrl.envs.factory import VEC_ENVS, resolve_vec_env
-    from kgrl.experiments.config import method_label, resolve_config
-    from kgrl.experiments.runner import resume, train, uses_inner_sac
+    from kgrl.experiments.build import uses_inner_sac
+    from kgrl.experiments.config import DEFAULT_ENV, method_label, resolve_config
+    from kgrl.experiments.run_dir import RunDir
+    from kgrl.experiments.runner import resume, train
     from kgrl.knowledge.base import resolve
 
     if args.resume is not None:
@@ -280,9 +280,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     overrides: dict[str, Any] = {name: getattr(args, name) for name in TRAIN_FLAGS if name not in ("env", "algo")}
     base = None
     if args.init is not None:
-        from kgrl.experiments.runner import read_run_config
-
-        base = read_run_config(args.init).to_dict()
+        base = RunDir(args.init).read_config().to_dict()
         overrides["init_from"] = str(args.init)
     cfg = resolve_config(
         env=args.env or (None if args.config or base else DEFAULT_ENV),
@@ -309,18 +307,17 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def _print_finish(run_dir: Any, result: Any) -> None:
-    import json
-    from pathlib import Path
+    from kgrl.experiments.run_dir import RunDir
 
     print(f"run directory: {run_dir}")
-    attention = json.loads((Path(run_dir) / "train.json").read_text()).get("attention") or {}
+    attention = RunDir(run_dir).read_train_info().get("attention") or {}
     if attention:
         print("attention at the end of training: " + ", ".join(f"{n} {w:.3f}" for n, w in attention.items()))
     print(result.summary())
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from kgrl.experiments.runner import evaluate_run
+    from kgrl.experiments.inspect import evaluate_run
 
     result = evaluate_run(
         args.run_dir,
@@ -340,7 +337,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 def cmd_explain(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from kgrl.experiments.runner import explain_run
+    from kgrl.experiments.inspect import explain_run
 
     out = explain_run(
         args.run_dir,
@@ -368,7 +365,7 @@ def cmd_knowledge(args: argparse.Namespace) -> int:
     from kgrl.knowledge import list_knowledge
 
     if args.knowledge_cmd == "export":
-        from kgrl.experiments.runner import export_run
+        from kgrl.experiments.inspect import export_run
 
         path = export_run(args.run_dir, args.name, args.out)
         print(f"wrote {path}: use it as knowledge with --knowledge {path}")

@@ -8,48 +8,36 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from stable_baselines3 import A2C, PPO, SAC, HerReplayBuffer
+from stable_baselines3 import HerReplayBuffer
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.buffers import DictReplayBuffer
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.sac.policies import SACPolicy
 
+from kgrl.algos import ALGORITHMS, SB3_ALGORITHMS, InnerPolicySAC
 from kgrl.errors import ConfigError, KnowledgeNotFoundError, RunDirError
 from kgrl.knowledge.base import Knowledge, get_knowledge, spec_names, unbound
 from kgrl.nn.attention import knowledge_name
 from kgrl.policies.core import KnowledgeSetMixin
 
-ALGO_CLASSES: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "a2c": A2C, "sac": SAC}
-
-
-def _kgrl_classes() -> dict[str, type[BaseAlgorithm]]:
-    from kgrl import algos
-
-    return {
-        "bc": algos.KnowledgeOnly,
-        "ppo_kgrl": algos.KGRLPPO,
-        "ppo_bc": algos.PPOBC,
-        "a2c_bc": algos.A2CBC,
-        "sac_bc": algos.SACBC,
-    }
-
 
 def algo_class(algo: str | type[BaseAlgorithm], data: dict[str, Any] | None = None) -> type[BaseAlgorithm]:
-    """The algorithm class for ``algo``, or kgrl's subclass of it that saved ``data``: each records itself
-    as ``kgrl_algo`` (``bc``, ``ppo_kgrl``, ``ppo_bc``, ``a2c_bc``, ``sac_bc``); a SAC model whose data says it trained
-    its inner policy apart (``inner_target_entropy``) is an :class:`~kgrl.algos.InnerPolicySAC`."""
+    """The algorithm class for ``algo``, or kgrl's subclass of it that saved ``data``, from the algorithm
+    table (:data:`kgrl.algos.ALGORITHMS`): each kgrl class records its key as ``kgrl_algo``.
+
+    An :class:`~kgrl.algos.InnerPolicySAC` saved before it recorded its key is known by the inner
+    temperature's target (``inner_target_entropy``) in its data.
+    """
     if not isinstance(algo, str):
         return algo
-    if algo not in ALGO_CLASSES:
-        raise ConfigError(f"algo must be one of {', '.join(ALGO_CLASSES)}, got '{algo}'")
-    kgrl_class = _kgrl_classes().get(data.get("kgrl_algo")) if data is not None else None
-    if kgrl_class is not None:
-        return kgrl_class
-    if algo == "sac" and data is not None and "inner_target_entropy" in data:
-        from kgrl.algos import InnerPolicySAC
-
-        return InnerPolicySAC
-    return ALGO_CLASSES[algo]
+    if algo not in SB3_ALGORITHMS:
+        raise ConfigError(f"algo must be one of {', '.join(SB3_ALGORITHMS)}, got '{algo}'")
+    if data is not None:
+        if data.get("kgrl_algo") in ALGORITHMS:
+            return ALGORITHMS[data["kgrl_algo"]]
+        if algo == "sac" and "inner_target_entropy" in data:
+            return InnerPolicySAC
+    return SB3_ALGORITHMS[algo]
 
 
 def saved_algo(data: dict[str, Any]) -> str | None:

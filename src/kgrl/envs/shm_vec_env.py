@@ -1,8 +1,8 @@
 """A vectorised env whose envs are stepped by a few worker processes, observations in shared memory.
 
-SB3's ``SubprocVecEnv`` starts one process per env and pickles every observation through a pipe; on
-2 cores with 16 cheap MiniGrid envs that measured slower than stepping them all in one process
-(``DummyVecEnv``). :class:`SharedMemoryVecEnv` splits the envs into ``n_workers`` contiguous slices
+SB3's ``SubprocVecEnv`` starts one process per env and pickles every observation through a pipe; for
+many cheap envs (MiniGrid's) on few cores, that costs more than it saves over stepping them all in one
+process (``DummyVecEnv``). :class:`SharedMemoryVecEnv` splits the envs into ``n_workers`` contiguous slices
 (default: one per CPU core), each stepped one env after another as ``DummyVecEnv`` does: the first by
 this process itself, the others by worker processes. Observations, rewards, dones and actions are
 arrays in one memory-mapped file (in ``/dev/shm``); a step costs each worker one short message each

@@ -11,18 +11,20 @@ from typing import Any
 
 import yaml
 
+from kgrl.algos.base import DEFAULT_BC_COEF
 from kgrl.errors import ConfigError
 
 ALGOS = ("ppo", "a2c", "sac")
 METHODS = ("kgrl", "rl", "bc", "rl+bc", "a2t", "kogun")
 DISCRETE_ONLY_METHODS = ("a2t", "kogun")  # the authors' fusion baselines: PPO or A2C on discrete actions
+DEFAULT_ENV = "MiniGrid-DoorKey-5x5-v0"  # what `kgrl train` trains with no --env (its preset: PPO-KGRL, 3 rules)
 
 
 @dataclasses.dataclass
 class RunConfig:
     """Everything that defines a training run; saved as ``config.yaml`` in the run directory."""
 
-    env: str = dataclasses.field(default="MiniGrid-DoorKey-5x5-v0", metadata={"help": "Gymnasium env id"})
+    env: str = dataclasses.field(default=DEFAULT_ENV, metadata={"help": "Gymnasium env id"})
     algo: str = dataclasses.field(default="ppo", metadata={"help": "algorithm", "choices": ALGOS})
     method: str = dataclasses.field(
         default="kgrl",
@@ -71,8 +73,9 @@ class RunConfig:
     deterministic_eval: bool | None = dataclasses.field(
         default=None,
         metadata={
-            "help": "greedy evaluation (None: greedy, as SB3's evaluate_policy, except sampled on MiniGrid, whose "
-            "presets also say so)"
+            "help": "greedy evaluation (None: greedy, as SB3's evaluate_policy; the MiniGrid presets sample, as "
+            "rl-starter-files evaluates)",
+            "default_text": "the preset's",
         },
     )
     inner_sac: bool = dataclasses.field(
@@ -88,7 +91,8 @@ class RunConfig:
         metadata={
             "help": "SAC-KGRL with inner_sac: the fraction of episodes, each, that measure the inner policy alone "
             "and the knowledge alone (greedily); the inner policy acts only once its last 10 such episodes score "
-            "on average at least as well as the knowledge's (kgrl's addition, issue 14; 0: off)",
+            "on average at least as well as the knowledge's, so that the agent never hands over to an inner "
+            "policy that cannot act alone yet (kgrl's addition; 0: off)",
             "default_text": "the preset's",
         },
     )
@@ -96,13 +100,14 @@ class RunConfig:
         default=True,
         metadata={
             "help": "SAC-KGRL: SAC's entropy term also trains the attention (the paper's method); off, the attention "
-            "learns from Q alone, which keeps a rule that solves the task (issue 14; the SAC preset's default "
-            "except on Fetch)",
+            "learns from Q alone, so the entropy bonus cannot push it off a rule that solves the task (the SAC "
+            "preset's default except on Fetch)",
             "default_text": "the preset's",
         },
     )
     bc_coef: float = dataclasses.field(
-        default=1e-3, metadata={"help": "rl+bc: the behaviour-cloning coefficient (paper A.1.4 and A.2.3: 1e-3)"}
+        default=DEFAULT_BC_COEF,
+        metadata={"help": "rl+bc: the behaviour-cloning coefficient (paper A.1.4 and A.2.3: 1e-3)"},
     )
     demo_steps: int = dataclasses.field(
         default=200_000,

@@ -16,8 +16,7 @@ from typing import Any
 from stable_baselines3.common.logger import CSVOutputFormat, Logger, TensorBoardOutputFormat
 
 from kgrl.errors import CheckpointError
-
-PROGRESS = "progress.csv"
+from kgrl.experiments.run_dir import RunDir
 
 
 class CountingCSVOutputFormat(CSVOutputFormat):
@@ -83,15 +82,15 @@ class PurgingTensorBoardOutputFormat(TensorBoardOutputFormat):
         self._is_closed = False
 
 
-def run_logger(run_dir: Path, resume_rows: int | None = None, resume_step: int | None = None) -> Logger:
-    """The logger of a run: ``progress.csv`` and TensorBoard events in ``run_dir``.
+def run_logger(run_dir: RunDir, resume_rows: int | None = None, resume_step: int | None = None) -> Logger:
+    """The logger of a run: ``progress.csv`` and TensorBoard events in its directory.
 
     :param resume_rows: continue ``progress.csv`` after this many rows (None: a new log).
     :param resume_step: the checkpoint's step; TensorBoard events after it are purged.
     """
-    csv_format = CountingCSVOutputFormat(run_dir / PROGRESS, resume_rows)
+    csv_format = CountingCSVOutputFormat(run_dir.progress, resume_rows)
     purge = None if resume_step is None else resume_step + 1  # the row at the checkpoint's own step stays
-    return Logger(str(run_dir), [csv_format, PurgingTensorBoardOutputFormat(run_dir, purge)])
+    return Logger(str(run_dir.path), [csv_format, PurgingTensorBoardOutputFormat(run_dir.path, purge)])
 
 
 def csv_rows(logger: Logger) -> int:

@@ -24,7 +24,8 @@ from typing import Any
 import numpy as np
 
 from kgrl.errors import ConfigError
-from kgrl.reproduce.sweep import SWEEPS, UNFINISHED, eval_path
+from kgrl.experiments.run_dir import FINAL_EVAL, RunDir
+from kgrl.reproduce.sweep import SWEEPS, UNFINISHED, eval_stem
 
 BOOTSTRAP_RESAMPLES = 2000
 
@@ -38,7 +39,7 @@ def _read_json(path: Path) -> dict[str, Any] | None:
 
 def read_eval(run_dir: Path, key: str) -> dict[str, Any] | None:
     """An evaluation of a run: ``final`` is the one ``kgrl train`` ran, else ``reproduce_<key>.json``."""
-    return _read_json(run_dir / "eval.json" if key == "final" else eval_path(run_dir, key))
+    return RunDir(run_dir).read_eval(FINAL_EVAL if key == "final" else eval_stem(key))
 
 
 def metric_of(result: dict[str, Any], metric: str) -> float:
@@ -106,11 +107,11 @@ class Sweep:
 
     def curve(self, task: dict[str, Any]) -> list[tuple[int, float]]:
         """A run's evaluation curve as ``(frames, metric)``, read once (every section asks for it)."""
-        from kgrl.callbacks import EVALUATIONS, read_curve
+        from kgrl.callbacks import read_curve
 
         run_dir = self.run_dir(task)
         if run_dir not in self._curves:
-            points = read_curve(run_dir / EVALUATIONS)
+            points = read_curve(RunDir(run_dir).evaluations)
             self._curves[run_dir] = sorted({int(p["frames"]): metric_of(p, self.metric) for p in points}.items())
         return self._curves[run_dir]
 

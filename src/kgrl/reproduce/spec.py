@@ -1,6 +1,6 @@
 """Experiments as data: one YAML file per experiment of the paper's section 5, and the cells they expand to.
 
-An experiment file (``src/kgrl/reproduce/experiments/NAME.yml``, or any path given to ``kgrl reproduce``)::
+An experiment file (``src/kgrl/reproduce/paper/NAME.yml``, or any path given to ``kgrl reproduce``)::
 
     name: table1
     title: "Table 1: zero-shot evaluation"
@@ -149,7 +149,7 @@ def experiment_path(name: str) -> Path:
         raise ConfigError(
             f"unknown experiment '{name}'; choose one of {', '.join(EXPERIMENTS)}, all, or give a YAML file"
         )
-    return Path(str(resources.files("kgrl.reproduce").joinpath("experiments").joinpath(f"{name}.yml")))
+    return Path(str(resources.files("kgrl.reproduce").joinpath("paper").joinpath(f"{name}.yml")))
 
 
 def load_experiment(name: str) -> Experiment:
@@ -170,7 +170,7 @@ def load_experiment(name: str) -> Experiment:
         evals = [EvalSpec(**_fields(EvalSpec, dict(e), f"{where}, cell {raw['id']}")) for e in raw.pop("evals", [])]
         cells.append(Cell(**raw, evals=evals))
     builtin = name in EXPERIMENTS
-    source = f"kgrl/reproduce/experiments/{name}.yml" if builtin else where
+    source = f"kgrl/reproduce/paper/{name}.yml" if builtin else where
     exp = Experiment(**{"name": path.stem, "title": path.stem, **data}, cells=cells, source=source)
     _check(exp)
     _check_report(exp)

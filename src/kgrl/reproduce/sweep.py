@@ -24,22 +24,15 @@ from typing import Any
 from stable_baselines3.common.callbacks import BaseCallback
 
 from kgrl.errors import ConfigError, TrainingInterrupted
+from kgrl.experiments.run_dir import RunDir
 from kgrl.reproduce.spec import REF, Task
 
-SNAPSHOTS = "snapshots"
 SWEEPS = "sweeps"
 
 
-def snapshot_path(run_dir: str | Path, frames: int) -> Path:
-    return Path(run_dir) / SNAPSHOTS / f"model_{frames}.zip"
-
-
-def eval_path(run_dir: str | Path, key: str) -> Path:
-    return Path(run_dir) / f"reproduce_{key}.json"
-
-
-def export_path(run_dir: str | Path, name: str) -> Path:
-    return Path(run_dir) / f"{name}.kgrl"
+def eval_stem(key: str) -> str:
+    """The name (stem) in a run directory of the evaluation an experiment file calls ``key``."""
+    return f"reproduce_{key}"
 
 
 class Snapshots(BaseCallback):
@@ -47,11 +40,11 @@ class Snapshots(BaseCallback):
 
     def __init__(self, run_dir: str | Path, frames: Iterable[int]):
         super().__init__()
-        self.run_dir, self.frames = Path(run_dir), sorted(frames)
+        self.run_dir, self.frames = RunDir(run_dir), sorted(frames)
 
     def _on_step(self) -> bool:
         while self.frames and self.num_timesteps >= self.frames[0]:
-            path = snapshot_path(self.run_dir, self.frames.pop(0))
+            path = self.run_dir.snapshot(self.frames.pop(0))
             if not path.is_file():  # a resumed run keeps what the stopped one saved
                 from kgrl.experiments.runner import save_whole
 
@@ -62,13 +55,11 @@ class Snapshots(BaseCallback):
 
 def is_complete(task: Task) -> bool:
     """Everything the task writes is there: a finished run, its export and its evaluations."""
-    from kgrl.experiments.runner import is_finished
-
-    run_dir = Path(task.run_dir)
+    run = RunDir(task.run_dir)
     return (
-        is_finished(run_dir)
-        and (task.export is None or export_path(run_dir, task.export).is_file())
-        and all(eval_path(run_dir, e["key"]).is_file() for e in task.evals)
+        run.is_finished()
+        and (task.export is None or run.export_file(task.export).is_file())
+        and all(run.eval_file(eval_stem(e["key"])).is_file() for e in task.evals)
     )
 
 
@@ -81,7 +72,7 @@ def _knowledge(task: Task) -> list[str] | None:
     for name in names:
         if name.startswith(REF):
             dep = name[len(REF) :]
-            out.append(str(export_path(task.deps[dep], task.dep_exports[dep])))
+            out.append(str(RunDir(task.deps[dep]).export_file(task.dep_exports[dep])))
         else:
             out.append(name)
     return out
@@ -140,16 +131,14 @@ def config_change(task: Task) -> str | None:
     than this kgrl gives the task (a preset changed since it started): what differs; else None."""
     import yaml
 
-    from kgrl.experiments.config import RunConfig
-
-    path = Path(task.run_dir) / "config.yaml"
-    if not path.is_file():
+    saved_cfg = RunDir(task.run_dir).saved_config()
+    if saved_cfg is None:
         return None
 
     def normal(cfg: Any) -> dict[str, Any]:
         return yaml.safe_load(yaml.safe_dump(cfg.to_dict()))
 
-    saved = normal(RunConfig.from_dict(yaml.safe_load(path.read_text()), where=str(path)))
+    saved = normal(saved_cfg)
     now = normal(task_config(task))
     changed = [k for k in now if k not in NOT_TRAINING and saved.get(k) != now[k]]
     if not changed:
@@ -164,41 +153,42 @@ def config_change(task: Task) -> str | None:
 def _run(task: Task) -> int:
     """The frames this call trained."""
     from kgrl.experiments.checkpoints import latest_checkpoint
-    from kgrl.experiments.runner import evaluate_run, export_run, is_finished, resume, train
+    from kgrl.experiments.inspect import evaluate_run, export_run
+    from kgrl.experiments.runner import resume, train
 
-    run_dir = Path(task.run_dir)
+    run = RunDir(task.run_dir)
     trained = 0
-    if not is_finished(run_dir):
-        callbacks = [Snapshots(run_dir, task.snapshots)] if task.snapshots else []
-        last = latest_checkpoint(run_dir)
+    if not run.is_finished():
+        callbacks = [Snapshots(run.path, task.snapshots)] if task.snapshots else []
+        last = latest_checkpoint(run.path)
         if last is not None:
-            resume(run_dir, progress_bar=False, callbacks=callbacks)
+            resume(run, progress_bar=False, callbacks=callbacks)
             trained = task.overrides["timesteps"] - last.frames
         else:
             cfg = task_config(task)
-            train(cfg, run_dir, progress_bar=False, overwrite=True, callbacks=callbacks)
+            train(cfg, run, progress_bar=False, overwrite=True, callbacks=callbacks)
             trained = cfg.timesteps
-    if task.export and not export_path(run_dir, task.export).is_file():
-        export_run(run_dir, task.export, out=export_path(run_dir, task.export))
+    if task.export and not run.export_file(task.export).is_file():
+        export_run(run, task.export, out=run.export_file(task.export))
     for e in task.evals:
-        if eval_path(run_dir, e["key"]).is_file():
+        if run.eval_file(eval_stem(e["key"])).is_file():
             continue
         evaluate_run(
-            run_dir,
+            run,
             env_id=e["env"],
             episodes=e["episodes"],
             knowledge=e["knowledge"],
             goal_scale=e["goal_scale"],
             inner=e["inner"],
-            model_file=snapshot_path(run_dir, e["snapshot"]) if e["snapshot"] else None,
-            save=eval_path(run_dir, e["key"]).stem,
+            model_file=run.snapshot(e["snapshot"]) if e["snapshot"] else None,
+            out=eval_stem(e["key"]),
         )
     return trained
 
 
 def frames_so_far(run_dir: str | Path) -> int:
     """The newest frame count in a run's ``progress.csv`` (0 before its first row)."""
-    path = Path(run_dir) / "progress.csv"
+    path = RunDir(run_dir).progress
     try:
         with path.open("rb") as f:
             header = f.readline().decode().strip().split(",")

@@ -29,9 +29,8 @@ default:
     similarity: dot
     temperature: 1.0
     # |u||k_g| (the later KIAN version) rather than the paper's 1: with beta = 1 a followed rule
-    # puts only e/(e+6) = 0.31 on its suggestion, so following it stays nearly random. Measured here
-    # on DoorKey-5x5, seed 0: mean training return 0.80 after 115k frames with beta 1, 0.90 after
-    # 84k with |u||k_g|. Set `beta: one` to reproduce the paper exactly.
+    # puts only e/(e+6) = 0.31 on its suggestion, so following it stays nearly random (the
+    # comparison is in BENCHMARKS.md). Set `beta: one` to reproduce the paper exactly.
     beta: norm
     activation_fn: tanh
     optimizer_kwargs: {eps: 1.0e-8}
@@ -40,8 +39,8 @@ default:
 "MiniGrid-*":
   knowledge: [get_key, open_door, go_to_goal]
   # Sampled actions at evaluation, as rl-starter-files evaluates: a greedy policy that sees only its
-  # 7x7 view can loop forever (greedy DoorKey-5x5 scored 0.0 where sampled scored 0.94). Elsewhere the
-  # default is SB3's: greedy.
+  # 7x7 view can turn in place forever in a state it cannot tell from another. Elsewhere the default
+  # is SB3's: greedy. This preset is the one place that says so.
   deterministic_eval: false
   policy_kwargs:
     net_arch: {pi: [64], vf: [64]}
@@ -58,8 +57,7 @@ MiniGrid-Empty-16x16-v0:
 MiniGrid-Unlock-v0:
   knowledge: [get_key, open_door]
   timesteps: 500000
-# `kgrl train`'s default run. Measured here (seed 0, 100 sampled-action episodes): mean return 0.875
-# at 200k frames, 0.941 at 300k, 0.940 at 400k.
+# `kgrl train`'s default run: long enough for its mean return to level off (results/).
 MiniGrid-DoorKey-5x5-v0:
   timesteps: 300000
 MiniGrid-DoorKey-8x8-v0:

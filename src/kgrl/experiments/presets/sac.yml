@@ -14,9 +14,9 @@ default:
   knowledge: []
   timesteps: 100000
   # SAC's entropy term trains the inner policy's Gaussian but not the attention, which Q alone trains:
-  # with the paper's gradient (`attention_entropy: true`) the entropy bonus moves the attention off a
-  # rule that solves the task (MountainCarContinuous with push_with_velocity: greedy return 0 on 3 of 3
-  # seeds at 10k steps, against >= 90 on 3 of 3 without it; BENCHMARKS.md, issue 14).
+  # with the paper's gradient (`attention_entropy: true`) the entropy bonus rewards spreading the
+  # weights, which moves the attention off a rule that solves the task (MountainCarContinuous with
+  # push_with_velocity; the runs are in BENCHMARKS.md).
   attention_entropy: false
   n_envs: 1
   eval_episodes: 100
@@ -44,15 +44,15 @@ default:
 # `inner_sac: false` or `kgrl train --no-inner-sac` is the paper's method.
 "Fetch*":
   inner_sac: true
-  # Measured on FetchReach, 3 seeds: without the entropy term's gradient the attention left the rule
-  # at once (greedy success 0.00-0.05 at 2k-4k steps, >= 0.9 from 10k-12k), where the paper's gradient
-  # keeps it at 1.0 until a dip at 6k-10k. So Fetch keeps the paper's gradient.
+  # On Fetch the other way round: without the entropy term's gradient the attention leaves the rule
+  # at once, while the inner policy cannot yet reach the goal; the paper's gradient keeps the rule
+  # (FetchReach runs in BENCHMARKS.md). So Fetch keeps the paper's gradient.
   attention_entropy: true
-  # The handover (kgrl's addition, issue 14): 20% of episodes measure the inner policy alone and 20% the
+  # The handover (kgrl's addition): 20% of episodes measure the inner policy alone and 20% the
   # knowledge alone, greedily; the inner policy acts only once its last 10 measured episodes score on
   # average at least as well as the knowledge's. Without it the attention moves to an inner policy that
-  # cannot act alone yet (FetchReach, 3 of 3 seeds: greedy success 1.00 at 5k, 0.00-0.15 at 6k, back
-  # to 1.00 at 11k-13k); with it every curve point is 1.00 (BENCHMARKS.md). `handover: 0` turns it off.
+  # cannot act alone yet, and the agent's success drops until that policy catches up (BENCHMARKS.md).
+  # `handover: 0` turns it off.
   handover: 0.2
   algo_kwargs:
     replay_buffer_class: her
