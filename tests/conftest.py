@@ -90,14 +90,12 @@ def placed():
 def _restore_registries():
     """Each test leaves the knowledge and Gymnasium registries as it found them (as Gymnasium's own
     registration tests do): what it registers is gone afterwards, what it replaced is back."""
-    from kgrl.knowledge import base
+    from kgrl.knowledge import registry
 
-    base.list_knowledge()  # the built-in rules are registered on first use: before the snapshot
-    knowledge = dict(base._REGISTRY)
+    knowledge = registry.snapshot()
     envs = dict(gym.registry)
     yield
-    base._REGISTRY.clear()
-    base._REGISTRY.update(knowledge)
+    registry.restore(knowledge)
     for env_id in set(gym.registry) - set(envs):
         del gym.registry[env_id]
     gym.registry.update(envs)

@@ -212,12 +212,25 @@ def test_nested_combinations_keep_their_meaning_by_name():
         kgrl.register(Knowledge(name, rows(row), kind="mask", n_actions=3))
     nested = combine(combine("test_na", "test_nb", mode="union"), "test_nc")
     assert nested.name == "(test_na|test_nb)+test_nc"  # bracketed: not union(a, first(b, c))
-    from kgrl.knowledge import base
+    from kgrl.knowledge import registry
 
-    base._REGISTRY.pop(nested.name)
-    base._REGISTRY.pop("test_na|test_nb")
+    registry.unregister(nested.name)
+    registry.unregister("test_na|test_nb")
     again = get_knowledge(nested.name)  # as a fresh process would build it from the name
     assert th.equal(again(OBS, 3), nested(OBS, 3)) and again(OBS, 3)[0].tolist() == [1.0, 0.0, 0.0]
     assert combine("test_na", "test_nc") is combine("test_na", "test_nc")  # recipes compare by names
     with pytest.raises(KnowledgeNotFoundError, match=r"mixes '\+' and '\|' at one level"):
         get_knowledge("test_na|test_nb+test_nc")
+
+
+def test_registry_isolated_undoes_what_the_block_registers_or_replaces():
+    from kgrl.knowledge import registry
+
+    rule = registry.get("get_key")
+    with registry.isolated():
+        kgrl.register(Knowledge("test_iso", lambda obs: obs))
+        kgrl.register(Knowledge("get_key", lambda obs: obs), overwrite=True)
+        assert "test_iso" in registry.registered_names() and registry.get("get_key") is not rule
+    assert registry.get("test_iso") is None and registry.get("get_key") is rule
+    with pytest.raises(KnowledgeNotFoundError, match="knowledge 'test_iso' is not registered"):
+        registry.unregister("test_iso")

@@ -1,19 +1,22 @@
-"""External knowledge: the :class:`Knowledge` type, groups, its registry, validation and combination."""
+"""External knowledge: the :class:`Knowledge` type, groups, its registry, validation and combination.
 
-from kgrl.knowledge.base import (
-    Knowledge,
-    KnowledgeGroup,
-    Obs,
-    combine,
-    evaluate_knowledge,
-    get_knowledge,
-    knowledge,
-    knowledge_group,
-    list_knowledge,
-    register,
-    resolve,
-    unbound,
-)
+Modules, each importing only those listed before it:
+
+- :mod:`~kgrl.knowledge.base`: :class:`Knowledge`, :class:`KnowledgeGroup` (knowledge computed
+  together), output validation, evaluation, and the description of observation spaces;
+- :mod:`~kgrl.knowledge.registry`: knowledge by name, the :func:`knowledge` decorator and
+  :func:`knowledge_group`;
+- :mod:`~kgrl.knowledge.learned`: exported agents, the ``.kgrl`` artifacts;
+- :mod:`~kgrl.knowledge.resolve`: specs (names, ``module:function``, ``.kgrl`` paths, ``a+b`` and
+  ``a|b``) and :func:`combine`;
+- :mod:`~kgrl.knowledge.minigrid`, :mod:`~kgrl.knowledge.fetch`: the paper's rules, registered when
+  this package is imported, so that their names resolve wherever ``kgrl`` is.
+"""
+
+from kgrl.knowledge import fetch, minigrid  # noqa: F401  (imported for their registrations)
+from kgrl.knowledge.base import Knowledge, KnowledgeGroup, Obs, evaluate_knowledge, unbound
+from kgrl.knowledge.registry import knowledge, knowledge_group, list_knowledge, register
+from kgrl.knowledge.resolve import combine, get_knowledge, resolve
 
 __all__ = [
     "Knowledge",

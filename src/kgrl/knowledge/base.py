@@ -13,26 +13,24 @@ Kinds of output (``B`` is the batch size, ``A`` the number of discrete actions, 
 - ``"gaussian"``: a pair ``(mean, log_std)`` for continuous actions, ``mean`` of shape ``(B, D)`` in the
   environment's action units and ``log_std`` broadcastable to ``(B, D)``.
 
-Knowledge computed together is declared together: :func:`knowledge_group` makes several named
-knowledge from one function that returns all their outputs, and a policy holding several members calls
-that function once per forward pass (:func:`evaluate_knowledge`), the way MaskablePPO hands its
-``action_masks`` down explicitly. Nothing is memoised between calls.
+Knowledge computed together is declared together (:func:`kgrl.knowledge.registry.knowledge_group`):
+several named knowledge share one :class:`KnowledgeGroup` whose function returns all their outputs, and
+a policy holding several members calls that function once per forward pass (:func:`evaluate_knowledge`),
+the way MaskablePPO hands its ``action_masks`` down explicitly. Nothing is memoised between calls.
+
+This module depends on torch and :mod:`kgrl.errors` only; naming, registering and resolving knowledge
+sit above it (:mod:`kgrl.knowledge.registry`, :mod:`kgrl.knowledge.resolve`).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import functools
-import importlib
-import itertools
-from collections.abc import Callable, Iterable, Sequence
-from pathlib import Path
+from collections.abc import Callable, Sequence
 from typing import Any, Union
 
 import torch as th
 
 from kgrl.errors import (
-    ConfigError,
     KgrlError,
     KnowledgeError,
     KnowledgeNotFoundError,
@@ -48,11 +46,20 @@ CONTINUOUS_KINDS = ("gaussian",)
 KINDS = DISCRETE_KINDS + CONTINUOUS_KINDS
 # Rows of a probability output must sum to one within this tolerance (float32 rounding).
 _PROB_ATOL = 1e-4
-_PROB_RTOL = 1e-5  # torch.allclose's default, as the check used before
+# torch.allclose's default relative tolerance; against a target of 1 it adds to the absolute one.
+_PROB_RTOL = 1e-5
 
 
+# Spaces are read by their attributes (``spaces``, ``shape``, ``n``, ``nvec``, ``dtype``), as Gymnasium's
+# define them, so that this module needs no Gymnasium import.
 def space_layout(space: Any) -> Any:
-    """A space's type and shape(s), as messages and compatibility checks compare them."""
+    """A space's type, shape(s) and dtype, as messages show them and :meth:`Knowledge.check_observation_space`
+    compares them.
+
+    :return: for a ``Dict`` space, a dict of its entries' layouts; otherwise a string such as
+        ``"Box(3, 7, 7) uint8"`` or ``"Discrete(7,) int64"`` (a ``Discrete`` space's shape is its ``n``,
+        a ``MultiDiscrete``'s its ``nvec``).
+    """
     if hasattr(space, "spaces") and isinstance(space.spaces, dict):
         return {k: space_layout(v) for k, v in space.spaces.items()}
     shape = tuple(space.shape) if getattr(space, "shape", None) is not None else ()
@@ -85,13 +92,19 @@ class Knowledge:
     :param validate: check every output (shape, dtype, finite, range); turn off only for speed once a
         function is trusted.
     :param group: the :class:`KnowledgeGroup` that computes this knowledge together with others (set
-        by :func:`knowledge_group`); ``fn`` then picks this member's output from the group's.
+        by :func:`kgrl.knowledge.registry.knowledge_group`); ``fn`` then picks this member's output from the group's.
     :param group_index: this member's position in the group's outputs.
-    :param recipe: for a :func:`combine` result, its mode and its parts' names.
+    :param recipe: for a :func:`kgrl.knowledge.resolve.combine` result, its mode and its parts' names.
     :param observation_space: the observation space it was made for, where it knows it (an exported
         agent does); a policy with another one refuses it.
     :param carried_keys: knowledge keys by name that come with it (an exported agent's learned keys):
         a new agent's keys for those names start from them.
+
+    A Knowledge pickles as its name and unpickles through :func:`kgrl.knowledge.resolve.get_knowledge`
+    (the registry, ``module:attribute``, a ``.kgrl`` file or a combination's name), so that saved models
+    (SB3 pickles ``policy_kwargs``) and worker processes never carry code. That reduction is registered
+    with :mod:`copyreg` by :mod:`kgrl.knowledge.resolve`, the module that resolves names, which the
+    package imports with this one.
     """
 
     name: str
@@ -170,11 +183,7 @@ class Knowledge:
     def __repr__(self) -> str:
         return f"Knowledge({self.name!r}, kind={self.kind!r})"
 
-    # A Knowledge pickles as its name and unpickles through the registry or its ``module:attribute``:
-    # saved models (SB3 pickles ``policy_kwargs``) never carry code.
-    def __reduce__(self) -> tuple[Any, tuple[str]]:
-        return get_knowledge, (self.name,)
-
+    # A copy is the same knowledge: its name is its identity, and a policy's keys refer to it by that name.
     def __copy__(self) -> Knowledge:
         return self
 
@@ -290,57 +299,6 @@ class KnowledgeGroup:
         return out
 
 
-def _member_output(group: KnowledgeGroup, index: int, obs: Obs) -> KnowledgeOutput:
-    return group.outputs(obs)[index]
-
-
-def knowledge_group(
-    name: str,
-    fn: Callable[[Obs], Sequence[KnowledgeOutput]],
-    members: Sequence[str | tuple[str, str]],
-    *,
-    kind: str = "probs",
-    n_actions: int | None = None,
-    action_dim: int | None = None,
-    registered: bool = True,
-) -> tuple[Knowledge, ...]:
-    """Declare knowledge that is computed together; returns the members, registered by default.
-
-    Each member is an ordinary :class:`Knowledge` (its own name, key and validation; called alone it
-    runs the group's function and picks its output). A policy that holds several members of one group
-    calls the function once per batch (:func:`evaluate_knowledge`).
-
-    Example::
-
-        def both(obs):
-            near = obs[:, 0] < 0.5
-            return th.stack([near, ~near]).float()  # (2, B, A): one mask per member
-
-        left, right = kgrl.knowledge_group("sides", both, ["go_left", "go_right"], kind="mask", n_actions=2)
-
-    :param members: names, or ``(name, description)`` pairs, in the order ``fn`` returns them.
-    """
-    pairs = [(m, "") if isinstance(m, str) else (m[0], m[1]) for m in members]
-    names = tuple(n for n, _ in pairs)
-    if len(set(names)) != len(names) or not names:
-        raise ValueError(f"knowledge group '{name}' needs distinct member names, got {list(names)}")
-    group = KnowledgeGroup(name, fn, names)
-    out = []
-    for i, (member, description) in enumerate(pairs):
-        k = Knowledge(
-            name=member,
-            fn=functools.partial(_member_output, group, i),
-            kind=kind,
-            n_actions=n_actions,
-            action_dim=action_dim,
-            description=description,
-            group=group,
-            group_index=i,
-        )
-        out.append(register(k) if registered else k)
-    return tuple(out)
-
-
 def evaluate_knowledge(knowledge: Sequence[Knowledge], obs: Obs, size: int | None = None) -> list[KnowledgeOutput]:
     """The outputs of ``knowledge`` on one batch, validated, in order.
 
@@ -358,138 +316,6 @@ def evaluate_knowledge(knowledge: Sequence[Knowledge], obs: Obs, size: int | Non
             raw = by_group[id(k.group)] = k.group.outputs(obs)
         outs.append(k.finish(raw[k.group_index], obs, size))
     return outs
-
-
-# --------------------------------------------------------------------------------------------------
-# Registry
-# --------------------------------------------------------------------------------------------------
-_REGISTRY: dict[str, Knowledge] = {}
-
-
-def register(k: Knowledge, *, overwrite: bool = False) -> Knowledge:
-    """Add ``k`` to the registry under ``k.name``."""
-    if k.name in _REGISTRY and not overwrite and _REGISTRY[k.name] is not k:
-        raise ValueError(f"knowledge '{k.name}' is already registered; pass overwrite=True to replace it")
-    _REGISTRY[k.name] = k
-    return k
-
-
-def knowledge(
-    name: str | None = None,
-    *,
-    kind: str = "probs",
-    n_actions: int | None = None,
-    action_dim: int | None = None,
-    description: str | None = None,
-    registered: bool = True,
-) -> Callable[[Callable[[Obs], KnowledgeOutput]], Knowledge]:
-    """Decorator turning a batched function into a :class:`Knowledge` (registered by default).
-
-    Example::
-
-        @kgrl.knowledge("always_forward", kind="mask", n_actions=7)
-        def always_forward(obs):
-            mask = torch.zeros(obs.shape[0], 7, device=obs.device)
-            mask[:, 2] = 1
-            return mask
-    """
-
-    def wrap(fn: Callable[[Obs], KnowledgeOutput]) -> Knowledge:
-        doc = (fn.__doc__ or "").strip().splitlines()
-        k = Knowledge(
-            name=name or fn.__name__,
-            fn=fn,
-            kind=kind,
-            n_actions=n_actions,
-            action_dim=action_dim,
-            description=description if description is not None else (doc[0] if doc else ""),
-        )
-        return register(k) if registered else k
-
-    return wrap
-
-
-def list_knowledge() -> list[Knowledge]:
-    """Registered knowledge, sorted by name."""
-    _load_builtins()
-    return [_REGISTRY[n] for n in sorted(_REGISTRY)]
-
-
-def _load_builtins() -> None:
-    # Imported for their registrations; they depend on torch alone.
-    from kgrl.knowledge import fetch, minigrid  # noqa: F401
-
-
-def get_knowledge(spec: str | Knowledge) -> Knowledge:
-    """Resolve a registered name or ``module:attribute`` to a :class:`Knowledge`.
-
-    ``module:attribute`` may name a :class:`Knowledge` or a plain function; either way the returned
-    knowledge is named by the spec string itself, so that a saved model can import it again.
-    A plain function's kind is read from its ``kgrl_kind`` attribute (default ``"probs"``).
-    """
-    if isinstance(spec, Knowledge):
-        return spec
-    if not isinstance(spec, str):
-        raise TypeError(f"knowledge must be given as a name or a Knowledge, got {type(spec).__name__}")
-    _load_builtins()
-    if spec in _REGISTRY:
-        return _REGISTRY[spec]
-    # An exported agent's file is read as a file even where its path has a '+' or '|' in it (a run
-    # directory named after a combination, as `kgrl reproduce` names them).
-    is_file = spec.endswith(".kgrl") and Path(spec).is_file()
-    combined = _parse_combined(spec) if ("+" in spec or "|" in spec) and not is_file else None
-    if combined is not None:
-        return combined
-    if spec.endswith(".kgrl"):  # an exported agent (kgrl.knowledge.learned)
-        from kgrl.knowledge.learned import artifact_knowledge
-
-        return artifact_knowledge(spec)
-    if ":" not in spec:
-        known = ", ".join(sorted(_REGISTRY)) or "none"
-        raise KnowledgeNotFoundError(
-            f"unknown knowledge '{spec}'; registered: {known}. "
-            "Register it with @kgrl.knowledge or give it as 'module:function'"
-        )
-    module_name, _, attr = spec.partition(":")
-    try:
-        module = importlib.import_module(module_name)
-    except ImportError as e:
-        raise KnowledgeNotFoundError(
-            f"knowledge '{spec}': cannot import module '{module_name}' ({e}); "
-            "check the name and that the module is on PYTHONPATH"
-        ) from e
-    try:
-        obj = getattr(module, attr)
-    except AttributeError as e:
-        raise KnowledgeNotFoundError(f"knowledge '{spec}': module '{module_name}' has no attribute '{attr}'") from e
-    if isinstance(obj, Knowledge):
-        return dataclasses.replace(obj, name=spec)
-    if callable(obj):
-        doc = (getattr(obj, "__doc__", None) or "").strip().splitlines()
-        return Knowledge(
-            name=spec,
-            fn=obj,
-            kind=getattr(obj, "kgrl_kind", "probs"),
-            n_actions=getattr(obj, "kgrl_n_actions", None),
-            action_dim=getattr(obj, "kgrl_action_dim", None),
-            description=doc[0] if doc else "",
-        )
-    raise KnowledgeNotFoundError(f"knowledge '{spec}' is a {type(obj).__name__}, not a Knowledge or a function")
-
-
-def resolve(specs: Iterable[str | Knowledge]) -> list[Knowledge]:
-    """Resolve several specs; names must be unique."""
-    out = [get_knowledge(s) for s in specs]
-    names = [k.name for k in out]
-    dupes = sorted({n for n in names if names.count(n) > 1})
-    if dupes:
-        raise KnowledgeSpaceError(f"knowledge given twice: {', '.join(dupes)}; each name may appear once")
-    return out
-
-
-def spec_names(specs: Iterable[str | Knowledge]) -> list[str]:
-    """The names of knowledge specs without resolving them (a string is its own name)."""
-    return [s if isinstance(s, str) else s.name for s in specs]
 
 
 def evaluate_stacked(knowledge: Sequence[Knowledge], obs: Obs, size: int, dtype: th.dtype) -> th.Tensor:
@@ -510,9 +336,11 @@ def unbound(name: str, reason: str) -> Knowledge:
 
 
 # --------------------------------------------------------------------------------------------------
-# Combining knowledge (the paper's KG1+KG2+KG3, used by the BC baselines)
+# A discrete output as the policy it stands for (the BC baselines and combinations read it so)
 # --------------------------------------------------------------------------------------------------
-def _as_probs(kind: str, out: th.Tensor) -> th.Tensor:
+def as_probs(kind: str, out: th.Tensor) -> th.Tensor:
+    """A float discrete output of ``kind`` as probabilities: a mask becomes a uniform choice among its
+    suggested actions (uniform over all of them where it suggests none)."""
     if kind == "probs":
         return out
     total = out.sum(dim=-1, keepdim=True)
@@ -520,7 +348,8 @@ def _as_probs(kind: str, out: th.Tensor) -> th.Tensor:
     return th.where(total > 0, out / total.clamp_min(1), uniform)
 
 
-def _has_suggestion(kind: str, out: th.Tensor) -> th.Tensor:
+def has_suggestion(kind: str, out: th.Tensor) -> th.Tensor:
+    """Where a discrete output of ``kind`` suggests anything, ``(B,)`` bool."""
     if kind == "mask":
         return out.any(dim=-1) if out.dtype == th.bool else (out > 0).any(dim=-1)
     return (out.amax(dim=-1) - out.amin(dim=-1)) > 1e-6  # a uniform row suggests nothing
@@ -535,143 +364,4 @@ def as_policy(k: Knowledge, out: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
     :return: ``(probs (B, A), suggests (B,) bool)``.
     """
     out = out.to(th.get_default_dtype()) if not th.is_floating_point(out) else out
-    return _as_probs(k.kind, out), _has_suggestion(k.kind, out)
-
-
-def as_one(specs: Sequence[str | Knowledge]) -> Knowledge:
-    """The knowledge ``specs`` as one: itself if there is one, else their :func:`combine` (in order,
-    first suggestion for discrete knowledge, summed means for continuous)."""
-    ks = resolve(specs)
-    if not ks:
-        raise ConfigError("the knowledge set to combine is empty; give --knowledge NAME,...")
-    return ks[0] if len(ks) == 1 else combine(*ks)
-
-
-COMBINE_SEPARATORS = {"first": "+", "sum": "+", "union": "|"}
-
-
-def combine(*parts: str | Knowledge, name: str | None = None, mode: str | None = None) -> Knowledge:
-    """Merge non-conflicting knowledge into one (paper A.1.4: KG1+KG2+KG3).
-
-    The result is registered under its name, so that a policy holding it saves and loads like any
-    other knowledge. Its default name also resolves by itself in a fresh process, where the parts do:
-    ``get_knowledge("a+b+c")`` is ``combine("a", "b", "c")`` and ``"a|b"`` is ``combine("a", "b",
-    mode="union")``. Under a name of your own, call ``combine`` again (in the module that defines your
-    knowledge, say) before loading.
-
-    :param parts: the knowledge to merge, in priority order.
-    :param name: name of the result (default: the parts' names joined by ``+``, or by ``|`` for
-        ``mode="union"``).
-    :param mode: discrete knowledge: ``"first"`` (per state, the first part that suggests anything;
-        the default) or ``"union"`` (masks only: every action any part suggests). Continuous
-        knowledge: ``"sum"`` of the means (parts that are zero where the others act, as the paper's
-        Fetch rules), with the log-std of the first part; the default.
-    :raises ValueError: if the name is registered already for other knowledge.
-    """
-    combined = _combined(resolve(parts), name, mode)
-    existing = _REGISTRY.get(combined.name)
-    if existing is not None and existing.recipe == combined.recipe:
-        return existing  # the same combination again
-    if existing is not None:
-        raise ValueError(
-            f"knowledge '{combined.name}' is already registered as something else; give the combination another "
-            "name (combine(..., name=...))"
-        )
-    return register(combined)
-
-
-def _combined(ks: list[Knowledge], name: str | None, mode: str | None) -> Knowledge:
-    """The combination of ``ks`` (not registered)."""
-    if not ks:
-        raise ValueError("combine needs at least one knowledge")
-    kinds = {k.kind for k in ks}
-    continuous = kinds == {"gaussian"}
-    if "gaussian" in kinds and not continuous:
-        raise ValueError("cannot combine discrete and continuous knowledge")
-    mode = mode or ("sum" if continuous else "first")
-    if continuous and mode != "sum":
-        raise ValueError(f"continuous knowledge combines with mode='sum', not {mode!r}")
-    if not continuous and mode not in ("first", "union"):
-        raise ValueError(f"unknown combine mode {mode!r}; use 'first' or 'union'")
-    if mode == "union" and kinds != {"mask"}:
-        raise ValueError("mode='union' combines masks only; use mode='first'")
-    cname = name or COMBINE_SEPARATORS[mode].join(_part_name(k.name) for k in ks)
-    recipe = (mode, tuple(k.name for k in ks))
-    # What the parts know of their observations, and the keys they carry, pass to the combination.
-    inherited: dict[str, Any] = {
-        "recipe": recipe,
-        "observation_space": next((k.observation_space for k in ks if k.observation_space is not None), None),
-        "carried_keys": {n: key for k in ks for n, key in (k.carried_keys or {}).items()} or None,
-    }
-    if continuous:
-
-        def summed(obs: Obs) -> KnowledgeOutput:
-            outs = evaluate_knowledge(ks, obs)
-            mean = th.stack([o[0] for o in outs]).sum(dim=0)
-            return mean, outs[0][1].expand_as(mean)
-
-        return Knowledge(
-            cname, summed, "gaussian", action_dim=ks[0].action_dim, description=f"combined: {cname}", **inherited
-        )
-    n_actions = next((k.n_actions for k in ks if k.n_actions is not None), None)
-    if mode == "union":
-
-        def union(obs: Obs) -> th.Tensor:
-            return th.stack(evaluate_knowledge(ks, obs)).amax(dim=0)
-
-        return Knowledge(cname, union, "mask", n_actions=n_actions, description=f"union of {cname}", **inherited)
-    out_kind = "mask" if kinds == {"mask"} else "probs"
-
-    def first(obs: Obs) -> th.Tensor:
-        outs = evaluate_knowledge(ks, obs)  # a group among the parts runs once
-        if out_kind == "probs":
-            outs = [_as_probs(k.kind, o) for k, o in zip(ks, outs)]
-        result = outs[-1]
-        # Walk from the lowest priority up so the first suggesting part wins.
-        for k, o in zip(ks[-2::-1], outs[-2::-1]):
-            result = th.where(_has_suggestion(k.kind if out_kind == "mask" else "probs", o)[:, None], o, result)
-        return result
-
-    return Knowledge(
-        cname, first, out_kind, n_actions=n_actions, description=f"first suggestion of {cname}", **inherited
-    )
-
-
-def _part_name(name: str) -> str:
-    """A part's name inside a combination's default name: bracketed if it is a combination itself, so
-    that ``(a|b)+c`` and ``a|(b+c)`` stay apart."""
-    return f"({name})" if any(c in name for c in "+|") else name
-
-
-def _split_top(spec: str) -> tuple[str, list[str]] | None:
-    """``(separator, parts)`` of a combination's name, split outside brackets; None if it is none."""
-    depth, cuts, seps = 0, [], set()
-    for i, c in enumerate(spec):
-        depth += c == "("
-        depth -= c == ")"
-        if depth == 0 and c in "+|":
-            cuts.append(i)
-            seps.add(c)
-    if not cuts:
-        return None
-    if len(seps) > 1:
-        raise KnowledgeNotFoundError(
-            f"knowledge '{spec}' mixes '+' and '|' at one level; bracket the inner combination, e.g. (a|b)+c"
-        )
-    bounds = [-1, *cuts, len(spec)]
-    parts = [spec[a + 1 : b].strip() for a, b in itertools.pairwise(bounds)]
-    return seps.pop(), [p[1:-1] if p.startswith("(") and p.endswith(")") else p for p in parts]
-
-
-def _parse_combined(spec: str) -> Knowledge | None:
-    """``"a+b"`` or ``"a|b"`` (parts bracketed where they are combinations) as the combination of its
-    parts; None if it names no parts."""
-    split = _split_top(spec)
-    if split is None or not all(split[1]):
-        return None
-    sep, parts = split
-    try:
-        ks = resolve(parts)
-    except KnowledgeNotFoundError as e:
-        raise KnowledgeNotFoundError(f"knowledge '{spec}' is the combination of {', '.join(parts)}, but {e}") from e
-    return _combined(ks, spec, "union" if sep == "|" else None)
+    return as_probs(k.kind, out), has_suggestion(k.kind, out)

@@ -24,7 +24,8 @@ from __future__ import annotations
 import torch as th
 
 from kgrl.errors import KnowledgeOutputError
-from kgrl.knowledge.base import Knowledge, Obs, knowledge
+from kgrl.knowledge.base import Knowledge, Obs
+from kgrl.knowledge.registry import knowledge
 
 EPSILON = 0.03  # A.2.2: the gripper "holds" the object within 3 cm
 LOG_STD = -1.0  # A.2.2

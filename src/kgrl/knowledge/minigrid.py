@@ -25,7 +25,8 @@ from types import MappingProxyType
 import torch as th
 
 from kgrl.errors import KnowledgeOutputError
-from kgrl.knowledge.base import Obs, knowledge_group
+from kgrl.knowledge.base import Obs
+from kgrl.knowledge.registry import knowledge_group
 
 # minigrid.core.constants / minigrid.core.actions, copied as plain numbers so that the rules need
 # torch alone.

@@ -1,0 +1,159 @@
+"""The knowledge registry: knowledge by name, for specs, saved models and ``kgrl knowledge list``.
+
+A name registered here resolves to its :class:`~kgrl.knowledge.base.Knowledge` in this process; a saved
+model records names only, so the module that registers a user's knowledge must be imported before the
+model is loaded (or the knowledge given as ``module:function``, :mod:`kgrl.knowledge.resolve`). The
+package registers the paper's rules (:mod:`kgrl.knowledge.minigrid`, :mod:`kgrl.knowledge.fetch`) when
+it is imported.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+from collections.abc import Callable, Iterator, Mapping, Sequence
+
+from kgrl.errors import KnowledgeNotFoundError
+from kgrl.knowledge.base import Knowledge, KnowledgeGroup, KnowledgeOutput, Obs
+
+_REGISTRY: dict[str, Knowledge] = {}
+
+
+def register(k: Knowledge, *, overwrite: bool = False) -> Knowledge:
+    """Add ``k`` to the registry under ``k.name``."""
+    if k.name in _REGISTRY and not overwrite and _REGISTRY[k.name] is not k:
+        raise ValueError(f"knowledge '{k.name}' is already registered; pass overwrite=True to replace it")
+    _REGISTRY[k.name] = k
+    return k
+
+
+def knowledge(
+    name: str | None = None,
+    *,
+    kind: str = "probs",
+    n_actions: int | None = None,
+    action_dim: int | None = None,
+    description: str | None = None,
+    registered: bool = True,
+) -> Callable[[Callable[[Obs], KnowledgeOutput]], Knowledge]:
+    """Decorator turning a batched function into a :class:`Knowledge` (registered by default).
+
+    Example::
+
+        @kgrl.knowledge("always_forward", kind="mask", n_actions=7)
+        def always_forward(obs):
+            mask = torch.zeros(obs.shape[0], 7, device=obs.device)
+            mask[:, 2] = 1
+            return mask
+    """
+
+    def wrap(fn: Callable[[Obs], KnowledgeOutput]) -> Knowledge:
+        doc = (fn.__doc__ or "").strip().splitlines()
+        k = Knowledge(
+            name=name or fn.__name__,
+            fn=fn,
+            kind=kind,
+            n_actions=n_actions,
+            action_dim=action_dim,
+            description=description if description is not None else (doc[0] if doc else ""),
+        )
+        return register(k) if registered else k
+
+    return wrap
+
+
+def unregister(name: str) -> Knowledge:
+    """Remove the knowledge registered as ``name`` and return it."""
+    try:
+        return _REGISTRY.pop(name)
+    except KeyError:
+        raise KnowledgeNotFoundError(f"knowledge '{name}' is not registered; nothing to remove") from None
+
+
+def get(name: str) -> Knowledge | None:
+    """The knowledge registered as ``name``, or None (a spec that is not a plain name is resolved by
+    :func:`kgrl.knowledge.resolve.get_knowledge`)."""
+    return _REGISTRY.get(name)
+
+
+def registered_names() -> list[str]:
+    """The registered names, sorted."""
+    return sorted(_REGISTRY)
+
+
+def list_knowledge() -> list[Knowledge]:
+    """Registered knowledge, sorted by name."""
+    return [_REGISTRY[n] for n in sorted(_REGISTRY)]
+
+
+def snapshot() -> dict[str, Knowledge]:
+    """A copy of the registry, for :func:`restore`."""
+    return dict(_REGISTRY)
+
+
+def restore(snap: Mapping[str, Knowledge]) -> None:
+    """Make the registry what it was at ``snap``: what was registered since is gone, what was replaced
+    is back."""
+    _REGISTRY.clear()
+    _REGISTRY.update(snap)
+
+
+@contextlib.contextmanager
+def isolated() -> Iterator[None]:
+    """Undo on exit whatever the block registers or replaces (tests, notebooks trying knowledge out)."""
+    snap = snapshot()
+    try:
+        yield
+    finally:
+        restore(snap)
+
+
+def _member_output(group: KnowledgeGroup, index: int, obs: Obs) -> KnowledgeOutput:
+    return group.outputs(obs)[index]
+
+
+def knowledge_group(
+    name: str,
+    fn: Callable[[Obs], Sequence[KnowledgeOutput]],
+    members: Sequence[str | tuple[str, str]],
+    *,
+    kind: str = "probs",
+    n_actions: int | None = None,
+    action_dim: int | None = None,
+    registered: bool = True,
+) -> tuple[Knowledge, ...]:
+    """Declare knowledge that is computed together; returns the members, registered by default.
+
+    Each member is an ordinary :class:`Knowledge` (its own name, key and validation; called alone it
+    runs the group's function and picks its output). A policy that holds several members of one group
+    calls the function once per batch (:func:`kgrl.knowledge.base.evaluate_knowledge`).
+
+    Example::
+
+        def both(obs):
+            near = obs[:, 0] < 0.5
+            return th.stack([near, ~near]).float()  # (2, B, A): one mask per member
+
+        left, right = kgrl.knowledge_group("sides", both, ["go_left", "go_right"], kind="mask", n_actions=2)
+
+    :param members: names, or ``(name, description)`` pairs, in the order ``fn`` returns them.
+    """
+    pairs = [(m, "") if isinstance(m, str) else (m[0], m[1]) for m in members]
+    names = tuple(n for n, _ in pairs)
+    if len(set(names)) != len(names) or not names:
+        raise ValueError(f"knowledge group '{name}' needs distinct member names, got {list(names)}")
+    group = KnowledgeGroup(name, fn, names)
+    out = []
+    for i, (member, description) in enumerate(pairs):
+        k = Knowledge(
+            name=member,
+            fn=functools.partial(_member_output, group, i),
+            kind=kind,
+            n_actions=n_actions,
+            action_dim=action_dim,
+            description=description,
+            group=group,
+            group_index=i,
+        )
+        out.append(register(k) if registered else k)
+    return tuple(out)

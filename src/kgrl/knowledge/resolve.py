@@ -1,0 +1,251 @@
+"""Knowledge specs: what a name given on the command line, in a config or in a saved model stands for.
+
+A spec is one of
+
+- a registered name (:mod:`kgrl.knowledge.registry`): ``get_key``;
+- ``module:attribute``, a :class:`~kgrl.knowledge.base.Knowledge` or a plain function importable from
+  ``module``: ``my_rules:always_forward``;
+- the path of an exported agent, ending in ``.kgrl`` (:mod:`kgrl.knowledge.learned`);
+- a combination of specs, ``a+b`` (per state, the first that suggests anything; summed means for
+  continuous knowledge) or ``a|b`` (the union of masks), bracketed where parts are combinations
+  themselves: ``(a|b)+c`` (:func:`combine`, the paper's KG1+KG2+KG3 of appendix A.1.4).
+
+Every resolved knowledge is named by its spec, so a saved model that records only names binds the same
+knowledge again in a fresh process. For the same reason a :class:`~kgrl.knowledge.base.Knowledge`
+pickles as its name and unpickles through :func:`get_knowledge`; the reduction is registered here with
+:mod:`copyreg` because resolving a name needs the registry, imports and artifacts, all above
+:mod:`kgrl.knowledge.base`.
+"""
+
+from __future__ import annotations
+
+import copyreg
+import dataclasses
+import importlib
+import itertools
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import torch as th
+
+from kgrl.errors import ConfigError, KnowledgeNotFoundError, KnowledgeSpaceError
+from kgrl.knowledge import registry
+from kgrl.knowledge.base import Knowledge, KnowledgeOutput, Obs, as_probs, evaluate_knowledge, has_suggestion
+from kgrl.knowledge.learned import ARTIFACT_SUFFIX, artifact_knowledge
+
+
+def get_knowledge(spec: str | Knowledge) -> Knowledge:
+    """Resolve a spec (see the module docstring) to a :class:`Knowledge`.
+
+    ``module:attribute`` may name a :class:`Knowledge` or a plain function; either way the returned
+    knowledge is named by the spec string itself, so that a saved model can import it again.
+    A plain function's kind is read from its ``kgrl_kind`` attribute (default ``"probs"``).
+    """
+    if isinstance(spec, Knowledge):
+        return spec
+    if not isinstance(spec, str):
+        raise TypeError(f"knowledge must be given as a name or a Knowledge, got {type(spec).__name__}")
+    registered = registry.get(spec)
+    if registered is not None:
+        return registered
+    # An exported agent's file is read as a file even where its path has a '+' or '|' in it (a run
+    # directory named after a combination, as `kgrl reproduce` names them).
+    is_file = spec.endswith(ARTIFACT_SUFFIX) and Path(spec).is_file()
+    combined = _parse_combined(spec) if ("+" in spec or "|" in spec) and not is_file else None
+    if combined is not None:
+        return combined
+    if spec.endswith(ARTIFACT_SUFFIX):  # an exported agent
+        return artifact_knowledge(spec)
+    if ":" not in spec:
+        known = ", ".join(registry.registered_names()) or "none"
+        raise KnowledgeNotFoundError(
+            f"unknown knowledge '{spec}'; registered: {known}. "
+            "Register it with @kgrl.knowledge or give it as 'module:function'"
+        )
+    module_name, _, attr = spec.partition(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as e:
+        raise KnowledgeNotFoundError(
+            f"knowledge '{spec}': cannot import module '{module_name}' ({e}); "
+            "check the name and that the module is on PYTHONPATH"
+        ) from e
+    try:
+        obj = getattr(module, attr)
+    except AttributeError as e:
+        raise KnowledgeNotFoundError(f"knowledge '{spec}': module '{module_name}' has no attribute '{attr}'") from e
+    if isinstance(obj, Knowledge):
+        return dataclasses.replace(obj, name=spec)
+    if callable(obj):
+        doc = (getattr(obj, "__doc__", None) or "").strip().splitlines()
+        return Knowledge(
+            name=spec,
+            fn=obj,
+            kind=getattr(obj, "kgrl_kind", "probs"),
+            n_actions=getattr(obj, "kgrl_n_actions", None),
+            action_dim=getattr(obj, "kgrl_action_dim", None),
+            description=doc[0] if doc else "",
+        )
+    raise KnowledgeNotFoundError(f"knowledge '{spec}' is a {type(obj).__name__}, not a Knowledge or a function")
+
+
+def _reduce_knowledge(k: Knowledge) -> tuple[Any, tuple[str]]:
+    return get_knowledge, (k.name,)
+
+
+copyreg.pickle(Knowledge, _reduce_knowledge)
+
+
+def resolve(specs: Iterable[str | Knowledge]) -> list[Knowledge]:
+    """Resolve several specs; names must be unique."""
+    out = [get_knowledge(s) for s in specs]
+    names = [k.name for k in out]
+    dupes = sorted({n for n in names if names.count(n) > 1})
+    if dupes:
+        raise KnowledgeSpaceError(f"knowledge given twice: {', '.join(dupes)}; each name may appear once")
+    return out
+
+
+def spec_names(specs: Iterable[str | Knowledge]) -> list[str]:
+    """The names of knowledge specs without resolving them (a string is its own name)."""
+    return [s if isinstance(s, str) else s.name for s in specs]
+
+
+def as_one(specs: Sequence[str | Knowledge]) -> Knowledge:
+    """The knowledge ``specs`` as one: itself if there is one, else their :func:`combine` (in order,
+    first suggestion for discrete knowledge, summed means for continuous)."""
+    ks = resolve(specs)
+    if not ks:
+        raise ConfigError("the knowledge set to combine is empty; give --knowledge NAME,...")
+    return ks[0] if len(ks) == 1 else combine(*ks)
+
+
+COMBINE_SEPARATORS = {"first": "+", "sum": "+", "union": "|"}
+
+
+def combine(*parts: str | Knowledge, name: str | None = None, mode: str | None = None) -> Knowledge:
+    """Merge non-conflicting knowledge into one (paper A.1.4: KG1+KG2+KG3).
+
+    The result is registered under its name, so that a policy holding it saves and loads like any
+    other knowledge. Its default name also resolves by itself in a fresh process, where the parts do:
+    ``get_knowledge("a+b+c")`` is ``combine("a", "b", "c")`` and ``"a|b"`` is ``combine("a", "b",
+    mode="union")``. Under a name of your own, call ``combine`` again (in the module that defines your
+    knowledge, say) before loading.
+
+    :param parts: the knowledge to merge, in priority order.
+    :param name: name of the result (default: the parts' names joined by ``+``, or by ``|`` for
+        ``mode="union"``).
+    :param mode: discrete knowledge: ``"first"`` (per state, the first part that suggests anything;
+        the default) or ``"union"`` (masks only: every action any part suggests). Continuous
+        knowledge: ``"sum"`` of the means (parts that are zero where the others act, as the paper's
+        Fetch rules), with the log-std of the first part; the default.
+    :raises ValueError: if the name is registered already for other knowledge.
+    """
+    combined = _combined(resolve(parts), name, mode)
+    existing = registry.get(combined.name)
+    if existing is not None and existing.recipe == combined.recipe:
+        return existing  # the same combination again
+    if existing is not None:
+        raise ValueError(
+            f"knowledge '{combined.name}' is already registered as something else; give the combination another "
+            "name (combine(..., name=...))"
+        )
+    return registry.register(combined)
+
+
+def _combined(ks: list[Knowledge], name: str | None, mode: str | None) -> Knowledge:
+    """The combination of ``ks`` (not registered)."""
+    if not ks:
+        raise ValueError("combine needs at least one knowledge")
+    kinds = {k.kind for k in ks}
+    continuous = kinds == {"gaussian"}
+    if "gaussian" in kinds and not continuous:
+        raise ValueError("cannot combine discrete and continuous knowledge")
+    mode = mode or ("sum" if continuous else "first")
+    if continuous and mode != "sum":
+        raise ValueError(f"continuous knowledge combines with mode='sum', not {mode!r}")
+    if not continuous and mode not in ("first", "union"):
+        raise ValueError(f"unknown combine mode {mode!r}; use 'first' or 'union'")
+    if mode == "union" and kinds != {"mask"}:
+        raise ValueError("mode='union' combines masks only; use mode='first'")
+    cname = name or COMBINE_SEPARATORS[mode].join(_part_name(k.name) for k in ks)
+    recipe = (mode, tuple(k.name for k in ks))
+    # What the parts know of their observations, and the keys they carry, pass to the combination.
+    inherited: dict[str, Any] = {
+        "recipe": recipe,
+        "observation_space": next((k.observation_space for k in ks if k.observation_space is not None), None),
+        "carried_keys": {n: key for k in ks for n, key in (k.carried_keys or {}).items()} or None,
+    }
+    if continuous:
+
+        def summed(obs: Obs) -> KnowledgeOutput:
+            outs = evaluate_knowledge(ks, obs)
+            mean = th.stack([o[0] for o in outs]).sum(dim=0)
+            return mean, outs[0][1].expand_as(mean)
+
+        return Knowledge(
+            cname, summed, "gaussian", action_dim=ks[0].action_dim, description=f"combined: {cname}", **inherited
+        )
+    n_actions = next((k.n_actions for k in ks if k.n_actions is not None), None)
+    if mode == "union":
+
+        def union(obs: Obs) -> th.Tensor:
+            return th.stack(evaluate_knowledge(ks, obs)).amax(dim=0)
+
+        return Knowledge(cname, union, "mask", n_actions=n_actions, description=f"union of {cname}", **inherited)
+    out_kind = "mask" if kinds == {"mask"} else "probs"
+
+    def first(obs: Obs) -> th.Tensor:
+        outs = evaluate_knowledge(ks, obs)  # a group among the parts runs once
+        if out_kind == "probs":
+            outs = [as_probs(k.kind, o) for k, o in zip(ks, outs)]
+        result = outs[-1]
+        # Walk from the lowest priority up so the first suggesting part wins.
+        for k, o in zip(ks[-2::-1], outs[-2::-1]):
+            result = th.where(has_suggestion(k.kind if out_kind == "mask" else "probs", o)[:, None], o, result)
+        return result
+
+    return Knowledge(
+        cname, first, out_kind, n_actions=n_actions, description=f"first suggestion of {cname}", **inherited
+    )
+
+
+def _part_name(name: str) -> str:
+    """A part's name inside a combination's default name: bracketed if it is a combination itself, so
+    that ``(a|b)+c`` and ``a|(b+c)`` stay apart."""
+    return f"({name})" if any(c in name for c in "+|") else name
+
+
+def _split_top(spec: str) -> tuple[str, list[str]] | None:
+    """``(separator, parts)`` of a combination's name, split outside brackets; None if it is none."""
+    depth, cuts, seps = 0, [], set()
+    for i, c in enumerate(spec):
+        depth += c == "("
+        depth -= c == ")"
+        if depth == 0 and c in "+|":
+            cuts.append(i)
+            seps.add(c)
+    if not cuts:
+        return None
+    if len(seps) > 1:
+        raise KnowledgeNotFoundError(
+            f"knowledge '{spec}' mixes '+' and '|' at one level; bracket the inner combination, e.g. (a|b)+c"
+        )
+    bounds = [-1, *cuts, len(spec)]
+    parts = [spec[a + 1 : b].strip() for a, b in itertools.pairwise(bounds)]
+    return seps.pop(), [p[1:-1] if p.startswith("(") and p.endswith(")") else p for p in parts]
+
+
+def _parse_combined(spec: str) -> Knowledge | None:
+    """``"a+b"`` or ``"a|b"`` (parts bracketed where they are combinations) as the combination of its
+    parts; None if it names no parts."""
+    split = _split_top(spec)
+    if split is None or not all(split[1]):
+        return None
+    sep, parts = split
+    try:
+        ks = resolve(parts)
+    except KnowledgeNotFoundError as e:
+        raise KnowledgeNotFoundError(f"knowledge '{spec}' is the combination of {', '.join(parts)}, but {e}") from e
+    return _combined(ks, spec, "union" if sep == "|" else None)
