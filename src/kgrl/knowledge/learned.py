@@ -1,7 +1,7 @@
 """A trained agent's inner actor, exported as knowledge for another agent (paper Figure 5, Table 3).
 
-``kgrl knowledge export RUN_DIR --name NAME`` (or :func:`export_agent` and :func:`save_artifact`) writes
-a ``.kgrl`` file holding:
+``kgrl knowledge export RUN_DIR --name NAME`` (or :func:`kgrl.policies.export.export_agent` and
+:func:`save_artifact`) writes a ``.kgrl`` file holding:
 
 - the inner actor, with what it needs to read observations: the features extractor, the actor's
   layers and its action head (not the critic, not the attention);
@@ -19,19 +19,20 @@ own key starts fresh, since the source agent had none for itself (its inner key 
 state, not one vector).
 
 The file is a ``torch.save`` pickle: load only artifacts you trust, as with SB3 model files.
+
+This module holds what an artifact is (:class:`InnerActor`, the format) and reads and writes the files;
+taking the inner actor out of a trained SB3 model needs the KGRL policies, so it sits above them, in
+:mod:`kgrl.policies.export`.
 """
 
 from __future__ import annotations
 
-import copy
-import time
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch as th
-from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.preprocessing import preprocess_obs
 from stable_baselines3.sac.policies import LOG_STD_MAX, LOG_STD_MIN
 from torch import nn
@@ -41,6 +42,7 @@ from kgrl.errors import ConfigError, KnowledgeNotFoundError
 from kgrl.knowledge.base import Knowledge, Obs
 
 ARTIFACT_SUFFIX = ".kgrl"
+# The artifact's layout (the dict keys :func:`load_artifact` reads); a reader refuses any other.
 ARTIFACT_FORMAT = 1
 
 
@@ -91,47 +93,6 @@ class InnerActor(nn.Module):
         else:
             log_std = self.log_std_param.expand_as(out)  # type: ignore[union-attr]
         return out, log_std
-
-
-def inner_actor_of(model: BaseAlgorithm) -> InnerActor:
-    """A copy (on the CPU) of ``model``'s inner actor: PPO/A2C with ``KGRLActorCriticPolicy`` or SAC
-    with ``KGRLSACPolicy``."""
-    policy = model.policy
-    if not hasattr(policy, "kgrl"):
-        raise ConfigError("only a KGRL agent can be exported (this one was trained with method 'rl')")
-    if hasattr(policy, "actor"):  # SAC: SB3's actor layers are the inner policy
-        actor = policy.actor
-        parts: tuple[Any, ...] = (actor.features_extractor, actor.latent_pi, actor.mu, actor.log_std)
-        normalize = actor.normalize_images
-    else:
-        log_std = None if policy.discrete else policy.log_std
-        parts = (policy.pi_features_extractor, policy.mlp_extractor.policy_net, policy.action_net, log_std)
-        normalize = policy.normalize_images
-    extractor, latent, head, log_std = (copy.deepcopy(p) for p in parts)
-    actor = InnerActor(policy.observation_space, policy.action_space, extractor, latent, head, log_std, normalize).cpu()
-    actor.eval()
-    for p in actor.parameters():
-        p.requires_grad_(False)
-    return actor
-
-
-def export_agent(model: BaseAlgorithm, name: str, source: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The artifact of a trained KGRL agent (see the module docstring), ready for :func:`save_artifact`."""
-    actor = inner_actor_of(model)
-    keys = model.policy.kgrl.keys
-    return {
-        "kgrl_artifact": ARTIFACT_FORMAT,
-        "name": name,
-        "actor": actor,
-        "keys": {n: keys.keys[keys._param_names[n]].detach().cpu().clone() for n in keys.names},
-        "observation_space": actor.observation_space,
-        "action_space": actor.action_space,
-        "source": {
-            "frames": int(model.num_timesteps),
-            "exported": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-            **(source or {}),
-        },
-    }
 
 
 def save_artifact(artifact: dict[str, Any], path: str | Path) -> Path:
@@ -214,11 +175,10 @@ def is_artifact_spec(spec: str) -> bool:
 
 
 __all__ = [
+    "ARTIFACT_FORMAT",
     "ARTIFACT_SUFFIX",
     "InnerActor",
     "artifact_knowledge",
-    "export_agent",
-    "inner_actor_of",
     "is_artifact_spec",
     "load_artifact",
     "save_artifact",
