@@ -234,3 +234,17 @@ def test_registry_isolated_undoes_what_the_block_registers_or_replaces():
     assert registry.get("test_iso") is None and registry.get("get_key") is rule
     with pytest.raises(KnowledgeNotFoundError, match="knowledge 'test_iso' is not registered"):
         registry.unregister("test_iso")
+
+
+def test_space_descriptions():
+    import gymnasium as gym
+    import numpy as np
+
+    from kgrl.knowledge.base import space_layout, space_shapes
+
+    image = gym.spaces.Box(0, 255, (3, 7, 7), np.uint8)
+    fetch = gym.spaces.Dict({"observation": gym.spaces.Box(-1, 1, (10,)), "desired_goal": gym.spaces.Box(-1, 1, (3,))})
+    assert space_layout(image) == "Box(3, 7, 7) uint8" and space_shapes(image) == (3, 7, 7)
+    assert space_layout(gym.spaces.Discrete(7)) == "Discrete(7,) int64" and space_shapes(gym.spaces.Discrete(7)) == ()
+    assert space_layout(fetch) == {"observation": "Box(10,) float32", "desired_goal": "Box(3,) float32"}
+    assert space_shapes(fetch) == {"observation": (10,), "desired_goal": (3,)}

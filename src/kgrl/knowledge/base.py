@@ -71,6 +71,17 @@ def space_layout(space: Any) -> Any:
     return f"{type(space).__name__}{shape}" + (f" {dtype}" if dtype is not None else "")
 
 
+def space_shapes(space: Any) -> dict[str, tuple[int, ...]] | tuple[int, ...] | None:
+    """A space's observation shape(s) alone, as a model and an env compare them.
+
+    :return: for a ``Dict`` space, ``{key: shape}`` (an entry without a shape gives ``()``); otherwise the
+        space's shape (``()`` for ``Discrete``), or None for a space without one.
+    """
+    if hasattr(space, "spaces") and isinstance(space.spaces, dict):
+        return {k: tuple(v.shape or ()) for k, v in space.spaces.items()}
+    return None if space.shape is None else tuple(space.shape)
+
+
 def batch_size_of(obs: Obs) -> int:
     """Batch size of an observation as the policy receives it (a tensor or a dict of tensors)."""
     if isinstance(obs, dict):
