@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import ast
 import pickle
 import sys
 import textwrap
+from pathlib import Path
 
 import pytest
 import torch as th
@@ -248,3 +250,44 @@ def test_space_descriptions():
     assert space_layout(gym.spaces.Discrete(7)) == "Discrete(7,) int64" and space_shapes(gym.spaces.Discrete(7)) == ()
     assert space_layout(fetch) == {"observation": "Box(10,) float32", "desired_goal": "Box(3,) float32"}
     assert space_shapes(fetch) == {"observation": (10,), "desired_goal": (3,)}
+
+
+def _imports(tree: ast.AST) -> list[str]:
+    """Every module an AST imports, at any depth (a function's imports too); ``from P import m`` names
+    ``P.m`` where ``m`` is a module of the package."""
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out += [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module is not None:
+            subs = [f"{node.module}.{a.name}" for a in node.names if f"{node.module}.{a.name}" in KNOWLEDGE_MODULES]
+            out += subs or [node.module]
+    return out
+
+
+KNOWLEDGE_DIR = Path(kgrl.__file__).parent / "knowledge"
+KNOWLEDGE_MODULES = {
+    "kgrl.knowledge" + ("" if p.stem == "__init__" else f".{p.stem}"): p for p in KNOWLEDGE_DIR.glob("*.py")
+}
+
+
+def test_knowledge_modules_import_no_cycle_and_nothing_above_them():
+    graph = {
+        m: [i for i in _imports(ast.parse(p.read_text())) if i.startswith("kgrl.")]
+        for m, p in KNOWLEDGE_MODULES.items()
+    }
+    above = {m: [i for i in deps if i not in KNOWLEDGE_MODULES and i != "kgrl.errors"] for m, deps in graph.items()}
+    assert not any(above.values()), f"knowledge imports modules above it: {above}"
+
+    def cycle_from(m: str, path: list[str]) -> list[str] | None:
+        if m in path:
+            return [*path[path.index(m) :], m]
+        for dep in graph.get(m, []):
+            found = cycle_from(dep, [*path, m])
+            if found:
+                return found
+        return None
+
+    cycles = [c for m in graph if (c := cycle_from(m, []))]
+    assert not cycles, f"import cycles in kgrl.knowledge: {cycles[0]}"
+    assert graph["kgrl.knowledge.base"] == ["kgrl.errors"]  # the type and its validation depend on nothing else
