@@ -80,7 +80,8 @@ def rule_weights(v: int) -> th.Tensor:
 
 
 # Built once, at import, for every view size MiniGrid allows up to 25 (odd, >= 3); never written to.
-# Building them costs about four times the product itself, so other sizes still work, only slower.
+# Building a size's matrices costs more than the product they serve, so they are not built per call; a
+# larger view is still served, by building its matrices on each call.
 _WEIGHTS = MappingProxyType({v: rule_weights(v) for v in range(3, 26, 2)})
 
 
