@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import ast
 import pickle
 import sys
 import textwrap
+from pathlib import Path
 
 import pytest
 import torch as th
@@ -212,12 +214,80 @@ def test_nested_combinations_keep_their_meaning_by_name():
         kgrl.register(Knowledge(name, rows(row), kind="mask", n_actions=3))
     nested = combine(combine("test_na", "test_nb", mode="union"), "test_nc")
     assert nested.name == "(test_na|test_nb)+test_nc"  # bracketed: not union(a, first(b, c))
-    from kgrl.knowledge import base
+    from kgrl.knowledge import registry
 
-    base._REGISTRY.pop(nested.name)
-    base._REGISTRY.pop("test_na|test_nb")
+    registry.unregister(nested.name)
+    registry.unregister("test_na|test_nb")
     again = get_knowledge(nested.name)  # as a fresh process would build it from the name
     assert th.equal(again(OBS, 3), nested(OBS, 3)) and again(OBS, 3)[0].tolist() == [1.0, 0.0, 0.0]
     assert combine("test_na", "test_nc") is combine("test_na", "test_nc")  # recipes compare by names
     with pytest.raises(KnowledgeNotFoundError, match=r"mixes '\+' and '\|' at one level"):
         get_knowledge("test_na|test_nb+test_nc")
+
+
+def test_registry_isolated_undoes_what_the_block_registers_or_replaces():
+    from kgrl.knowledge import registry
+
+    rule = registry.get("get_key")
+    with registry.isolated():
+        kgrl.register(Knowledge("test_iso", lambda obs: obs))
+        kgrl.register(Knowledge("get_key", lambda obs: obs), overwrite=True)
+        assert "test_iso" in registry.registered_names() and registry.get("get_key") is not rule
+    assert registry.get("test_iso") is None and registry.get("get_key") is rule
+    with pytest.raises(KnowledgeNotFoundError, match="knowledge 'test_iso' is not registered"):
+        registry.unregister("test_iso")
+
+
+def test_space_descriptions():
+    import gymnasium as gym
+    import numpy as np
+
+    from kgrl.knowledge.base import space_layout, space_shapes
+
+    image = gym.spaces.Box(0, 255, (3, 7, 7), np.uint8)
+    fetch = gym.spaces.Dict({"observation": gym.spaces.Box(-1, 1, (10,)), "desired_goal": gym.spaces.Box(-1, 1, (3,))})
+    assert space_layout(image) == "Box(3, 7, 7) uint8" and space_shapes(image) == (3, 7, 7)
+    assert space_layout(gym.spaces.Discrete(7)) == "Discrete(7,) int64" and space_shapes(gym.spaces.Discrete(7)) == ()
+    assert space_layout(fetch) == {"observation": "Box(10,) float32", "desired_goal": "Box(3,) float32"}
+    assert space_shapes(fetch) == {"observation": (10,), "desired_goal": (3,)}
+
+
+def _imports(tree: ast.AST) -> list[str]:
+    """Every module an AST imports, at any depth (a function's imports too); ``from P import m`` names
+    ``P.m`` where ``m`` is a module of the package."""
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out += [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module is not None:
+            subs = [f"{node.module}.{a.name}" for a in node.names if f"{node.module}.{a.name}" in KNOWLEDGE_MODULES]
+            out += subs or [node.module]
+    return out
+
+
+KNOWLEDGE_DIR = Path(kgrl.__file__).parent / "knowledge"
+KNOWLEDGE_MODULES = {
+    "kgrl.knowledge" + ("" if p.stem == "__init__" else f".{p.stem}"): p for p in KNOWLEDGE_DIR.glob("*.py")
+}
+
+
+def test_knowledge_modules_import_no_cycle_and_nothing_above_them():
+    graph = {
+        m: [i for i in _imports(ast.parse(p.read_text())) if i.startswith("kgrl.")]
+        for m, p in KNOWLEDGE_MODULES.items()
+    }
+    above = {m: [i for i in deps if i not in KNOWLEDGE_MODULES and i != "kgrl.errors"] for m, deps in graph.items()}
+    assert not any(above.values()), f"knowledge imports modules above it: {above}"
+
+    def cycle_from(m: str, path: list[str]) -> list[str] | None:
+        if m in path:
+            return [*path[path.index(m) :], m]
+        for dep in graph.get(m, []):
+            found = cycle_from(dep, [*path, m])
+            if found:
+                return found
+        return None
+
+    cycles = [c for m in graph if (c := cycle_from(m, []))]
+    assert not cycles, f"import cycles in kgrl.knowledge: {cycles[0]}"
+    assert graph["kgrl.knowledge.base"] == ["kgrl.errors"]  # the type and its validation depend on nothing else
