@@ -19,7 +19,8 @@ from kgrl.envs import make_env
 from kgrl.errors import ConfigError
 from kgrl.experiments.build import build_model, env_spec
 from kgrl.experiments.config import resolve_config
-from kgrl.knowledge.base import Knowledge, as_one, as_policy, combine
+from kgrl.knowledge.base import Knowledge, as_policy
+from kgrl.knowledge.resolve import as_one, combine
 from kgrl.policies.fusion import A2TPolicy, KoGuNPolicy
 
 TINY = ["--timesteps", "256", "--n-envs", "2", "--eval-episodes", "3", "--no-progress"]

@@ -258,7 +258,7 @@ def test_kgrl_sac_policy_saves_its_attention_entropy_setting(tmp_path):
         return th.zeros(obs.shape[0], 1), th.full((obs.shape[0], 1), -1.0)
 
     k = Knowledge("hold_still_ae", hold, "gaussian", action_dim=1)
-    from kgrl.knowledge.base import register
+    from kgrl.knowledge.registry import register
 
     register(k)
     model = SAC(KGRLSACPolicy, "Pendulum-v1", policy_kwargs={"knowledge": [k.name], "attention_entropy": False})

@@ -22,8 +22,9 @@ from kgrl.experiments.config import resolve_config
 from kgrl.experiments.inspect import export_run
 from kgrl.experiments.run_dir import RunDir
 from kgrl.experiments.runner import init_model, train
-from kgrl.knowledge.learned import artifact_knowledge, export_agent, save_artifact
+from kgrl.knowledge.learned import artifact_knowledge, save_artifact
 from kgrl.loading import load
+from kgrl.policies.export import export_agent
 from tests.test_policy import ABC, ENV, probs, tiny_model
 
 
@@ -261,9 +262,9 @@ def test_artifacts_combine_and_export_needs_no_knowledge_code(source, tmp_path):
     cfg = resolve_config(ENV, overrides={"knowledge": ["test_gone"], "n_envs": 4, "timesteps": 256, "eval_episodes": 2})
     cfg.algo_kwargs.update(n_steps=64)
     run, _ = train(cfg, tmp_path / "run", progress_bar=False)
-    from kgrl.knowledge import base
+    from kgrl.knowledge import registry
 
-    base._REGISTRY.pop("test_gone")
+    registry.unregister("test_gone")
     out = export_run(run, "gone", tmp_path / "gone.kgrl")
     assert set(artifact_knowledge(str(out)).carried_keys) == {"test_gone"}
 

@@ -9,7 +9,8 @@ from kgrl.envs import make_env
 from kgrl.evaluation import evaluate
 from kgrl.experiments.build import EVAL_SEED_OFFSET, build_model, env_spec, set_threads
 from kgrl.experiments.config import resolve_config
-from kgrl.knowledge.base import Knowledge, register
+from kgrl.knowledge.base import Knowledge
+from kgrl.knowledge.registry import register
 from tests.helpers import learn_until
 
 RULE = "push_with_velocity_test"

@@ -260,7 +260,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     from kgrl.experiments.config import DEFAULT_ENV, method_label, resolve_config
     from kgrl.experiments.run_dir import RunDir
     from kgrl.experiments.runner import resume, train
-    from kgrl.knowledge.base import resolve
+    from kgrl.knowledge.resolve import resolve
 
     if args.resume is not None:
         given = [f"--{n.replace('_', '-')}" for n in TRAIN_FLAGS if getattr(args, n) is not None]

@@ -16,7 +16,8 @@ from stable_baselines3.sac.policies import SACPolicy
 
 from kgrl.algos import ALGORITHMS, SB3_ALGORITHMS, InnerPolicySAC
 from kgrl.errors import ConfigError, KnowledgeNotFoundError, RunDirError
-from kgrl.knowledge.base import Knowledge, get_knowledge, spec_names, unbound
+from kgrl.knowledge.base import Knowledge, unbound
+from kgrl.knowledge.resolve import get_knowledge, spec_names
 from kgrl.nn.attention import knowledge_name
 from kgrl.policies.core import KnowledgeSetMixin
 

@@ -35,7 +35,8 @@ from torch.nn import functional as F
 
 from kgrl.algos.base import DEFAULT_BC_COEF, KGRLAlgorithm, KnowledgeCloning
 from kgrl.errors import ConfigError
-from kgrl.knowledge.base import Knowledge, as_one, as_policy, spec_names
+from kgrl.knowledge.base import Knowledge, as_policy
+from kgrl.knowledge.resolve import as_one, spec_names
 from kgrl.policies.core import actor_critic_latents
 
 KL_FLOOR = 1e-8  # where pi_KG is 0, KL(pi || pi_KG) reads log(1e-8) ~ -18.4 instead of -inf

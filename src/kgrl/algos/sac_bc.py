@@ -42,7 +42,8 @@ from torch.nn import functional as F
 
 from kgrl.algos.base import DEFAULT_BC_COEF, KGRLAlgorithm, KnowledgeCloning
 from kgrl.errors import ConfigError, RunDirError
-from kgrl.knowledge.base import Knowledge, as_one, spec_names
+from kgrl.knowledge.base import Knowledge
+from kgrl.knowledge.resolve import as_one, spec_names
 
 DEFAULT_DEMO_BATCH = 128  # A.2.3
 DEMO_FORMAT = 1  # bumped when a cached demonstration file can no longer be read

@@ -22,7 +22,8 @@ from kgrl.envs import EnvSpec, is_minigrid, make_env
 from kgrl.errors import ConfigError, KgrlError, ObservationSpaceError
 from kgrl.experiments.config import DISCRETE_ONLY_METHODS, RunConfig
 from kgrl.experiments.sac_setup import sac_algo_kwargs
-from kgrl.knowledge.base import Knowledge, evaluate_knowledge, resolve
+from kgrl.knowledge.base import Knowledge, evaluate_knowledge, space_shapes
+from kgrl.knowledge.resolve import resolve
 from kgrl.loading import policy_knowledge
 from kgrl.nn.extractors import MiniGridCNN
 from kgrl.policies.actor_critic import KGRLActorCriticPolicy
@@ -203,7 +204,7 @@ def check_knowledge_fits(model: BaseAlgorithm, cfg: RunConfig) -> None:
         with th.no_grad():
             evaluate_knowledge(knowledge, obs, size)
     except KgrlError as e:
-        shape = observation_shapes(probe.observation_space)
+        shape = space_shapes(probe.observation_space)
         raise ObservationSpaceError(
             f"the knowledge cannot act on {cfg.env}, whose observations are {shape}: {e}"
         ) from e
@@ -217,15 +218,9 @@ def eval_deterministic(cfg: RunConfig) -> bool:
     return True if cfg.deterministic_eval is None else cfg.deterministic_eval
 
 
-def observation_shapes(space: gym.Space) -> dict[str, tuple[int, ...]] | tuple[int, ...] | None:
-    if isinstance(space, gym.spaces.Dict):
-        return {k: tuple(v.shape or ()) for k, v in space.spaces.items()}
-    return None if space.shape is None else tuple(space.shape)
-
-
 def check_observation_space(trained: gym.Space, env_space: gym.Space, trained_env: str, env_id: str) -> None:
     """Raise :class:`ObservationSpaceError` if a model trained on ``trained`` cannot read ``env_space``."""
-    mine, theirs = observation_shapes(trained), observation_shapes(env_space)
+    mine, theirs = space_shapes(trained), space_shapes(env_space)
     if mine != theirs or type(trained) is not type(env_space):
         hint = (
             " (FetchReachModified-v4 is Reach with PickAndPlace's 25-dim layout, for transfer between the two)"

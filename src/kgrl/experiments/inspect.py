@@ -130,7 +130,8 @@ def export_run(run_dir: str | Path | RunDir, name: str, out: str | Path | None =
 
     :param out: the ``.kgrl`` file (default: ``NAME.kgrl`` in the current directory).
     """
-    from kgrl.knowledge.learned import ARTIFACT_SUFFIX, export_agent, save_artifact
+    from kgrl.knowledge.learned import ARTIFACT_SUFFIX, save_artifact
+    from kgrl.policies.export import export_agent
 
     run = as_run_dir(run_dir)
     cfg = run.read_config()

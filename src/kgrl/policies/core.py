@@ -23,7 +23,8 @@ from stable_baselines3.common.type_aliases import PyTorchObs
 from torch import nn
 from torch.nn import functional as F
 
-from kgrl.knowledge.base import Knowledge, Obs, evaluate_knowledge, evaluate_stacked, resolve
+from kgrl.knowledge.base import Knowledge, Obs, evaluate_knowledge, evaluate_stacked
+from kgrl.knowledge.resolve import resolve
 from kgrl.nn.attention import KnowledgeKeys
 from kgrl.nn.distributions import (
     KGRLCategoricalDistribution,

@@ -35,7 +35,8 @@ from torch import nn
 from torch.nn import functional as F
 
 from kgrl.errors import ConfigError
-from kgrl.knowledge.base import Knowledge, evaluate_stacked, resolve, spec_names
+from kgrl.knowledge.base import Knowledge, evaluate_stacked
+from kgrl.knowledge.resolve import resolve, spec_names
 from kgrl.policies.core import actor_critic_latents, actor_latent, policy_obs
 
 A2T_HIDDEN = 64  # the authors' A2T attention: one hidden layer of 64 units

@@ -1,6 +1,6 @@
 """``KnowledgePolicy``: act with the knowledge alone (the paper's BC baseline, section 5).
 
-The knowledge set is combined into one (:func:`kgrl.knowledge.base.as_one`: KG1+KG2+KG3 on MiniGrid,
+The knowledge set is combined into one (:func:`kgrl.knowledge.resolve.as_one`: KG1+KG2+KG3 on MiniGrid,
 KG1+KG2 on Fetch, A.1.4 and A.2.3). A mask becomes a uniform choice among the suggested actions (any
 action where nothing is suggested); a probability output is sampled as it is; a Gaussian is sampled,
 or acts at its mean when evaluated greedily (greedy discrete actions take the most probable action,
@@ -17,7 +17,8 @@ import torch as th
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import PyTorchObs
 
-from kgrl.knowledge.base import Knowledge, as_one, as_policy, resolve
+from kgrl.knowledge.base import Knowledge, as_policy
+from kgrl.knowledge.resolve import as_one, resolve
 from kgrl.policies.core import action_size
 
 
