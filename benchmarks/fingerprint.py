@@ -1,7 +1,7 @@
 """Fingerprints of short trainings, one per method: compare two commits on one machine.
 
 Each case trains through ``kgrl train`` (a fresh process, so nothing is shared between cases), then
-hashes what the run wrote: every tensor of ``model.zip``, the returns in ``eval.json`` and the
+hashes what the run wrote: every tensor of ``model.zip``, the whole ``eval.json`` and the
 non-timing columns of ``progress.csv``. A refactor that keeps behaviour keeps every hash. Hashes are
 comparable only on one machine: torch's kernels round differently on other CPUs.
 
@@ -52,8 +52,8 @@ def _digest(run_dir: Path) -> dict[str, str]:
                 h.update(key.encode())
                 h.update(value.detach().cpu().numpy().tobytes())
     out["params"] = h.hexdigest()[:16]
-    returns = json.loads((run_dir / "eval.json").read_text()).get("returns")
-    out["eval"] = hashlib.sha256(json.dumps(returns).encode()).hexdigest()[:16]
+    evaluation = json.loads((run_dir / "eval.json").read_text())  # returns, and what they were scored with
+    out["eval"] = hashlib.sha256(json.dumps(evaluation, sort_keys=True).encode()).hexdigest()[:16]
     progress = run_dir / "progress.csv"
     if progress.is_file() and progress.stat().st_size:
         with progress.open() as f:

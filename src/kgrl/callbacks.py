@@ -12,6 +12,8 @@ from stable_baselines3.common.buffers import DictRolloutBuffer, RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
+from kgrl.policies.protocols import ReportsWeights
+
 
 def _flat(x: np.ndarray) -> np.ndarray:
     """``(steps, envs, *shape)`` as ``(steps * envs, *shape)``."""
@@ -70,7 +72,7 @@ class AttentionLogger(BaseCallback):
 
     def _record(self, obs: Any) -> None:
         policy = self.model.policy
-        if obs is None or not hasattr(policy, "knowledge_weights"):
+        if obs is None or not isinstance(policy, ReportsWeights):
             return
         weights = policy.knowledge_weights(obs)
         self.last = {name: float(np.mean(w)) for name, w in weights.items()}

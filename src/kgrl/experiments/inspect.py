@@ -27,6 +27,7 @@ from kgrl.experiments.run_dir import RunDir, as_run_dir, eval_stem
 from kgrl.explain import AttentionTrace
 from kgrl.loading import load
 from kgrl.policies.core import KnowledgeSetMixin
+from kgrl.policies.protocols import HoldsKnowledge
 from kgrl.version import __version__
 
 
@@ -67,7 +68,7 @@ def evaluate_model(
     return dataclasses.replace(
         result,
         env=env_id or cfg.env,
-        knowledge=policy.knowledge_names if isinstance(policy, KnowledgeSetMixin) else [],
+        knowledge=policy.knowledge_names if isinstance(policy, HoldsKnowledge) else [],
         seed=eval_seed - EVAL_SEED_OFFSET,
         goal_scale=cfg.goal_scale,
         inner=inner,
