@@ -25,7 +25,7 @@ from benchmarks.common import DOORKEY_8, build, collect_observations, median, pr
 from kgrl.knowledge.base import Knowledge
 from kgrl.knowledge.minigrid import get_key, go_to_goal, open_door
 from kgrl.nn.distributions import KGRLCategoricalDistribution
-from kgrl.policies.core import KGRLHead
+from kgrl.policies.core import DiscreteKGRLHead
 
 RULES = (get_key, open_door, go_to_goal)
 
@@ -69,12 +69,12 @@ def copies(n: int) -> list[Knowledge]:
     ]
 
 
-def make_head(knowledge: list[Knowledge], latent_dim: int = 64) -> KGRLHead:
+def make_head(knowledge: list[Knowledge], latent_dim: int = 64) -> DiscreteKGRLHead:
     """A KGRL head as the MiniGrid preset builds it (d_k 8, query and key on the 64-unit actor layer)."""
-    return KGRLHead(knowledge, gym.spaces.Discrete(7), latent_dim=latent_dim, features_dim=64, d_k=8)
+    return DiscreteKGRLHead(knowledge, gym.spaces.Discrete(7), latent_dim=latent_dim, features_dim=64, d_k=8)
 
 
-def batch_variants(head: KGRLHead, obs: th.Tensor) -> dict[str, Callable[[], Any]]:
+def batch_variants(head: DiscreteKGRLHead, obs: th.Tensor) -> dict[str, Callable[[], Any]]:
     """The functions timed at one batch size: each rule, the three, attention+mixture, the whole head."""
     b = obs.shape[0]
     latent, inner = th.randn(b, 64), th.randn(b, 7)
@@ -83,9 +83,7 @@ def batch_variants(head: KGRLHead, obs: th.Tensor) -> dict[str, Callable[[], Any
     dist = KGRLCategoricalDistribution(7)
     fns: dict[str, Callable[[], Any]] = {k.name: (lambda k=k: k(obs, 7)) for k in RULES}
     fns["3 rules"] = lambda: [k(obs, 7) for k in RULES]
-    fns["attention+mixture"] = lambda: dist.proba_distribution(
-        inner, th.softmax(head.attention(latent)[0], dim=-1), klp
-    )
+    fns["attention+mixture"] = lambda: dist.proba_distribution(inner, head.attention(latent)[0], klp)
     fns["KGRLHead.distribution"] = lambda: head.distribution(obs, latent, inner)
     return fns
 

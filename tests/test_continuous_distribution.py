@@ -12,7 +12,7 @@ from stable_baselines3.common.distributions import SquashedDiagGaussianDistribut
 
 from kgrl.knowledge.base import Knowledge
 from kgrl.nn.distributions import KGRLSquashedMixtureDistribution
-from kgrl.policies.core import KGRLHead
+from kgrl.policies.core import ContinuousKGRLHead
 
 # Three 1-D components (inner first) far enough apart that a wrong weight or tanh correction shows.
 LOG_W_1D = th.log_softmax(th.tensor([[0.2, 1.0, -0.5]], dtype=th.float64), dim=1)
@@ -132,14 +132,14 @@ def _toward(obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
 BOX = gym.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
 
 
-def _head() -> KGRLHead:
+def _head() -> ContinuousKGRLHead:
     th.manual_seed(5)
     k1 = Knowledge("toward", _toward, "gaussian", action_dim=2)
     k2 = Knowledge("away", lambda o: (-_toward(o)[0], _toward(o)[1]), "gaussian", action_dim=2)
-    return KGRLHead([k1, k2], BOX, latent_dim=8, features_dim=8, d_k=4, key_query_arch=[16])
+    return ContinuousKGRLHead([k1, k2], BOX, latent_dim=8, features_dim=8, d_k=4, key_query_arch=[16])
 
 
-def _grads(head: KGRLHead) -> dict[str, float]:
+def _grads(head: ContinuousKGRLHead) -> dict[str, float]:
     return {
         "keys": sum(float(p.grad.abs().sum()) for p in head.keys.parameters() if p.grad is not None),
         "query": sum(float(p.grad.abs().sum()) for p in head.query_net.parameters() if p.grad is not None),

@@ -10,7 +10,7 @@ from torch.distributions import Categorical
 from kgrl.knowledge import Knowledge
 from kgrl.nn.attention import KnowledgeKeys, knowledge_name, param_name
 from kgrl.nn.distributions import KGRLCategoricalDistribution
-from kgrl.policies.core import KGRLHead
+from kgrl.policies.core import DiscreteKGRLHead
 
 A = 5
 
@@ -32,12 +32,12 @@ KNOWLEDGE = [
 ]
 
 
-def make_head(knowledge=KNOWLEDGE, **kw) -> KGRLHead:
+def make_head(knowledge=KNOWLEDGE, **kw) -> DiscreteKGRLHead:
     th.manual_seed(0)
-    return KGRLHead(knowledge, gym.spaces.Discrete(A), latent_dim=6, features_dim=6, d_k=4, **kw)
+    return DiscreteKGRLHead(knowledge, gym.spaces.Discrete(A), latent_dim=6, features_dim=6, d_k=4, **kw)
 
 
-def mixture(head: KGRLHead, latent: th.Tensor, inner_logits: th.Tensor) -> KGRLCategoricalDistribution:
+def mixture(head: DiscreteKGRLHead, latent: th.Tensor, inner_logits: th.Tensor) -> KGRLCategoricalDistribution:
     return head.distribution(latent, latent, inner_logits)
 
 

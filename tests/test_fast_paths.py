@@ -22,7 +22,7 @@ from kgrl.knowledge import Knowledge, get_knowledge
 from kgrl.knowledge.minigrid import DOOR, DOOR_OPEN, FORWARD, GOAL, KEY, LEFT, PICKUP, RIGHT, TOGGLE
 from kgrl.nn import MiniGridCNN
 from kgrl.nn.extractors import MaxPool2x2
-from kgrl.policies.core import KGRLHead
+from kgrl.policies.core import DiscreteKGRLHead
 from tests.user_knowledge import CALLS
 
 
@@ -137,8 +137,8 @@ def test_gaussian_check_names_the_bad_part():
         k(th.zeros(2, 1), 3)
 
 
-def _head(knowledge, beta: str = "one") -> KGRLHead:
-    return KGRLHead(knowledge, gym.spaces.Discrete(3), latent_dim=4, features_dim=4, d_k=2, beta=beta)
+def _head(knowledge, beta: str = "one") -> DiscreteKGRLHead:
+    return DiscreteKGRLHead(knowledge, gym.spaces.Discrete(3), latent_dim=4, features_dim=4, d_k=2, beta=beta)
 
 
 @pytest.mark.parametrize("beta", ["one", "norm"])
@@ -224,7 +224,7 @@ def test_knowledge_is_called_once_per_rollout_in_training() -> None:
 
 
 def test_cached_outputs_serve_only_their_own_batch() -> None:
-    head = KGRLHead(
+    head = DiscreteKGRLHead(
         [get_knowledge("go_to_goal")], gym.spaces.Discrete(7), latent_dim=4, features_dim=4, d_k=4, beta="one"
     )
     obs = th.zeros(3, 3, 7, 7)

@@ -549,7 +549,7 @@ def test_closed_handover_acts_with_the_knowledge_and_measurement_rows_act_greedi
 
     model = tiny_sac(["move_to_goal"], algo=InnerPolicySAC, handover_episodes=0.2)
     actor = model.actor
-    assert not model.handover_open and not actor.inner_may_act  # closed until the inner policy earns it
+    assert not model.handover_open and actor.acting_left_out == {"inner"}  # closed until the inner policy earns it
     obs = model.policy.obs_to_tensor(make_env(REACH, n_envs=3, seed=5).reset())[0]
     with th.no_grad():
         dist = actor.get_distribution(obs)
@@ -561,13 +561,13 @@ def test_closed_handover_acts_with_the_knowledge_and_measurement_rows_act_greedi
         th.testing.assert_close(actor(obs, deterministic=True), means[:, 1])
         weights = model.policy.knowledge_weights(obs)  # what the agent acts by: the inner policy's is 0
         assert (weights["inner"] == 0).all() and np.allclose(weights["move_to_goal"], 1.0)
-        actor.episode_kinds = np.array([TRAIN, MEASURE_INNER, MEASURE_KNOWLEDGE])
-        actions = actor(obs, deterministic=False)
-        actor.episode_kinds = None
+        model._episode_kinds = np.array([TRAIN, MEASURE_INNER, MEASURE_KNOWLEDGE])
+        with actor.acting_rows(*model._episode_acting()):
+            actions = actor(obs, deterministic=False)
     th.testing.assert_close(actions[1], means[1, 0])  # the inner policy alone, at its mean
     th.testing.assert_close(actions[2], means[2, 1])  # the knowledge alone, at its mean
     assert not th.allclose(actions[0], means[0, 1])  # a training row samples
-    actor.inner_may_act = True  # open: the attention chooses among all components again
+    actor.leave_out_when_acting(())  # open: the attention chooses among all components again
     weights = model.policy.knowledge_weights(obs)
     np.testing.assert_allclose(weights["inner"], log_w[:, 0].exp().numpy(), rtol=1e-6)
     with th.no_grad():
@@ -591,10 +591,10 @@ def test_handover_opens_when_the_inner_policy_scores_as_well_as_the_knowledge():
     for _ in range(3):
         episode(2, -20.0)  # the knowledge alone
         episode(1, -50.0)  # the inner policy alone, worse
-    assert not model.handover_open and not model.actor.inner_may_act
+    assert not model.handover_open and model.actor.acting_left_out == {"inner"}
     for ret in (-25.0, -15.0, -10.0):  # its last 3 average -16.7 >= the knowledge's -20
         episode(1, ret)
-    assert model.handover_open and model.actor.inner_may_act
+    assert model.handover_open and not model.actor.acting_left_out
     assert model._handover_returns["knowledge"] == [-20.0] * 3
     for _ in range(3):
         episode(1, -45.0)  # it got worse again: the knowledge takes back over
@@ -624,7 +624,7 @@ def test_handover_state_survives_save_and_load(tmp_path):
     model.handover_open = True
     model.save(tmp_path / "model.zip")
     loaded = load(tmp_path / "model.zip", "sac")
-    assert loaded.handover_open and loaded.actor.inner_may_act and loaded.handover_episodes == 0.3
+    assert loaded.handover_open and not loaded.actor.acting_left_out and loaded.handover_episodes == 0.3
     assert loaded._handover_returns == model._handover_returns
     # Loaded with another number of envs, it measures per env as before, from fresh episodes.
     more = load(tmp_path / "model.zip", "sac", env=make_env(REACH, n_envs=2, seed=3))

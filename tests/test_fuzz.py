@@ -15,14 +15,13 @@ import torch as th
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
-from torch.nn import functional as F
 
 from kgrl.errors import KnowledgeOutputError
 from kgrl.knowledge import Knowledge
 from kgrl.knowledge.base import validate_output
 from kgrl.knowledge.minigrid import get_key, go_to_goal, open_door
 from kgrl.nn.distributions import KGRLCategoricalDistribution, KGRLSquashedMixtureDistribution
-from kgrl.policies.core import KGRLHead
+from kgrl.policies.core import DiscreteKGRLHead
 
 FUZZ = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 wide = st.floats(-1e4, 1e4, allow_nan=False, width=32)
@@ -36,12 +35,12 @@ def tensor(shape, elements=wide) -> st.SearchStrategy[th.Tensor]:
 def discrete_mixtures(draw):
     b, n, a = draw(st.integers(1, 8)), draw(st.integers(0, 4)), draw(st.integers(2, 7))
     inner = draw(tensor((b, a)))
-    weights = F.softmax(draw(tensor((b, 1 + n))), dim=-1)
+    scores = draw(tensor((b, 1 + n)))
     # Knowledge probabilities: random non-negative rows (exact zeros and one-hots included), normalised.
     raw = draw(tensor((b, n, a), st.sampled_from([0.0, 0.0, 1.0, 1e-30, 0.5, 3.0, 1e4])))
     raw[..., 0] += (raw.sum(-1) == 0).float()  # a row of zeros is no distribution: give it one action
     knowledge = raw / raw.sum(-1, keepdim=True)
-    return KGRLCategoricalDistribution(a).proba_distribution(inner, weights, knowledge)
+    return KGRLCategoricalDistribution(a).proba_distribution(inner, scores, knowledge)
 
 
 @FUZZ
@@ -63,11 +62,11 @@ def test_discrete_mixture_stays_a_distribution(d):
 @st.composite
 def squashed_mixtures(draw):
     b, j, dim = draw(st.integers(1, 8)), draw(st.integers(1, 4)), draw(st.integers(1, 4))
-    log_w = F.log_softmax(draw(tensor((b, j))), dim=-1)
+    scores = draw(tensor((b, j)))
     means = draw(tensor((b, j, dim), st.floats(-100, 100, width=32)))
     # SB3's SAC actor clamps its log-std to [-20, 2]; knowledge gives a fixed one in that range.
     log_stds = draw(tensor((b, j, dim), st.floats(-20, 2, width=32)))
-    return KGRLSquashedMixtureDistribution(dim).proba_distribution(log_w, means, log_stds)
+    return KGRLSquashedMixtureDistribution(dim).proba_distribution(scores, means, log_stds)
 
 
 @FUZZ
@@ -92,7 +91,7 @@ def test_kgrl_head_on_random_minigrid_views(images, beta, temperature):
     """The rules on arbitrary 7x7 views (any objects anywhere), through the head: a valid policy."""
     obs = th.from_numpy(images)
     obs[:, 2] %= 3  # door states 0-2
-    head = KGRLHead(
+    head = DiscreteKGRLHead(
         [get_key, open_door, go_to_goal],
         gym.spaces.Discrete(7),
         latent_dim=16,

@@ -2,7 +2,7 @@
 
 In the mixture of eq. 4 the inner policy only gets a gradient on the samples where it is the component
 chosen, so while the agent follows its knowledge the inner policy barely learns; when the attention
-later moves to it, it starts from scratch (measured on FetchReach: BENCHMARKS.md). This algorithm is
+later moves to it, it starts from scratch. This algorithm is
 SB3's ``SAC`` with one more step after each of SAC's gradient steps: the SAC actor loss of the inner
 policy alone,
 
@@ -17,9 +17,10 @@ The handover (``handover_episodes > 0``; the Fetch presets use 0.2) keeps the kn
 the inner policy has shown, over whole episodes, that it can act alone. A fraction of the training
 episodes is run greedily by the inner policy alone, as many greedily by the knowledge alone (while the
 handover is closed), and the inner policy acts only once its last ``handover_window`` episodes average at
-least the knowledge's last ``handover_window`` returns. The critic cannot decide this: on FetchReach it
-rates the inner policy's actions higher, one step at a time, while the inner policy alone still fails
-(BENCHMARKS.md, issue 14). Everything trains as before; only which component acts is gated.
+least the knowledge's last ``handover_window`` returns. The critic cannot decide this: it scores one step at
+a time, and can rate the inner policy's actions higher while the inner policy alone still fails whole
+episodes. The losses are SAC's and the inner step's either way; the handover gates only which component acts
+(:meth:`kgrl.policies.sac.KGRLActor.leave_out_when_acting` and ``acting_rows``).
 
 This is kgrl's addition, not the paper's method: plain ``SAC`` with ``KGRLSACPolicy`` is the paper's.
 It is built as sb3-contrib builds its algorithms (a subclass whose ``train`` adds to SAC's), with SB3
@@ -53,7 +54,7 @@ class InnerPolicySAC(SAC):
         default for its own temperature.
     :param inner_ent_coef_init: the inner temperature's initial value.
     :param handover_episodes: the fraction of episodes, each, that measure the inner policy alone and
-        the knowledge alone; 0 (the default here) acts as before, with no measurement episodes.
+        the knowledge alone; 0 (the default here): no measurement episodes, and every component may act.
     :param handover_window: how many of the newest measured episodes of each kind are compared.
     :param inner_batch: ``"fresh"`` (the default): each inner step draws a replay batch of its own;
         ``"shared"``: it takes the batch SAC's gradient step of the same index drew (one replay sample
@@ -110,7 +111,11 @@ class InnerPolicySAC(SAC):
             self._episode_kinds = np.full(self.n_envs, TRAIN, dtype=np.int64)
             self._episode_return = np.zeros(self.n_envs)
             self._episode_counted = np.zeros(self.n_envs, dtype=bool)
-        self.actor.inner_may_act = self.handover_open  # type: ignore[attr-defined]
+        self._sync_handover()
+
+    def _sync_handover(self) -> None:
+        """The actor acts without the inner policy while the handover is closed."""
+        self.actor.leave_out_when_acting(() if self.handover_open else ("inner",))  # type: ignore[attr-defined]
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_inner_dist"]
@@ -136,12 +141,21 @@ class InnerPolicySAC(SAC):
         return out
 
     def _sample_action(self, learning_starts: int, action_noise: Any = None, n_envs: int = 1) -> Any:
-        if self.handover_episodes > 0:
-            self.actor.episode_kinds = self._episode_kinds  # type: ignore[attr-defined]
-        try:
+        if self.handover_episodes == 0:
             return super()._sample_action(learning_starts, action_noise, n_envs)
-        finally:
-            self.actor.episode_kinds = None  # type: ignore[attr-defined]
+        with self.actor.acting_rows(*self._episode_acting()):  # type: ignore[attr-defined]
+            return super()._sample_action(learning_starts, action_noise, n_envs)
+
+    def _episode_acting(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(may_act (n_envs, 1 + n), greedy (n_envs,))`` of each env's episode: a training episode acts with
+        the components the handover allows, a measurement episode greedily with the inner policy alone or
+        with the knowledge alone."""
+        kinds = self._episode_kinds
+        n_knowledge = len(self.policy.knowledge_names)  # type: ignore[union-attr]
+        inner_may_act = "inner" not in self.actor.acting_left_out  # type: ignore[attr-defined]
+        inner = np.where(kinds == TRAIN, inner_may_act, kinds == MEASURE_INNER)
+        knowledge = np.repeat((kinds != MEASURE_INNER)[:, None], n_knowledge, axis=1)
+        return np.concatenate([inner[:, None], knowledge], axis=1), kinds != TRAIN
 
     def _store_transition(
         self, replay_buffer: Any, buffer_action: Any, new_obs: Any, reward: Any, dones: Any, infos: Any
@@ -173,7 +187,7 @@ class InnerPolicySAC(SAC):
         inner, knowledge = self._handover_returns["inner"], self._handover_returns["knowledge"]
         if len(inner) == self.handover_window and len(knowledge) == self.handover_window:
             self.handover_open = bool(np.mean(inner) >= np.mean(knowledge))
-            self.actor.inner_may_act = self.handover_open  # type: ignore[attr-defined]
+            self._sync_handover()
         if dones.any():
             self.logger.record("rollout/handover_open", int(self.handover_open))
             for kind, returns in self._handover_returns.items():
@@ -196,8 +210,12 @@ class InnerPolicySAC(SAC):
     @contextlib.contextmanager
     def _sac_batches(self) -> Iterator[list[Any]]:
         """With ``inner_batch="shared"``, the replay batches SAC's own updates draw, recorded as they are
-        drawn (the buffer's ``sample`` is wrapped meanwhile, then put back as it was); else an empty list:
-        each inner step draws its own."""
+        drawn; else an empty list: each inner step draws its own.
+
+        SAC's ``train`` draws its batches inside its loop and hands them to no one, so, for the block, the
+        buffer's ``sample`` is wrapped by one that records what it returns, then put back as it was. Taking
+        the batches from SAC itself would mean a copy of SB3's ``SAC.train``.
+        """
         batches: list[Any] = []
         if self.inner_batch != "shared":
             yield batches

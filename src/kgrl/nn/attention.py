@@ -5,6 +5,10 @@ Scores are ``u . k`` (the paper) or the cosine of the angle between them, divide
 and the weights are their softmax over ``{inner} + knowledge``. Keys live in a ``ParameterDict``
 indexed by name, so the set is order-invariant and can gain or lose members (new members get fresh
 keys; the others keep theirs).
+
+Which components may act is one boolean mask, inner first, ``(1 + n,)`` or one row per state ``(B, 1 + n)``:
+a component that may not act gets the score ``-inf``, so the softmax renormalises the weights over the
+others (:func:`mask_scores`).
 """
 
 from __future__ import annotations
@@ -91,3 +95,26 @@ class KnowledgeKeys(nn.Module):
         s_g = query @ keys.T
         scores = th.cat([s_in, s_g], dim=-1)
         return scores if self.temperature == 1.0 else scores / self.temperature
+
+
+def mask_scores(scores: th.Tensor, may_act: th.Tensor | None) -> th.Tensor:
+    """``scores`` with ``-inf`` where a component may not act, so that their softmax renormalises over the
+    others.
+
+    :param scores: ``(B, 1 + n)`` attention scores, or anything the softmax turns into the weights (the
+        log-weights themselves: a softmax is unchanged by a shift of each row).
+    :param may_act: boolean, broadcastable to ``scores`` (``(1 + n,)`` or ``(B, 1 + n)``); None: all may act.
+    """
+    return scores if may_act is None else scores.masked_fill(~may_act, -th.inf)
+
+
+def restrict_log_weights(log_weights: th.Tensor, may_act: th.Tensor) -> th.Tensor:
+    """Log-weights renormalised over the components that may act (:func:`mask_scores` then a log-softmax);
+    a row where no component with a weight may act keeps its own log-weights, so that something acts.
+
+    :param log_weights: ``(B, J)`` log-weights (rows log-sum to 0).
+    :param may_act: boolean, broadcastable to ``log_weights``.
+    """
+    out = th.log_softmax(mask_scores(log_weights, may_act), dim=1)
+    none_left = ~th.isfinite(out).any(dim=1)
+    return th.where(none_left.unsqueeze(1), log_weights, out)

@@ -11,6 +11,11 @@ density of the mixture of squashed Gaussians at the action taken::
 
 The authors' released code uses an inexact log-probability and samples in deterministic mode; we do
 neither. Deterministic actions are the mean of the highest-weight component.
+
+Both mixtures take the attention's scores ``(B, 1 + n)`` (inner first; ``-inf`` for a component that may not
+act, :func:`kgrl.nn.attention.mask_scores`) and turn them into their weights themselves: the categorical
+needs the weights, the squashed mixture their logarithm, and each computes the one it needs from the scores
+directly rather than one from the other.
 """
 
 from __future__ import annotations
@@ -21,6 +26,8 @@ import torch as th
 from stable_baselines3.common.distributions import Distribution, TanhBijector
 from torch import nn
 from torch.nn import functional as F
+
+from kgrl.nn.attention import restrict_log_weights
 
 # Suggested actions on the bounds would sit at atanh(+-1) = inf in pre-tanh space.
 ATANH_CLIP = 1.0 - 1e-6
@@ -57,13 +64,14 @@ class KGRLCategoricalDistribution(_FromParams):
         return nn.Linear(latent_dim, self.action_dim)
 
     def proba_distribution(  # type: ignore[override]
-        self, inner_logits: th.Tensor, weights: th.Tensor, knowledge_probs: th.Tensor
+        self, inner_logits: th.Tensor, scores: th.Tensor, knowledge_probs: th.Tensor
     ) -> KGRLCategoricalDistribution:
         """
         :param inner_logits: ``(B, A)`` logits of the inner policy.
-        :param weights: ``(B, 1 + n)`` attention weights (rows sum to 1), inner first.
+        :param scores: ``(B, 1 + n)`` attention scores, inner first; the weights are their softmax.
         :param knowledge_probs: ``(B, n, A)`` probabilities of each knowledge.
         """
+        weights = F.softmax(scores, dim=-1)
         components = th.cat([F.softmax(inner_logits, dim=-1).unsqueeze(1), knowledge_probs], dim=1)
         self.weights = weights
         self.probs = th.bmm(weights.unsqueeze(1), components).squeeze(1)  # (B, A)
@@ -120,13 +128,30 @@ class KGRLSquashedMixtureDistribution(_FromParams):
         return nn.Linear(latent_dim, self.action_dim)
 
     def proba_distribution(  # type: ignore[override]
-        self, log_weights: th.Tensor, means: th.Tensor, log_stds: th.Tensor
+        self, scores: th.Tensor, means: th.Tensor, log_stds: th.Tensor
     ) -> KGRLSquashedMixtureDistribution:
-        self.log_weights = log_weights
+        """
+        :param scores: ``(B, J)`` attention scores, inner first; the log-weights are their log-softmax.
+        :param means: ``(B, J, D)`` pre-tanh means of the components.
+        :param log_stds: their log-stds, broadcastable to ``means``.
+        """
+        self.log_weights = F.log_softmax(scores, dim=-1)
         self.means = means
         self.log_stds = log_stds.expand_as(means)
         self.gaussian_actions = None
         return self
+
+    def restrict(self, may_act: th.Tensor) -> None:
+        """Act only with the components ``may_act`` allows: the weights renormalised over them
+        (:func:`~kgrl.nn.attention.restrict_log_weights`; a row where none of them has a weight keeps its own).
+
+        It renormalises the log-weights (the distribution does not keep the scores they came from): the same
+        weights as masking those scores, up to rounding.
+
+        :param may_act: boolean ``(J,)`` or ``(B, J)``, inner first.
+        """
+        if self.log_weights.shape[1] > 1:  # with the inner policy alone there is nothing to choose
+            self.log_weights = restrict_log_weights(self.log_weights, may_act)
 
     def log_prob(self, actions: th.Tensor, gaussian_actions: th.Tensor | None = None) -> th.Tensor:
         """Exact mixture log-density at ``actions`` in (-1, 1), ``(B,)``.

@@ -25,6 +25,7 @@ from kgrl.policies.core import (
     actor_critic_latents,
     actor_latent,
     kgrl_kwargs,
+    make_head,
 )
 
 
@@ -80,7 +81,7 @@ class KGRLActorCriticPolicy(KnowledgeSetMixin, ActorCriticPolicy):
     def _build(self, lr_schedule: Schedule) -> None:
         super()._build(lr_schedule)
         kw = dict(self._kgrl_kwargs)
-        self.kgrl = KGRLHead(
+        self.kgrl: KGRLHead = make_head(
             kw.pop("knowledge"),
             self.action_space,
             latent_dim=self.mlp_extractor.latent_dim_pi,

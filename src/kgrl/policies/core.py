@@ -1,6 +1,7 @@
 """The part of the KGRL actor that every policy shares: query, inner key, knowledge keys, knowledge.
 
-:class:`KGRLHead` turns a batch of observations plus the actor's latent code into the mixture
+A head (:func:`make_head`: :class:`DiscreteKGRLHead` or :class:`ContinuousKGRLHead`, which share
+:class:`KGRLHead`) turns a batch of observations plus the actor's latent code into the mixture
 distribution of :mod:`kgrl.nn.distributions`. Policies for SB3's algorithms own one and call it
 wherever SB3 would build its action distribution. :class:`KnowledgeSetMixin` is the knowledge-set
 API every such policy offers (``knowledge_names``, ``set_knowledge``, ``knowledge_weights`` and the
@@ -11,8 +12,8 @@ share in ``common/maskable/``.
 from __future__ import annotations
 
 import warnings
-from collections.abc import Sequence
-from typing import Any, ClassVar
+from collections.abc import Collection, Sequence
+from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import gymnasium as gym
 import numpy as np
@@ -24,7 +25,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from kgrl.knowledge.base import Knowledge, Obs, evaluate_knowledge, evaluate_stacked, resolve
-from kgrl.nn.attention import KnowledgeKeys
+from kgrl.nn.attention import KnowledgeKeys, mask_scores, restrict_log_weights
 from kgrl.nn.distributions import (
     KGRLCategoricalDistribution,
     KGRLSquashedMixtureDistribution,
@@ -81,7 +82,13 @@ def policy_obs(policy: BasePolicy, obs: np.ndarray | dict | PyTorchObs) -> PyTor
 
 
 class KGRLHead(nn.Module):
-    """Query, inner key and knowledge keys, and the knowledge themselves.
+    """What the discrete and the continuous head share: query, inner key, knowledge keys by name, the
+    knowledge, and the mask of which components may act.
+
+    Build one with :func:`make_head`, which picks :class:`DiscreteKGRLHead` or :class:`ContinuousKGRLHead`
+    for the action space; each builds its own mixture (eq. 3, eq. 4) from the scores computed here.
+    The query, inner-key and key modules are this module's own children, so a policy's state dict names
+    them ``kgrl.query_net``, ``kgrl.inner_key_net`` and ``kgrl.keys.keys.<name>`` whichever head it has.
 
     :param knowledge: the external knowledge (names, ``module:function`` or :class:`Knowledge`).
     :param action_space: the policy's action space (Discrete or 1-D Box).
@@ -93,10 +100,13 @@ class KGRLHead(nn.Module):
     :param similarity: ``"dot"`` (paper) or ``"cosine"``.
     :param temperature: softmax temperature of the attention.
     :param beta: for mask knowledge, ``pi_g = softmax(beta * mask)`` with ``beta = 1`` (``"one"``,
-        paper) or ``beta = |u| |k_g|`` (``"norm"``, the later KIAN version).
+        paper) or ``beta = |u| |k_g|`` (``"norm"``, the later KIAN version); read by the discrete head,
+        recorded by both (a policy saves the options it was given).
     :param key_query_arch: hidden sizes of separate query and inner-key MLPs (ReLU), or None.
     :param observation_space: the policy's; knowledge made for another (an exported agent) is refused.
     """
+
+    discrete: ClassVar[bool]
 
     def __init__(
         self,
@@ -112,13 +122,19 @@ class KGRLHead(nn.Module):
         key_query_arch: Sequence[int] | None = None,
         observation_space: gym.Space | None = None,
     ):
+        if type(self) is KGRLHead:
+            raise TypeError(
+                "KGRLHead is the part the discrete and the continuous head share; build a head with "
+                "make_head(knowledge, action_space, ...), or DiscreteKGRLHead / ContinuousKGRLHead"
+            )
         super().__init__()
         self.observation_space = observation_space
         if beta not in BETAS:
             raise ValueError(f"beta must be one of {BETAS}, got {beta!r}")
         self.action_space = action_space
         self.n_actions, self.action_dim = action_size(action_space)
-        self.discrete = self.n_actions is not None
+        if self.discrete != (self.n_actions is not None):
+            raise TypeError(f"{type(self).__name__} does not act in {action_space}; build the head with make_head")
         self.beta = beta
         self.key_query_arch = None if key_query_arch is None else list(key_query_arch)
         self.reads_features = key_query_arch is not None
@@ -127,18 +143,20 @@ class KGRLHead(nn.Module):
         self.query_net = nn.Sequential(*create_mlp(in_dim, d_k, arch, nn.ReLU))
         self.inner_key_net = nn.Sequential(*create_mlp(in_dim, d_k, arch, nn.ReLU))
         self.knowledge: list[Knowledge] = []
-        self.use_inner = True
+        # The components that may not act in any pass, by name (so that the set can change): set_inner.
+        self._left_out: frozenset[str] = frozenset()
+        self._cached: tuple[Obs, Any] | None = None
         self.keys = KnowledgeKeys([], d_k, similarity, temperature)
         self.set_knowledge(knowledge, warn_new=False)
-        if not self.discrete:
-            low = th.as_tensor(np.asarray(action_space.low), dtype=th.float32)
-            high = th.as_tensor(np.asarray(action_space.high), dtype=th.float32)
-            self.register_buffer("_low", low, persistent=False)
-            self.register_buffer("_span", high - low, persistent=False)
 
     @property
     def names(self) -> list[str]:
         return [k.name for k in self.knowledge]
+
+    @property
+    def components(self) -> list[str]:
+        """The mixture's components in the order of the scores: ``"inner"``, then the knowledge."""
+        return ["inner", *self.names]
 
     def config(self, options: Sequence[str] | None = None) -> dict[str, Any]:
         """The head's constructor options, knowledge by name: what a saved policy records.
@@ -162,7 +180,7 @@ class KGRLHead(nn.Module):
         """
         self.cache_outputs(None)  # outputs of another set
         ks = resolve(knowledge)
-        if not ks and not self.use_inner:
+        if all(name in self._left_out for name in ["inner", *(k.name for k in ks)]):
             raise ValueError("without the inner policy the knowledge set cannot be empty: nothing would act")
         for k in ks:
             if k.name == "inner":
@@ -191,27 +209,113 @@ class KGRLHead(nn.Module):
         self.knowledge = ks
         return added, removed
 
-    # ----------------------------------------------------------------------------------------------
-    def attention(self, kq_input: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        """``(scores (B, 1+n), query (B, d_k))``: unnormalised attention, inner first (eq. 1)."""
-        scores, query, _ = self._attend(kq_input)
+    # -- which components may act -------------------------------------------------------------------
+    def set_inner(self, use: bool) -> None:
+        """Act with the inner policy (the default) or without it (paper Table 2, "KG1+KG2"): its weight is
+        then 0 and the others are renormalised over the knowledge (:meth:`may_act`). Not saved with the model."""
+        if not use and not self.knowledge:
+            raise ValueError("without the inner policy and with no knowledge there is nothing to act with")
+        self._left_out = self._left_out - {"inner"} if use else self._left_out | {"inner"}
+
+    @property
+    def uses_inner(self) -> bool:
+        """Whether the inner policy may act (:meth:`set_inner`)."""
+        return "inner" not in self._left_out
+
+    def may_act(self, rows: th.Tensor | None = None, left_out: Collection[str] = ()) -> th.Tensor | None:
+        """The mask of which components may act, inner first: the head's own (:meth:`set_inner`), with the
+        names in ``left_out`` left out too, and combined with ``rows``. None where every component may act.
+
+        :param rows: boolean ``(B, 1 + n)``, one row per state (e.g. the handover's per-env episodes, or
+            knowledge that abstains in a state), on the head's device.
+        :param left_out: more component names (``"inner"`` or a knowledge's) that may not act.
+        :return: boolean ``(1 + n,)``, or ``(B, 1 + n)`` with ``rows``.
+        """
+        out = self._left_out.union(left_out)
+        if not out and rows is None:
+            return None
+        device = rows.device if rows is not None else next(self.query_net.parameters()).device
+        mask = th.tensor([name not in out for name in self.components], dtype=th.bool, device=device)
+        return mask if rows is None else rows & mask
+
+    # -- attention ------------------------------------------------------------------------------------
+    def attention(self, kq_input: th.Tensor, may_act: th.Tensor | None = None) -> tuple[th.Tensor, th.Tensor]:
+        """``(scores (B, 1+n), query (B, d_k))``: unnormalised attention, inner first (eq. 1), ``-inf`` for a
+        component that may not act (:meth:`may_act` with ``may_act`` as its rows)."""
+        scores, query, _ = self._attend(kq_input, may_act)
         return scores, query
 
-    def _attend(self, kq_input: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    def _attend(self, kq_input: th.Tensor, may_act: th.Tensor | None = None) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """:meth:`attention` plus the knowledge keys it stacked, ``(n, d_k)``."""
         query = self.query_net(kq_input)
         keys = self.keys.matrix(self.names)
         scores = self.keys.scores(query, self.inner_key_net(kq_input), self.names, keys)
-        if not self.use_inner:  # weight 0 on the inner policy: the softmax renormalises over the knowledge
-            scores = th.cat([th.full_like(scores[:, :1], -th.inf), scores[:, 1:]], dim=1)
-        return scores, query, keys
+        return mask_scores(scores, self.may_act(may_act)), query, keys
 
-    def set_inner(self, use: bool) -> None:
-        """Act with the inner policy (the default) or without it (paper Table 2, "KG1+KG2"): its weight is
-        then 0 and the others are renormalised over the knowledge. Not saved with the model."""
-        if not use and not self.knowledge:
-            raise ValueError("without the inner policy and with no knowledge there is nothing to act with")
-        self.use_inner = use
+    def weights(self, kq_input: th.Tensor, restrict: th.Tensor | None = None) -> dict[str, th.Tensor]:
+        """Attention weights by name (``"inner"`` first), each ``(B,)``: the softmax of :meth:`attention`.
+
+        :param restrict: boolean ``(1 + n,)`` or ``(B, 1 + n)``: the weights renormalised over these, as
+            :meth:`KGRLSquashedMixtureDistribution.restrict` renormalises the weights an actor acts by.
+        """
+        scores = self.attention(kq_input)[0]
+        if restrict is None:
+            w = F.softmax(scores, dim=-1)
+        else:
+            w = restrict_log_weights(F.log_softmax(scores, dim=-1), restrict).exp()
+        return {name: w[:, j] for j, name in enumerate(self.components)}
+
+    # -- knowledge outputs ----------------------------------------------------------------------------
+    def knowledge_outputs(self, obs: Obs, dtype: th.dtype = th.float32) -> Any:
+        """What the knowledge says for a batch, before any learned parameter is read (each knowledge, or
+        group of rules, called once)."""
+        raise NotImplementedError
+
+    def cache_outputs(self, obs: Obs | None, outputs: Any = None) -> None:
+        """Use ``outputs`` (:meth:`knowledge_outputs` of ``obs``, computed earlier) instead of calling the
+        knowledge again, for this very ``obs`` object only (checked by identity, so no other batch can read
+        them); ``None`` forgets them.
+
+        This is how :class:`kgrl.algos.KGRLPPO`'s rollout buffer hands each minibatch the outputs it computed
+        once per collected state: SB3's ``PPO.train`` calls ``policy.evaluate_actions(obs, actions)`` with no
+        room for another argument, and the minibatch's observations are the one object that reaches the head
+        unchanged from the buffer's ``_get_samples``.
+        """
+        self._cached = None if obs is None else (obs, outputs)
+
+    def _outputs(self, obs: Obs, dtype: th.dtype) -> Any:
+        if self._cached is not None and self._cached[0] is obs:
+            return self._cached[1]
+        return self.knowledge_outputs(obs, dtype)
+
+    def distribution(
+        self,
+        obs: Obs,
+        kq_input: th.Tensor,
+        inner: th.Tensor,
+        inner_log_std: th.Tensor | None = None,
+        dist: Any = None,
+        may_act: th.Tensor | None = None,
+    ) -> KGRLCategoricalDistribution | KGRLSquashedMixtureDistribution:
+        """Build the mixture for one batch.
+
+        :param inner: the inner policy's logits (discrete) or pre-tanh mean (continuous), ``(B, A|D)``.
+        :param inner_log_std: continuous only: the inner policy's log-std, broadcastable to ``(B, D)``.
+        :param dist: a distribution object of the head's kind to fill (a policy's ``action_dist``), or None.
+        :param may_act: boolean ``(B, 1 + n)``: per state, which components are in the mixture (with the
+            head's own mask, :meth:`may_act`).
+        """
+        raise NotImplementedError
+
+
+class DiscreteKGRLHead(KGRLHead):
+    """The head for Discrete actions: a mixture of categoricals (eq. 3), :class:`KGRLCategoricalDistribution`."""
+
+    discrete = True
+
+    def knowledge_outputs(self, obs: Obs, dtype: th.dtype = th.float32) -> th.Tensor:
+        """The outputs stacked ``(B, n, A)``: masks as given, probabilities as given."""
+        return evaluate_stacked(self.knowledge, obs, self.n_actions, dtype)
 
     def _discrete_probs(self, obs: Obs, query: th.Tensor, keys: th.Tensor | None = None) -> th.Tensor:
         """``(B, n, A)`` probabilities of each knowledge, each knowledge called once for the batch.
@@ -235,6 +339,43 @@ class KGRLHead(nn.Module):
         is_mask = th.tensor([k.kind == "mask" for k in self.knowledge], device=stacked.device)
         return th.where(is_mask[None, :, None], soft, stacked)
 
+    def distribution(
+        self,
+        obs: Obs,
+        kq_input: th.Tensor,
+        inner: th.Tensor,
+        inner_log_std: th.Tensor | None = None,
+        dist: Any = None,
+        may_act: th.Tensor | None = None,
+    ) -> KGRLCategoricalDistribution:
+        scores, query, keys = self._attend(kq_input, may_act)
+        d = dist if isinstance(dist, KGRLCategoricalDistribution) else KGRLCategoricalDistribution(self.n_actions)
+        return d.proba_distribution(inner, scores, self._discrete_probs(obs, query, keys))
+
+
+class ContinuousKGRLHead(KGRLHead):
+    """The head for 1-D Box actions: a mixture of tanh-squashed Gaussians (eq. 4),
+    :class:`KGRLSquashedMixtureDistribution`; the knowledge's suggested actions are scaled from the action
+    space's bounds to [-1, 1]."""
+
+    discrete = False
+
+    def __init__(self, knowledge: Sequence[str | Knowledge], action_space: gym.Space, **kwargs: Any):
+        super().__init__(knowledge, action_space, **kwargs)
+        low = th.as_tensor(np.asarray(action_space.low), dtype=th.float32)
+        high = th.as_tensor(np.asarray(action_space.high), dtype=th.float32)
+        self.register_buffer("_low", low, persistent=False)
+        self.register_buffer("_span", high - low, persistent=False)
+
+    def knowledge_outputs(self, obs: Obs, dtype: th.dtype = th.float32) -> tuple[th.Tensor, th.Tensor]:
+        """The components' pre-tanh means and log-stds, each ``(B, n, D)``."""
+        means, log_stds = [], []
+        for mean, log_std in evaluate_knowledge(self.knowledge, obs, self.action_dim):
+            scaled = 2.0 * (mean.to(dtype) - self._low) / self._span - 1.0
+            means.append(knowledge_pre_tanh_mean(scaled))
+            log_stds.append(log_std.to(dtype).expand_as(mean))
+        return th.stack(means, dim=1), th.stack(log_stds, dim=1)
+
     def _gaussians(self, obs: Obs, like: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """Knowledge components in pre-tanh space: means and log-stds ``(B, n, D)``."""
         batch = like.shape[0]
@@ -243,52 +384,18 @@ class KGRLHead(nn.Module):
             return empty, empty
         return self._outputs(obs, like.dtype)
 
-    def knowledge_outputs(self, obs: Obs, dtype: th.dtype = th.float32) -> Any:
-        """What the knowledge says for a batch, before any learned parameter is read: discrete, the outputs
-        stacked ``(B, n, A)`` (masks as given, probabilities as given; each knowledge, or group of rules,
-        called once); continuous, the components' pre-tanh means and log-stds, each ``(B, n, D)``."""
-        if self.discrete:
-            return evaluate_stacked(self.knowledge, obs, self.n_actions, dtype)
-        means, log_stds = [], []
-        for mean, log_std in evaluate_knowledge(self.knowledge, obs, self.action_dim):
-            scaled = 2.0 * (mean.to(dtype) - self._low) / self._span - 1.0
-            means.append(knowledge_pre_tanh_mean(scaled))
-            log_stds.append(log_std.to(dtype).expand_as(mean))
-        return th.stack(means, dim=1), th.stack(log_stds, dim=1)
-
-    def cache_outputs(self, obs: Obs | None, outputs: Any = None) -> None:
-        """Use ``outputs`` (:meth:`knowledge_outputs` of ``obs``, computed earlier) instead of calling the
-        knowledge again, for this very ``obs`` object only (checked by identity, so no other batch can
-        read them); ``None`` forgets them. A rollout buffer that computed them once per collected state
-        hands them over this way (:class:`kgrl.algos.KGRLPPO`)."""
-        self._cached = None if obs is None else (obs, outputs)
-
-    def _outputs(self, obs: Obs, dtype: th.dtype) -> Any:
-        cached = getattr(self, "_cached", None)
-        if cached is not None and cached[0] is obs:
-            return cached[1]
-        return self.knowledge_outputs(obs, dtype)
-
     def distribution(
         self,
         obs: Obs,
         kq_input: th.Tensor,
         inner: th.Tensor,
         inner_log_std: th.Tensor | None = None,
-        dist: KGRLCategoricalDistribution | KGRLSquashedMixtureDistribution | None = None,
-    ) -> KGRLCategoricalDistribution | KGRLSquashedMixtureDistribution:
-        """Build the mixture for one batch.
-
-        :param inner: the inner policy's logits (discrete) or pre-tanh mean (continuous), ``(B, A|D)``.
-        :param inner_log_std: continuous only: the inner policy's log-std, broadcastable to ``(B, D)``.
-        """
-        scores, query, keys = self._attend(kq_input)
-        if self.discrete:
-            w = F.softmax(scores, dim=-1)
-            d = dist if isinstance(dist, KGRLCategoricalDistribution) else KGRLCategoricalDistribution(self.n_actions)
-            return d.proba_distribution(inner, w, self._discrete_probs(obs, query, keys))
-        assert inner_log_std is not None
-        log_w = F.log_softmax(scores, dim=-1)
+        dist: Any = None,
+        may_act: th.Tensor | None = None,
+    ) -> KGRLSquashedMixtureDistribution:
+        if inner_log_std is None:
+            raise ValueError("the continuous head needs the inner policy's log-std (inner_log_std)")
+        scores, _, _ = self._attend(kq_input, may_act)
         k_means, k_log_stds = self._gaussians(obs, inner)
         means = th.cat([inner.unsqueeze(1), k_means], dim=1)
         log_stds = th.cat([inner_log_std.expand_as(inner).unsqueeze(1), k_log_stds], dim=1)
@@ -297,19 +404,32 @@ class KGRLHead(nn.Module):
             if isinstance(dist, KGRLSquashedMixtureDistribution)
             else KGRLSquashedMixtureDistribution(self.action_dim)
         )
-        return d.proba_distribution(log_w, means, log_stds)
+        return d.proba_distribution(scores, means, log_stds)
 
-    def weights(self, kq_input: th.Tensor) -> dict[str, th.Tensor]:
-        """Attention weights by name (``"inner"`` first), each ``(B,)``."""
-        w = F.softmax(self.attention(kq_input)[0], dim=-1)
-        return {name: w[:, j] for j, name in enumerate(["inner", *self.names])}
+
+def make_head(knowledge: Sequence[str | Knowledge], action_space: gym.Space, **options: Any) -> KGRLHead:
+    """The head for ``action_space``: :class:`DiscreteKGRLHead` or :class:`ContinuousKGRLHead`.
+
+    :param options: the heads' keyword options (see :class:`KGRLHead`).
+    """
+    n_actions, _ = action_size(action_space)
+    head_class = DiscreteKGRLHead if n_actions is not None else ContinuousKGRLHead
+    return head_class(knowledge, action_space, **options)
 
 
 def kgrl_kwargs(knowledge: Sequence[str | Knowledge], **options: Any) -> dict[str, Any]:
-    """A policy's KGRL options as :class:`KGRLHead` takes them (lists copied, so that the caller's stay
+    """A policy's KGRL options as :func:`make_head` takes them (lists copied, so that the caller's stay
     as they were)."""
     arch = options.get("key_query_arch")
     return {"knowledge": list(knowledge), **options, "key_query_arch": None if arch is None else list(arch)}
+
+
+@runtime_checkable
+class AttentionPolicy(Protocol):
+    """A policy whose weights over the inner policy and its knowledge can be read (KGRL's attention, A2T's):
+    what :func:`kgrl.explain.attention_trace` and the attention log read. Test with ``isinstance``."""
+
+    def knowledge_weights(self, obs: np.ndarray | dict | th.Tensor) -> dict[str, np.ndarray]: ...
 
 
 class KnowledgeSetMixin:
@@ -318,7 +438,9 @@ class KnowledgeSetMixin:
     A policy mixing it in provides ``kgrl`` (its head), ``_attention_input(obs)`` (what the query and
     inner-key heads read for a batch of tensor observations) and ``_kgrl_optimizer_owner()`` (the module
     whose ``optimizer`` covers the head: the policy for PPO/A2C, the actor for SAC), and lists in
-    ``kgrl_options`` which of the head's options its constructor takes.
+    ``kgrl_options`` which of the head's options its constructor takes. A policy whose acting restricts
+    the components further than the head's mask (SAC's handover) says how in ``_acting_mask(batch)``.
+    ``isinstance(policy, KnowledgeSetMixin)`` is the test for a KGRL policy.
     """
 
     kgrl: KGRLHead
@@ -329,6 +451,11 @@ class KnowledgeSetMixin:
 
     def _kgrl_optimizer_owner(self) -> nn.Module:
         raise NotImplementedError
+
+    def _acting_mask(self, batch: int) -> th.Tensor | None:
+        """Which components may act when the policy acts on a batch of ``batch`` states, beyond the head's own
+        mask (for :meth:`KGRLHead.weights`' ``restrict``); None: as the head's mask says."""
+        return None
 
     def _kgrl_constructor_parameters(self) -> dict[str, Any]:
         """The options to save with the model (knowledge by name: re-bound by name on load)."""
@@ -363,7 +490,9 @@ class KnowledgeSetMixin:
         return added, removed
 
     def knowledge_weights(self, obs: np.ndarray | dict | th.Tensor) -> dict[str, np.ndarray]:
-        """Attention weight of the inner policy (``"inner"``) and of each knowledge, by name.
+        """The weights the agent acts by, of the inner policy (``"inner"``) and of each knowledge, by name:
+        the attention's, renormalised over the components that may act (the head's mask and the policy's
+        ``_acting_mask``).
 
         :param obs: a batch of observations: numpy (as the vec env returns them) or tensors (a tensor, or
             a dict of tensors, as the policy receives them).
@@ -371,4 +500,6 @@ class KnowledgeSetMixin:
         """
         obs = policy_obs(self, obs)  # type: ignore[arg-type]
         with th.no_grad():
-            return {n: w.cpu().numpy() for n, w in self.kgrl.weights(self._attention_input(obs)).items()}
+            kq = self._attention_input(obs)
+            weights = self.kgrl.weights(kq, restrict=self._acting_mask(kq.shape[0]))
+            return {n: w.cpu().numpy() for n, w in weights.items()}

@@ -1,7 +1,7 @@
 """``KGRLSACPolicy``: the KGRL actor for unmodified SB3 ``SAC`` (with or without ``HerReplayBuffer``).
 
 It is SB3's ``SACPolicy`` with the actor replaced by :class:`KGRLActor`: SB3's own latent MLP, mean
-and log-std heads form the inner policy, and a :class:`~kgrl.policies.core.KGRLHead` adds the
+and log-std heads form the inner policy, and a :class:`~kgrl.policies.core.ContinuousKGRLHead` adds the
 query, the inner key and the knowledge keys (paper section 5.2: "we add the learnable inner key,
 knowledge keys, and query on top of the actor model of SAC"). The critics are SB3's, untouched.
 
@@ -15,7 +15,8 @@ the agent follows its knowledge that is almost none. :class:`kgrl.algos.InnerPol
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import contextlib
+from collections.abc import Collection, Iterator, Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -28,11 +29,11 @@ from torch import nn
 
 from kgrl.knowledge.base import Knowledge
 from kgrl.nn.distributions import KGRLSquashedMixtureDistribution
-from kgrl.policies.core import KGRLHead, KnowledgeSetMixin, kgrl_kwargs
+from kgrl.policies.core import ContinuousKGRLHead, KGRLHead, KnowledgeSetMixin, kgrl_kwargs
 
 DEFAULT_KEY_QUERY_ARCH = (32,)  # A.2.4, Reach: one hidden layer of 32 units
-# Kinds of training episode (KGRLActor.episode_kinds): SAC's own, or a greedy measurement episode of
-# the inner policy alone or of the knowledge alone (kgrl.algos.InnerPolicySAC's handover).
+# Kinds of training episode in kgrl.algos.InnerPolicySAC's handover: SAC's own, or a greedy measurement
+# episode of the inner policy alone or of the knowledge alone.
 TRAIN, MEASURE_INNER, MEASURE_KNOWLEDGE = 0, 1, 2
 
 
@@ -100,7 +101,7 @@ class KGRLActor(Actor):
             normalize_images=normalize_images,
         )
         latent_dim = net_arch[-1] if len(net_arch) > 0 else features_dim
-        self.kgrl = KGRLHead(
+        self.kgrl = ContinuousKGRLHead(
             knowledge,
             action_space,
             latent_dim=latent_dim,
@@ -113,10 +114,10 @@ class KGRLActor(Actor):
         )
         self.action_dist = KGRLSquashedMixtureDistribution(self.kgrl.action_dim)  # type: ignore[assignment]
         self.attention_entropy = attention_entropy
-        # Set by kgrl.algos.InnerPolicySAC's handover (never by the policy itself): whether the inner
-        # policy may act, and, while SAC collects, each env's kind of episode (see MEASURE_INNER).
-        self.inner_may_act = True
-        self.episode_kinds: np.ndarray | None = None
+        # Which components may act when the actor acts, beyond the head's mask (leave_out_when_acting,
+        # acting_rows): kgrl.algos.InnerPolicySAC's handover sets them, the policy itself never does.
+        self._acting_left_out: frozenset[str] = frozenset()
+        self._acting_rows: tuple[th.Tensor, th.Tensor] | None = None
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -145,40 +146,63 @@ class KGRLActor(Actor):
         assert isinstance(dist, KGRLSquashedMixtureDistribution)
         return dist
 
-    def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
-        """Actions in [-1, 1] (SB3 rescales them to the action space).
+    # -- which components act (the mixture's density, for SAC's losses, is not restricted) ---------------
+    def leave_out_when_acting(self, names: Collection[str]) -> None:
+        """Components (``"inner"`` or knowledge names) that may not act when the actor acts (:meth:`forward`,
+        and so ``predict``), until changed: the others' weights are renormalised. SAC's losses still read the
+        whole mixture (:meth:`action_log_prob`). The handover of :class:`kgrl.algos.InnerPolicySAC` leaves
+        the inner policy out while it is closed.
 
-        With the handover closed (``inner_may_act`` False) the inner policy does not act: the component
-        is chosen among the knowledge alone, by their attention weights. While InnerPolicySAC collects,
-        ``episode_kinds`` (one per env) marks the envs whose episode measures the inner policy alone
-        (:data:`MEASURE_INNER`) or the knowledge alone (:data:`MEASURE_KNOWLEDGE`), each acting greedily.
+        :param names: the components left out; empty: every component the head's mask allows may act.
         """
-        dist = self.get_distribution(obs)
-        kinds = self.episode_kinds
-        if kinds is not None and len(kinds) != dist.log_weights.shape[0]:
-            kinds = None
-        if not self.inner_may_act or kinds is not None:
-            dist.log_weights = self._acting_log_weights(dist.log_weights, kinds)
-        actions = dist.get_actions(deterministic=deterministic)
-        if kinds is not None and not deterministic and (kinds != TRAIN).any():
-            rows = th.as_tensor(kinds != TRAIN, device=actions.device)
-            actions = th.where(rows.unsqueeze(1), dist.mode(), actions)
-        return actions
+        self._acting_left_out = frozenset(names)
 
-    def _acting_log_weights(self, log_w: th.Tensor, kinds: np.ndarray | None) -> th.Tensor:
-        if log_w.shape[1] == 1:
-            return log_w  # no knowledge: the inner policy acts
-        blocked = th.zeros_like(log_w, dtype=th.bool)
-        if not self.inner_may_act:
-            blocked[:, 0] = True
-        if kinds is not None:
-            inner = th.as_tensor(kinds == MEASURE_INNER, device=log_w.device)
-            blocked[:, 0] |= th.as_tensor(kinds == MEASURE_KNOWLEDGE, device=log_w.device)
-            blocked[inner] = True
-            blocked[inner, 0] = False
-        out = th.log_softmax(log_w.masked_fill(blocked, -th.inf), dim=1)
-        none_left = ~th.isfinite(out).any(dim=1)  # e.g. an inner-only row while the head leaves the inner out
-        return th.where(none_left.unsqueeze(1), log_w, out)
+    @property
+    def acting_left_out(self) -> frozenset[str]:
+        """The components :meth:`leave_out_when_acting` left out."""
+        return self._acting_left_out
+
+    @contextlib.contextmanager
+    def acting_rows(self, may_act: np.ndarray | th.Tensor, greedy: np.ndarray | th.Tensor) -> Iterator[None]:
+        """Within the block, a batch of ``len(may_act)`` states acts row by row: row ``i`` with the components
+        ``may_act[i]`` allows (instead of :meth:`leave_out_when_acting`'s), greedily where ``greedy[i]``.
+
+        SAC's ``_sample_action`` reaches :meth:`forward` through ``predict``, which takes no such argument;
+        :class:`kgrl.algos.InnerPolicySAC` wraps it in this block for its measurement episodes (one row per env).
+
+        :param may_act: boolean ``(B, 1 + n)``, inner first.
+        :param greedy: boolean ``(B,)``: the rows that act at their mode even when sampling.
+        """
+        device = next(self.parameters()).device
+        previous = self._acting_rows
+        self._acting_rows = (th.as_tensor(may_act, device=device), th.as_tensor(greedy, device=device))
+        try:
+            yield
+        finally:
+            self._acting_rows = previous
+
+    def acting_mask(self, batch: int) -> tuple[th.Tensor | None, th.Tensor | None]:
+        """``(may_act, greedy)`` for a batch of ``batch`` states: the components that may act when the actor
+        acts (the head's mask with :meth:`leave_out_when_acting`'s or :meth:`acting_rows`' restriction), and
+        the rows that act greedily; ``(None, None)`` where nothing restricts the acting."""
+        rows = self._acting_rows
+        if rows is not None and len(rows[0]) == batch:
+            return self.kgrl.may_act(rows=rows[0]), rows[1]
+        if self._acting_left_out:
+            return self.kgrl.may_act(left_out=self._acting_left_out), None
+        return None, None
+
+    def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        """Actions in [-1, 1] (SB3 rescales them to the action space), chosen among the components that may
+        act (:meth:`acting_mask`) by their attention weights renormalised."""
+        dist = self.get_distribution(obs)
+        may_act, greedy = self.acting_mask(dist.log_weights.shape[0])
+        if may_act is not None:
+            dist.restrict(may_act)
+        actions = dist.get_actions(deterministic=deterministic)
+        if greedy is not None and not deterministic and greedy.any():
+            actions = th.where(greedy.unsqueeze(1), dist.mode(), actions)
+        return actions
 
     def action_log_prob(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
         """Reparameterised actions and the exact mixture log-density at them, ``(B, D)`` and ``(B,)``."""
@@ -271,11 +295,5 @@ class KGRLSACPolicy(KnowledgeSetMixin, SACPolicy):
     def _attention_input(self, obs: PyTorchObs) -> th.Tensor:
         return self.actor.attention_input(obs)
 
-    def knowledge_weights(self, obs: np.ndarray | dict | th.Tensor) -> dict[str, np.ndarray]:
-        """The weights the agent acts by: the attention's, except that while InnerPolicySAC's handover is
-        closed the inner policy's is 0 and the knowledge's share the rest in proportion."""
-        weights = super().knowledge_weights(obs)
-        if self.actor.inner_may_act or len(weights) == 1:
-            return weights
-        rest = sum(w for name, w in weights.items() if name != "inner")
-        return {name: np.zeros_like(w) if name == "inner" else w / rest for name, w in weights.items()}
+    def _acting_mask(self, batch: int) -> th.Tensor | None:
+        return self.actor.acting_mask(batch)[0]
