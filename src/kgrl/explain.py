@@ -18,6 +18,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import VecEnv
 
 from kgrl.errors import ConfigError
+from kgrl.policies import AttentionPolicy
 
 
 @dataclasses.dataclass
@@ -86,7 +87,7 @@ def attention_trace(
     :param frames: also record the env's RGB frames (the env must be built with ``render_mode="rgb_array"``).
     """
     policy = model.policy
-    if not hasattr(policy, "knowledge_weights"):
+    if not isinstance(policy, AttentionPolicy):
         raise ConfigError("this model has no knowledge attention to explain (it was trained with method 'rl')")
     obs = env.reset()
     first = env.envs[0].unwrapped if hasattr(env, "envs") else None

@@ -1,4 +1,4 @@
-"""PPO for KGRL policies with each knowledge computed once per collected state (issue 12).
+"""PPO for KGRL policies with each knowledge computed once per collected state.
 
 SB3's PPO calls the policy's ``evaluate_actions`` on every minibatch of every epoch, so a KGRL policy
 calls its knowledge ``n_epochs`` times (4 in the paper's setting) on each collected state, and once
@@ -6,7 +6,9 @@ more while acting. The knowledge reads no learned parameter, so its outputs on a
 between epochs: :class:`KnowledgeRolloutBuffer` computes them once per rollout, for every state of the
 buffer in a few large batches, and hands each minibatch's rows to the policy's head
 (:meth:`~kgrl.policies.core.KGRLHead.cache_outputs`), which uses them for that minibatch's observation
-object only. Everything else is SB3's ``PPO``: ``_setup_model`` is extended, to give the
+object only: SB3's ``PPO.train`` passes ``evaluate_actions`` the observations and the actions and nothing
+else, so the observations object is the one thing that carries the rows to the head without a copy of
+SB3's training loop. Everything else is SB3's ``PPO``: ``_setup_model`` is extended, to give the
 buffer the head, and ``collect_rollouts``, to collect in inference mode (and, as an option, compiled).
 
 Exact: the same functions of the same states, so a rule gives the same bits as it would again in the
@@ -17,6 +19,8 @@ which draw other minibatches).
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
@@ -24,6 +28,8 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3 import PPO
 from stable_baselines3.common.buffers import DictRolloutBuffer, RolloutBuffer
+
+from kgrl.policies.core import KGRLHead, KnowledgeSetMixin
 
 CHUNK = 4096  # states per knowledge call when the buffer computes its outputs
 
@@ -43,7 +49,7 @@ def _cat(parts: list[Any]) -> Any:
 class _KnowledgeOnce:
     """What the two buffers share: the outputs of every stored state, computed at the first minibatch."""
 
-    head: Any = None  # the policy's KGRLHead, given by KGRLPPO
+    head: KGRLHead | None = None  # the policy's head, given by KGRLPPO
     observations: Any
     buffer_size: int
     n_envs: int
@@ -97,7 +103,7 @@ class KGRLPPO(PPO):
     policy that has no knowledge head (method ``rl``) it is plain PPO.
 
     :param compile_rollouts: act in the rollouts with ``torch.compile`` of the policy's forward pass
-        (compiled at the first rollout, about 10-30 s; not saved with the model). The compiled kernels
+        (compiled at the first rollout, which takes a while; not saved with the model). The compiled kernels
         may round differently from the eager ones, so a run is not the same as without it; without a
         C++ compiler, or where compiling fails, it warns once and acts eagerly.
     :param train_threads: torch's intra-op threads during PPO's updates (None: as set for the process).
@@ -118,8 +124,8 @@ class KGRLPPO(PPO):
             dict_obs = isinstance(self.observation_space, spaces.Dict)
             self.rollout_buffer_class = DictKnowledgeRolloutBuffer if dict_obs else KnowledgeRolloutBuffer
         super()._setup_model()
-        if isinstance(self.rollout_buffer, _KnowledgeOnce):
-            self.rollout_buffer.head = getattr(self.policy, "kgrl", None)
+        if isinstance(self.rollout_buffer, _KnowledgeOnce) and isinstance(self.policy, KnowledgeSetMixin):
+            self.rollout_buffer.head = self.policy.kgrl
 
     def train(self) -> None:
         threads, previous = self.train_threads, th.get_num_threads()
@@ -140,13 +146,26 @@ class KGRLPPO(PPO):
             if self._compiled_forward is None:
                 self._compiled_forward = compiled_forward(self.policy)
             compiled = self._compiled_forward
-            self.policy.forward = compiled  # type: ignore[method-assign]
-        try:
-            with th.inference_mode():
-                return super().collect_rollouts(*args, **kwargs)
-        finally:
-            if compiled is not None:
-                del self.policy.forward
+        with forward_replaced(self.policy, compiled), th.inference_mode():
+            return super().collect_rollouts(*args, **kwargs)
+
+
+@contextlib.contextmanager
+def forward_replaced(policy: th.nn.Module, forward: Callable[..., Any] | None) -> Iterator[None]:
+    """Within the block, ``policy(...)`` calls ``forward`` (None: the policy's own ``forward``, unchanged).
+
+    SB3's ``collect_rollouts`` acts by calling the policy module itself, and the policy may be any SB3
+    policy (method ``rl`` trains SB3's own), so the compiled forward pass reaches it as the instance's
+    ``forward`` for the block; the class's is back afterwards, whatever the block raised.
+    """
+    if forward is None:
+        yield
+        return
+    policy.forward = forward  # type: ignore[method-assign]
+    try:
+        yield
+    finally:
+        del policy.forward
 
 
 def compiled_forward(policy: th.nn.Module) -> Any:

@@ -1,8 +1,41 @@
 """SB3 policies with the KGRL actor, and the baselines' policies (BC's, A2T's, KoGuN's)."""
 
+from typing import Any
+
+from kgrl.knowledge.base import Knowledge
 from kgrl.policies.actor_critic import KGRLActorCriticPolicy
-from kgrl.policies.core import KGRLHead
+from kgrl.policies.core import (
+    AttentionPolicy,
+    ContinuousKGRLHead,
+    DiscreteKGRLHead,
+    KGRLHead,
+    KnowledgeSetMixin,
+    make_head,
+)
 from kgrl.policies.fusion import A2TPolicy, KoGuNPolicy
 from kgrl.policies.knowledge_only import KnowledgePolicy
 
-__all__ = ["A2TPolicy", "KGRLActorCriticPolicy", "KGRLHead", "KnowledgePolicy", "KoGuNPolicy"]
+
+def policy_knowledge(policy: Any) -> list[Knowledge]:
+    """The knowledge a policy holds: a KGRL policy's head's, or a baseline policy's own (BC's
+    :class:`KnowledgePolicy`, :class:`A2TPolicy`, :class:`KoGuNPolicy`); none for any other policy."""
+    if isinstance(policy, KnowledgeSetMixin):
+        return list(policy.kgrl.knowledge)
+    if isinstance(policy, (KnowledgePolicy, A2TPolicy, KoGuNPolicy)):
+        return list(policy.knowledge)
+    return []
+
+
+__all__ = [
+    "A2TPolicy",
+    "AttentionPolicy",
+    "ContinuousKGRLHead",
+    "DiscreteKGRLHead",
+    "KGRLActorCriticPolicy",
+    "KGRLHead",
+    "KnowledgePolicy",
+    "KnowledgeSetMixin",
+    "KoGuNPolicy",
+    "make_head",
+    "policy_knowledge",
+]
