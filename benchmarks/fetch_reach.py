@@ -36,6 +36,7 @@ from kgrl.envs import make_env
 from kgrl.evaluation import evaluate
 from kgrl.experiments.build import EVAL_SEED_OFFSET, build_model, env_spec, uses_inner_sac
 from kgrl.experiments.config import resolve_config
+from kgrl.policies import KnowledgeSetMixin
 
 ENV_ID = "FetchReach-v4"
 # kgrl: the preset (inner_sac on); kgrl-paper: the same without inner_sac (the paper's method); rl: plain SAC
@@ -64,7 +65,7 @@ class LearningCurve(BaseCallback):
         point: dict[str, Any] = {"steps": self.num_timesteps}
         self.env.seed(self.env_seed)
         point["success"] = evaluate(policy, self.env, self.episodes, deterministic=True).success_rate
-        if hasattr(policy, "set_knowledge"):
+        if isinstance(policy, KnowledgeSetMixin):
             self.env.seed(self.env_seed)
             weights = policy.knowledge_weights(self.env.reset())
             point["inner_weight"] = float(weights["inner"].mean())

@@ -49,6 +49,7 @@ from kgrl.evaluation import evaluate
 from kgrl.experiments.build import EVAL_SEED_OFFSET, build_model, env_spec, set_threads
 from kgrl.experiments.config import resolve_config
 from kgrl.machine import cpu_model
+from kgrl.policies import AttentionPolicy
 
 ENV_ID = "MountainCarContinuous-v0"
 RULE = "push_with_velocity"
@@ -129,7 +130,7 @@ class Probe(BaseCallback):
                     alpha_log_pi=float(alpha * log_prob.mean()),
                     minus_q=float(-q.mean()),
                 )
-                if hasattr(model.policy, "knowledge_weights"):
+                if isinstance(model.policy, AttentionPolicy):
                     weights = model.policy.knowledge_weights(obs)
                     point["weight"] = float(weights[RULE].mean()) if RULE in weights else None
         if hasattr(model, "handover_open"):

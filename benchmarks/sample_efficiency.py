@@ -57,6 +57,7 @@ def _evaluate(model: Any, env_id: str, seed: int, episodes: int) -> float:
 def run_one(env_id: str, method: str, seed: int, args: argparse.Namespace, log: Path) -> dict[str, Any]:
     """Train one (env, method, seed) until the threshold is confirmed or the cap; return its record."""
     from benchmarks.common import build
+    from kgrl.policies import policy_knowledge
 
     model = build(env_id, method, seed=seed, knowledge=args.knowledge if method == "kgrl" else None)
     curve: list[tuple[int, float]] = []
@@ -87,7 +88,7 @@ def run_one(env_id: str, method: str, seed: int, args: argparse.Namespace, log: 
     return {
         "env": env_id,
         "method": method,
-        "knowledge": list(model.policy.knowledge_names) if hasattr(model.policy, "knowledge_names") else [],
+        "knowledge": [k.name for k in policy_knowledge(model.policy)],
         "seed": seed,
         "frames_to_threshold": reached,
         "confirm_return": confirmed if reached is not None else None,

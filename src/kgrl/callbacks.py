@@ -12,7 +12,7 @@ from stable_baselines3.common.buffers import DictRolloutBuffer, RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
-from kgrl.policies.protocols import ReportsWeights
+from kgrl.policies import AttentionPolicy
 
 
 def _flat(x: np.ndarray) -> np.ndarray:
@@ -72,7 +72,7 @@ class AttentionLogger(BaseCallback):
 
     def _record(self, obs: Any) -> None:
         policy = self.model.policy
-        if obs is None or not isinstance(policy, ReportsWeights):
+        if obs is None or not isinstance(policy, AttentionPolicy):
             return
         weights = policy.knowledge_weights(obs)
         self.last = {name: float(np.mean(w)) for name, w in weights.items()}

@@ -19,6 +19,7 @@ from kgrl.errors import ConfigError, KnowledgeNotFoundError, RunDirError
 from kgrl.knowledge.base import Knowledge, unbound
 from kgrl.knowledge.resolve import get_knowledge, spec_names
 from kgrl.nn.attention import knowledge_name
+from kgrl.policies import policy_knowledge
 from kgrl.policies.core import KnowledgeSetMixin
 
 
@@ -52,11 +53,6 @@ def saved_algo(data: dict[str, Any]) -> str | None:
     if "n_steps" in data:
         return "a2c"
     return None
-
-
-def policy_knowledge(policy: Any) -> list[Knowledge]:
-    """The knowledge a policy holds: a KGRL policy's head's, or a baseline policy's own (BC, A2T, KoGuN)."""
-    return list(policy.kgrl.knowledge) if hasattr(policy, "kgrl") else list(getattr(policy, "knowledge", []))
 
 
 def _bind(name: str) -> Knowledge:
@@ -153,7 +149,7 @@ def load(
         raise RunDirError(f"model file '{path}' is corrupt ({type(e).__name__}: {e}); retrain or restore it") from e
     policy = model.policy
     if saved_names is not None:
-        if hasattr(policy, "kgrl"):
+        if isinstance(policy, KnowledgeSetMixin):
             position = {n: i for i, n in enumerate(saved_names)}
             policy.kgrl.knowledge = sorted(policy.kgrl.knowledge, key=lambda k: position[k.name])  # the set's order
         if knowledge is not None:

@@ -24,8 +24,8 @@ from kgrl.experiments.config import DISCRETE_ONLY_METHODS, RunConfig
 from kgrl.experiments.sac_setup import sac_algo_kwargs
 from kgrl.knowledge.base import Knowledge, evaluate_knowledge, space_shapes
 from kgrl.knowledge.resolve import resolve
-from kgrl.loading import policy_knowledge
 from kgrl.nn.extractors import MiniGridCNN
+from kgrl.policies import policy_knowledge
 from kgrl.policies.actor_critic import KGRLActorCriticPolicy
 from kgrl.policies.core import action_size
 from kgrl.policies.fusion import A2TPolicy, KoGuNPolicy

@@ -26,8 +26,8 @@ from kgrl.experiments.config import RunConfig
 from kgrl.experiments.run_dir import RunDir, as_run_dir, eval_stem
 from kgrl.explain import AttentionTrace
 from kgrl.loading import load
+from kgrl.policies import policy_knowledge
 from kgrl.policies.core import KnowledgeSetMixin
-from kgrl.policies.protocols import HoldsKnowledge
 from kgrl.version import __version__
 
 
@@ -64,11 +64,10 @@ def evaluate_model(
         )
     finally:
         env.close()
-    policy = model.policy
     return dataclasses.replace(
         result,
         env=env_id or cfg.env,
-        knowledge=policy.knowledge_names if isinstance(policy, HoldsKnowledge) else [],
+        knowledge=[k.name for k in policy_knowledge(model.policy)],
         seed=eval_seed - EVAL_SEED_OFFSET,
         goal_scale=cfg.goal_scale,
         inner=inner,
