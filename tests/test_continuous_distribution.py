@@ -209,9 +209,9 @@ def test_ppo_kgrl_on_pendulum_with_user_knowledge(tmp_path):
         policy_kwargs=dict(knowledge=[damp], d_k=4, key_query_arch=[16]),
     )
     assert model.policy.squash_output  # actions leave the policy in [-1, 1], SB3 rescales them
-    before = model.policy.kgrl.keys.keys["damp"].detach().clone()
+    before = model.policy.kgrl.keys.key("damp").detach().clone()
     model.learn(256)
-    assert not th.equal(model.policy.kgrl.keys.keys["damp"].detach(), before)  # PPO trained the key
+    assert not th.equal(model.policy.kgrl.keys.key("damp").detach(), before)  # PPO trained the key
     obs = env.reset()
     actions, _ = model.predict(obs, deterministic=True)
     assert actions.shape == (2, 1) and bool(np.all(np.abs(actions) <= 2.0))

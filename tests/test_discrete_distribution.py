@@ -87,7 +87,7 @@ def test_gradients_reach_query_inner_key_knowledge_keys_and_inner_policy():
         "query": head.query_net[0].weight.grad,
         "inner key": head.inner_key_net[0].weight.grad,
         "inner policy": inner_net.weight.grad,
-        **{f"key {n}": head.keys.keys[param_name(n)].grad for n in head.names},
+        **{f"key {n}": head.keys.key(n).grad for n in head.names},
     }
     for what, g in grads.items():
         assert g is not None and g.abs().sum() > 0, what

@@ -221,15 +221,15 @@ def test_a_sac_model_loads_without_naming_its_algorithm(saved_sac):
 
 def test_sac_kgrl_loads_with_other_knowledge_sets(saved_sac):
     model, path, obs = saved_sac
-    key = model.policy.kgrl.keys.keys["move_to_goal"].detach().clone()
+    key = model.policy.kgrl.keys.key("move_to_goal").detach().clone()
     with pytest.warns(UserWarning, match="move_to_object"):
         both = load(path, "sac", knowledge=["move_to_goal", "move_to_object"])
     assert both.policy.knowledge_names == ["move_to_goal", "move_to_object"]
-    th.testing.assert_close(both.policy.kgrl.keys.keys["move_to_goal"].detach(), key)
+    th.testing.assert_close(both.policy.kgrl.keys.key("move_to_goal").detach(), key)
     assert set(both.policy.knowledge_weights(obs)) == {"inner", "move_to_goal", "move_to_object"}
     # The actor's optimizer covers the new key, so training goes on with it.
     opt_params = {id(p) for g in both.actor.optimizer.param_groups for p in g["params"]}
-    assert id(both.policy.kgrl.keys.keys["move_to_object"]) in opt_params
+    assert id(both.policy.kgrl.keys.key("move_to_object")) in opt_params
     assert opt_params == {id(p) for p in both.actor.parameters()}
 
     inner_only = load(path, "sac", knowledge=[])

@@ -62,9 +62,9 @@ def test_artifact_keys_land_on_their_names_and_its_own_key_starts_fresh(source):
     reused = tiny_model(knowledge=[spec, "get_key", "go_to_goal"])
     keys, learned = reused.policy.kgrl.keys, model.policy.kgrl.keys
     for name in ("get_key", "go_to_goal"):  # carried by the artifact: the source agent's learned keys
-        assert th.equal(keys.keys[keys._param_names[name]], learned.keys[learned._param_names[name]]), name
-    own = keys.keys[keys._param_names[spec]]
-    assert not any(th.equal(own, learned.keys[p]) for p in learned._param_names.values())
+        assert th.equal(keys.key(name), learned.key(name)), name
+    own = keys.key(spec)
+    assert not any(th.equal(own, learned.key(n)) for n in learned.names)
     # And a saved model that used it re-binds it from the same path.
     obs = _doorkey_obs()
     path = artifact.parent / "reused.zip"

@@ -14,7 +14,6 @@ from kgrl.errors import ConfigError, KnowledgeNotFoundError, RunDirError
 from kgrl.experiments.build import build_model
 from kgrl.experiments.config import resolve_config
 from kgrl.loading import load
-from kgrl.nn.attention import param_name
 
 ENV = "MiniGrid-DoorKey-5x5-v0"
 ABC = ["get_key", "open_door", "go_to_goal"]
@@ -91,8 +90,7 @@ def test_load_with_other_knowledge_sets(trained, new_set):
         loaded = load(path, "ppo", knowledge=new_set)
     assert loaded.policy.knowledge_names == new_set
     for name in set(new_set) & set(ABC):  # kept names keep their learned keys
-        key = param_name(name)
-        assert th.equal(loaded.policy.kgrl.keys.keys[key], model.policy.kgrl.keys.keys[key])
+        assert th.equal(loaded.policy.kgrl.keys.key(name), model.policy.kgrl.keys.key(name))
     weights = loaded.policy.knowledge_weights(obs)
     assert set(weights) == {"inner", *new_set}
     assert np.allclose(sum(weights.values()), 1.0, atol=1e-5)

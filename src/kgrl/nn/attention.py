@@ -61,6 +61,11 @@ class KnowledgeKeys(nn.Module):
     def names(self) -> list[str]:
         return [knowledge_name(k) for k in self.keys]
 
+    def key(self, name: str) -> nn.Parameter:
+        """The learned key of knowledge ``name``. (``self.keys`` is the ``ParameterDict`` under its escaped
+        names; its path, ``keys.keys.<name>`` in a policy's state dict, is part of the saved format.)"""
+        return self.keys[self._param_names[name]]
+
     def add(self, name: str) -> None:
         # nn.Embedding's initialisation, N(0, 1), as the paper's keys (A.1.3, A.2.4)
         device = next((p.device for p in self.keys.values()), None)
@@ -74,7 +79,7 @@ class KnowledgeKeys(nn.Module):
         """Keys of ``names`` stacked as ``(n, d_k)``."""
         if not names:
             return th.zeros(0, self.d_k, device=self._device())
-        return th.stack([self.keys[self._param_names[n]] for n in names])
+        return th.stack([self.key(n) for n in names])
 
     def _device(self) -> th.device:
         return next((p.device for p in self.keys.values()), th.device("cpu"))

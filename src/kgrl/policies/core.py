@@ -199,7 +199,7 @@ class KGRLHead(nn.Module):
             self.keys.add(name)
             if name in carried:
                 with th.no_grad():
-                    self.keys.keys[self.keys._param_names[name]].copy_(carried[name])
+                    self.keys.key(name).copy_(carried[name])
         fresh = [n for n in added if n not in carried]
         if fresh and warn_new:
             warnings.warn(

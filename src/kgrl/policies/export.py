@@ -56,7 +56,7 @@ def export_agent(model: BaseAlgorithm, name: str, source: dict[str, Any] | None 
         "kgrl_artifact": ARTIFACT_FORMAT,
         "name": name,
         "actor": actor,
-        "keys": {n: keys.keys[keys._param_names[n]].detach().cpu().clone() for n in keys.names},
+        "keys": {n: keys.key(n).detach().cpu().clone() for n in keys.names},
         "observation_space": actor.observation_space,
         "action_space": actor.action_space,
         "source": {
