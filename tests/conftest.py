@@ -1,10 +1,15 @@
-"""Shared fixtures: real MiniGrid states with objects placed where a test wants them."""
+"""Shared fixtures (real MiniGrid states with objects placed where a test wants them) and the layers.
+
+Each test carries the marker of the folder it lives in, ``unit``, ``integration`` or ``learning``
+(pyproject.toml describes them), unless it names a layer itself: ``make test-fast`` selects by marker.
+"""
 
 from __future__ import annotations
 
 import contextlib
 import itertools
 from collections.abc import Sequence
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -21,6 +26,19 @@ with contextlib.suppress(ImportError):  # it registers its envs on import: befor
 th.set_num_threads(1)  # small nets on 2 cores: threads only add overhead
 
 _ids = itertools.count()
+LAYERS = ("unit", "integration", "learning")
+_HERE = Path(__file__).parent
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Mark each test with its folder's layer; a test outside the layer folders is refused by name."""
+    for item in items:
+        if any(item.get_closest_marker(layer) for layer in LAYERS):
+            continue  # a test that names its layer (a learning test in a unit file)
+        parts = Path(item.path).relative_to(_HERE).parts
+        if len(parts) < 2 or parts[0] not in LAYERS:
+            raise pytest.UsageError(f"{item.nodeid}: a test belongs in tests/unit, tests/integration or tests/learning")
+        item.add_marker(parts[0])
 
 
 class PlacedEnv(MiniGridEnv):

@@ -1,4 +1,4 @@
-# Two tiny cells for tests/test_reproduce.py: PPO on CartPole, 4 rollouts of 2 envs x 64 steps.
+# Two tiny cells for tests/integration/test_reproduce.py: PPO on CartPole, 4 rollouts of 2 envs x 64 steps.
 title: "A tiny sweep"
 seeds: 1
 eval_points: 2

@@ -19,7 +19,7 @@ from kgrl.reproduce.report import bootstrap_band, write_reports
 from kgrl.reproduce.spec import EXPERIMENTS, expand, load_experiment
 from kgrl.reproduce.sweep import eval_path, export_path, record_sweep, run_sweep, snapshot_path
 
-TINY = Path(__file__).parent / "data" / "tiny_experiment.yml"
+TINY = Path(__file__).parents[1] / "data" / "tiny_experiment.yml"
 SMALL = {"n_envs": 2, "eval_episodes": 3, "algo_kwargs": {"n_steps": 64, "batch_size": 64, "n_epochs": 1}}
 
 

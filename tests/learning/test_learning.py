@@ -1,4 +1,4 @@
-"""Short training runs that must learn (the `expensive` ones; still part of the default run).
+"""Short training runs that must learn (the learning layer: in ``make test``, not in ``make test-fast``).
 
 Torch's CPU kernels differ between processors, so one seed's trajectory on one machine is not its
 trajectory on another. These tests therefore claim what holds on any machine: the agent reaches a

@@ -319,7 +319,7 @@ def test_kgrl_sac_runs_with_dict_obs_through_the_runner(tmp_path):
     assert model.predict(obs, deterministic=True)[0].shape == (1, 4)
 
 
-@pytest.mark.expensive
+@pytest.mark.learning  # a learning test in a unit file: the budget and seeds of tests/learning/
 @pytest.mark.parametrize("seed", [0, 2])
 def test_sac_kgrl_learns_fetch_reach(seed: int):
     # The paper's method (plain SAC with KGRLSACPolicy). Measured on one Intel machine (2026-12-14,

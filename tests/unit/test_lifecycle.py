@@ -22,7 +22,7 @@ from kgrl.experiments.config import resolve_config
 from kgrl.experiments.runner import _init_model, export_run, train
 from kgrl.knowledge.learned import artifact_knowledge, export_agent, save_artifact
 from kgrl.loading import load
-from tests.test_policy import ABC, ENV, probs, tiny_model
+from tests.unit.test_policy import ABC, ENV, probs, tiny_model
 
 
 @pytest.fixture(scope="module")
@@ -91,7 +91,7 @@ def test_an_artifact_for_other_spaces_is_refused_naming_both(source, capsys):
 
 def test_a_continuous_artifact_gives_the_inner_gaussian(tmp_path):
     pytest.importorskip("gymnasium_robotics")
-    from tests.test_fetch import tiny_sac
+    from tests.unit.test_fetch import tiny_sac
 
     model = tiny_sac(["move_to_goal"], learning_starts=60)
     model.learn(80)
@@ -181,7 +181,7 @@ def test_attention_logging_off_policy_reads_the_replay_buffer_without_drawing():
     pytest.importorskip("gymnasium_robotics")
     from stable_baselines3.common.logger import configure
 
-    from tests.test_fetch import tiny_sac
+    from tests.unit.test_fetch import tiny_sac
 
     model = tiny_sac(["move_to_goal"], learning_starts=60)
     model.set_logger(configure(None, []))
