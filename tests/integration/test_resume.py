@@ -2,18 +2,19 @@
 
 The kill tests run ``kgrl train`` in a real subprocess and stop it with a real SIGKILL (or SIGINT) at
 a random moment, chosen as a random row of its log so that it lands inside training on a fast machine
-as on a slow one (``benchmarks/kill_resume.py`` runs as many trials as asked). The curves they compare
-are both computed on this machine, so they hold on any CPU.
+as on a slow one (``benchmarks/kill_resume.py`` runs as many trials as asked). The moments come from a
+seed fixed per test (``$KGRL_TEST_KILL_SEED`` replaces it), named with the kill moment in a failure's
+message. The curves they compare are both computed on this machine, so they hold on any CPU.
 """
 
 from __future__ import annotations
 
 import json
-import random
 import shutil
 import signal
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 import torch as th
@@ -21,13 +22,23 @@ import yaml
 from gymnasium.envs.classic_control.cartpole import CartPoleEnv
 
 import kgrl
-from benchmarks.kill_resume import SMALL, curve, kgrl_cli, stop_at_random_row, train_flags, trial, uninterrupted
 from kgrl.cli import main
 from kgrl.errors import CheckpointError, RunDirError, TrainingStopped
 from kgrl.experiments import checkpoints as ckpts
 from kgrl.experiments.checkpoints import list_checkpoints
 from kgrl.experiments.config import resolve_config
 from kgrl.experiments.runner import resume, train
+from tests.helpers import (
+    KILL_SEED_VAR,
+    SMALL,
+    curve,
+    kgrl_cli,
+    kill_seed,
+    stop_at_random_row,
+    train_flags,
+    trial,
+    uninterrupted,
+)
 
 ENV = "MiniGrid-Empty-5x5-v0"
 FRAMES = 8192
@@ -40,30 +51,34 @@ def reference(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.mark.parametrize("attempt", [0, 1])
-def test_a_run_killed_at_a_random_moment_resumes_to_the_same_curve(tmp_path, reference, attempt):
-    r = trial(tmp_path, reference, FRAMES, random.Random())
-    assert r["killed_rc"] == -signal.SIGKILL, r
-    assert r["resume_rc"] == 0, r["resume_error"]
-    assert r["frames"] == FRAMES, r
-    assert r["rows_continuous"], r  # one row per rollout: none doubled, none missing
-    assert r["same_curve"] and r["same_eval"], r
+def test_a_run_killed_at_a_random_moment_resumes_to_the_same_curve(tmp_path, reference, attempt, request):
+    seed = kill_seed(request.node.nodeid)
+    r = trial(tmp_path, reference, FRAMES, np.random.default_rng(seed))
+    replay = f"{KILL_SEED_VAR}={seed}, killed {r['kill_delay_s']} s after log row {r['killed_at_row']}: {r}"
+    assert r["killed_rc"] == -signal.SIGKILL, replay
+    assert r["resume_rc"] == 0, f"{r['resume_error']} ({replay})"
+    assert r["frames"] == FRAMES, replay
+    assert r["rows_continuous"], replay  # one row per rollout: none doubled, none missing
+    assert r["same_curve"] and r["same_eval"], replay
 
 
-def test_ctrl_c_writes_a_checkpoint_stops_and_says_how_to_resume(tmp_path, reference):
+def test_ctrl_c_writes_a_checkpoint_stops_and_says_how_to_resume(tmp_path, reference, request):
     (tmp_path / "small.yml").write_text(yaml.safe_dump(SMALL))
     run = tmp_path / "run"
     proc = kgrl_cli("train", *train_flags(FRAMES), "--out", "run", cwd=tmp_path)
-    stop_at_random_row(proc, run, signal.SIGINT, random.Random(), FRAMES // 256)
+    seed = kill_seed(request.node.nodeid)
+    row, delay = stop_at_random_row(proc, run, signal.SIGINT, np.random.default_rng(seed), FRAMES // 256)
+    replay = f"{KILL_SEED_VAR}={seed}, Ctrl-C {delay:.4f} s after log row {row}"
     _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130, err
-    assert "checkpoint written at frame" in err and "kgrl train --resume run" in err
-    assert "Traceback" not in err
+    assert proc.returncode == 130, f"{replay}: {err}"
+    assert "checkpoint written at frame" in err and "kgrl train --resume run" in err, f"{replay}: {err}"
+    assert "Traceback" not in err, f"{replay}: {err}"
     frames = list_checkpoints(run)[-1].frames
-    assert f"at frame {frames} of {FRAMES}" in err  # the checkpoint it wrote on the way out
+    assert f"at frame {frames} of {FRAMES}" in err, f"{replay}: {err}"  # the checkpoint it wrote on the way out
     resumed = kgrl_cli("train", "--resume", "run", "--no-progress", cwd=tmp_path)
     _, err = resumed.communicate(timeout=300)
-    assert resumed.returncode == 0, err
-    pd.testing.assert_frame_equal(curve(run), curve(reference), check_exact=True)
+    assert resumed.returncode == 0, f"{replay}: {err}"
+    pd.testing.assert_frame_equal(curve(run), curve(reference), check_exact=True, obj=f"curve ({replay})")
 
 
 # --------------------------------------------------------------------------------------------------
