@@ -1,130 +1,139 @@
-"""The benchmarks' code runs (tiny sizes, no timing assertions: speed goals live in benchmarks/)."""
+"""The benchmarks run as their users run them (``python -m benchmarks ...`` from the repository root, at tiny
+sizes) and write results whose numbers agree with each other. No timing assertions: speed goals live in
+benchmarks/. The tests import nothing from benchmarks/: what both use lives in the package or tests/helpers.py.
+"""
 
 from __future__ import annotations
 
-import argparse
 import json
+import os
+import statistics
+import subprocess
+import sys
+from pathlib import Path
 
-import torch as th
+import pytest
 
-from benchmarks import knowledge_cost
-from benchmarks.common import collect_observations, machine_info, print_table, write_result
-from benchmarks.throughput import raw_env_fps
+import kgrl
 
-
-def test_knowledge_cost_functions_run_on_a_tiny_batch():
-    obs = collect_observations("MiniGrid-DoorKey-8x8-v0", 8, n_envs=4)
-    assert obs.shape == (8, 3, 7, 7) and obs.dtype == th.uint8
-    head = knowledge_cost.make_head(knowledge_cost.copies(4))
-    assert head.names == ["get_key_0", "open_door_1", "go_to_goal_2", "get_key_3"]
-    fns = knowledge_cost.batch_variants(knowledge_cost.make_head(list(knowledge_cost.RULES)), obs)
-    times = knowledge_cost.time_interleaved(fns, repeats=2, min_time=0.001)
-    assert set(times) == {"get_key", "open_door", "go_to_goal", "3 rules", "attention+mixture", "KGRLHead.distribution"}
-    assert all(t > 0 for t in times.values())
+ROOT = Path(__file__).resolve().parents[2]
+pytestmark = pytest.mark.expensive  # each runs a fresh interpreter or several: not in make test-fast
 
 
-def test_rules_and_head_tables(capsys):
-    obs = collect_observations("MiniGrid-DoorKey-8x8-v0", 8, n_envs=4)
-    args = argparse.Namespace(repeats=1, min_time=0.001, n_knowledge=[1, 3], forward_batch=8)
-    rows, scaling = knowledge_cost.rules_and_head({8: obs}, args)
-    assert len(rows) == 6 and [r[0] for r in scaling] == [1, 3]
-    print_table("t", ["a", "b"], [[1, 2.5]])
-    assert "2.5" in capsys.readouterr().out
-
-
-def test_raw_env_rate_and_result_file(tmp_path):
-    assert raw_env_fps("MiniGrid-DoorKey-5x5-v0", frames=32, n_envs=4) > 0
-    info = machine_info()
-    assert {"date", "cpu", "torch", "stable_baselines3", "kgrl"} <= set(info)
-    path = write_result("smoke", {"x": 1}, out_dir=tmp_path)
-    data = json.loads(path.read_text())
-    assert data["x"] == 1 and data["machine"]["kgrl"] == info["kgrl"]
-
-
-def test_throughput_variants_and_target_ratios():
-    from benchmarks import throughput
-
-    assert throughput.raw_env_fps("MiniGrid-DoorKey-5x5-v0", frames=32, n_envs=4, vec_env="shm") > 0
-    args = argparse.Namespace(env="MiniGrid-DoorKey-5x5-v0", n_envs=8, knowledge=None, paper_beta=True)
-    ppo, kgrl = throughput.build_variant("ppo", args), throughput.build_variant("kgrl_fast", args)
-    torchpool = throughput.build_variant("ppo_torchpool", args)
-    try:
-        assert type(ppo.env).__name__ == "DummyVecEnv"  # plain SB3 PPO as SB3 runs it
-        assert kgrl.compile_rollouts and kgrl.train_threads == 2 and kgrl.policy.kgrl.beta == "one"
-        pools = [type(m).__name__ for m in torchpool.policy.modules() if "Pool" in type(m).__name__]
-        assert pools and set(pools) == {"MaxPool2d"}  # every one swapped (DoorKey-5x5's 7x7 view pools)
-        assert any(type(m).__name__ == "MaxPool2x2" for m in ppo.policy.modules())
-    finally:
-        for m in (ppo, kgrl, torchpool):
-            m.env.close()
-    fps = {"raw": [1000.0, 1000.0], "ppo": [400.0, 500.0], "kgrl": [480.0, 450.0], "sac": [10.0], "sac_kgrl": [6.0]}
-    med = {k: float(sum(v) / len(v)) for k, v in fps.items()}
-    out = throughput.ratios(med, fps, authors_fps=200.0)
-    assert out["kgrl_over_ppo"] == 465.0 / 450.0 and out["kgrl_over_ppo_paired"] == (1.2 + 0.9) / 2
-    assert out["kgrl_over_raw_env"] == 0.465 and out["kgrl_over_authors"] == 465.0 / 200.0
-    assert out["sac_kgrl_over_sac"] == 0.6 and "kgrl_fast_over_ppo" not in out  # only what was run
-    # SAC at 10 steps/s is 100 ms a step; an inner step of 25 ms alone caps SAC-KGRL at 100 / 125 of it
-    bound = throughput.ratios(med, fps, 200.0, {"inner_step_fresh_ms": 25.0})
-    assert bound["sac_kgrl_bound_fresh"] == 0.8 and "sac_kgrl_bound_shared" not in bound
-
-
-def test_inner_step_timing_draws_a_batch_only_when_fresh():
-    from benchmarks import throughput
-    from benchmarks.common import build
-
-    model = build(
-        "FetchReach-v4", "kgrl", n_envs=None, algo="sac", algo_kwargs={"learning_starts": 120, "batch_size": 8}
+def bench(*args: str, ok: bool = True) -> subprocess.CompletedProcess:
+    """``python -m ARGS`` in a fresh interpreter at the repository root (where ``benchmarks`` imports)."""
+    proc = subprocess.run(
+        [sys.executable, "-m", *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env={**os.environ, "PYTHONWARNINGS": "ignore"},
     )
-    try:
-        model.learn(150)
-        buffer, draws = model.replay_buffer, []
-        sample = buffer.sample
-        buffer.sample = lambda *a, **k: draws.append(1) or sample(*a, **k)
-        assert throughput.inner_step_seconds(model, 3) > 0 and len(draws) == 3
-        assert throughput.inner_step_seconds(model, 3, shared=True) > 0 and len(draws) == 4  # one, beforehand
-    finally:
-        model.env.close()
+    if ok:
+        assert proc.returncode == 0, proc.stderr
+    return proc
 
 
-def test_median_frames_counts_unreached_seeds_past_the_cap():
-    from benchmarks.sample_efficiency import _median_frames
-
-    runs = [{"frames_to_threshold": f} for f in (401_408, None, 870_400)]
-    assert _median_frames(runs, 1_000_000) == 870_400
-    assert _median_frames(runs[1:], 1_000_000) == "> 1000000"
-    assert _median_frames(runs[:1], 1_000_000) == 401_408
+def only_result(out_dir: Path, name: str) -> tuple[Path, dict]:
+    (path,) = out_dir.glob(f"{name}-*.json")
+    return path, json.loads(path.read_text())
 
 
-def test_fetch_reach_benchmark_records_curves_and_merges(tmp_path, capsys):
-    import pytest
+def test_knowledge_cost_tables_and_result_file(tmp_path):
+    tiny = ["--batches", "8", "--n-knowledge", "1", "3", "--forward-batch", "8", "--repeats", "1", "--min-time", "0"]
+    out = bench("benchmarks", "--results-dir", str(tmp_path), "knowledge", *tiny).stdout
+    path, data = only_result(tmp_path, "knowledge")
+    assert data["benchmark"] == "knowledge" and data["machine"]["kgrl"] == kgrl.__version__
+    assert {"date", "cpu", "torch", "stable_baselines3", "kgrl"} <= set(data["machine"])
+    rows = data["per_batch"]
+    assert [r["what"] for r in rows] == [
+        "get_key",
+        "open_door",
+        "go_to_goal",
+        "3 rules",
+        "attention+mixture",
+        "KGRLHead.distribution",
+    ]
+    for r in rows:  # per call, then per sample of the batch of 8
+        assert r["batch"] == 8 and r["ns_per_sample"] == r["us_per_call"] / 8 * 1e3
+    one, three = data["n_knowledge"]
+    assert (one["n_knowledge"], three["n_knowledge"]) == (1, 3)
+    assert one["x_vs_first"] == 1.0 and three["x_vs_first"] == three["us_per_call"] / one["us_per_call"]
+    fwd, over = data["forward_us"], data["forward_overhead"]
+    ppo, full = fwd["ActorCriticPolicy.forward"], fwd["KGRLActorCriticPolicy.forward (3 rules)"]
+    empty = fwd["KGRLActorCriticPolicy.forward (no knowledge)"]
+    assert over["kgrl_forward_over_ppo_forward"] == full / ppo and over["extra_us_rules"] == full - empty
+    assert over["extra_us_total"] == full - ppo and over["extra_us_attention_mixture"] == empty - ppo
+    assert "KGRLHead.distribution vs number of knowledge (batch 8)" in out and f"wrote {path}" in out
 
+
+def test_throughput_medians_and_ratios_agree_with_the_measurements(tmp_path):
+    variants = ["raw", "ppo", "kgrl_dummy", "ppo_torchpool"]  # in this process: no env workers to start
+    tiny = ["--env", "MiniGrid-DoorKey-5x5-v0", "--n-envs", "4", "--frames", "512", "--repeats", "2"]
+    bench("benchmarks", "--results-dir", str(tmp_path), "throughput", *tiny, "--variants", *variants)
+    _, data = only_result(tmp_path, "throughput")
+    fps, med, ratios = data["fps"], data["median_fps"], data["ratios"]
+    assert list(fps) == ["raw", "ppo", "kgrl_dummy", "ppo_torchpool"]  # in the benchmark's order
+    assert all(len(v) == 2 for v in fps.values())  # one value per repeat
+    assert med == {k: statistics.median(v) for k, v in fps.items()}
+    pairs = {  # every target whose two variants ran, and none other
+        "kgrl_dummy_over_ppo": ("kgrl_dummy", "ppo"),
+        "kgrl_dummy_over_raw_env": ("kgrl_dummy", "raw"),
+        "ppo_over_raw_env": ("ppo", "raw"),
+        "ppo_over_ppo_torchpool": ("ppo", "ppo_torchpool"),
+    }
+    assert set(ratios) == {*pairs, *(f"{k}_paired" for k in pairs), "kgrl_dummy_over_authors"}
+    for name, (a, b) in pairs.items():
+        assert ratios[name] == med[a] / med[b], name
+        assert ratios[f"{name}_paired"] == statistics.median([x / y for x, y in zip(fps[a], fps[b])]), name
+    assert ratios["kgrl_dummy_over_authors"] == med["kgrl_dummy"] / data["settings"]["authors_fps"]
+
+
+@pytest.mark.parametrize(("threshold", "reached"), [(0.0, "1/1"), (2.0, "0/1")])
+def test_sample_efficiency_reports_the_frames_or_past_the_cap(tmp_path, threshold, reached):
+    # MiniGrid's returns lie in [0, 1]: every evaluation reaches 0, none reaches 2.
+    log = tmp_path / "log.jsonl"
+    tiny = ["--envs", "MiniGrid-Empty-5x5-v0", "--methods", "kgrl", "--seeds", "1", "--max-frames", "2048"]
+    tiny += ["--eval-every", "2048", "--eval-episodes", "2", "--confirm-episodes", "2", "--threshold", str(threshold)]
+    out = bench("benchmarks", "--results-dir", str(tmp_path), "sample-efficiency", *tiny, "--log", str(log)).stdout
+    (run,) = only_result(tmp_path, "sample-efficiency")[1]["runs"]
+    assert run["frames_trained"] == 2048 and run["max_frames"] == 2048 and run["knowledge"] == ["go_to_goal"]
+    assert [frames for frames, _ in run["curve"]] == [2048]
+    events = [json.loads(line) for line in log.read_text().splitlines()[1:]]  # after the machine's line
+    assert [e["mean_return"] for e in events] == [ret for _, ret in run["curve"]]
+    row = next(line.split() for line in out.splitlines() if line.startswith("MiniGrid-Empty-5x5-v0"))
+    if threshold == 0.0:
+        assert run["frames_to_threshold"] == 2048 and run["confirm_return"] == events[0]["confirm_return"]
+        assert row[1:] == ["PPO-KGRL", reached, "2048", "2048"]
+    else:  # never reached: the median counts it as past the cap
+        assert run["frames_to_threshold"] is None and run["confirm_return"] is None
+        assert row[1:] == ["PPO-KGRL", reached, ">", "2048", "-"]
+
+
+def test_fetch_reach_benchmark_records_curves_and_merges(tmp_path):
     pytest.importorskip("gymnasium_robotics")
-    from benchmarks import fetch_reach
-
     first, second, merged = tmp_path / "kgrl.json", tmp_path / "rl.json", tmp_path / "both.json"
     tiny = ["--steps", "60", "--episodes", "2", "--curve-every", "30", "--curve-episodes", "2"]
-    assert fetch_reach.main([*tiny, "--methods", "kgrl", "--out", str(first)]) == 0
-    assert fetch_reach.main([*tiny, "--methods", "rl", "--out", str(second)]) == 0
+    bench("benchmarks.fetch_reach", *tiny, "--methods", "kgrl", "--out", str(first))
+    bench("benchmarks.fetch_reach", *tiny, "--methods", "rl", "--out", str(second))
     run = json.loads(first.read_text())["runs"][0]
     assert run["method"] == "sac-kgrl" and run["inner_sac"]  # the preset's default
     assert [p["steps"] for p in run["curve"]] == [30, 60]
     assert {"success", "inner_success", "inner_weight"} <= set(run["curve"][0])
     assert "inner_success" not in json.loads(second.read_text())["runs"][0]["curve"][0]
-    assert fetch_reach.main(["--merge", str(first), str(second), "--out", str(merged)]) == 0
+    bench("benchmarks.fetch_reach", "--merge", str(first), str(second), "--out", str(merged))
     data = json.loads(merged.read_text())
     assert set(data["summary"]) == {"sac-kgrl", "sac-rl"} and merged.with_suffix(".png").is_file()
-    with pytest.raises(SystemExit):  # the same run twice
-        fetch_reach.main(["--merge", str(first), str(first), "--out", str(merged)])
-    assert "more than once" in capsys.readouterr().err
+    twice = bench("benchmarks.fetch_reach", "--merge", str(first), str(first), "--out", str(merged), ok=False)
+    assert twice.returncode == 2 and "more than once" in twice.stderr  # the same run twice: argparse's error
 
 
 def test_every_benchmark_module_imports():
-    import importlib
-    import pkgutil
-
-    import benchmarks
-
-    names = [m.name for m in pkgutil.iter_modules(benchmarks.__path__) if m.name != "__main__"]
-    assert {"throughput", "sac_attention", "baselines", "fetch_reach"} <= set(names)
-    for name in names:
-        importlib.import_module(f"benchmarks.{name}")  # an import error (a moved helper) fails here, by name
+    names = sorted(p.stem for p in (ROOT / "benchmarks").glob("*.py") if p.stem not in ("__init__", "__main__"))
+    assert {"throughput", "sac_attention", "baselines", "fetch_reach", "kill_resume"} <= set(names)
+    script = "import importlib, sys\nfor name in sys.argv[1:]:\n    importlib.import_module(f'benchmarks.{name}')"
+    proc = subprocess.run([sys.executable, "-c", script, *names], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr  # an import error (a moved helper) fails here, by name
+    proc = bench("benchmarks", "--help")
+    assert "throughput" in proc.stdout and "sample-efficiency" in proc.stdout
