@@ -134,10 +134,9 @@ def test_bc_trains_nothing_and_acts_as_the_combined_knowledge():
     obs = _obs_batch(model)
     probs, suggests = as_policy(combined, combined(obs, 7))
     assert suggests.any()
-    with th.no_grad():
-        greedy = model.policy._predict(obs, deterministic=True)
-        assert th.equal(greedy, probs.argmax(dim=-1))  # the first suggested action
-        draws = th.stack([model.policy._predict(obs) for _ in range(200)])  # (200, B)
+    greedy, _ = model.policy.predict(obs.numpy(), deterministic=True)
+    assert th.equal(th.as_tensor(greedy), probs.argmax(dim=-1))  # the first suggested action
+    draws = th.as_tensor(np.stack([model.policy.predict(obs.numpy())[0] for _ in range(200)]))  # (200, B)
     for i in range(len(probs)):
         taken = set(draws[:, i].tolist())
         allowed = set(th.nonzero(probs[i] > 0).flatten().tolist())

@@ -290,7 +290,7 @@ def test_her_relabelled_goals_reach_the_knowledge_inside_the_actor():
     assert matches(goals[relabelled], achieved).all()
 
     # And the knowledge component inside the actor is the rule applied to the sampled batch.
-    data = buf.sample(32, env=model._vec_normalize_env)
+    data = buf.sample(32, env=model.get_vec_normalize_env())
     d = model.actor.get_distribution(data.observations)
     expected = knowledge_pre_tanh_mean(move_to_goal.fn(data.observations)[0].clamp(-1, 1))
     th.testing.assert_close(d.means[:, 1], expected.to(d.means.dtype))

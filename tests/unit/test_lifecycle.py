@@ -59,9 +59,9 @@ def test_artifact_keys_land_on_their_names_and_its_own_key_starts_fresh(source):
     reused = tiny_model(knowledge=[spec, "get_key", "go_to_goal"])
     keys, learned = reused.policy.kgrl.keys, model.policy.kgrl.keys
     for name in ("get_key", "go_to_goal"):  # carried by the artifact: the source agent's learned keys
-        assert th.equal(keys.keys[keys._param_names[name]], learned.keys[learned._param_names[name]]), name
-    own = keys.keys[keys._param_names[spec]]
-    assert not any(th.equal(own, learned.keys[p]) for p in learned._param_names.values())
+        assert th.equal(keys.matrix([name])[0], learned.matrix([name])[0]), name
+    own = keys.matrix([spec])[0]
+    assert not any(th.equal(own, k) for k in learned.matrix(learned.names))
     # And a saved model that used it re-binds it from the same path.
     obs = _doorkey_obs()
     path = artifact.parent / "reused.zip"
@@ -155,7 +155,8 @@ def test_without_the_inner_policy_the_weights_renormalise_over_the_knowledge(sou
     assert model.policy.kgrl.beta == beta
     with th.no_grad():
         _, kq = model.policy._pi_inputs(t)
-        _, query, keys = model.policy.kgrl._attend(kq)
+        _, query = model.policy.kgrl.attention(kq)
+        keys = model.policy.kgrl.keys.matrix(ABC)
         comps = F.softmax(query.norm(dim=-1, keepdim=True)[:, :, None] * keys.norm(dim=-1)[None, :, None] * rules, -1)
     w = th.as_tensor(np.stack([without[n] for n in ABC], axis=1))
     th.testing.assert_close(mixture, (w[:, :, None] * comps).sum(1), rtol=1e-5, atol=1e-6)
@@ -208,8 +209,8 @@ def test_adding_or_removing_knowledge_changes_only_the_components_named(source):
     def components() -> dict[str, th.Tensor]:
         with th.no_grad():
             _, kq = model.policy._pi_inputs(obs)
-            _, query, keys = head._attend(kq)
-            return dict(zip(head.names, head._discrete_probs(obs, query, keys).unbind(1)))
+            _, query = head.attention(kq)
+            return dict(zip(head.names, head._discrete_probs(obs, query).unbind(1)))
 
     before = components()
     model.policy.set_knowledge(["go_to_goal", "get_key"])  # open_door removed, the others reordered
@@ -245,7 +246,8 @@ def test_artifacts_combine_and_export_needs_no_knowledge_code(source, tmp_path):
     _, artifact, _ = source
     spec = str(artifact)
     both = kgrl.get_knowledge(f"go_to_goal+{spec}")  # an artifact as the last part
-    assert both.observation_space is not None and set(both.carried_keys or {}) == set(ABC)
+    assert both.observation_space == kgrl.get_knowledge(spec).observation_space  # the artifact's: the rule has none
+    assert set(both.carried_keys or {}) == set(ABC)
     # A file whose path has a '+' (kgrl reproduce names run directories after combinations) is a file.
     odd = tmp_path / "ppo-kgrl_kg1+kg2|x" / "agent.kgrl"
     odd.parent.mkdir()
