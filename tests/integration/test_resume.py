@@ -128,6 +128,8 @@ def test_resume_from_each_checkpoint_gives_the_uninterrupted_curve(tmp_path):
 
 
 def test_same_seed_same_curve_for_ppo_kgrl_and_sac_kgrl(tmp_path):
+    # Rows: PPO one per rollout of 4 x 64 frames; SAC (one env) every 4 episodes of FetchReach's 50 steps.
+    rows = {"ppo": [256, 512, 768, 1024], "sac": [200, 400]}
     for algo, cfg in (("ppo", small_cfg(timesteps=1024)), ("sac", None)):
         if cfg is None:
             cfg = resolve_config(
@@ -136,7 +138,7 @@ def test_same_seed_same_curve_for_ppo_kgrl_and_sac_kgrl(tmp_path):
             cfg.algo_kwargs.update(learning_starts=100, batch_size=32, buffer_size=2_000)
         one, _ = train(cfg, tmp_path / f"{algo}1", progress_bar=False)
         two, _ = train(cfg, tmp_path / f"{algo}2", progress_bar=False)
-        assert len(curve(one)) > 0
+        assert pd.read_csv(one / "progress.csv")["time/total_timesteps"].tolist() == rows[algo]  # not two empty logs
         pd.testing.assert_frame_equal(curve(one), curve(two), check_exact=True, obj=algo)
 
 
