@@ -1,9 +1,9 @@
-# Everything on a fresh machine with only Python 3.11: `make train` and `make test`.
+# Everything on a fresh machine with only Python 3.11: `make train`, `make test` and `make test-fast`.
 PYTHON ?= python3.11
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: train test lint bench clean
+.PHONY: train test test-fast lint bench clean
 
 $(BIN)/.kgrl-installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -18,9 +18,15 @@ $(BIN)/.kgrl-installed: pyproject.toml
 train: $(BIN)/.kgrl-installed
 	$(BIN)/kgrl train
 
+# Everything: ruff, then every layer of tests/ (unit, integration, learning). What CI runs (.ci/run).
 test: $(BIN)/.kgrl-installed
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/pytest -q
+
+# While working: ruff, the unit tests and the quick integration tests (no learning tests, nothing marked expensive).
+test-fast: $(BIN)/.kgrl-installed
+	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/pytest -q -m "not learning and not expensive"
 
 bench: $(BIN)/.kgrl-installed
 	$(BIN)/python -m benchmarks
