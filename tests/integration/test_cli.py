@@ -38,7 +38,11 @@ def test_knowledge_list(capsys):
     [
         (["train", "--env", "MiniGrid-DoorKey-5x5-v9"], "unknown env 'MiniGrid-DoorKey-5x5-v9'; did you mean"),
         (["train", "--knowledge", "get_key,nope"], "unknown knowledge 'nope'"),
-        (["train", "--env", "CartPole-v1", "--knowledge", "get_key"], "speaks for 7 actions but the environment has 2"),
+        pytest.param(
+            ["train", "--env", "CartPole-v1", "--knowledge", "get_key"],
+            "speaks for 7 actions but the environment has 2",
+            marks=pytest.mark.expensive,  # it builds the envs before it can tell
+        ),
         (["eval", "does/not/exist"], "does not exist"),
         (["train", "--algo", "sac", "--timesteps", "100"], "SAC needs continuous (Box) actions"),
         (["train", "--config", "no-such.yml"], "config file 'no-such.yml' does not exist"),
@@ -51,6 +55,7 @@ def test_one_line_errors(argv, message, capsys):
     assert "Traceback" not in err and err.count("\n") == 1
 
 
+@pytest.mark.expensive
 def test_train_eval_and_corrupt_run_dir(tmp_path, capsys):
     run = tmp_path / "run"
     assert main(["train", "--env", "MiniGrid-Empty-5x5-v0", "--out", str(run), *TINY]) == 0
@@ -132,6 +137,7 @@ def test_train_eval_and_corrupt_run_dir(tmp_path, capsys):
     assert "corrupt" in capsys.readouterr().err
 
 
+@pytest.mark.expensive
 def test_config_file_and_flags_override_the_preset(tmp_path, capsys):
     cfg_file = tmp_path / "c.yml"
     cfg_file.write_text(yaml.safe_dump({"env": "MiniGrid-Empty-5x5-v0", "algo_kwargs": {"n_steps": 16}, "seed": 3}))
@@ -145,6 +151,7 @@ def test_config_file_and_flags_override_the_preset(tmp_path, capsys):
     assert "unknown key(s) learning_rate" in capsys.readouterr().err
 
 
+@pytest.mark.expensive
 def test_user_knowledge_for_a_new_env_trains_from_the_command_line(tmp_path):
     """Knowledge from a module outside the package, for a non-MiniGrid env, nothing changed in kgrl."""
     (tmp_path / "cartpole_rules.py").write_text(
@@ -200,6 +207,7 @@ def test_user_knowledge_for_a_new_env_trains_from_the_command_line(tmp_path):
         assert f"knowledge: {spec}" in done.stdout
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize(("flag", "on"), [([], True), (["--no-inner-sac"], False)])
 def test_train_sac_kgrl_on_fetch_says_whether_inner_sac_is_on(tmp_path, capsys, flag, on):
     pytest.importorskip("gymnasium_robotics")

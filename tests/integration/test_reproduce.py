@@ -235,6 +235,7 @@ def _cfg(**over):
     return resolve_config(env="CartPole-v1", algo="ppo", overrides={"method": "rl", "timesteps": 384, **SMALL, **over})
 
 
+@pytest.mark.expensive
 def test_evaluation_during_training_changes_nothing_in_the_training(tmp_path: Path) -> None:
     train(_cfg(), tmp_path / "plain", progress_bar=False)
     train(_cfg(eval_every=128, eval_curve_episodes=2), tmp_path / "curve", progress_bar=False)
@@ -250,6 +251,7 @@ def test_evaluation_during_training_changes_nothing_in_the_training(tmp_path: Pa
     assert not (tmp_path / "plain" / EVALUATIONS).exists()
 
 
+@pytest.mark.expensive
 def test_a_resumed_run_keeps_the_curve_up_to_its_checkpoint(tmp_path: Path) -> None:
     run = tmp_path / "run"
     cfg = _cfg(eval_every=128, eval_curve_episodes=2, checkpoint_freq=128, keep_checkpoints=10)

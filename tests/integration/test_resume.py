@@ -50,6 +50,7 @@ def reference(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return uninterrupted(tmp_path_factory.mktemp("reference"), FRAMES)
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize("attempt", [0, 1])
 def test_a_run_killed_at_a_random_moment_resumes_to_the_same_curve(tmp_path, reference, attempt, request):
     seed = kill_seed(request.node.nodeid)
@@ -62,6 +63,7 @@ def test_a_run_killed_at_a_random_moment_resumes_to_the_same_curve(tmp_path, ref
     assert r["same_curve"] and r["same_eval"], replay
 
 
+@pytest.mark.expensive
 def test_ctrl_c_writes_a_checkpoint_stops_and_says_how_to_resume(tmp_path, reference, request):
     (tmp_path / "small.yml").write_text(yaml.safe_dump(SMALL))
     run = tmp_path / "run"
@@ -102,6 +104,7 @@ def cut_after(run: Path, frames: int) -> None:
             shutil.rmtree(c.path)
 
 
+@pytest.mark.expensive
 def test_resume_from_each_checkpoint_gives_the_uninterrupted_curve(tmp_path):
     a, _ = train(small_cfg(keep_checkpoints=10), tmp_path / "a", progress_bar=False)
     frames = [c.frames for c in list_checkpoints(a)]
@@ -127,6 +130,7 @@ def test_resume_from_each_checkpoint_gives_the_uninterrupted_curve(tmp_path):
             assert th.equal(p, q), name
 
 
+@pytest.mark.expensive
 def test_same_seed_same_curve_for_ppo_kgrl_and_sac_kgrl(tmp_path):
     # Rows: PPO one per rollout of 4 x 64 frames; SAC (one env) every 4 episodes of FetchReach's 50 steps.
     rows = {"ppo": [256, 512, 768, 1024], "sac": [200, 400]}
@@ -142,6 +146,7 @@ def test_same_seed_same_curve_for_ppo_kgrl_and_sac_kgrl(tmp_path):
         pd.testing.assert_frame_equal(curve(one), curve(two), check_exact=True, obj=algo)
 
 
+@pytest.mark.expensive
 def test_a_checkpoint_killed_while_being_written_is_skipped(tmp_path):
     a, _ = train(small_cfg(), tmp_path / "a", progress_bar=False)
     cut_after(a, 1024)
@@ -158,6 +163,7 @@ def test_a_checkpoint_killed_while_being_written_is_skipped(tmp_path):
     assert len(result.returns) == 4
 
 
+@pytest.mark.expensive
 def test_a_corrupt_latest_checkpoint_falls_back_to_the_one_before(tmp_path):
     a, _ = train(small_cfg(), tmp_path / "a", progress_bar=False)
     cut_after(a, 1536)
@@ -191,6 +197,7 @@ def _flaky(kind: str):
     return kgrl.register(kgrl.Knowledge("test_flaky", fn, kind="mask", n_actions=7)), calls
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize(
     ("kind", "message"),
     [("nan", "a mask value nan"), ("shape", "of shape"), ("raises", "raised ZeroDivisionError: division by zero")],
@@ -211,6 +218,7 @@ def test_a_knowledge_that_fails_mid_training_stops_with_a_checkpoint_to_resume_f
     assert len(result.returns) == 4
 
 
+@pytest.mark.expensive
 def test_a_full_disk_while_checkpointing_says_so_and_keeps_the_earlier_checkpoints(tmp_path, monkeypatch):
     import errno
 
@@ -262,6 +270,7 @@ def test_run_directory_errors_are_one_line_and_leave_the_run_as_it_was(tmp_path,
     assert main(["eval", str(run)]) == 0  # and it still works
 
 
+@pytest.mark.expensive
 def test_an_unfinished_run_is_not_started_over_by_accident(tmp_path):
     a, _ = train(small_cfg(), tmp_path / "a", progress_bar=False)
     cut_after(a, 1024)
@@ -272,6 +281,7 @@ def test_an_unfinished_run_is_not_started_over_by_accident(tmp_path):
     assert json.loads((a / "train.json").read_text())["resumed_from"] is None
 
 
+@pytest.mark.expensive
 @pytest.mark.filterwarnings("ignore:Using a non-tuple sequence")
 def test_knowledge_that_cannot_read_the_env_fails_before_anything_is_written(tmp_path):
     from kgrl.errors import ObservationSpaceError
@@ -305,6 +315,7 @@ def test_truncated_and_foreign_model_files_get_one_line(tmp_path, capsys):
     assert main(["eval", str(run)]) == 0
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize("handover", [0.0, 0.4])
 def test_sac_kgrl_with_inner_sac_resumes_exactly(tmp_path, handover):
     """Replay buffer, inner temperature and its optimizer, env and random states all come back; with the
@@ -359,6 +370,7 @@ class _LockedCartPole(CartPoleEnv):
         self.lock = threading.Lock()
 
 
+@pytest.mark.expensive
 def test_an_env_that_cannot_be_pickled_still_checkpoints_and_resumes(tmp_path):
     import gymnasium as gym
 

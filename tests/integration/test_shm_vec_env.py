@@ -67,6 +67,7 @@ def step_both(dummy, shm, actions) -> int:
     return ended
 
 
+@pytest.mark.expensive
 def test_minigrid_trajectories_are_dummy_vec_envs_across_resets_and_a_pickle():
     # 5 envs on 3 workers: slices of 2, 2 and 1; DoorKey-5x5 ends episodes often (time limit 250)
     dummy, shm = both("MiniGrid-DoorKey-5x5-v0", 5, 3)
@@ -92,6 +93,7 @@ def test_minigrid_trajectories_are_dummy_vec_envs_across_resets_and_a_pickle():
         shm.close()
 
 
+@pytest.mark.expensive
 def test_box_actions_shared_or_sent_and_the_attribute_calls():
     dummy, shm = both("Pendulum-v1", 3, 2)
     try:
@@ -112,6 +114,7 @@ def test_box_actions_shared_or_sent_and_the_attribute_calls():
         shm.close()
 
 
+@pytest.mark.expensive
 def test_fetch_dict_observations_and_no_env_state_to_pickle():
     pytest.importorskip("gymnasium_robotics")
     dummy, shm = both("FetchReach-v4", 2, 2)
@@ -134,6 +137,7 @@ def _broken() -> gym.Env:
     return FailsAtStep(gym.make("CartPole-v1"))
 
 
+@pytest.mark.expensive
 def test_an_env_error_names_the_worker_and_its_envs_and_the_vec_env_still_closes():
     env = SharedMemoryVecEnv([lambda: gym.make("CartPole-v1"), _broken], n_workers=2)
     env.reset()
@@ -147,11 +151,13 @@ def _unbuildable() -> gym.Env:
     raise ValueError("this env cannot be built")
 
 
+@pytest.mark.expensive
 def test_an_env_that_cannot_be_built_in_a_worker_is_named():
     with pytest.raises(WorkerError, match=r"worker 1 \(envs 1-1\) failed while starting(.|\n)*cannot be built"):
         SharedMemoryVecEnv([lambda: gym.make("CartPole-v1"), _unbuildable], n_workers=2)
 
 
+@pytest.mark.expensive
 def test_ppo_trains_the_same_on_both_vec_envs():
     from kgrl.experiments.config import resolve_config
     from kgrl.experiments.runner import build_model, env_spec
@@ -182,6 +188,7 @@ def test_auto_is_shm_for_many_envs_on_several_cores_and_dummy_otherwise(monkeypa
         factory.resolve_vec_env("threads", 16)
 
 
+@pytest.mark.expensive
 def test_a_script_without_a_main_guard_runs_once(tmp_path):
     # multiprocessing's spawn would import this script again in each worker and run it twice
     script = tmp_path / "train_here.py"

@@ -174,6 +174,7 @@ def _pendulum_knowledge() -> Knowledge:
     return Knowledge("bc_swing", swing, "gaussian", action_dim=1)
 
 
+@pytest.mark.expensive
 def test_q_filter_keeps_exactly_the_demonstrations_whose_q_is_higher(tmp_path):
     assert q_filter(th.tensor([[1.0], [2.0], [3.0]]), th.tensor([[2.0], [2.0], [1.0]])).tolist() == [False, False, True]
     kgrl.register(_pendulum_knowledge(), overwrite=True)
@@ -289,6 +290,7 @@ def _box_spaces():
         (["--method", "kogun"], None),
     ],
 )
+@pytest.mark.expensive
 def test_each_method_trains_and_evaluates_from_the_cli(tmp_path, capsys, argv, algo_class):
     run = tmp_path / "run"
     assert main(["train", "--env", "MiniGrid-DoorKey-5x5-v0", *argv, "--out", str(run), *TINY]) == 0
@@ -304,6 +306,7 @@ def test_each_method_trains_and_evaluates_from_the_cli(tmp_path, capsys, argv, a
         assert isinstance(kgrl.load(run / "model.zip", cfg["algo"]), algo_class)
 
 
+@pytest.mark.expensive
 def test_sac_bc_trains_and_evaluates_on_fetch_reach_from_the_cli(tmp_path, capsys):
     pytest.importorskip("gymnasium_robotics")
     small = tmp_path / "small.yml"

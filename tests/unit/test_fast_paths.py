@@ -240,6 +240,7 @@ def test_cached_outputs_serve_only_their_own_batch() -> None:
 # ----------------------------------------------------------------------- compiled rollouts (an option)
 
 
+@pytest.mark.expensive
 @pytest.mark.skipif(shutil.which("g++") is None and shutil.which("c++") is None, reason="no C++ compiler")
 def test_compiled_rollouts_act_as_the_eager_forward_up_to_rounding() -> None:
     from kgrl.algos.kgrl_ppo import compiled_forward
@@ -280,6 +281,7 @@ def test_compiled_rollouts_fall_back_to_eager_with_a_warning(monkeypatch) -> Non
         assert th.equal(v, fast.policy.state_dict()[k]), k  # eagerly: exactly SB3's PPO
 
 
+@pytest.mark.expensive
 def test_train_threads_hold_for_the_updates_only(monkeypatch) -> None:
     from stable_baselines3 import PPO
 

@@ -219,6 +219,7 @@ def test_a_sac_model_loads_without_naming_its_algorithm(saved_sac):
         load(path, "ppo")
 
 
+@pytest.mark.expensive
 def test_sac_kgrl_loads_with_other_knowledge_sets(saved_sac):
     model, path, obs = saved_sac
     key = model.policy.kgrl.keys.keys["move_to_goal"].detach().clone()
@@ -261,6 +262,7 @@ def test_sac_kgrl_log_prob_is_the_exact_mixture_density(saved_sac):
     th.testing.assert_close(d.log_prob(actions.detach().clone()), log_prob.detach(), rtol=1e-3, atol=1e-3)
 
 
+@pytest.mark.expensive
 def test_her_relabelled_goals_reach_the_knowledge_inside_the_actor():
     seen: list[th.Tensor] = []
 
@@ -296,6 +298,7 @@ def test_her_relabelled_goals_reach_the_knowledge_inside_the_actor():
     th.testing.assert_close(d.means[:, 1], expected.to(d.means.dtype))
 
 
+@pytest.mark.expensive
 def test_kgrl_sac_runs_with_dict_obs_through_the_runner(tmp_path):
     from kgrl.experiments.config import resolve_config
     from kgrl.experiments.runner import train
@@ -438,6 +441,7 @@ def test_inner_step_scores_actions_as_sb3s_squashed_gaussian():
     assert isinstance(model._inner_dist, SquashedDiagGaussianDistribution)
 
 
+@pytest.mark.expensive
 def test_inner_sac_runs_in_sacs_train_after_sacs_own_update():
     from stable_baselines3.common.logger import configure
 
@@ -452,6 +456,7 @@ def test_inner_sac_runs_in_sacs_train_after_sacs_own_update():
     assert "train/inner_ent_coef" in model.logger.name_to_value
 
 
+@pytest.mark.expensive
 def test_inner_sac_follows_sacs_schedule_in_episodes_and_gradient_steps():
     # Fetch episodes are 50 steps, so episodes end at steps 50, 100, 150 and 200; the first comes before
     # learning_starts, so 3 rounds of 3 updates.
@@ -493,6 +498,7 @@ def test_shared_inner_batch_is_sacs_own_batch_of_the_same_update():
         tiny_sac(["move_to_goal"], algo=InnerPolicySAC, learning_starts=60, inner_batch="both")
 
 
+@pytest.mark.expensive
 def test_inner_sac_save_load_keeps_its_temperature_and_optimizer(tmp_path):
     model = tiny_sac(["move_to_goal"], algo=InnerPolicySAC, learning_starts=60, inner_target_entropy=-2.5)
     model.learn(120)
@@ -603,6 +609,7 @@ def test_handover_opens_when_the_inner_policy_scores_as_well_as_the_knowledge():
     assert model._handover_returns["inner"] == [-45.0] * 3 and model._handover_returns["knowledge"] == [-20.0] * 3
 
 
+@pytest.mark.expensive
 def test_handover_starts_its_episodes_again_when_sb3_resets_the_env():
     model = tiny_sac(["move_to_goal"], algo=InnerPolicySAC, learning_starts=60, handover_episodes=0.3)
     model.learn(130)  # 30 steps into the third episode
@@ -616,6 +623,7 @@ def test_handover_starts_its_episodes_again_when_sb3_resets_the_env():
     assert model._episode_return[0] == 0.0 and not model._episode_counted[0]
 
 
+@pytest.mark.expensive
 def test_handover_state_survives_save_and_load(tmp_path):
     model = tiny_sac(["move_to_goal"], algo=InnerPolicySAC, learning_starts=60, handover_episodes=0.3)
     model.learn(400)

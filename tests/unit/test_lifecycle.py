@@ -71,6 +71,7 @@ def test_artifact_keys_land_on_their_names_and_its_own_key_starts_fresh(source):
     th.testing.assert_close(probs(again, obs), probs(reused, obs), rtol=0, atol=0)
 
 
+@pytest.mark.expensive
 def test_an_artifact_for_other_spaces_is_refused_naming_both(source, capsys):
     _, artifact, _ = source
     spec = str(artifact)
@@ -106,6 +107,7 @@ def test_a_continuous_artifact_gives_the_inner_gaussian(tmp_path):
     th.testing.assert_close(mean, th.tanh(inner_mean), rtol=0, atol=1e-6)
 
 
+@pytest.mark.expensive
 def test_init_keeps_the_surviving_keys_and_their_optimizer_state(source, tmp_path):
     run, _, model = source
     kgrl.register(kgrl.Knowledge("test_fresh_rule", kgrl.get_knowledge("go_to_goal").fn, kind="mask", n_actions=7))
@@ -242,6 +244,7 @@ def test_init_takes_the_new_runs_training_settings_and_refuses_another_network(s
         _init_model(other, run, make_env(ENV, n_envs=4))
 
 
+@pytest.mark.expensive
 def test_artifacts_combine_and_export_needs_no_knowledge_code(source, tmp_path):
     _, artifact, _ = source
     spec = str(artifact)

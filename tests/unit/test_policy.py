@@ -185,6 +185,7 @@ def trace(algo: str) -> tuple[list[np.ndarray], list[float]]:
     return cb.rollouts, [float(p.detach().double().sum()) for p in model.policy.parameters()]
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize("algo", ["ppo", "a2c"])
 def test_same_seed_same_training(algo):
     (rollouts_a, params_a), (rollouts_b, params_b) = trace(algo), trace(algo)
@@ -198,6 +199,7 @@ def test_same_seed_same_training(algo):
     assert not np.array_equal(cb.rollouts[-1], rollouts_a[-1])  # the seed matters
 
 
+@pytest.mark.expensive
 def test_combined_knowledge_round_trips_through_save_and_load(tmp_path):
     import subprocess
     import sys
