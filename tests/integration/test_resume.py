@@ -2,18 +2,19 @@
 
 The kill tests run ``kgrl train`` in a real subprocess and stop it with a real SIGKILL (or SIGINT) at
 a random moment, chosen as a random row of its log so that it lands inside training on a fast machine
-as on a slow one (``benchmarks/kill_resume.py`` runs as many trials as asked). The curves they compare
-are both computed on this machine, so they hold on any CPU.
+as on a slow one (``benchmarks/kill_resume.py`` runs as many trials as asked). The moments come from a
+seed fixed per test (``$KGRL_TEST_KILL_SEED`` replaces it), named with the kill moment in a failure's
+message. The curves they compare are both computed on this machine, so they hold on any CPU.
 """
 
 from __future__ import annotations
 
 import json
-import random
 import shutil
 import signal
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 import torch as th
@@ -21,13 +22,23 @@ import yaml
 from gymnasium.envs.classic_control.cartpole import CartPoleEnv
 
 import kgrl
-from benchmarks.kill_resume import SMALL, curve, kgrl_cli, stop_at_random_row, train_flags, trial, uninterrupted
 from kgrl.cli import main
 from kgrl.errors import CheckpointError, RunDirError, TrainingStopped
 from kgrl.experiments import checkpoints as ckpts
 from kgrl.experiments.checkpoints import list_checkpoints
 from kgrl.experiments.config import resolve_config
 from kgrl.experiments.runner import resume, train
+from tests.helpers import (
+    KILL_SEED_VAR,
+    SMALL,
+    curve,
+    kgrl_cli,
+    kill_seed,
+    stop_at_random_row,
+    train_flags,
+    trial,
+    uninterrupted,
+)
 
 ENV = "MiniGrid-Empty-5x5-v0"
 FRAMES = 8192
@@ -39,31 +50,37 @@ def reference(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return uninterrupted(tmp_path_factory.mktemp("reference"), FRAMES)
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize("attempt", [0, 1])
-def test_a_run_killed_at_a_random_moment_resumes_to_the_same_curve(tmp_path, reference, attempt):
-    r = trial(tmp_path, reference, FRAMES, random.Random())
-    assert r["killed_rc"] == -signal.SIGKILL, r
-    assert r["resume_rc"] == 0, r["resume_error"]
-    assert r["frames"] == FRAMES, r
-    assert r["rows_continuous"], r  # one row per rollout: none doubled, none missing
-    assert r["same_curve"] and r["same_eval"], r
+def test_a_run_killed_at_a_random_moment_resumes_to_the_same_curve(tmp_path, reference, attempt, request):
+    seed = kill_seed(request.node.nodeid)
+    r = trial(tmp_path, reference, FRAMES, np.random.default_rng(seed))
+    replay = f"{KILL_SEED_VAR}={seed}, killed {r['kill_delay_s']} s after log row {r['killed_at_row']}: {r}"
+    assert r["killed_rc"] == -signal.SIGKILL, replay
+    assert r["resume_rc"] == 0, f"{r['resume_error']} ({replay})"
+    assert r["frames"] == FRAMES, replay
+    assert r["rows_continuous"], replay  # one row per rollout: none doubled, none missing
+    assert r["same_curve"] and r["same_eval"], replay
 
 
-def test_ctrl_c_writes_a_checkpoint_stops_and_says_how_to_resume(tmp_path, reference):
+@pytest.mark.expensive
+def test_ctrl_c_writes_a_checkpoint_stops_and_says_how_to_resume(tmp_path, reference, request):
     (tmp_path / "small.yml").write_text(yaml.safe_dump(SMALL))
     run = tmp_path / "run"
     proc = kgrl_cli("train", *train_flags(FRAMES), "--out", "run", cwd=tmp_path)
-    stop_at_random_row(proc, run, signal.SIGINT, random.Random(), FRAMES // 256)
+    seed = kill_seed(request.node.nodeid)
+    row, delay = stop_at_random_row(proc, run, signal.SIGINT, np.random.default_rng(seed), FRAMES // 256)
+    replay = f"{KILL_SEED_VAR}={seed}, Ctrl-C {delay:.4f} s after log row {row}"
     _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130, err
-    assert "checkpoint written at frame" in err and "kgrl train --resume run" in err
-    assert "Traceback" not in err
+    assert proc.returncode == 130, f"{replay}: {err}"
+    assert "checkpoint written at frame" in err and "kgrl train --resume run" in err, f"{replay}: {err}"
+    assert "Traceback" not in err, f"{replay}: {err}"
     frames = list_checkpoints(run)[-1].frames
-    assert f"at frame {frames} of {FRAMES}" in err  # the checkpoint it wrote on the way out
+    assert f"at frame {frames} of {FRAMES}" in err, f"{replay}: {err}"  # the checkpoint it wrote on the way out
     resumed = kgrl_cli("train", "--resume", "run", "--no-progress", cwd=tmp_path)
     _, err = resumed.communicate(timeout=300)
-    assert resumed.returncode == 0, err
-    pd.testing.assert_frame_equal(curve(run), curve(reference), check_exact=True)
+    assert resumed.returncode == 0, f"{replay}: {err}"
+    pd.testing.assert_frame_equal(curve(run), curve(reference), check_exact=True, obj=f"curve ({replay})")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -87,6 +104,7 @@ def cut_after(run: Path, frames: int) -> None:
             shutil.rmtree(c.path)
 
 
+@pytest.mark.expensive
 def test_resume_from_each_checkpoint_gives_the_uninterrupted_curve(tmp_path):
     a, _ = train(small_cfg(keep_checkpoints=10), tmp_path / "a", progress_bar=False)
     frames = [c.frames for c in list_checkpoints(a)]
@@ -112,7 +130,10 @@ def test_resume_from_each_checkpoint_gives_the_uninterrupted_curve(tmp_path):
             assert th.equal(p, q), name
 
 
+@pytest.mark.expensive
 def test_same_seed_same_curve_for_ppo_kgrl_and_sac_kgrl(tmp_path):
+    # Rows: PPO one per rollout of 4 x 64 frames; SAC (one env) every 4 episodes of FetchReach's 50 steps.
+    rows = {"ppo": [256, 512, 768, 1024], "sac": [200, 400]}
     for algo, cfg in (("ppo", small_cfg(timesteps=1024)), ("sac", None)):
         if cfg is None:
             cfg = resolve_config(
@@ -121,10 +142,11 @@ def test_same_seed_same_curve_for_ppo_kgrl_and_sac_kgrl(tmp_path):
             cfg.algo_kwargs.update(learning_starts=100, batch_size=32, buffer_size=2_000)
         one, _ = train(cfg, tmp_path / f"{algo}1", progress_bar=False)
         two, _ = train(cfg, tmp_path / f"{algo}2", progress_bar=False)
-        assert len(curve(one)) > 0
+        assert pd.read_csv(one / "progress.csv")["time/total_timesteps"].tolist() == rows[algo]  # not two empty logs
         pd.testing.assert_frame_equal(curve(one), curve(two), check_exact=True, obj=algo)
 
 
+@pytest.mark.expensive
 def test_a_checkpoint_killed_while_being_written_is_skipped(tmp_path):
     a, _ = train(small_cfg(), tmp_path / "a", progress_bar=False)
     cut_after(a, 1024)
@@ -141,6 +163,7 @@ def test_a_checkpoint_killed_while_being_written_is_skipped(tmp_path):
     assert len(result.returns) == 4
 
 
+@pytest.mark.expensive
 def test_a_corrupt_latest_checkpoint_falls_back_to_the_one_before(tmp_path):
     a, _ = train(small_cfg(), tmp_path / "a", progress_bar=False)
     cut_after(a, 1536)
@@ -174,6 +197,7 @@ def _flaky(kind: str):
     return kgrl.register(kgrl.Knowledge("test_flaky", fn, kind="mask", n_actions=7)), calls
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize(
     ("kind", "message"),
     [("nan", "a mask value nan"), ("shape", "of shape"), ("raises", "raised ZeroDivisionError: division by zero")],
@@ -194,6 +218,7 @@ def test_a_knowledge_that_fails_mid_training_stops_with_a_checkpoint_to_resume_f
     assert len(result.returns) == 4
 
 
+@pytest.mark.expensive
 def test_a_full_disk_while_checkpointing_says_so_and_keeps_the_earlier_checkpoints(tmp_path, monkeypatch):
     import errno
 
@@ -245,6 +270,7 @@ def test_run_directory_errors_are_one_line_and_leave_the_run_as_it_was(tmp_path,
     assert main(["eval", str(run)]) == 0  # and it still works
 
 
+@pytest.mark.expensive
 def test_an_unfinished_run_is_not_started_over_by_accident(tmp_path):
     a, _ = train(small_cfg(), tmp_path / "a", progress_bar=False)
     cut_after(a, 1024)
@@ -255,6 +281,7 @@ def test_an_unfinished_run_is_not_started_over_by_accident(tmp_path):
     assert json.loads((a / "train.json").read_text())["resumed_from"] is None
 
 
+@pytest.mark.expensive
 @pytest.mark.filterwarnings("ignore:Using a non-tuple sequence")
 def test_knowledge_that_cannot_read_the_env_fails_before_anything_is_written(tmp_path):
     from kgrl.errors import ObservationSpaceError
@@ -288,6 +315,7 @@ def test_truncated_and_foreign_model_files_get_one_line(tmp_path, capsys):
     assert main(["eval", str(run)]) == 0
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize("handover", [0.0, 0.4])
 def test_sac_kgrl_with_inner_sac_resumes_exactly(tmp_path, handover):
     """Replay buffer, inner temperature and its optimizer, env and random states all come back; with the
@@ -342,6 +370,7 @@ class _LockedCartPole(CartPoleEnv):
         self.lock = threading.Lock()
 
 
+@pytest.mark.expensive
 def test_an_env_that_cannot_be_pickled_still_checkpoints_and_resumes(tmp_path):
     import gymnasium as gym
 

@@ -25,7 +25,7 @@ from kgrl.experiments.runner import init_model, train
 from kgrl.knowledge.learned import artifact_knowledge, save_artifact
 from kgrl.loading import load
 from kgrl.policies.export import export_agent
-from tests.test_policy import ABC, ENV, probs, tiny_model
+from tests.unit.test_policy import ABC, ENV, probs, tiny_model
 
 
 @pytest.fixture(scope="module")
@@ -74,6 +74,7 @@ def test_artifact_keys_land_on_their_names_and_its_own_key_starts_fresh(source):
     th.testing.assert_close(probs(again, obs), probs(reused, obs), rtol=0, atol=0)
 
 
+@pytest.mark.expensive
 def test_an_artifact_for_other_spaces_is_refused_naming_both(source, capsys):
     _, artifact, _ = source
     spec = str(artifact)
@@ -94,7 +95,7 @@ def test_an_artifact_for_other_spaces_is_refused_naming_both(source, capsys):
 
 def test_a_continuous_artifact_gives_the_inner_gaussian(tmp_path):
     pytest.importorskip("gymnasium_robotics")
-    from tests.test_fetch import tiny_sac
+    from tests.unit.test_fetch import tiny_sac
 
     model = tiny_sac(["move_to_goal"], learning_starts=60)
     model.learn(80)
@@ -109,6 +110,7 @@ def test_a_continuous_artifact_gives_the_inner_gaussian(tmp_path):
     th.testing.assert_close(mean, th.tanh(inner_mean), rtol=0, atol=1e-6)
 
 
+@pytest.mark.expensive
 def test_init_keeps_the_surviving_keys_and_their_optimizer_state(source, tmp_path):
     run, _, model = source
     kgrl.register(kgrl.Knowledge("test_fresh_rule", kgrl.get_knowledge("go_to_goal").fn, kind="mask", n_actions=7))
@@ -158,7 +160,8 @@ def test_without_the_inner_policy_the_weights_renormalise_over_the_knowledge(sou
     assert model.policy.kgrl.beta == beta
     with th.no_grad():
         _, kq = model.policy._pi_inputs(t)
-        _, query, keys = model.policy.kgrl._attend(kq)
+        _, query = model.policy.kgrl.attention(kq)
+        keys = model.policy.kgrl.keys.matrix(ABC)
         comps = F.softmax(query.norm(dim=-1, keepdim=True)[:, :, None] * keys.norm(dim=-1)[None, :, None] * rules, -1)
     w = th.as_tensor(np.stack([without[n] for n in ABC], axis=1))
     th.testing.assert_close(mixture, (w[:, :, None] * comps).sum(1), rtol=1e-5, atol=1e-6)
@@ -184,7 +187,7 @@ def test_attention_logging_off_policy_reads_the_replay_buffer_without_drawing():
     pytest.importorskip("gymnasium_robotics")
     from stable_baselines3.common.logger import configure
 
-    from tests.test_fetch import tiny_sac
+    from tests.unit.test_fetch import tiny_sac
 
     model = tiny_sac(["move_to_goal"], learning_starts=60)
     model.set_logger(configure(None, []))
@@ -211,8 +214,8 @@ def test_adding_or_removing_knowledge_changes_only_the_components_named(source):
     def components() -> dict[str, th.Tensor]:
         with th.no_grad():
             _, kq = model.policy._pi_inputs(obs)
-            _, query, keys = head._attend(kq)
-            return dict(zip(head.names, head._discrete_probs(obs, query, keys).unbind(1)))
+            _, query = head.attention(kq)
+            return dict(zip(head.names, head._discrete_probs(obs, query).unbind(1)))
 
     before = components()
     model.policy.set_knowledge(["go_to_goal", "get_key"])  # open_door removed, the others reordered
@@ -244,11 +247,13 @@ def test_init_takes_the_new_runs_training_settings_and_refuses_another_network(s
         init_model(other, RunDir(run), make_env(ENV, n_envs=4))
 
 
+@pytest.mark.expensive
 def test_artifacts_combine_and_export_needs_no_knowledge_code(source, tmp_path):
     _, artifact, _ = source
     spec = str(artifact)
     both = kgrl.get_knowledge(f"go_to_goal+{spec}")  # an artifact as the last part
-    assert both.observation_space is not None and set(both.carried_keys or {}) == set(ABC)
+    assert both.observation_space == kgrl.get_knowledge(spec).observation_space  # the artifact's: the rule has none
+    assert set(both.carried_keys or {}) == set(ABC)
     # A file whose path has a '+' (kgrl reproduce names run directories after combinations) is a file.
     odd = tmp_path / "ppo-kgrl_kg1+kg2|x" / "agent.kgrl"
     odd.parent.mkdir()

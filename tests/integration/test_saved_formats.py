@@ -22,7 +22,7 @@ from kgrl.envs import make_env
 from kgrl.experiments.build import algo_class_for
 from kgrl.experiments.config import resolve_config
 
-LEGACY = Path(__file__).parent / "data" / "legacy"
+LEGACY = Path(__file__).parents[1] / "data" / "legacy"
 EXPECTED = json.loads((LEGACY / "expected.json").read_text())
 SRC = Path(kgrl.__file__).parent
 # Each legacy model's class today (the BC agent's class was renamed; the others kept their names).

@@ -20,7 +20,7 @@ from kgrl.reproduce.report import bootstrap_band, write_reports
 from kgrl.reproduce.spec import EXPERIMENTS, expand, load_experiment
 from kgrl.reproduce.sweep import eval_stem, record_sweep, run_sweep
 
-TINY = Path(__file__).parent / "data" / "tiny_experiment.yml"
+TINY = Path(__file__).parents[1] / "data" / "tiny_experiment.yml"
 SMALL = {"n_envs": 2, "eval_episodes": 3, "algo_kwargs": {"n_steps": 64, "batch_size": 64, "n_epochs": 1}}
 
 
@@ -236,6 +236,7 @@ def _cfg(**over):
     return resolve_config(env="CartPole-v1", algo="ppo", overrides={"method": "rl", "timesteps": 384, **SMALL, **over})
 
 
+@pytest.mark.expensive
 def test_evaluation_during_training_changes_nothing_in_the_training(tmp_path: Path) -> None:
     train(_cfg(), tmp_path / "plain", progress_bar=False)
     train(_cfg(eval_every=128, eval_curve_episodes=2), tmp_path / "curve", progress_bar=False)
@@ -251,6 +252,7 @@ def test_evaluation_during_training_changes_nothing_in_the_training(tmp_path: Pa
     assert not (RunDir(tmp_path / "plain").evaluations).exists()
 
 
+@pytest.mark.expensive
 def test_a_resumed_run_keeps_the_curve_up_to_its_checkpoint(tmp_path: Path) -> None:
     run = tmp_path / "run"
     cfg = _cfg(eval_every=128, eval_curve_episodes=2, checkpoint_freq=128, keep_checkpoints=10)

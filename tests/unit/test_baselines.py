@@ -135,10 +135,9 @@ def test_bc_trains_nothing_and_acts_as_the_combined_knowledge():
     obs = _obs_batch(model)
     probs, suggests = as_policy(combined, combined(obs, 7))
     assert suggests.any()
-    with th.no_grad():
-        greedy = model.policy._predict(obs, deterministic=True)
-        assert th.equal(greedy, probs.argmax(dim=-1))  # the first suggested action
-        draws = th.stack([model.policy._predict(obs) for _ in range(200)])  # (200, B)
+    greedy, _ = model.policy.predict(obs.numpy(), deterministic=True)
+    assert th.equal(th.as_tensor(greedy), probs.argmax(dim=-1))  # the first suggested action
+    draws = th.as_tensor(np.stack([model.policy.predict(obs.numpy())[0] for _ in range(200)]))  # (200, B)
     for i in range(len(probs)):
         taken = set(draws[:, i].tolist())
         allowed = set(th.nonzero(probs[i] > 0).flatten().tolist())
@@ -176,6 +175,7 @@ def _pendulum_knowledge() -> Knowledge:
     return Knowledge("bc_swing", swing, "gaussian", action_dim=1)
 
 
+@pytest.mark.expensive
 def test_q_filter_keeps_exactly_the_demonstrations_whose_q_is_higher(tmp_path):
     assert q_filter(th.tensor([[1.0], [2.0], [3.0]]), th.tensor([[2.0], [2.0], [1.0]])).tolist() == [False, False, True]
     kgrl.register(_pendulum_knowledge(), overwrite=True)
@@ -291,6 +291,7 @@ def _box_spaces():
         (["--method", "kogun"], None),
     ],
 )
+@pytest.mark.expensive
 def test_each_method_trains_and_evaluates_from_the_cli(tmp_path, capsys, argv, algo_class):
     run = tmp_path / "run"
     assert main(["train", "--env", "MiniGrid-DoorKey-5x5-v0", *argv, "--out", str(run), *TINY]) == 0
@@ -306,6 +307,7 @@ def test_each_method_trains_and_evaluates_from_the_cli(tmp_path, capsys, argv, a
         assert isinstance(kgrl.load(run / "model.zip", cfg["algo"]), algo_class)
 
 
+@pytest.mark.expensive
 def test_sac_bc_trains_and_evaluates_on_fetch_reach_from_the_cli(tmp_path, capsys):
     pytest.importorskip("gymnasium_robotics")
     small = tmp_path / "small.yml"

@@ -1,0 +1,139 @@
+"""The benchmarks run as their users run them (``python -m benchmarks ...`` from the repository root, at tiny
+sizes) and write results whose numbers agree with each other. No timing assertions: speed goals live in
+benchmarks/. The tests import nothing from benchmarks/: what both use lives in the package or tests/helpers.py.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import kgrl
+
+ROOT = Path(__file__).resolve().parents[2]
+pytestmark = pytest.mark.expensive  # each runs a fresh interpreter or several: not in make test-fast
+
+
+def bench(*args: str, ok: bool = True) -> subprocess.CompletedProcess:
+    """``python -m ARGS`` in a fresh interpreter at the repository root (where ``benchmarks`` imports)."""
+    proc = subprocess.run(
+        [sys.executable, "-m", *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env={**os.environ, "PYTHONWARNINGS": "ignore"},
+    )
+    if ok:
+        assert proc.returncode == 0, proc.stderr
+    return proc
+
+
+def only_result(out_dir: Path, name: str) -> tuple[Path, dict]:
+    (path,) = out_dir.glob(f"{name}-*.json")
+    return path, json.loads(path.read_text())
+
+
+def test_knowledge_cost_tables_and_result_file(tmp_path):
+    tiny = ["--batches", "8", "--n-knowledge", "1", "3", "--forward-batch", "8", "--repeats", "1", "--min-time", "0"]
+    out = bench("benchmarks", "--results-dir", str(tmp_path), "knowledge", *tiny).stdout
+    path, data = only_result(tmp_path, "knowledge")
+    assert data["benchmark"] == "knowledge" and data["machine"]["kgrl"] == kgrl.__version__
+    assert {"date", "cpu", "torch", "stable_baselines3", "kgrl"} <= set(data["machine"])
+    rows = data["per_batch"]
+    assert [r["what"] for r in rows] == [
+        "get_key",
+        "open_door",
+        "go_to_goal",
+        "3 rules",
+        "attention+mixture",
+        "KGRLHead.distribution",
+    ]
+    for r in rows:  # per call, then per sample of the batch of 8
+        assert r["batch"] == 8 and r["ns_per_sample"] == r["us_per_call"] / 8 * 1e3
+    one, three = data["n_knowledge"]
+    assert (one["n_knowledge"], three["n_knowledge"]) == (1, 3)
+    assert one["x_vs_first"] == 1.0 and three["x_vs_first"] == three["us_per_call"] / one["us_per_call"]
+    fwd, over = data["forward_us"], data["forward_overhead"]
+    ppo, full = fwd["ActorCriticPolicy.forward"], fwd["KGRLActorCriticPolicy.forward (3 rules)"]
+    empty = fwd["KGRLActorCriticPolicy.forward (no knowledge)"]
+    assert over["kgrl_forward_over_ppo_forward"] == full / ppo and over["extra_us_rules"] == full - empty
+    assert over["extra_us_total"] == full - ppo and over["extra_us_attention_mixture"] == empty - ppo
+    assert "KGRLHead.distribution vs number of knowledge (batch 8)" in out and f"wrote {path}" in out
+
+
+def test_throughput_medians_and_ratios_agree_with_the_measurements(tmp_path):
+    variants = ["raw", "ppo", "kgrl_dummy", "ppo_torchpool"]  # in this process: no env workers to start
+    tiny = ["--env", "MiniGrid-DoorKey-5x5-v0", "--n-envs", "4", "--frames", "512", "--repeats", "2"]
+    bench("benchmarks", "--results-dir", str(tmp_path), "throughput", *tiny, "--variants", *variants)
+    _, data = only_result(tmp_path, "throughput")
+    fps, med, ratios = data["fps"], data["median_fps"], data["ratios"]
+    assert list(fps) == ["raw", "ppo", "kgrl_dummy", "ppo_torchpool"]  # in the benchmark's order
+    assert all(len(v) == 2 for v in fps.values())  # one value per repeat
+    assert med == {k: statistics.median(v) for k, v in fps.items()}
+    pairs = {  # every target whose two variants ran, and none other
+        "kgrl_dummy_over_ppo": ("kgrl_dummy", "ppo"),
+        "kgrl_dummy_over_raw_env": ("kgrl_dummy", "raw"),
+        "ppo_over_raw_env": ("ppo", "raw"),
+        "ppo_over_ppo_torchpool": ("ppo", "ppo_torchpool"),
+    }
+    assert set(ratios) == {*pairs, *(f"{k}_paired" for k in pairs), "kgrl_dummy_over_authors"}
+    for name, (a, b) in pairs.items():
+        assert ratios[name] == med[a] / med[b], name
+        assert ratios[f"{name}_paired"] == statistics.median([x / y for x, y in zip(fps[a], fps[b])]), name
+    assert ratios["kgrl_dummy_over_authors"] == med["kgrl_dummy"] / data["settings"]["authors_fps"]
+
+
+@pytest.mark.parametrize(("threshold", "reached"), [(0.0, "1/1"), (2.0, "0/1")])
+def test_sample_efficiency_reports_the_frames_or_past_the_cap(tmp_path, threshold, reached):
+    # MiniGrid's returns lie in [0, 1]: every evaluation reaches 0, none reaches 2.
+    log = tmp_path / "log.jsonl"
+    tiny = ["--envs", "MiniGrid-Empty-5x5-v0", "--methods", "kgrl", "--seeds", "1", "--max-frames", "2048"]
+    tiny += ["--eval-every", "2048", "--eval-episodes", "2", "--confirm-episodes", "2", "--threshold", str(threshold)]
+    out = bench("benchmarks", "--results-dir", str(tmp_path), "sample-efficiency", *tiny, "--log", str(log)).stdout
+    (run,) = only_result(tmp_path, "sample-efficiency")[1]["runs"]
+    assert run["frames_trained"] == 2048 and run["max_frames"] == 2048 and run["knowledge"] == ["go_to_goal"]
+    assert [frames for frames, _ in run["curve"]] == [2048]
+    events = [json.loads(line) for line in log.read_text().splitlines()[1:]]  # after the machine's line
+    assert [e["mean_return"] for e in events] == [ret for _, ret in run["curve"]]
+    row = next(line.split() for line in out.splitlines() if line.startswith("MiniGrid-Empty-5x5-v0"))
+    if threshold == 0.0:
+        assert run["frames_to_threshold"] == 2048 and run["confirm_return"] == events[0]["confirm_return"]
+        assert row[1:] == ["PPO-KGRL", reached, "2048", "2048"]
+    else:  # never reached: the median counts it as past the cap
+        assert run["frames_to_threshold"] is None and run["confirm_return"] is None
+        assert row[1:] == ["PPO-KGRL", reached, ">", "2048", "-"]
+
+
+def test_fetch_reach_benchmark_records_curves_and_merges(tmp_path):
+    pytest.importorskip("gymnasium_robotics")
+    first, second, merged = tmp_path / "kgrl.json", tmp_path / "rl.json", tmp_path / "both.json"
+    tiny = ["--steps", "60", "--episodes", "2", "--curve-every", "30", "--curve-episodes", "2"]
+    bench("benchmarks.fetch_reach", *tiny, "--methods", "kgrl", "--out", str(first))
+    bench("benchmarks.fetch_reach", *tiny, "--methods", "rl", "--out", str(second))
+    run = json.loads(first.read_text())["runs"][0]
+    assert run["method"] == "sac-kgrl" and run["inner_sac"]  # the preset's default
+    assert [p["steps"] for p in run["curve"]] == [30, 60]
+    assert {"success", "inner_success", "inner_weight"} <= set(run["curve"][0])
+    assert "inner_success" not in json.loads(second.read_text())["runs"][0]["curve"][0]
+    bench("benchmarks.fetch_reach", "--merge", str(first), str(second), "--out", str(merged))
+    data = json.loads(merged.read_text())
+    assert set(data["summary"]) == {"sac-kgrl", "sac-rl"} and merged.with_suffix(".png").is_file()
+    twice = bench("benchmarks.fetch_reach", "--merge", str(first), str(first), "--out", str(merged), ok=False)
+    assert twice.returncode == 2 and "more than once" in twice.stderr  # the same run twice: argparse's error
+
+
+def test_every_benchmark_module_imports():
+    names = sorted(p.stem for p in (ROOT / "benchmarks").glob("*.py") if p.stem not in ("__init__", "__main__"))
+    assert {"throughput", "sac_attention", "baselines", "fetch_reach", "kill_resume"} <= set(names)
+    script = "import importlib, sys\nfor name in sys.argv[1:]:\n    importlib.import_module(f'benchmarks.{name}')"
+    proc = subprocess.run([sys.executable, "-c", script, *names], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr  # an import error (a moved helper) fails here, by name
+    proc = bench("benchmarks", "--help")
+    assert "throughput" in proc.stdout and "sample-efficiency" in proc.stdout
