@@ -17,7 +17,7 @@ caller's ``sys.path`` (as ``PYTHONPATH``).
 The semantics are ``DummyVecEnv``'s, env by env: the same seeds, the same automatic reset with
 ``terminal_observation`` and ``TimeLimit.truncated`` in the infos, the same dtypes (float32 rewards,
 bool dones, observations cast to the space's dtype), so the same trajectories for the same seeds
-(``tests/test_shm_vec_env.py``). Pickling the vec env (as kgrl's checkpoints do) pickles the envs in
+(``tests/integration/test_shm_vec_env.py``). Pickling the vec env (as kgrl's checkpoints do) pickles the envs in
 their workers and a copy starts workers of its own from them, so a resumed run steps on from the same
 env states.
 """

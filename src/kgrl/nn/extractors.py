@@ -34,7 +34,7 @@ class MaxPool2x2(nn.Module):
 
     PyTorch's CPU pooling kernel is several times faster on channels-last memory than on channel-first
     for the CNN's small maps at PPO's minibatch size. It chooses the first maximum of a window on either
-    layout, so the indices, and the gradient routed by them, agree (tests/test_fast_paths.py). The output
+    layout, so the indices, and the gradient routed by them, agree (tests/unit/test_fast_paths.py). The output
     is channel-first again, so the next convolution sees the layout it always saw.
     """
 
