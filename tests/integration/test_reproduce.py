@@ -18,7 +18,7 @@ from kgrl.experiments.run_dir import RunDir
 from kgrl.experiments.runner import resume, train
 from kgrl.reproduce.report import bootstrap_band, write_reports
 from kgrl.reproduce.spec import EXPERIMENTS, expand, load_experiment
-from kgrl.reproduce.sweep import eval_stem, record_sweep, run_sweep
+from kgrl.reproduce.sweep import record_sweep, run_sweep, sweep_eval_stem
 
 TINY = Path(__file__).parents[1] / "data" / "tiny_experiment.yml"
 SMALL = {"n_envs": 2, "eval_episodes": 3, "algo_kwargs": {"n_steps": 64, "batch_size": 64, "n_epochs": 1}}
@@ -136,7 +136,7 @@ def test_sweep_runs_resumes_a_killed_cell_skips_and_reports(tmp_path: Path, monk
     assert info["timesteps"] == 512
     assert RunDir(lean).export_file("lean_agent").is_file()
     plain = Path(by_id["plain"].run_dir)
-    assert json.loads(RunDir(plain).eval_file(eval_stem("short")).read_text())["episodes"] == 2
+    assert json.loads(RunDir(plain).eval_file(sweep_eval_stem("short")).read_text())["episodes"] == 2
     frames = [p["frames"] for p in read_curve(RunDir(plain).evaluations)]
     assert frames[0] == 0 and frames[-1] == 512 and frames == sorted(frames)
 
@@ -155,7 +155,7 @@ def test_sweep_runs_resumes_a_killed_cell_skips_and_reports(tmp_path: Path, monk
     for suffix in ("_curves.png", "_sweep1.png"):
         png = next(p for p in written if p.name.endswith(suffix))
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5_000
-    short = json.loads(RunDir(plain).eval_file(eval_stem("short")).read_text())["mean_return"]
+    short = json.loads(RunDir(plain).eval_file(sweep_eval_stem("short")).read_text())["mean_return"]
     assert f"| PPO [1] | {short:.2f} | {plain_final['mean_return']:.2f} |" in md  # the sweep's table
 
 

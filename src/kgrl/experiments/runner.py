@@ -191,8 +191,9 @@ def _restore(cfg: RunConfig, run: RunDir, ckpt: Checkpoint) -> tuple[BaseAlgorit
     """The model and env of a checkpoint, with the log continued and the random states restored."""
     manifest = ckpt.manifest
     env_state = ckpt.env_state is not None
-    env = load_pickle(ckpt.env_state, "env state") if ckpt.env_state is not None else None
-    if env is None:
+    if ckpt.env_state is not None:
+        env = load_pickle(ckpt.env_state, "env state")
+    else:
         env = make_env(env_spec(cfg), n_envs=cfg.n_envs, seed=cfg.seed, vec_env=cfg.vec_env)
     # force_reset=False keeps the observation the run stopped at (SB3 would reset the env on load).
     model = load(ckpt.model, cfg.algo, env=env, device=cfg.device, force_reset=not env_state, **demo_kwargs(cfg))

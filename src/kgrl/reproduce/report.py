@@ -25,7 +25,7 @@ import numpy as np
 
 from kgrl.errors import ConfigError
 from kgrl.experiments.run_dir import FINAL_EVAL, RunDir
-from kgrl.reproduce.sweep import SWEEPS, UNFINISHED, eval_stem
+from kgrl.reproduce.sweep import SWEEPS, UNFINISHED, sweep_eval_stem
 
 BOOTSTRAP_RESAMPLES = 2000
 
@@ -39,7 +39,7 @@ def _read_json(path: Path) -> dict[str, Any] | None:
 
 def read_eval(run_dir: Path, key: str) -> dict[str, Any] | None:
     """An evaluation of a run: ``final`` is the one ``kgrl train`` ran, else ``reproduce_<key>.json``."""
-    return RunDir(run_dir).read_eval(FINAL_EVAL if key == "final" else eval_stem(key))
+    return RunDir(run_dir).read_eval(FINAL_EVAL if key == "final" else sweep_eval_stem(key))
 
 
 def metric_of(result: dict[str, Any], metric: str) -> float:

@@ -30,7 +30,7 @@ from kgrl.reproduce.spec import REF, Task
 SWEEPS = "sweeps"
 
 
-def eval_stem(key: str) -> str:
+def sweep_eval_stem(key: str) -> str:
     """The name (stem) in a run directory of the evaluation an experiment file calls ``key``."""
     return f"reproduce_{key}"
 
@@ -59,7 +59,7 @@ def is_complete(task: Task) -> bool:
     return (
         run.is_finished()
         and (task.export is None or run.export_file(task.export).is_file())
-        and all(run.eval_file(eval_stem(e["key"])).is_file() for e in task.evals)
+        and all(run.eval_file(sweep_eval_stem(e["key"])).is_file() for e in task.evals)
     )
 
 
@@ -171,7 +171,7 @@ def _run(task: Task) -> int:
     if task.export and not run.export_file(task.export).is_file():
         export_run(run, task.export, out=run.export_file(task.export))
     for e in task.evals:
-        if run.eval_file(eval_stem(e["key"])).is_file():
+        if run.eval_file(sweep_eval_stem(e["key"])).is_file():
             continue
         evaluate_run(
             run,
@@ -181,7 +181,7 @@ def _run(task: Task) -> int:
             goal_scale=e["goal_scale"],
             inner=e["inner"],
             model_file=run.snapshot(e["snapshot"]) if e["snapshot"] else None,
-            out=eval_stem(e["key"]),
+            out=sweep_eval_stem(e["key"]),
         )
     return trained
 
