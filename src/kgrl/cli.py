@@ -45,6 +45,7 @@ TRAIN_FLAGS = (
     "inner_sac",
     "handover",
     "attention_entropy",
+    "entropy_of",
     "bc_coef",
     "demo_steps",
     "demo_batch_size",

@@ -41,6 +41,8 @@ CLASSES = {
 def test_a_model_saved_by_the_earlier_kgrl_loads_and_acts_as_it_did(name):
     model = kgrl.load(LEGACY / f"{name}.zip")
     assert type(model) is CLASSES[name]
+    if name.startswith("sac-kgrl"):  # saved before entropy_of existed: the mixture's, as they were trained
+        assert model.actor.entropy_of == "mixture"
     env = make_env(EXPECTED[name]["env"], n_envs=2, seed=123)
     try:
         actions, _ = model.predict(env.reset(), deterministic=True)

@@ -265,3 +265,55 @@ def test_kgrl_sac_policy_saves_its_attention_entropy_setting(tmp_path):
     assert model.actor.attention_entropy is False
     model.save(tmp_path / "m.zip")
     assert load(tmp_path / "m.zip", "sac").actor.attention_entropy is False
+
+
+def test_inner_log_prob_of_sample_is_sb3s_squashed_gaussian_at_the_inner_draw_and_trains_the_inner_policy_only():
+    log_w = LOG_W_1D.expand(64, -1).clone().requires_grad_(True)
+    means = MEANS_1D.expand(64, -1, -1).clone().requires_grad_(True)
+    log_stds = LOG_STDS_1D.expand(64, -1, -1).clone().requires_grad_(True)
+    d = KGRLSquashedMixtureDistribution(1).proba_distribution(log_w, means, log_stds)
+    th.manual_seed(0)
+    d.sample()
+    inner = d.inner_log_prob_of_sample()
+    # The inner component's draw, whichever component acted: mean + noise * std of component 0.
+    u = d._components[:, 0].detach()
+    sb3 = SquashedDiagGaussianDistribution(1).proba_distribution(means[:, 0].detach(), log_stds[:, 0].detach())
+    th.testing.assert_close(inner, sb3.log_prob(th.tanh(u), u))
+    g_w, g_means, g_log_stds = th.autograd.grad(inner.sum(), [log_w, means, log_stds], allow_unused=True)
+    assert g_w is None or float(g_w.abs().sum()) == 0.0  # the attention is not in it
+    assert g_means[:, 1:].abs().sum() == 0 and g_log_stds[:, 1:].abs().sum() == 0  # nor the knowledge
+    assert g_log_stds[:, 0].abs().sum() > 0  # the inner log-std is what it trains
+
+
+@pytest.mark.parametrize("knowledge", [[], ["hold_still_eo"]])
+def test_entropy_of_inner_gives_sac_the_inner_policys_log_prob_and_is_saved(tmp_path, knowledge):
+    from stable_baselines3 import SAC
+
+    from kgrl import load
+    from kgrl.knowledge.registry import register
+    from kgrl.policies.sac import KGRLSACPolicy
+
+    register(Knowledge("hold_still_eo", lambda o: (th.zeros(o.shape[0], 1), -th.ones(o.shape[0], 1)), "gaussian"))
+    model = SAC(KGRLSACPolicy, "Pendulum-v1", policy_kwargs={"knowledge": knowledge, "entropy_of": "inner"}, seed=0)
+    obs = th.randn(16, 3)
+    th.manual_seed(3)
+    _, log_prob = model.actor.action_log_prob(obs)
+    dist = model.actor.get_distribution(obs)
+    th.manual_seed(3)
+    dist.sample()
+    th.testing.assert_close(log_prob, dist.inner_log_prob_of_sample())
+    if not knowledge:  # the inner policy alone: its entropy is the mixture's
+        th.testing.assert_close(log_prob, dist.log_prob_of_sample())
+    model.save(tmp_path / "m.zip")
+    assert load(tmp_path / "m.zip").actor.entropy_of == "inner"
+
+
+def test_an_unknown_entropy_of_is_refused_with_the_choices():
+    from kgrl.errors import ConfigError
+    from kgrl.experiments.config import resolve_config
+    from kgrl.policies.sac import KGRLSACPolicy
+
+    with pytest.raises(ConfigError, match="entropy_of must be one of mixture, inner"):
+        KGRLSACPolicy(gym.spaces.Box(-1, 1, (3,)), gym.spaces.Box(-1, 1, (1,)), lambda _: 1e-3, entropy_of="inners")
+    with pytest.raises(ConfigError, match="entropy_of must be one of mixture, inner"):
+        resolve_config(env="Pendulum-v1", algo="sac", overrides={"entropy_of": "both"})

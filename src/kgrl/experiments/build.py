@@ -71,6 +71,7 @@ def policy_kwargs_for(cfg: RunConfig, observation_space: gym.Space) -> dict[str,
         pk["knowledge"] = list(cfg.knowledge)
     if cfg.method == "kgrl" and cfg.algo == "sac":
         pk.setdefault("attention_entropy", cfg.attention_entropy)
+        pk.setdefault("entropy_of", cfg.entropy_of)
     return pk
 
 

@@ -13,6 +13,7 @@ import yaml
 
 from kgrl.algos.base import DEFAULT_BC_COEF
 from kgrl.errors import ConfigError
+from kgrl.policies.sac import ENTROPY_OF
 
 ALGOS = ("ppo", "a2c", "sac")
 METHODS = ("kgrl", "rl", "bc", "rl+bc", "a2t", "kogun")
@@ -102,6 +103,16 @@ class RunConfig:
             "help": "SAC-KGRL: SAC's entropy term also trains the attention (the paper's method); off, the attention "
             "learns from Q alone, so the entropy bonus cannot push it off a rule that solves the task (the SAC "
             "preset's default except on Fetch)",
+            "default_text": "the preset's",
+        },
+    )
+    entropy_of: str = dataclasses.field(
+        default="mixture",
+        metadata={
+            "help": "SAC-KGRL: whose entropy SAC's temperature keeps at its target and its soft value rewards: "
+            "'mixture' (the paper's method), or 'inner', the inner policy's alone, which the agent controls, so the "
+            "temperature stays bounded while a knowledge acts (kgrl's addition; the SAC presets' default)",
+            "choices": ENTROPY_OF,
             "default_text": "the preset's",
         },
     )
@@ -209,6 +220,8 @@ class RunConfig:
                 )
         if self.train_threads < 0:
             raise ConfigError(f"{where}: train_threads must be >= 0, got {self.train_threads}")
+        if self.entropy_of not in ENTROPY_OF:
+            raise ConfigError(f"{where}: entropy_of must be one of {', '.join(ENTROPY_OF)}, got '{self.entropy_of}'")
         if not 0.0 <= self.handover < 0.5:
             raise ConfigError(f"{where}: handover is a fraction of episodes in [0, 0.5), got {self.handover}")
         if not isinstance(self.knowledge, list):

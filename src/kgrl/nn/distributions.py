@@ -193,6 +193,19 @@ class KGRLSquashedMixtureDistribution(_FromParams):
         comp = gaussian_log_prob(u.unsqueeze(1), self.means, self.log_stds)
         return th.logsumexp(self.log_weights.detach() + comp, dim=1) - self.bijector.log_prob_correction(u).sum(dim=-1)
 
+    def inner_log_prob_of_sample(self) -> th.Tensor:
+        """The log-density, under the inner policy's squashed Gaussian alone, of the action the inner
+        component drew in the last :meth:`sample` (whichever component was chosen), ``(B,)``.
+
+        It is SB3's ``SquashedDiagGaussianDistribution`` log-density of that draw, reparameterised: its
+        gradient reaches the inner policy's mean and log-std only. Its negative mean estimates the entropy
+        of the inner policy, the one part of the mixture whose spread the agent controls.
+        """
+        u = self._components[:, 0]
+        return gaussian_log_prob(u, self.means[:, 0], self.log_stds[:, 0]) - self.bijector.log_prob_correction(u).sum(
+            dim=-1
+        )
+
     def mode(self) -> th.Tensor:
         best = self.log_weights.argmax(dim=1)
         self.gaussian_actions = self.means[th.arange(self.means.shape[0], device=self.means.device), best]

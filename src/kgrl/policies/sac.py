@@ -27,14 +27,25 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from stable_baselines3.sac.policies import LOG_STD_MAX, LOG_STD_MIN, Actor, SACPolicy
 from torch import nn
 
+from kgrl.errors import ConfigError
 from kgrl.knowledge.base import Knowledge
 from kgrl.nn.distributions import KGRLSquashedMixtureDistribution
 from kgrl.policies.core import ContinuousKGRLHead, KGRLHead, KnowledgeSetMixin, kgrl_kwargs
 
 DEFAULT_KEY_QUERY_ARCH = (32,)  # A.2.4, Reach: one hidden layer of 32 units
+# Whose entropy SAC's temperature is tuned against and its soft value rewards (see KGRLActor):
+# the whole mixture's (the paper's method), or the inner policy's alone.
+ENTROPY_OF = ("mixture", "inner")
 # Kinds of training episode in kgrl.algos.InnerPolicySAC's handover: SAC's own, or a greedy measurement
 # episode of the inner policy alone or of the knowledge alone.
 TRAIN, MEASURE_INNER, MEASURE_KNOWLEDGE = 0, 1, 2
+
+
+def check_entropy_of(entropy_of: str) -> str:
+    """``entropy_of`` itself, or a :class:`~kgrl.errors.ConfigError` naming the choices."""
+    if entropy_of not in ENTROPY_OF:
+        raise ConfigError(f"entropy_of must be one of {', '.join(ENTROPY_OF)}, got {entropy_of!r}")
+    return entropy_of
 
 
 class KGRLActor(Actor):
@@ -51,9 +62,20 @@ class KGRLActor(Actor):
     :param temperature: softmax temperature of the attention.
     :param key_query_arch: hidden sizes of the query and inner-key MLPs reading the features (A.2.4);
         None puts single linear heads on the inner actor's last hidden layer instead.
-    :param attention_entropy: whether SAC's entropy term trains the attention too (True: the paper's
-        method, the mixture's log-density differentiated through everything); False leaves the attention
-        to Q alone (:meth:`KGRLSquashedMixtureDistribution.log_prob_of_sample`).
+    :param attention_entropy: with ``entropy_of="mixture"``, whether SAC's entropy term trains the attention
+        too (True: the paper's method, the mixture's log-density differentiated through everything); False
+        leaves the attention to Q alone (:meth:`KGRLSquashedMixtureDistribution.log_prob_of_sample`).
+    :param entropy_of: whose log-density :meth:`action_log_prob` gives SAC's losses. ``"mixture"`` (the
+        paper's method): the mixture's, at the action taken. ``"inner"``: the inner policy's alone, at the
+        action the inner component drew in the same sample. SAC then tunes its temperature so that the
+        inner policy keeps SAC's target entropy, and its soft value rewards that entropy:
+
+            J(pi) = E_pi[ sum_t gamma^t (r_t + alpha * H(pi_in(. | s_t))) ],   E[H(pi_in)] >= target.
+
+        A knowledge's spread is fixed by the knowledge: with ``"mixture"``, while the agent follows a narrow
+        knowledge the mixture's entropy stays below the target whatever the actor does, and SAC's
+        temperature grows without bound. With ``"inner"`` the constrained entropy is one the actor
+        controls (through the inner log-std), as in SAC itself. The attention is then trained by Q alone.
     :param activation_fn: activation of the inner actor's MLP.
     :param use_sde: must be False: gSDE has no place in a mixture of knowledge Gaussians.
     :param log_std_init: unused without gSDE (kept for SB3's signature).
@@ -76,6 +98,7 @@ class KGRLActor(Actor):
         temperature: float = 1.0,
         key_query_arch: Sequence[int] | None = DEFAULT_KEY_QUERY_ARCH,
         attention_entropy: bool = True,
+        entropy_of: str = "mixture",
         activation_fn: type[nn.Module] = nn.ReLU,
         use_sde: bool = False,
         log_std_init: float = -3,
@@ -86,6 +109,7 @@ class KGRLActor(Actor):
     ):
         if use_sde:
             raise ValueError("KGRLSACPolicy does not support gSDE (use_sde=True)")
+        check_entropy_of(entropy_of)
         super().__init__(
             observation_space,
             action_space,
@@ -114,6 +138,7 @@ class KGRLActor(Actor):
         )
         self.action_dist = KGRLSquashedMixtureDistribution(self.kgrl.action_dim)  # type: ignore[assignment]
         self.attention_entropy = attention_entropy
+        self.entropy_of = entropy_of
         # Which components may act when the actor acts, beyond the head's mask (leave_out_when_acting,
         # acting_rows): kgrl.algos.InnerPolicySAC's handover sets them, the policy itself never does.
         self._acting_left_out: frozenset[str] = frozenset()
@@ -121,7 +146,11 @@ class KGRLActor(Actor):
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
-        data.update(self.kgrl.config(KGRLSACPolicy.kgrl_options), attention_entropy=self.attention_entropy)
+        data.update(
+            self.kgrl.config(KGRLSACPolicy.kgrl_options),
+            attention_entropy=self.attention_entropy,
+            entropy_of=self.entropy_of,
+        )
         return data
 
     def _inputs(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
@@ -205,9 +234,18 @@ class KGRLActor(Actor):
         return actions
 
     def action_log_prob(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
-        """Reparameterised actions and the exact mixture log-density at them, ``(B, D)`` and ``(B,)``."""
+        """Reparameterised actions of the mixture, ``(B, D)``, and the log-density SAC's losses read, ``(B,)``:
+        the mixture's at those actions (``entropy_of="mixture"``), or the inner policy's at its own draw
+        (``"inner"``).
+
+        SB3's ``SAC.train`` uses it three ways, unchanged: ``alpha * log_prob - Q(s, a)`` for the actor,
+        ``Q(s', a') - alpha * log_prob'`` in the critic's target, and ``-(log_alpha * (log_prob + target))``
+        for the temperature.
+        """
         dist = self.get_distribution(obs)
         actions = dist.sample()
+        if self.entropy_of == "inner":
+            return actions, dist.inner_log_prob_of_sample()
         return actions, dist.log_prob_of_sample(attention_grad=self.attention_entropy)
 
     def attention_input(self, obs: PyTorchObs) -> th.Tensor:
@@ -232,6 +270,9 @@ class KGRLSACPolicy(KnowledgeSetMixin, SACPolicy):
         PickAndPlace); None puts linear heads on the inner actor's last hidden layer.
     :param attention_entropy: True (the paper's method): SAC's entropy term trains the attention with the
         rest; False: the attention is trained by Q alone (see :class:`KGRLActor`).
+    :param entropy_of: ``"mixture"`` (the paper's method) or ``"inner"``: whose entropy SAC's temperature
+        keeps at its target and its soft value rewards (see :class:`KGRLActor`). kgrl's SAC presets use
+        ``"inner"``.
     :param features_extractor_class: SB3 features extractor (None: by observation space).
     :param kwargs: everything else goes to SB3's ``SACPolicy`` (``net_arch``, ``activation_fn``,
         ``n_critics``, ``share_features_extractor``, optimizer settings, ...).
@@ -251,6 +292,7 @@ class KGRLSACPolicy(KnowledgeSetMixin, SACPolicy):
         temperature: float = 1.0,
         key_query_arch: Sequence[int] | None = DEFAULT_KEY_QUERY_ARCH,
         attention_entropy: bool = True,
+        entropy_of: str = "mixture",
         features_extractor_class: type[BaseFeaturesExtractor] | None = None,
         **kwargs: Any,
     ):
@@ -264,6 +306,7 @@ class KGRLSACPolicy(KnowledgeSetMixin, SACPolicy):
             knowledge, d_k=d_k, similarity=similarity, temperature=temperature, key_query_arch=key_query_arch
         )
         self.attention_entropy = attention_entropy
+        self.entropy_of = check_entropy_of(entropy_of)
         super().__init__(
             observation_space,
             action_space,
@@ -275,11 +318,18 @@ class KGRLSACPolicy(KnowledgeSetMixin, SACPolicy):
 
     def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> KGRLActor:
         actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
-        return KGRLActor(**actor_kwargs, **self._kgrl_kwargs, attention_entropy=self.attention_entropy).to(self.device)
+        return KGRLActor(
+            **actor_kwargs,
+            **self._kgrl_kwargs,
+            attention_entropy=self.attention_entropy,
+            entropy_of=self.entropy_of,
+        ).to(self.device)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
-        data.update(self._kgrl_constructor_parameters(), attention_entropy=self.attention_entropy)
+        data.update(
+            self._kgrl_constructor_parameters(), attention_entropy=self.attention_entropy, entropy_of=self.entropy_of
+        )
         data["share_features_extractor"] = self.share_features_extractor  # SB3 leaves it out
         return data
 

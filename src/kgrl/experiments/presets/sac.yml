@@ -13,11 +13,16 @@ default:
   method: kgrl
   knowledge: []
   timesteps: 100000
-  # SAC's entropy term trains the inner policy's Gaussian but not the attention, which Q alone trains:
-  # with the paper's gradient (`attention_entropy: true`) the entropy bonus rewards spreading the
+  # With `entropy_of: mixture`, SAC's entropy term trains the inner policy's Gaussian but not the
+  # attention, which Q alone trains: with the paper's gradient (`attention_entropy: true`) the entropy bonus rewards spreading the
   # weights, which moves the attention off a rule that solves the task (MountainCarContinuous with
   # push_with_velocity; the runs are in BENCHMARKS.md).
   attention_entropy: false
+  # SAC keeps the inner policy's entropy at its target, not the whole mixture's (kgrl's addition;
+  # `entropy_of: mixture` is the paper's method). A knowledge's spread is fixed: while the agent follows a
+  # narrow one, the mixture's entropy stays below the target whatever the actor does, and SAC's temperature
+  # grows without bound (results/sac_entropy.md).
+  entropy_of: inner
   n_envs: 1
   eval_episodes: 100
   algo_kwargs:
@@ -44,7 +49,7 @@ default:
 # `inner_sac: false` or `kgrl train --no-inner-sac` is the paper's method.
 "Fetch*":
   inner_sac: true
-  # On Fetch the other way round: without the entropy term's gradient the attention leaves the rule
+  # With `entropy_of: mixture`, on Fetch the other way round: without the entropy term's gradient the attention leaves the rule
   # at once, while the inner policy cannot yet reach the goal; the paper's gradient keeps the rule
   # (FetchReach runs in BENCHMARKS.md). So Fetch keeps the paper's gradient.
   attention_entropy: true

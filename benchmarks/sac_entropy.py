@@ -1,0 +1,399 @@
+"""SAC-KGRL's entropy temperature while the agent follows a knowledge: ``entropy_of`` mixture against inner.
+
+``python -m benchmarks.sac_entropy run --task mountaincar --variant inner --seed 0 [--steps 50000]`` trains one
+cell and writes ``OUT/cells/<task>-<variant>-<seed>.json``; a finished cell is skipped, so the same command
+list can be run again after an interruption. ``python -m benchmarks.sac_entropy report`` reads every cell of
+``OUT`` and writes ``OUT/sac_entropy.json``, ``OUT/sac_entropy.md`` (the targets, checked) and
+``OUT/sac_entropy.png``.
+
+Tasks, each with a knowledge that solves it alone:
+
+- ``mountaincar``: MountainCarContinuous-v0 with ``push_with_velocity`` (``benchmarks.sac_attention``),
+  the hyperparameters of that benchmark;
+- ``pendulum``: Pendulum-v1 with ``pendulum_swing_up`` below (energy shaping, then PD near the top), SAC
+  as rl-zoo3 runs Pendulum (lr 1e-3, gamma 0.99; the SAC preset otherwise);
+- ``fetchreach``: FetchReach-v4 with the preset (``move_to_goal``, HER, inner_sac and the handover).
+
+Variants, each on top of the task's preset:
+
+- ``mixture``: ``entropy_of: mixture``, the temperature tuned on the mixture's entropy;
+- ``inner``: ``entropy_of: inner``, tuned on the inner policy's entropy (:class:`kgrl.policies.sac.KGRLActor`);
+- ``paper``: the paper's method: mixture entropy differentiated through the attention, no inner_sac;
+- ``sac``: plain SAC, no knowledge.
+
+Every step records SAC's temperature (alpha), so each point of a cell's curve holds alpha then and its
+extremes since the last point. Every ``--every`` steps, over a fixed batch of states (the first 256 of the
+replay buffer): the mixture's entropy ``-E log pi(a)`` and the inner policy's, the mean attention weight of
+each component, and the greedy mean return (and success) over ``--episodes`` episodes on their own seeds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
+
+import kgrl
+from benchmarks.sac_attention import HYPERPARAMETERS as MOUNTAINCAR_HYPERPARAMETERS
+from benchmarks.sac_attention import RULE as MOUNTAINCAR_RULE
+from kgrl.envs import make_env
+from kgrl.evaluation import evaluate
+from kgrl.experiments.build import EVAL_SEED_OFFSET, build_model, env_spec, set_threads
+from kgrl.experiments.config import RunConfig, resolve_config
+from kgrl.machine import cpu_model
+from kgrl.policies import AttentionPolicy
+
+PENDULUM_RULE = "pendulum_swing_up"
+# Pendulum-v1's dynamics (gymnasium's pendulum.py): theta'' = 3g/(2l) sin(theta) + 3/(m l^2) u, with
+# g = 10, m = l = 1, theta = 0 upright. E = theta'^2 / 2 + 15 (cos(theta) - 1) is conserved without torque,
+# 0 upright at rest, and u changes it at the rate 3 theta' u.
+_GRAVITY_TERM = 15.0
+_MAX_TORQUE = 2.0
+
+
+@kgrl.knowledge(PENDULUM_RULE, kind="gaussian", action_dim=1)
+def pendulum_swing_up(obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    """Swing Pendulum-v1 up and hold it: pump energy (full torque along the velocity while below the upright
+    energy, against it above) until the pendulum is within about 30 degrees of the top, then PD; log-std -1."""
+    cos, sin, velocity = obs[:, 0], obs[:, 1], obs[:, 2]
+    angle = th.atan2(sin, cos)
+    energy = 0.5 * velocity**2 + _GRAVITY_TERM * (cos - 1.0)
+    along = th.where(velocity >= 0, 1.0, -1.0) * th.where(energy < 0, 1.0, -1.0)
+    # Linearised at the top, theta'' = 15 theta + 3u; u = -(10 theta + 2 theta') gives theta'' = -15 theta - 6 theta'.
+    pd = (-(10.0 * angle + 2.0 * velocity)).clamp(-_MAX_TORQUE, _MAX_TORQUE)
+    torque = th.where(cos > 0.85, pd, along * _MAX_TORQUE).unsqueeze(1).to(obs.dtype)
+    return torque, th.full_like(torque, -1.0)
+
+
+TASKS: dict[str, dict[str, Any]] = {
+    "mountaincar": {
+        "env": "MountainCarContinuous-v0",
+        "knowledge": [MOUNTAINCAR_RULE],
+        "overrides": {
+            "algo_kwargs": dict(MOUNTAINCAR_HYPERPARAMETERS),
+            "policy_kwargs": {"net_arch": [256, 256]},
+        },
+        "steps": 50_000,
+        "every": 2_000,
+    },
+    "pendulum": {
+        "env": "Pendulum-v1",
+        "knowledge": [PENDULUM_RULE],
+        "overrides": {"algo_kwargs": {"learning_rate": 1e-3, "gamma": 0.99}},
+        "steps": 50_000,
+        "every": 2_000,
+    },
+    "fetchreach": {
+        "env": "FetchReach-v4",
+        "knowledge": ["move_to_goal"],
+        "overrides": {},
+        "steps": 20_000,
+        "every": 2_000,
+    },
+}
+VARIANTS: dict[str, dict[str, Any]] = {
+    "mixture": {"method": "kgrl", "entropy_of": "mixture"},
+    "inner": {"method": "kgrl", "entropy_of": "inner"},
+    "paper": {"method": "kgrl", "entropy_of": "mixture", "attention_entropy": True, "inner_sac": False},
+    "sac": {"method": "rl"},
+}
+ALPHA_BOUNDS = (1e-3, 10.0)
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def config_for(task: str, variant: str, seed: int, steps: int) -> RunConfig:
+    t = TASKS[task]
+    over = _merge(t["overrides"], VARIANTS[variant])
+    over.update(seed=seed, timesteps=steps, threads=1, knowledge=list(t["knowledge"]))
+    return resolve_config(env=t["env"], algo="sac", overrides=over)
+
+
+def alpha_of(model: Any) -> float:
+    return (
+        float(th.exp(model.log_ent_coef.detach())) if model.log_ent_coef is not None else float(model.ent_coef_tensor)
+    )
+
+
+class Probe(BaseCallback):
+    """Alpha at every step; every ``every`` steps a point (see the module docstring)."""
+
+    def __init__(self, eval_env: Any, eval_seed: int, every: int, episodes: int, knowledge: list[str]):
+        super().__init__()
+        self.eval_env, self.eval_seed, self.every, self.episodes = eval_env, eval_seed, every, episodes
+        self.knowledge = knowledge
+        self.points: list[dict[str, Any]] = []
+        self.states: Any = None
+        self._low, self._high = np.inf, -np.inf
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps > self.model.learning_starts:
+            a = alpha_of(self.model)
+            self._low, self._high = min(self._low, a), max(self._high, a)
+        if self.num_timesteps % self.every == 0:
+            self.points.append(self.measure())
+            self._low, self._high = np.inf, -np.inf
+        return True
+
+    def _fixed_states(self) -> Any:
+        buffer = self.model.replay_buffer
+        if self.states is None and (buffer.full or buffer.pos >= 256):
+            obs = buffer.observations
+            if isinstance(obs, dict):
+                self.states = {k: th.as_tensor(v[:256, 0], device=self.model.device) for k, v in obs.items()}
+            else:
+                self.states = th.as_tensor(obs[:256, 0], device=self.model.device)
+        return self.states
+
+    def measure(self) -> dict[str, Any]:
+        model = self.model
+        point: dict[str, Any] = {"steps": self.num_timesteps, "alpha": alpha_of(model)}
+        if np.isfinite(self._low):
+            point.update(alpha_min=self._low, alpha_max=self._high)
+        obs = self._fixed_states()
+        if obs is not None:
+            with th.no_grad():
+                if isinstance(model.policy, AttentionPolicy):
+                    dist = model.actor.get_distribution(obs)
+                    dist.sample()
+                    point["entropy"] = float(-dist.log_prob_of_sample().mean())
+                    point["inner_entropy"] = float(-dist.inner_log_prob_of_sample().mean())
+                    weights = model.policy.knowledge_weights(obs)
+                    point["weights"] = {name: float(np.mean(w)) for name, w in weights.items()}
+                else:
+                    _, log_prob = model.actor.action_log_prob(obs)
+                    point["entropy"] = point["inner_entropy"] = float(-log_prob.mean())
+        if hasattr(model, "handover_open"):
+            point["handover_open"] = bool(model.handover_open)
+        self.eval_env.seed(self.eval_seed)
+        result = evaluate(model, self.eval_env, self.episodes, deterministic=True)
+        point.update({"return": result.mean_return, "success": result.success_rate})
+        return point
+
+
+def cell_path(out: Path, task: str, variant: str, seed: int) -> Path:
+    return out / "cells" / f"{task}-{variant}-{seed}.json"
+
+
+def run_cell(task: str, variant: str, seed: int, steps: int, every: int, episodes: int) -> dict[str, Any]:
+    cfg = config_for(task, variant, seed, steps)
+    set_threads(cfg.threads)  # one torch thread, as `kgrl train` runs
+    train_env = make_env(env_spec(cfg), n_envs=1, seed=seed)
+    model = build_model(cfg, train_env)
+    eval_seed = seed + EVAL_SEED_OFFSET
+    eval_env = make_env(env_spec(cfg), n_envs=min(episodes, 5), seed=eval_seed)
+    probe = Probe(eval_env, eval_seed, every, episodes, list(cfg.knowledge))
+    start = time.perf_counter()
+    model.learn(steps, callback=probe)
+    seconds = time.perf_counter() - start
+    knowledge_alone = None
+    if cfg.knowledge:
+        alone = build_model(
+            resolve_config(env=cfg.env, algo="sac", overrides={"method": "bc", "knowledge": cfg.knowledge}), eval_env
+        )
+        eval_env.seed(eval_seed)
+        knowledge_alone = evaluate(alone, eval_env, episodes, deterministic=True).mean_return
+    eval_env.close()
+    train_env.close()
+    return {
+        "task": task,
+        "variant": variant,
+        "seed": seed,
+        "steps": steps,
+        "seconds": seconds,
+        "knowledge_alone_return": knowledge_alone,
+        "config": {
+            "entropy_of": cfg.entropy_of,
+            "attention_entropy": cfg.attention_entropy,
+            "inner_sac": cfg.inner_sac,
+        },
+        "curve": probe.points,
+    }
+
+
+def targets(cells: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The benchmark's targets, one row per (task, variant): each checked on every seed present."""
+    rows = []
+    for task, variant in dict.fromkeys((c["task"], c["variant"]) for c in cells):
+        cs = [c for c in cells if c["task"] == task and c["variant"] == variant]
+        lo = min(min(p.get("alpha_min", p["alpha"]) for p in c["curve"]) for c in cs)
+        hi = max(max(p.get("alpha_max", p["alpha"]) for p in c["curve"]) for c in cs)
+        row: dict[str, Any] = {
+            "task": task,
+            "variant": variant,
+            "seeds": sorted(c["seed"] for c in cs),
+            "steps": max(c["steps"] for c in cs),
+            "alpha_range": [lo, hi],
+            "alpha_bounded": bool(ALPHA_BOUNDS[0] <= lo and hi <= ALPHA_BOUNDS[1]),
+            "final_return": [c["curve"][-1]["return"] for c in cs],
+        }
+        if task == "mountaincar":
+            late = [p["return"] for c in cs for p in c["curve"] if p["steps"] >= 10_000]
+            row["min_return_from_10k"] = min(late) if late else None
+            row["target"] = "greedy >= 90 at every evaluation from 10k steps"
+            row["met"] = bool(late) and min(late) >= 90
+        elif task == "pendulum":
+            ref = [c["knowledge_alone_return"] for c in cs if c["knowledge_alone_return"] is not None]
+            ref_return = float(np.mean(ref)) if ref else _pendulum_reference(cells)
+            late = [p["return"] for c in cs for p in c["curve"] if p["steps"] >= 20_000]
+            bar = ref_return - 0.1 * abs(ref_return)
+            row.update(controller_return=ref_return, bar=bar, min_return_from_20k=min(late) if late else None)
+            row["target"] = "greedy within 10% of the controller's return at every evaluation from 20k steps"
+            row["met"] = bool(late) and min(late) >= bar
+        elif task == "fetchreach":
+            at = [p["success"] for c in cs for p in c["curve"] if p["steps"] == 20_000]
+            row["success_at_20k"] = at
+            row["target"] = "success 1.00 at 20k steps"
+            row["met"] = bool(at) and min(at) >= 1.0
+        rows.append(row)
+    return rows
+
+
+def _pendulum_reference(cells: list[dict[str, Any]]) -> float:
+    ref = [c["knowledge_alone_return"] for c in cells if c["task"] == "pendulum" and c["knowledge_alone_return"]]
+    return float(np.mean(ref)) if ref else float("nan")
+
+
+def plot(cells: list[dict[str, Any]], path: Path) -> Path:
+    from kgrl.plots import plt
+
+    tasks = list(dict.fromkeys(c["task"] for c in cells))
+    fig, axes = plt.subplots(len(tasks), 3, figsize=(15, 3.6 * len(tasks)), squeeze=False)
+    colours = {v: f"C{i}" for i, v in enumerate(VARIANTS)}
+    for row, task in zip(axes, tasks):
+        for c in (c for c in cells if c["task"] == task):
+            steps = [p["steps"] for p in c["curve"]]
+            colour, label = (
+                colours[c["variant"]],
+                c["variant"]
+                if c["seed"] == min(x["seed"] for x in cells if x["task"] == task and x["variant"] == c["variant"])
+                else None,
+            )
+            key = "success" if task == "fetchreach" else "return"
+            row[0].plot(steps, [p[key] for p in c["curve"]], color=colour, label=label, alpha=0.8)
+            row[1].plot(
+                steps, [p.get("alpha_max", p["alpha"]) for p in c["curve"]], color=colour, label=label, alpha=0.8
+            )
+            knowledge = TASKS[task]["knowledge"]
+            row[2].plot(
+                steps,
+                [sum(p.get("weights", {}).get(k, np.nan) for k in knowledge) for p in c["curve"]],
+                color=colour,
+                label=label,
+                alpha=0.8,
+            )
+        ref = [
+            c["knowledge_alone_return"] for c in cells if c["task"] == task and c["knowledge_alone_return"] is not None
+        ]
+        if ref and task != "fetchreach":
+            row[0].axhline(float(np.mean(ref)), color="grey", lw=0.8, ls="--", label="knowledge alone")
+        row[1].axhspan(*ALPHA_BOUNDS, color="green", alpha=0.06)
+        row[1].set_yscale("log")
+        titles = (
+            f"{task}: greedy {'success' if task == 'fetchreach' else 'mean return'}",
+            "alpha (largest since the last point)",
+            "attention weight on the knowledge",
+        )
+        for ax, title in zip(row, titles):
+            ax.set_title(title)
+            ax.set_xlabel("steps")
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=7)
+    fig.suptitle("SAC-KGRL: the entropy temperature by entropy_of, one line per seed")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def report(out: Path) -> int:
+    cells = [json.loads(p.read_text()) for p in sorted((out / "cells").glob("*.json"))]
+    if not cells:
+        print(f"no finished cells in {out / 'cells'}; run `python -m benchmarks.sac_entropy run ...` first")
+        return 1
+    rows = targets(cells)
+    meta = {
+        "command": "python -m benchmarks.sac_entropy run --task T --variant V --seed S (each cell), then report",
+        "machine": cpu_model(),
+        "date": time.strftime("%Y-%m-%d"),
+    }
+    (out / "sac_entropy.json").write_text(json.dumps({"meta": meta, "targets": rows, "cells": cells}, indent=2))
+    plot(cells, out / "sac_entropy.png")
+    lines = [
+        "# SAC-KGRL's entropy temperature: `entropy_of` mixture against inner",
+        "",
+        f"Machine: {meta['machine']}. Date: {meta['date']}. Cells: `{meta['command']}`.",
+        "",
+        f"Alpha is bounded when it stays within [{ALPHA_BOUNDS[0]:g}, {ALPHA_BOUNDS[1]:g}] at every step after"
+        " the random warm-up.",
+        "",
+        "| task | variant | seeds | steps | alpha range | alpha bounded | final greedy return | target | met |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        finals = ", ".join(f"{x:.1f}" for x in r["final_return"])
+        lines.append(
+            f"| {r['task']} | {r['variant']} | {len(r['seeds'])} | {r['steps']} | "
+            f"{r['alpha_range'][0]:.3g} to {r['alpha_range'][1]:.3g} | {'yes' if r['alpha_bounded'] else 'no'} | "
+            f"{finals} | {r.get('target', '')} | {'yes' if r.get('met') else 'no' if 'met' in r else ''} |"
+        )
+    lines += ["", "![curves](sac_entropy.png)", ""]
+    (out / "sac_entropy.md").write_text("\n".join(lines))
+    print("\n".join(lines))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="python -m benchmarks.sac_entropy",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="train one cell")
+    r.add_argument("--task", choices=list(TASKS), required=True)
+    r.add_argument("--variant", choices=list(VARIANTS), required=True)
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--steps", type=int, default=None, help="training steps (default: the task's)")
+    r.add_argument("--every", type=int, default=None, help="steps between points (default: the task's)")
+    r.add_argument("--episodes", type=int, default=5, help="greedy evaluation episodes per point")
+    for q in (r, sub.add_parser("report", help="gather the cells into a report")):
+        q.add_argument("--out", default="bench-results/sac_entropy")
+    args = p.parse_args(argv)
+    out = Path(args.out)
+    if args.command == "report":
+        return report(out)
+    path = cell_path(out, args.task, args.variant, args.seed)
+    if path.is_file():
+        print(f"{path} is finished; delete it to train the cell again")
+        return 0
+    task = TASKS[args.task]
+    cell = run_cell(
+        args.task, args.variant, args.seed, args.steps or task["steps"], args.every or task["every"], args.episodes
+    )
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(cell))
+    tmp.replace(path)  # a finished cell appears whole or not at all
+    last = cell["curve"][-1]
+    print(
+        f"{args.task} {args.variant} seed {args.seed}: return {last['return']:.1f}, alpha {last['alpha']:.3g}, "
+        f"{cell['seconds']:.0f} s"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,63 @@
+"""SAC-KGRL's temperature while the agent follows a narrow knowledge that solves the task.
+
+With ``entropy_of="mixture"`` SAC tunes its temperature on the mixture's entropy, which a followed knowledge
+fixes below SAC's target: the temperature then grows at every update. ``entropy_of="inner"`` (the SAC
+presets') tunes it on the inner policy's entropy, which the actor controls, so it stays bounded.
+
+Here the agent follows Pendulum's swing-up controller throughout: the inner policy is left out of the
+mixture (``set_inner(False)``, Table 2's "knowledge alone"), so the attention's early moves, which differ
+from seed to seed, do not decide whether the knowledge is followed.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from benchmarks.sac_entropy import PENDULUM_RULE
+from kgrl.envs import make_env
+from kgrl.experiments.build import build_model, env_spec, set_threads
+from kgrl.experiments.config import resolve_config
+
+UPDATES = 400
+LEARNING_RATE = 5e-3
+
+
+def _alpha_after_updates(entropy_of: str, seed: int) -> float:
+    cfg = resolve_config(
+        env="Pendulum-v1",
+        algo="sac",
+        overrides={
+            "seed": seed,
+            "knowledge": [PENDULUM_RULE],
+            "entropy_of": entropy_of,
+            "algo_kwargs": {"learning_rate": LEARNING_RATE, "learning_starts": 100, "batch_size": 64, "gamma": 0.99},
+            "policy_kwargs": {"net_arch": [32, 32], "key_query_arch": [16]},
+        },
+    )
+    set_threads(cfg.threads)
+    env = make_env(env_spec(cfg), n_envs=1, seed=seed)
+    try:
+        model = build_model(cfg, env)
+        model.policy.set_inner(False)
+        model.learn(100 + UPDATES)
+        return math.exp(float(model.log_ent_coef.detach()))
+    finally:
+        env.close()
+
+
+def test_with_the_mixtures_entropy_the_temperature_grows_while_the_swing_up_controller_is_followed():
+    # The failure the inner entropy removes, shown on this very task: Adam moves log(alpha) by at most about
+    # the learning rate per update, so 400 updates at 5e-3 can take alpha from 1 to about 7. The
+    # controller's bang-bang torques have a far lower entropy than the target, its PD near the top a
+    # higher one, so alpha rises in most updates, not all; above 2.5 it rose in nearly three of four.
+    assert _alpha_after_updates("mixture", seed=0) > 2.5
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_with_the_inner_policys_entropy_the_temperature_stays_bounded(seed):
+    # The inner policy starts above SAC's target entropy (-1 here), so alpha falls from 1; it can rise only
+    # as far as the inner log-std, which the actor controls, needs. 1.5 leaves a margin over its start.
+    # The inner policy does not act here, yet SAC's entropy term still trains its spread.
+    assert _alpha_after_updates("inner", seed) < 1.5
