@@ -57,7 +57,7 @@ def test_with_the_mixtures_entropy_the_temperature_grows_while_the_swing_up_cont
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_with_the_inner_policys_entropy_the_temperature_stays_bounded(seed):
-    # The inner policy starts above SAC's target entropy (-1 here), so alpha falls from 1; it can rise only
-    # as far as the inner log-std, which the actor controls, needs. 1.5 leaves a margin over its start.
-    # The inner policy does not act here, yet SAC's entropy term still trains its spread.
-    assert _alpha_after_updates("inner", seed) < 1.5
+    # Where the inner policy has no weight its entropy does not count, so the temperature stays at its
+    # start (1); the knowledge's spread, which the actor cannot change, cannot move it.
+    alpha = _alpha_after_updates("inner", seed)
+    assert 0.5 < alpha < 1.5

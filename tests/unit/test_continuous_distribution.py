@@ -301,8 +301,8 @@ def test_entropy_of_inner_gives_sac_the_inner_policys_log_prob_and_is_saved(tmp_
     dist = model.actor.get_distribution(obs)
     th.manual_seed(3)
     dist.sample()
-    th.testing.assert_close(log_prob, dist.inner_log_prob_of_sample())
-    if not knowledge:  # the inner policy alone: its entropy is the mixture's
+    th.testing.assert_close(log_prob, dist.inner_entropy_log_prob(-1.0))  # Pendulum: SAC's "auto" target is -1
+    if not knowledge:  # the inner policy alone, of weight 1: its entropy is the mixture's
         th.testing.assert_close(log_prob, dist.log_prob_of_sample())
     model.save(tmp_path / "m.zip")
     assert load(tmp_path / "m.zip").actor.entropy_of == "inner"
@@ -317,3 +317,19 @@ def test_an_unknown_entropy_of_is_refused_with_the_choices():
         KGRLSACPolicy(gym.spaces.Box(-1, 1, (3,)), gym.spaces.Box(-1, 1, (1,)), lambda _: 1e-3, entropy_of="inners")
     with pytest.raises(ConfigError, match="entropy_of must be one of mixture, inner"):
         resolve_config(env="Pendulum-v1", algo="sac", overrides={"entropy_of": "both"})
+
+
+def test_the_inner_entropy_counts_the_inner_policy_by_its_weight_and_each_knowledge_at_the_target():
+    d = mixture_1d(batch=256)
+    th.manual_seed(0)
+    d.sample()
+    target = -1.0
+    log_prob = d.inner_entropy_log_prob(target)
+    w_inner = LOG_W_1D[0, 0].exp()
+    # SAC's temperature loss reads log_prob + target: the inner policy's excess over the target, by its weight.
+    th.testing.assert_close(log_prob + target, w_inner * (d.inner_log_prob_of_sample() + target))
+    # With the inner policy left out of the mixture (weight 0) only the target is left: the temperature
+    # loss has no gradient, whatever the knowledge's own spread.
+    d.proba_distribution(th.tensor([[-th.inf, 1.0, -0.5]], dtype=th.float64).expand(256, -1), d.means, d.log_stds)
+    d.sample()
+    th.testing.assert_close(d.inner_entropy_log_prob(target), th.full((256,), -target, dtype=th.float64))

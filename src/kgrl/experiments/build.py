@@ -72,6 +72,8 @@ def policy_kwargs_for(cfg: RunConfig, observation_space: gym.Space) -> dict[str,
     if cfg.method == "kgrl" and cfg.algo == "sac":
         pk.setdefault("attention_entropy", cfg.attention_entropy)
         pk.setdefault("entropy_of", cfg.entropy_of)
+        # The inner entropy counts each knowledge at SAC's target entropy: the policy needs SAC's value.
+        pk.setdefault("target_entropy", cfg.algo_kwargs.get("target_entropy", "auto"))
     return pk
 
 

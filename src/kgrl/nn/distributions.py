@@ -202,9 +202,26 @@ class KGRLSquashedMixtureDistribution(_FromParams):
         of the inner policy, the one part of the mixture whose spread the agent controls.
         """
         u = self._components[:, 0]
-        return gaussian_log_prob(u, self.means[:, 0], self.log_stds[:, 0]) - self.bijector.log_prob_correction(u).sum(
-            dim=-1
-        )
+        correction = self.bijector.log_prob_correction(u).sum(dim=-1)
+        return gaussian_log_prob(u, self.means[:, 0], self.log_stds[:, 0]) - correction
+
+    def inner_entropy_log_prob(self, target_entropy: float) -> th.Tensor:
+        """What SAC's losses read as ``log pi`` when only the inner policy's entropy counts, ``(B,)``:
+
+            w_in * (log pi_in(a_in) + target) - target,
+
+        with ``w_in`` the inner policy's weight (detached: the attention learns from Q alone) and ``a_in``
+        the inner component's draw (:meth:`inner_log_prob_of_sample`). Its negative estimates the entropy
+        ``w_in * H(pi_in) + (1 - w_in) * target``: each knowledge counts at the target entropy, whatever its
+        own spread, and the inner policy at its own. SAC's temperature loss
+        ``-log_alpha * (log pi + target)`` is then ``-log_alpha * w_in * (log pi_in + target)``: it tunes the
+        temperature on the inner policy's entropy where the inner policy has weight, and leaves it where it
+        has none.
+
+        :param target_entropy: SAC's target entropy (``-dim(A)`` for its ``"auto"``).
+        """
+        w_inner = self.log_weights[:, 0].detach().exp()
+        return w_inner * (self.inner_log_prob_of_sample() + target_entropy) - target_entropy
 
     def mode(self) -> th.Tensor:
         best = self.log_weights.argmax(dim=1)

@@ -65,17 +65,22 @@ class KGRLActor(Actor):
     :param attention_entropy: with ``entropy_of="mixture"``, whether SAC's entropy term trains the attention
         too (True: the paper's method, the mixture's log-density differentiated through everything); False
         leaves the attention to Q alone (:meth:`KGRLSquashedMixtureDistribution.log_prob_of_sample`).
-    :param entropy_of: whose log-density :meth:`action_log_prob` gives SAC's losses. ``"mixture"`` (the
-        paper's method): the mixture's, at the action taken. ``"inner"``: the inner policy's alone, at the
-        action the inner component drew in the same sample. SAC then tunes its temperature so that the
-        inner policy keeps SAC's target entropy, and its soft value rewards that entropy:
+    :param entropy_of: whose entropy SAC's losses count (:meth:`action_log_prob`). ``"mixture"`` (the
+        paper's method): the mixture's, its log-density at the action taken. ``"inner"``: the inner
+        policy's, in proportion to its attention weight ``w_in(s)``, with each knowledge counted at the
+        target entropy ``H_0`` (:meth:`KGRLSquashedMixtureDistribution.inner_entropy_log_prob`). SAC then
+        solves
 
-            J(pi) = E_pi[ sum_t gamma^t (r_t + alpha * H(pi_in(. | s_t))) ],   E[H(pi_in)] >= target.
+            max E_pi[ sum_t gamma^t (r_t + alpha * h(s_t)) ],   h(s) = w_in(s) H(pi_in(.|s)) + (1 - w_in(s)) H_0,
 
-        A knowledge's spread is fixed by the knowledge: with ``"mixture"``, while the agent follows a narrow
-        knowledge the mixture's entropy stays below the target whatever the actor does, and SAC's
-        temperature grows without bound. With ``"inner"`` the constrained entropy is one the actor
-        controls (through the inner log-std), as in SAC itself. The attention is then trained by Q alone.
+        with its temperature tuned for ``E[w_in(s) (H(pi_in(.|s)) - H_0)] >= 0``. A knowledge's spread is
+        fixed by the knowledge: with ``"mixture"``, while the agent follows a narrow knowledge the mixture's
+        entropy stays below the target whatever the actor does, and SAC's temperature grows without bound.
+        With ``"inner"`` the constrained entropy is one the actor controls (through the inner log-std), and
+        where the inner policy has no weight the temperature is left where it is. The attention is trained
+        by Q alone.
+    :param target_entropy: with ``entropy_of="inner"``, SAC's target entropy ``H_0``; ``"auto"`` is
+        ``-dim(A)``, SAC's own ``"auto"``. Give the same value as SAC's ``target_entropy``.
     :param activation_fn: activation of the inner actor's MLP.
     :param use_sde: must be False: gSDE has no place in a mixture of knowledge Gaussians.
     :param log_std_init: unused without gSDE (kept for SB3's signature).
@@ -99,6 +104,7 @@ class KGRLActor(Actor):
         key_query_arch: Sequence[int] | None = DEFAULT_KEY_QUERY_ARCH,
         attention_entropy: bool = True,
         entropy_of: str = "mixture",
+        target_entropy: float | str = "auto",
         activation_fn: type[nn.Module] = nn.ReLU,
         use_sde: bool = False,
         log_std_init: float = -3,
@@ -139,6 +145,9 @@ class KGRLActor(Actor):
         self.action_dist = KGRLSquashedMixtureDistribution(self.kgrl.action_dim)  # type: ignore[assignment]
         self.attention_entropy = attention_entropy
         self.entropy_of = entropy_of
+        self.target_entropy = target_entropy
+        # SB3's SAC resolves its own "auto" the same way (sac.py, _setup_model).
+        self._target = -float(np.prod(action_space.shape)) if target_entropy == "auto" else float(target_entropy)
         # Which components may act when the actor acts, beyond the head's mask (leave_out_when_acting,
         # acting_rows): kgrl.algos.InnerPolicySAC's handover sets them, the policy itself never does.
         self._acting_left_out: frozenset[str] = frozenset()
@@ -150,6 +159,7 @@ class KGRLActor(Actor):
             self.kgrl.config(KGRLSACPolicy.kgrl_options),
             attention_entropy=self.attention_entropy,
             entropy_of=self.entropy_of,
+            target_entropy=self.target_entropy,
         )
         return data
 
@@ -235,8 +245,8 @@ class KGRLActor(Actor):
 
     def action_log_prob(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
         """Reparameterised actions of the mixture, ``(B, D)``, and the log-density SAC's losses read, ``(B,)``:
-        the mixture's at those actions (``entropy_of="mixture"``), or the inner policy's at its own draw
-        (``"inner"``).
+        the mixture's at those actions (``entropy_of="mixture"``), or the inner policy's at its own draw,
+        weighted by its attention weight, with the knowledge counted at the target entropy (``"inner"``).
 
         SB3's ``SAC.train`` uses it three ways, unchanged: ``alpha * log_prob - Q(s, a)`` for the actor,
         ``Q(s', a') - alpha * log_prob'`` in the critic's target, and ``-(log_alpha * (log_prob + target))``
@@ -245,7 +255,7 @@ class KGRLActor(Actor):
         dist = self.get_distribution(obs)
         actions = dist.sample()
         if self.entropy_of == "inner":
-            return actions, dist.inner_log_prob_of_sample()
+            return actions, dist.inner_entropy_log_prob(self._target)
         return actions, dist.log_prob_of_sample(attention_grad=self.attention_entropy)
 
     def attention_input(self, obs: PyTorchObs) -> th.Tensor:
@@ -273,6 +283,8 @@ class KGRLSACPolicy(KnowledgeSetMixin, SACPolicy):
     :param entropy_of: ``"mixture"`` (the paper's method) or ``"inner"``: whose entropy SAC's temperature
         keeps at its target and its soft value rewards (see :class:`KGRLActor`). kgrl's SAC presets use
         ``"inner"``.
+    :param target_entropy: with ``entropy_of="inner"``, SAC's target entropy (``"auto"``: ``-dim(A)``, as
+        SAC's); give the same value as SAC's ``target_entropy``.
     :param features_extractor_class: SB3 features extractor (None: by observation space).
     :param kwargs: everything else goes to SB3's ``SACPolicy`` (``net_arch``, ``activation_fn``,
         ``n_critics``, ``share_features_extractor``, optimizer settings, ...).
@@ -293,6 +305,7 @@ class KGRLSACPolicy(KnowledgeSetMixin, SACPolicy):
         key_query_arch: Sequence[int] | None = DEFAULT_KEY_QUERY_ARCH,
         attention_entropy: bool = True,
         entropy_of: str = "mixture",
+        target_entropy: float | str = "auto",
         features_extractor_class: type[BaseFeaturesExtractor] | None = None,
         **kwargs: Any,
     ):
@@ -307,6 +320,7 @@ class KGRLSACPolicy(KnowledgeSetMixin, SACPolicy):
         )
         self.attention_entropy = attention_entropy
         self.entropy_of = check_entropy_of(entropy_of)
+        self.target_entropy = target_entropy
         super().__init__(
             observation_space,
             action_space,
@@ -323,12 +337,16 @@ class KGRLSACPolicy(KnowledgeSetMixin, SACPolicy):
             **self._kgrl_kwargs,
             attention_entropy=self.attention_entropy,
             entropy_of=self.entropy_of,
+            target_entropy=self.target_entropy,
         ).to(self.device)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
         data.update(
-            self._kgrl_constructor_parameters(), attention_entropy=self.attention_entropy, entropy_of=self.entropy_of
+            self._kgrl_constructor_parameters(),
+            attention_entropy=self.attention_entropy,
+            entropy_of=self.entropy_of,
+            target_entropy=self.target_entropy,
         )
         data["share_features_extractor"] = self.share_features_extractor  # SB3 leaves it out
         return data
