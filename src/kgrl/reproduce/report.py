@@ -165,7 +165,7 @@ def tables_md(sweep: Sweep) -> list[str]:
                 text, n = table_entry(sweep, ref, table.get("value", sweep.metric))
                 entries.append(f"{text}{f' [{n}]' if n else ''} | {p}")
             lines.append(f"| {row['name']} | " + " | ".join(entries) + " |")
-        lines += ["", "[n]: the seeds behind an entry. —: not run yet (or failed).", ""]
+        lines += ["", "`[n]`: the seeds behind an entry. —: not run yet (or failed).", ""]
         if sweep.scale != 1:
             lines += [
                 f"Row and column names give the paper's budgets; these runs had {sweep.scale:g} times them "
