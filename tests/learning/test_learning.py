@@ -4,7 +4,7 @@ Torch's CPU kernels differ between processors, so one seed's trajectory on one m
 trajectory on another. These tests therefore claim what holds on any machine: the agent reaches a
 return well inside what it reaches everywhere, within a budget several times what it needs (training
 stops as soon as it gets there, as Tianshou's ``stop_fn`` does). Seed-specific figures belong in
-``benchmarks/`` and BENCHMARKS.md.
+``benchmarks/`` and ``docs/results/``.
 """
 
 from __future__ import annotations

@@ -65,7 +65,7 @@ def _steps_to_leave_the_valley(seed: int, budget: int, **over) -> tuple[int | No
 def test_sac_kgrl_keeps_a_solving_rule_through_the_first_updates(seed):
     # With the paper's gradient (--attention-entropy) the entropy bonus moved the attention off this rule
     # within 1000 updates and the car stayed in the valley (greedy return about 0 at every point to 10k
-    # steps, 3 of 3 seeds; BENCHMARKS.md, issue 14). kgrl's default lets Q alone move the attention: the
+    # steps, 3 of 3 seeds; docs/results/sac_attention.md). kgrl's default lets Q alone move the attention: the
     # rule, or an inner policy as good, solved the task by 2k-4k steps on every seed measured, so 10k is a
     # wide budget, and one evaluation out of the valley (> 50; stuck in it, about 0) is the claim.
     reached, scores = _steps_to_leave_the_valley(seed, budget=10_000)
@@ -75,7 +75,8 @@ def test_sac_kgrl_keeps_a_solving_rule_through_the_first_updates(seed):
 @pytest.mark.expensive
 def test_fetch_reach_keeps_following_the_rule_while_the_inner_policy_cannot_act_alone(handover: float = 0.2):
     """With the Fetch preset's handover the greedy agent does not dip when the attention moves to the inner
-    policy: without it every seed measured here fell from 1.00 at 5k steps to 0.00-0.15 at 6k-7k (BENCHMARKS.md).
+    policy: without it every seed measured here fell from 1.00 at 5k steps to 0.00-0.15 at 6k-7k
+    (docs/results/sac_attention.md).
     The claim holds on any machine: while the handover is closed the rule acts, and it opens only once the
     inner policy alone scores as well over whole episodes; the bar (0.8) is far below the rule's 1.00."""
     pytest.importorskip("gymnasium_robotics")

@@ -328,7 +328,7 @@ def test_sac_kgrl_learns_fetch_reach(seed: int):
     # The paper's method (plain SAC with KGRLSACPolicy). Measured on one Intel machine (2026-12-14,
     # seeds 0-3, 20 greedy episodes every 500 steps, learning_starts 300): success 0.05-1.0 untrained
     # (the random keys decide whom it follows), 1.0 by 500 steps on every seed with a mean weight of
-    # 1.0 on the rule. The budget is 6x that; plain SAC needs 12k-16k steps (BENCHMARKS.md).
+    # 1.0 on the rule. The budget is 6x that; plain SAC needs 12k-16k steps (docs/results/fetch_reach.md).
     model = tiny_sac(
         ["move_to_goal"],
         seed=seed,

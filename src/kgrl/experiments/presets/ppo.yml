@@ -30,7 +30,7 @@ default:
     temperature: 1.0
     # |u||k_g| (the later KIAN version) rather than the paper's 1: with beta = 1 a followed rule
     # puts only e/(e+6) = 0.31 on its suggestion, so following it stays nearly random (the
-    # comparison is in BENCHMARKS.md). Set `beta: one` to reproduce the paper exactly.
+    # comparison is in docs/performance.md). Set `beta: one` to reproduce the paper exactly.
     beta: norm
     activation_fn: tanh
     optimizer_kwargs: {eps: 1.0e-8}

@@ -16,7 +16,7 @@ default:
   # SAC's entropy term trains the inner policy's Gaussian but not the attention, which Q alone trains:
   # with the paper's gradient (`attention_entropy: true`) the entropy bonus rewards spreading the
   # weights, which moves the attention off a rule that solves the task (MountainCarContinuous with
-  # push_with_velocity; the runs are in BENCHMARKS.md).
+  # push_with_velocity; the runs are in docs/continuous-control.md).
   attention_entropy: false
   n_envs: 1
   eval_episodes: 100
@@ -40,18 +40,18 @@ default:
 
 # Fetch tasks: goal dicts, so HER relabels the desired goal (the knowledge reads the relabelled one).
 # inner_sac (kgrl's addition, not in the paper): the inner policy is also trained as a SAC actor of its
-# own on every replay batch, so it learns while the agent follows the rule (BENCHMARKS.md, FetchReach);
+# own on every replay batch, so it learns while the agent follows the rule (docs/continuous-control.md);
 # `inner_sac: false` or `kgrl train --no-inner-sac` is the paper's method.
 "Fetch*":
   inner_sac: true
   # On Fetch the other way round: without the entropy term's gradient the attention leaves the rule
   # at once, while the inner policy cannot yet reach the goal; the paper's gradient keeps the rule
-  # (FetchReach runs in BENCHMARKS.md). So Fetch keeps the paper's gradient.
+  # (FetchReach runs in docs/continuous-control.md). So Fetch keeps the paper's gradient.
   attention_entropy: true
   # The handover (kgrl's addition): 20% of episodes measure the inner policy alone and 20% the
   # knowledge alone, greedily; the inner policy acts only once its last 10 measured episodes score on
   # average at least as well as the knowledge's. Without it the attention moves to an inner policy that
-  # cannot act alone yet, and the agent's success drops until that policy catches up (BENCHMARKS.md).
+  # cannot act alone yet, and the agent's success drops until that policy catches up (docs/continuous-control.md).
   # `handover: 0` turns it off.
   handover: 0.2
   algo_kwargs:
