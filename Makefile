@@ -1,9 +1,9 @@
-# Everything on a fresh machine with only Python 3.11: `make train`, `make test` and `make test-fast`.
+# Everything on a fresh machine with only Python 3.11: `make train`, `make test`, `make test-fast` and `make docs`.
 PYTHON ?= python3.11
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: train test test-fast bench clean
+.PHONY: train test test-fast docs bench clean
 
 $(BIN)/.kgrl-installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -15,13 +15,23 @@ $(BIN)/.kgrl-installed: pyproject.toml
 	-$(BIN)/pip uninstall --quiet --yes mujoco-core mujoco-studio 2>/dev/null
 	touch $@
 
+# The docs extra (MkDocs, Material, mkdocstrings) on top of the same venv.
+$(BIN)/.kgrl-docs-installed: $(BIN)/.kgrl-installed
+	$(BIN)/pip install --quiet -e ".[docs]"
+	touch $@
+
 train: $(BIN)/.kgrl-installed
 	$(BIN)/kgrl train
 
-# Everything: ruff, then every layer of tests/ (unit, integration, learning). What CI runs (.ci/run).
-test: $(BIN)/.kgrl-installed
+# Everything: ruff, every layer of tests/ (unit, integration, learning), then the docs site. What CI runs (.ci/run).
+test: $(BIN)/.kgrl-docs-installed
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/pytest -q
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --quiet
+
+# The site in site/ (mkdocs.yml); --strict fails on a broken link, reference or snippet.
+docs: $(BIN)/.kgrl-docs-installed
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
 
 # While working: ruff, the unit tests and the quick integration tests (no learning tests, nothing marked expensive).
 test-fast: $(BIN)/.kgrl-installed
@@ -32,4 +42,4 @@ bench: $(BIN)/.kgrl-installed
 	$(BIN)/python -m benchmarks
 
 clean:
-	rm -rf $(VENV) runs
+	rm -rf $(VENV) runs site

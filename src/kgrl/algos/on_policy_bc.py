@@ -72,6 +72,11 @@ class OnPolicyBCMixin(KnowledgeCloning):
         bc_coef: float = DEFAULT_BC_COEF,
         **kwargs: Any,
     ):
+        """The algorithm's own arguments, and:
+
+        :param bc_knowledge: the knowledge to clone, combined in order (names or ``module:function``).
+        :param bc_coef: ``c_BC`` (paper: 1e-3).
+        """
         self.bc_knowledge = spec_names(bc_knowledge)
         self.bc_coef = float(bc_coef)
         super().__init__(policy, env, *args, **kwargs)  # type: ignore[call-arg]
@@ -121,10 +126,9 @@ def _entropy_loss(entropy: th.Tensor | None, log_prob: th.Tensor) -> th.Tensor:
 
 
 class PPOBC(KGRLAlgorithm, OnPolicyBCMixin, PPO):
-    """SB3's ``PPO`` plus ``c_BC * KL(pi || pi_KG)`` (PPO-BC, paper eq. 5). Takes every argument of ``PPO``.
+    """SB3's ``PPO`` plus ``c_BC * KL(pi || pi_KG)`` (PPO-BC, paper eq. 5).
 
-    :param bc_knowledge: the knowledge to clone, combined in order (names or ``module:function``).
-    :param bc_coef: ``c_BC`` (paper: 1e-3).
+    Takes every argument of ``PPO``, and ``bc_knowledge`` and ``bc_coef`` (:class:`OnPolicyBCMixin`).
     """
 
     kgrl_algo = "ppo_bc"
@@ -198,10 +202,9 @@ class PPOBC(KGRLAlgorithm, OnPolicyBCMixin, PPO):
 
 
 class A2CBC(KGRLAlgorithm, OnPolicyBCMixin, A2C):
-    """SB3's ``A2C`` plus ``c_BC * KL(pi || pi_KG)`` (paper eq. 5 on A2C). Takes every argument of ``A2C``.
+    """SB3's ``A2C`` plus ``c_BC * KL(pi || pi_KG)`` (paper eq. 5 on A2C).
 
-    :param bc_knowledge: the knowledge to clone, combined in order (names or ``module:function``).
-    :param bc_coef: ``c_BC`` (paper: 1e-3).
+    Takes every argument of ``A2C``, and ``bc_knowledge`` and ``bc_coef`` (:class:`OnPolicyBCMixin`).
     """
 
     kgrl_algo = "a2c_bc"

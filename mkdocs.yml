@@ -1,0 +1,72 @@
+site_name: kgrl
+site_description: Knowledge-grounded reinforcement learning on stable-baselines3
+docs_dir: docs
+site_dir: site
+strict: true
+
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - navigation.top
+    - content.code.copy
+    - search.highlight
+
+nav:
+  - Home: index.md
+  - Getting started: getting-started.md
+  - Concepts: concepts.md
+  - Writing knowledge: writing-knowledge.md
+  - Reuse, recomposition and interpretation: reuse.md
+  - Continuous control: continuous-control.md
+  - Baselines: baselines.md
+  # The safety and abstention/regulation pages join the nav here when they are merged.
+  - Reproducing the paper: reproducing.md
+  - Differences from the paper: differences.md
+  - Performance: performance.md
+  - Results: results/README.md
+  - CLI reference: cli.md
+  - API reference: api.md
+  - Changelog: changelog.md
+
+exclude_docs: |
+  snippets/
+  hooks/
+
+hooks:
+  - docs/hooks/cli_reference.py
+
+markdown_extensions:
+  - admonition
+  - attr_list
+  - md_in_html
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.arithmatex:
+      generic: true
+  - pymdownx.highlight
+  - pymdownx.superfences
+  - pymdownx.snippets:
+      base_path: ["."]
+      check_paths: true
+
+extra_javascript:
+  - javascripts/mathjax.js
+  - https://cdn.jsdelivr.net/npm/mathjax@3/es5/tex-mml-chtml.js
+
+plugins:
+  - search
+  - mkdocstrings:
+      handlers:
+        python:
+          paths: [src]
+          options:
+            docstring_style: sphinx
+            show_source: false
+            show_root_heading: true
+            show_root_full_path: true
+            members_order: source
+            heading_level: 2
+            filters: ["!^_"]
+            merge_init_into_class: true
