@@ -218,3 +218,19 @@ def test_train_sac_kgrl_on_fetch_says_whether_inner_sac_is_on(tmp_path, capsys, 
     assert main([*argv, "--no-progress", "--config", str(small), "--out", str(run), *flag]) == 0
     assert ("+ inner_sac" in capsys.readouterr().out) is on
     assert yaml.safe_load((run / "config.yaml").read_text())["inner_sac"] is on
+
+
+@pytest.mark.expensive  # a fresh interpreter importing torch, SB3 and MuJoCo: several seconds, more on a busy host
+def test_fetch_commands_do_not_print_the_adroit_notice():
+    """gymnasium-robotics prints a notice about its Adroit envs' rewards on import; kgrl, which uses only Fetch,
+    holds back that one notice and nothing else (a fresh process: the import happens once per process)."""
+    pytest.importorskip("gymnasium_robotics")
+    from farama_notifications import notifications
+
+    if not any("Adroit" in text for text in notifications.get("gymnasium_robotics", {}).values()):
+        pytest.skip("this gymnasium-robotics version prints no Adroit notice")
+    code = "from kgrl.envs import make_env; make_env('FetchReach-v4').close(); print('made')"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "made" in done.stdout
+    assert "Adroit" not in done.stderr

@@ -132,12 +132,33 @@ class ModifiedReachObs(gym.ObservationWrapper):
         return {**observation, "observation": full}
 
 
+def _import_robotics() -> Any:
+    """Import gymnasium-robotics without its import-time notice about the Adroit hand envs' rewards.
+
+    The package prints that notice (from ``farama_notifications``) on every import, and kgrl uses only its
+    Fetch envs, so on every Fetch command it reads as a problem with them. Only that notice is held back
+    while the package imports; any other notice it has for its version still prints.
+    """
+    try:
+        from farama_notifications import notifications
+    except ImportError:
+        notifications = {}
+    entry = notifications.get("gymnasium_robotics", {})
+    held = {version: text for version, text in entry.items() if "Adroit" in text}
+    for version in held:
+        del entry[version]
+    try:
+        return importlib.import_module("gymnasium_robotics")
+    finally:
+        entry.update(held)
+
+
 def _import_env_package(env_id: str) -> None:
     if is_minigrid(env_id):
         importlib.import_module("minigrid")
     elif is_fetch(env_id):
         try:
-            robotics = importlib.import_module("gymnasium_robotics")
+            robotics = _import_robotics()
         except ImportError as e:
             raise EnvNotFoundError(
                 f"env '{env_id}' needs gymnasium-robotics and mujoco<3.12: pip install 'kgrl[robotics]'"
