@@ -138,14 +138,12 @@ class RunConfig:
     )
     keep_checkpoints: int = dataclasses.field(default=3, metadata={"help": "checkpoints to keep (the newest)"})
     device: str = dataclasses.field(default="auto", metadata={"help": "torch device"})
-    threads: int = dataclasses.field(
-        default=1, metadata={"help": "torch intra-op threads (0: torch's default); 1 is fastest for these small nets"}
-    )
+    threads: int = dataclasses.field(default=1, metadata={"help": "torch intra-op threads (0: torch's default)"})
     compile: bool = dataclasses.field(
         default=False,
         metadata={
             "help": "PPO-KGRL: act in the rollouts with torch.compile of the policy's forward pass (compiled at "
-            "the start, 10-30 s; needs a C++ compiler, else it warns and acts eagerly; rounds differently, so "
+            "the start; needs a C++ compiler, else it warns and acts eagerly; rounds differently, so "
             "not the same run as without)"
         },
     )
