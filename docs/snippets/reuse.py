@@ -3,7 +3,7 @@ from kgrl.experiments.config import resolve_config
 from kgrl.experiments.inspect import explain_run, export_run
 from kgrl.experiments.runner import train
 
-short = {"timesteps": 2_048, "eval_episodes": 5}  # to try it; the presets' budgets train real agents
+short = {"timesteps": 2_048, "n_envs": 4, "eval_episodes": 5}  # to try it; the presets train real agents
 source, _ = train(resolve_config("MiniGrid-Unlock-v0", overrides=short), "runs/unlock", progress_bar=False)
 export_run(source, "unlock", "unlock.kgrl")  # the Unlock agent, as knowledge
 reuse = resolve_config("MiniGrid-DoorKey-8x8-v0", overrides={**short, "knowledge": ["unlock.kgrl", "go_to_goal"]})

@@ -12,10 +12,10 @@ model = InnerPolicySAC(  # SAC(KGRLSACPolicy, env, ...) is the paper's method, w
     env,
     replay_buffer_class=HerReplayBuffer,
     gamma=0.95,
-    learning_starts=1_000,
+    learning_starts=200,
     handover_episodes=0.2,
     policy_kwargs=policy_kwargs,
 )
-model.learn(1_200)  # a short try; the Fetch preset trains 20k steps
+model.learn(400)  # a short try; the Fetch preset trains 20k steps, the first 1000 at random
 model.save("reach.zip")
 again = kgrl.load("reach.zip", env=env)  # an InnerPolicySAC again, its inner temperature and handover included
