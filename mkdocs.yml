@@ -51,6 +51,9 @@ markdown_extensions:
       base_path: ["."]
       check_paths: true
 
+extra_css:
+  - stylesheets/extra.css
+
 extra_javascript:
   - javascripts/mathjax.js
   - https://cdn.jsdelivr.net/npm/mathjax@3/es5/tex-mml-chtml.js
