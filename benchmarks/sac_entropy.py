@@ -18,6 +18,8 @@ Variants, each on top of the task's preset:
 
 - ``mixture``: ``entropy_of: mixture``, the temperature tuned on the mixture's entropy;
 - ``inner``: ``entropy_of: inner``, tuned on the inner policy's entropy (:class:`kgrl.policies.sac.KGRLActor`);
+- ``inner_unweighted``: a candidate measured and not kept: SAC's losses read the inner policy's log-density
+  alone, at full weight wherever the knowledge acts (``entropy_of: inner`` at commit 6f8e145);
 - ``paper``: the paper's method: mixture entropy differentiated through the attention, no inner_sac;
 - ``sac``: plain SAC, no knowledge.
 
@@ -101,6 +103,7 @@ TASKS: dict[str, dict[str, Any]] = {
 VARIANTS: dict[str, dict[str, Any]] = {
     "mixture": {"method": "kgrl", "entropy_of": "mixture"},
     "inner": {"method": "kgrl", "entropy_of": "inner"},
+    "inner_unweighted": {"method": "kgrl", "entropy_of": "inner"},
     "paper": {"method": "kgrl", "entropy_of": "mixture", "attention_entropy": True, "inner_sac": False},
     "sac": {"method": "rl"},
 }
@@ -183,6 +186,17 @@ class Probe(BaseCallback):
         return point
 
 
+def _unweight(actor: Any) -> None:
+    """SAC's losses read the inner policy's log-density at its own draw, whatever its weight."""
+
+    def action_log_prob(obs: Any) -> tuple[th.Tensor, th.Tensor]:
+        dist = actor.get_distribution(obs)
+        actions = dist.sample()
+        return actions, dist.inner_log_prob_of_sample()
+
+    actor.action_log_prob = action_log_prob
+
+
 def cell_path(out: Path, task: str, variant: str, seed: int) -> Path:
     return out / "cells" / f"{task}-{variant}-{seed}.json"
 
@@ -192,6 +206,8 @@ def run_cell(task: str, variant: str, seed: int, steps: int, every: int, episode
     set_threads(cfg.threads)  # one torch thread, as `kgrl train` runs
     train_env = make_env(env_spec(cfg), n_envs=1, seed=seed)
     model = build_model(cfg, train_env)
+    if variant == "inner_unweighted":
+        _unweight(model.actor)
     eval_seed = seed + EVAL_SEED_OFFSET
     eval_env = make_env(env_spec(cfg), n_envs=min(episodes, 5), seed=eval_seed)
     probe = Probe(eval_env, eval_seed, every, episodes, list(cfg.knowledge))

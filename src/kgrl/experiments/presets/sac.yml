@@ -21,7 +21,7 @@ default:
   # SAC keeps the inner policy's entropy at its target, not the whole mixture's (kgrl's addition;
   # `entropy_of: mixture` is the paper's method). A knowledge's spread is fixed: while the agent follows a
   # narrow one, the mixture's entropy stays below the target whatever the actor does, and SAC's temperature
-  # grows without bound (results/sac_entropy.md).
+  # grows without bound (docs/results/sac_entropy.md).
   entropy_of: inner
   n_envs: 1
   eval_episodes: 100
