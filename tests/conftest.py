@@ -108,12 +108,13 @@ def placed():
 def _restore_registries():
     """Each test leaves the knowledge and Gymnasium registries as it found them (as Gymnasium's own
     registration tests do): what it registers is gone afterwards, what it replaced is back."""
-    from kgrl.knowledge import registry
+    from kgrl.knowledge import registry, regulations
 
-    knowledge = registry.snapshot()
+    knowledge, rules = registry.snapshot(), regulations.snapshot()
     envs = dict(gym.registry)
     yield
     registry.restore(knowledge)
+    regulations.restore(rules)
     for env_id in set(gym.registry) - set(envs):
         del gym.registry[env_id]
     gym.registry.update(envs)

@@ -50,3 +50,16 @@ def counted_lean(obs: th.Tensor) -> th.Tensor:
 
 
 counted_lean.kgrl_kind = "mask"  # type: ignore[attr-defined]
+
+
+LAVA = 9  # minigrid.core.constants.OBJECT_TO_IDX["lava"]
+FORWARD = 2
+
+
+def no_lava_ahead(obs: th.Tensor) -> th.Tensor:
+    """MiniGrid regulation: never step forward onto a lava cell (the allowed actions, 1 allowed)."""
+    img = obs["image"] if isinstance(obs, dict) else obs
+    v = img.shape[-1]
+    allowed = th.ones(img.shape[0], 7, dtype=th.bool, device=img.device)
+    allowed[:, FORWARD] = img[:, 0, v // 2, v - 2] != LAVA  # the cell right in front of the agent
+    return allowed

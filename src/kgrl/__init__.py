@@ -5,7 +5,17 @@ earlier agents); the knowledge set can change at training and evaluation time, a
 weights say at every step which knowledge the agent follows.
 """
 
-from kgrl.knowledge import Knowledge, combine, get_knowledge, knowledge, knowledge_group, list_knowledge, register
+from kgrl.knowledge import (
+    Knowledge,
+    Regulation,
+    combine,
+    get_knowledge,
+    knowledge,
+    knowledge_group,
+    list_knowledge,
+    register,
+    regulation,
+)
 from kgrl.loading import load
 from kgrl.policies import KGRLActorCriticPolicy
 from kgrl.version import __version__
@@ -13,6 +23,7 @@ from kgrl.version import __version__
 __all__ = [
     "KGRLActorCriticPolicy",
     "Knowledge",
+    "Regulation",
     "__version__",
     "combine",
     "get_knowledge",
@@ -21,4 +32,5 @@ __all__ = [
     "list_knowledge",
     "load",
     "register",
+    "regulation",
 ]

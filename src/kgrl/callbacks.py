@@ -12,7 +12,7 @@ from stable_baselines3.common.buffers import DictRolloutBuffer, RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
-from kgrl.policies import AttentionPolicy
+from kgrl.policies import AttentionPolicy, KnowledgeSetMixin
 
 
 def _flat(x: np.ndarray) -> np.ndarray:
@@ -24,11 +24,14 @@ class AttentionLogger(BaseCallback):
     """Log the mean attention weight of the inner policy and of each knowledge while the agent learns.
 
     Recorded as ``rollout/weight/<name>`` (``inner`` for the inner policy), so ``progress.csv`` and
-    TensorBoard show which knowledge the agent follows as it trains. On-policy algorithms: over every
+    TensorBoard show which knowledge the agent follows as it trains. A knowledge that abstains counts 0
+    in the states where it abstains. With regulations, ``rollout/regulation/<name>`` is the mean
+    probability mass each one removed from the unregulated mixture. On-policy algorithms: over every
     state of each rollout. Off-policy ones: every ``every`` steps, over the newest ``batch`` states of the
     replay buffer (read in place: no random draw, so logging changes nothing in the training).
-    No sampling happens here and the knowledge functions are not called: the weights need only the
-    query and the keys.
+    No sampling happens here. The knowledge functions are called only where some knowledge may abstain
+    (whether it does is what they say) and the regulations only where there are some; otherwise the
+    weights need only the query and the keys.
 
     :param every: off-policy: steps between two records.
     :param batch: off-policy: states the mean is taken over.
@@ -39,6 +42,7 @@ class AttentionLogger(BaseCallback):
         self.every = every
         self.batch = batch
         self.last: dict[str, float] = {}
+        self.last_removed: dict[str, float] = {}
         self._bucket = 0
 
     def _on_training_start(self) -> None:
@@ -78,6 +82,11 @@ class AttentionLogger(BaseCallback):
         self.last = {name: float(np.mean(w)) for name, w in weights.items()}
         for name, value in self.last.items():
             self.logger.record(f"rollout/weight/{name}", value)
+        if isinstance(policy, KnowledgeSetMixin) and policy.regulation_names:
+            removed, _ = policy.regulation_effect(obs)
+            self.last_removed = {name: float(np.mean(m)) for name, m in removed.items()}
+            for name, value in self.last_removed.items():
+                self.logger.record(f"rollout/regulation/{name}", value)
 
 
 class EvalCurve(BaseCallback):

@@ -36,6 +36,7 @@ TRAIN_FLAGS = (
     "algo",
     "method",
     "knowledge",
+    "regulations",
     "timesteps",
     "seed",
     "n_envs",
@@ -351,6 +352,9 @@ def cmd_explain(args: argparse.Namespace) -> int:
     for i, trace in enumerate(out.traces):
         events = ", ".join(f"{what} at step {step}" for step, what in trace.events) or "no events"
         print(f"episode {i}: {len(trace.actions)} steps, return {trace.episode_return:.3f}; {events}")
+        for reg in sorted({name for _, name in trace.regulated}):
+            steps = [step for step, name in trace.regulated if name == reg]
+            print(f"  regulation {reg} changed the choice at {len(steps)} steps: {', '.join(map(str, steps[:20]))}")
     for name in out.traces[0].weights:
         w = np.concatenate([t.weights[name] for t in out.traces])
         print(f"  {name:<20} mean weight {np.mean(w):.3f}  max {np.max(w):.3f}")

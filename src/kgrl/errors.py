@@ -52,3 +52,14 @@ class TrainingStopped(KgrlError, RuntimeError):
 
 class TrainingInterrupted(KgrlError):
     """Training stopped on request (Ctrl-C) after writing a checkpoint."""
+
+
+class RegulationNotFoundError(KgrlError, KeyError):
+    """A regulation name that is neither registered nor an importable ``module:attribute``."""
+
+    def __str__(self) -> str:  # KeyError would otherwise quote the message
+        return str(self.args[0]) if self.args else ""
+
+
+class RegulationError(KgrlError, ValueError):
+    """A regulation that returned a bad mask, or regulations that together allow no action in a state."""

@@ -18,7 +18,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import VecEnv
 
 from kgrl.errors import ConfigError
-from kgrl.policies import AttentionPolicy
+from kgrl.policies import AttentionPolicy, KnowledgeSetMixin
 
 
 @dataclasses.dataclass
@@ -28,12 +28,15 @@ class AttentionTrace:
     :param events: ``(step, what)`` for what happened in the episode (MiniGrid: a key picked up, a door
         opened, the goal reached), drawn on the plot as Figure 4 marks them.
     :param frames: the env's RGB frames before each step, where it renders (for the animation).
+    :param regulated: ``(step, regulation)`` where a regulation changed the agent's choice: it forbids the
+        action the mixture without regulations would choose greedily. Drawn as red marks on the plot.
     """
 
     weights: dict[str, list[float]]
     actions: list[Any]
     rewards: list[float]
     events: list[tuple[int, str]] = dataclasses.field(default_factory=list)
+    regulated: list[tuple[int, str]] = dataclasses.field(default_factory=list)
     frames: list[np.ndarray] = dataclasses.field(default_factory=list, repr=False)
 
     @property
@@ -47,6 +50,7 @@ class AttentionTrace:
             "rewards": self.rewards,
             "return": self.episode_return,
             "events": [list(e) for e in self.events],
+            "regulated": [list(r) for r in self.regulated],
         }
 
 
@@ -82,7 +86,8 @@ def _events(
 def attention_trace(
     model: BaseAlgorithm, env: VecEnv, deterministic: bool = False, max_steps: int = 10_000, frames: bool = False
 ) -> AttentionTrace:
-    """Play one episode in the first env of ``env`` and record the attention weights at every step.
+    """Play one episode in the first env of ``env`` and record the attention weights at every step (an
+    abstaining knowledge at 0 where it abstains), and the steps where a regulation changed the choice.
 
     :param frames: also record the env's RGB frames (the env must be built with ``render_mode="rgb_array"``).
     """
@@ -95,6 +100,9 @@ def attention_trace(
     for t in range(max_steps):
         for name, w in policy.knowledge_weights(obs).items():
             trace.weights.setdefault(name, []).append(float(w[0]))
+        if isinstance(policy, KnowledgeSetMixin) and policy.regulation_names:
+            _, changed = policy.regulation_effect(obs)
+            trace.regulated.extend((t, name) for name, c in changed.items() if c[0])
         if frames:
             trace.frames.append(np.asarray(env.envs[0].render()))  # type: ignore[attr-defined]
         before = _minigrid_state(first)
@@ -115,6 +123,10 @@ def _plot_weights(ax: Any, trace: AttentionTrace, upto: int | None = None) -> No
     for step, what in trace.events:
         ax.axvline(step, color="0.4", linewidth=0.8, linestyle=":")
         ax.text(step, 1.0, f" {what}", rotation=90, va="top", ha="left", fontsize="x-small", color="0.25")
+    if trace.regulated:
+        steps = sorted({step for step, _ in trace.regulated})
+        names = ", ".join(sorted({name for _, name in trace.regulated}))
+        ax.plot(steps, [0.0] * len(steps), "|", color="tab:red", markersize=10, label=f"regulated ({names})")
     if upto is not None:
         ax.axvline(upto, color="black", linewidth=1.2)
     ax.set_xlabel("step")

@@ -1,4 +1,5 @@
-"""Load a saved model, re-binding its knowledge by name, optionally with another knowledge set."""
+"""Load a saved model, re-binding its knowledge and its regulations by name, optionally with another
+knowledge set."""
 
 from __future__ import annotations
 
@@ -15,8 +16,9 @@ from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.sac.policies import SACPolicy
 
 from kgrl.algos import ALGORITHMS, SB3_ALGORITHMS, InnerPolicySAC
-from kgrl.errors import ConfigError, KnowledgeNotFoundError, RunDirError
+from kgrl.errors import ConfigError, KnowledgeNotFoundError, RegulationNotFoundError, RunDirError
 from kgrl.knowledge.base import Knowledge, unbound
+from kgrl.knowledge.regulations import bind_regulation
 from kgrl.knowledge.resolve import get_knowledge, spec_names
 from kgrl.nn.attention import knowledge_name
 from kgrl.policies import policy_knowledge
@@ -133,7 +135,18 @@ def load(
             key_order, saved_names = _names_with_keys(saved_names, params or {})
         policy_kwargs["knowledge"] = [_bind(n) for n in key_order]
         custom["policy_kwargs"] = policy_kwargs
-    elif knowledge:
+    saved_regulations = policy_kwargs.get("regulations")
+    if saved_regulations:
+        bound = [bind_regulation(r if isinstance(r, str) else r.name) for r in saved_regulations]
+        missing = [r.name for r in bound if not r.bound]
+        if missing and not allow_unbound:
+            raise RegulationNotFoundError(
+                f"model '{path}' uses regulation {', '.join(repr(n) for n in missing)} that cannot be found; import "
+                "the module that registers it (@kgrl.regulation) before loading, or name it as 'module:function'"
+            )
+        policy_kwargs["regulations"] = bound
+        custom["policy_kwargs"] = policy_kwargs
+    if saved_names is None and knowledge:
         raise ConfigError(
             f"'{path}' has no knowledge keys (its policy acts without knowledge: methods rl and rl+bc), so it "
             "cannot take knowledge at load: train with method 'kgrl'"
@@ -162,4 +175,6 @@ def load(
             )
         # Keep names, not code, in what a later model.save() pickles.
         model.policy_kwargs = {**model.policy_kwargs, "knowledge": policy.knowledge_names}
+    if saved_regulations and isinstance(policy, KnowledgeSetMixin):
+        model.policy_kwargs = {**model.policy_kwargs, "regulations": policy.regulation_names}
     return model

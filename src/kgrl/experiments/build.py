@@ -23,6 +23,7 @@ from kgrl.errors import ConfigError, KgrlError, ObservationSpaceError
 from kgrl.experiments.config import DISCRETE_ONLY_METHODS, RunConfig
 from kgrl.experiments.sac_setup import sac_algo_kwargs
 from kgrl.knowledge.base import Knowledge, evaluate_knowledge, space_shapes
+from kgrl.knowledge.regulations import allowed_actions, resolve_regulations
 from kgrl.knowledge.resolve import resolve
 from kgrl.nn.extractors import MiniGridCNN
 from kgrl.policies import policy_knowledge
@@ -69,6 +70,8 @@ def policy_kwargs_for(cfg: RunConfig, observation_space: gym.Space) -> dict[str,
             pk.pop(key, None)
     if cfg.method in ("kgrl", *DISCRETE_ONLY_METHODS):  # rl+bc's knowledge is the algorithm's, not the policy's
         pk["knowledge"] = list(cfg.knowledge)
+    if cfg.regulations:
+        pk["regulations"] = list(cfg.regulations)
     if cfg.method == "kgrl" and cfg.algo == "sac":
         pk.setdefault("attention_entropy", cfg.attention_entropy)
     return pk
@@ -166,6 +169,7 @@ def build_model(cfg: RunConfig, env: Any, tensorboard_log: str | None = None) ->
     of the baselines' algorithms and policies)."""
     if cfg.method != "rl":
         resolve(cfg.knowledge)  # unknown names fail here, before any env work
+    resolve_regulations(cfg.regulations)
     if cfg.algo == "sac" and not isinstance(env.action_space, gym.spaces.Box):
         raise ConfigError(
             f"SAC needs continuous (Box) actions but '{cfg.env}' has {env.action_space}; use --algo ppo or a2c"
@@ -191,10 +195,12 @@ def model_knowledge(model: BaseAlgorithm) -> list[Knowledge]:
 
 
 def check_knowledge_fits(model: BaseAlgorithm, cfg: RunConfig) -> None:
-    """Call the model's knowledge once on a real observation of the env (a probe env of its own, so the
-    training env's episodes are untouched); raise :class:`ObservationSpaceError` if it cannot read it."""
+    """Call the model's knowledge and regulations once on a real observation of the env (a probe env of its
+    own, so the training env's episodes are untouched); raise :class:`ObservationSpaceError` if they cannot
+    read it."""
     knowledge = model_knowledge(model)
-    if not knowledge:
+    regulations = getattr(getattr(model.policy, "kgrl", None), "regulations", [])
+    if not knowledge and not regulations:
         return
     n_actions, action_dim = action_size(model.action_space)
     size = n_actions if n_actions is not None else action_dim
@@ -203,6 +209,8 @@ def check_knowledge_fits(model: BaseAlgorithm, cfg: RunConfig) -> None:
         obs, _ = model.policy.obs_to_tensor(probe.reset())
         with th.no_grad():
             evaluate_knowledge(knowledge, obs, size)
+            if regulations:
+                allowed_actions(regulations, obs, size)
     except KgrlError as e:
         shape = space_shapes(probe.observation_space)
         raise ObservationSpaceError(

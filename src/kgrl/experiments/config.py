@@ -43,6 +43,15 @@ class RunConfig:
             "default_text": "the env's preset",
         },
     )
+    regulations: list[str] = dataclasses.field(
+        default_factory=list,
+        metadata={
+            "help": "regulations (method kgrl, PPO or A2C on discrete actions): registered names or module:function "
+            "of functions returning the allowed actions; forbidden actions get probability 0 after the attention, "
+            "in training and evaluation alike",
+            "default_text": "none",
+        },
+    )
     timesteps: int = dataclasses.field(
         default=200_000, metadata={"help": "training frames", "default_text": "the preset's"}
     )
@@ -213,6 +222,13 @@ class RunConfig:
             raise ConfigError(f"{where}: handover is a fraction of episodes in [0, 0.5), got {self.handover}")
         if not isinstance(self.knowledge, list):
             raise ConfigError(f"{where}: knowledge must be a list of names, got {self.knowledge!r}")
+        if not isinstance(self.regulations, list):
+            raise ConfigError(f"{where}: regulations must be a list of names, got {self.regulations!r}")
+        if self.regulations and (self.method != "kgrl" or self.algo == "sac"):
+            raise ConfigError(
+                f"{where}: regulations act on the KGRL policy's discrete actions; they need method kgrl and algo ppo "
+                f"or a2c, not {self.algo} {self.method}"
+            )
 
 
 def method_label(cfg: RunConfig) -> str:

@@ -13,6 +13,14 @@ Kinds of output (``B`` is the batch size, ``A`` the number of discrete actions, 
 - ``"gaussian"``: a pair ``(mean, log_std)`` for continuous actions, ``mean`` of shape ``(B, D)`` in the
   environment's action units and ``log_std`` broadcastable to ``(B, D)``.
 
+A knowledge declared with ``abstain=True`` may say "no opinion" in a state; the policy then leaves it out
+of the attention's softmax there (its weight is 0, the others renormalise). Each kind marks such a row:
+
+- ``"mask"``: a row of zeros (instead of "uniform");
+- ``"probs"``: a row of zeros (instead of a distribution);
+- ``"gaussian"``: a third output ``speaks``, bool ``(B,)``, False where it abstains:
+  ``(mean, log_std, speaks)``. Its mean and log-std there must still be finite; they are not used.
+
 Knowledge computed together is declared together (:func:`kgrl.knowledge.registry.knowledge_group`):
 several named knowledge share one :class:`KnowledgeGroup` whose function returns all their outputs, and
 a policy holding several members calls that function once per forward pass (:func:`evaluate_knowledge`),
@@ -110,6 +118,8 @@ class Knowledge:
         agent does); a policy with another one refuses it.
     :param carried_keys: knowledge keys by name that come with it (an exported agent's learned keys):
         a new agent's keys for those names start from them.
+    :param abstain: whether it may say "no opinion" in a state (see the module docstring for how each
+        kind marks it). False keeps the paper's semantics: a mask row of zeros is a uniform suggestion.
 
     A Knowledge pickles as its name and unpickles through :func:`kgrl.knowledge.resolve.get_knowledge`
     (the registry, ``module:attribute``, a ``.kgrl`` file or a combination's name), so that saved models
@@ -130,6 +140,7 @@ class Knowledge:
     recipe: tuple[str, tuple[str, ...]] | None = None
     observation_space: Any = None
     carried_keys: dict[str, th.Tensor] | None = None
+    abstain: bool = False
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -224,6 +235,12 @@ def _check_tensor(k: Knowledge, x: Any, what: str, shape: tuple[int, ...]) -> th
     return x
 
 
+def _describe(x: Any) -> str:
+    if isinstance(x, th.Tensor):
+        return f"dtype {x.dtype} and shape {tuple(x.shape)}"
+    return f"type {type(x).__name__}"
+
+
 def _broadcastable(a: Sequence[int], b: tuple[int, ...]) -> bool:
     try:
         return tuple(th.broadcast_shapes(tuple(a), b)) == b
@@ -239,8 +256,21 @@ def validate_output(k: Knowledge, out: Any, batch: int, size: int | None) -> Kno
     examined one property at a time, to name what is wrong.
     """
     if k.kind == "gaussian":
+        if k.abstain and isinstance(out, tuple) and len(out) == 3:
+            mean, log_std, speaks = out
+            if not isinstance(speaks, th.Tensor) or speaks.dtype != th.bool or tuple(speaks.shape) != (batch,):
+                raise _fail(
+                    k,
+                    f"a 'speaks' of {_describe(speaks)}",
+                    f"return a bool tensor of shape ({batch},), False where the knowledge abstains",
+                )
+            mean, log_std = validate_output(k, (mean, log_std), batch, size)
+            return mean, log_std, speaks
         if not (isinstance(out, tuple) and len(out) == 2):
-            raise _fail(k, f"a {type(out).__name__}", "a 'gaussian' knowledge must return (mean, log_std)")
+            expected = "(mean, log_std) or (mean, log_std, speaks)" if k.abstain else "(mean, log_std)"
+            if isinstance(out, tuple) and len(out) == 3:
+                expected += "; declare it with abstain=True to return 'speaks'"
+            raise _fail(k, f"a {type(out).__name__}", f"a 'gaussian' knowledge must return {expected}")
         mean, log_std = out
         dim = size if size is not None else (mean.shape[-1] if isinstance(mean, th.Tensor) else 0)
         mean = _check_tensor(k, mean, "mean", (batch, dim))
@@ -270,13 +300,16 @@ def validate_output(k: Knowledge, out: Any, batch: int, size: int | None) -> Kno
         raise _fail(k, f"probabilities of dtype {out.dtype}", "return a floating-point tensor")
     sums = out.sum(dim=-1)
     # NaN fails every comparison, so this is False for non-finite values too (inf sums to inf or NaN).
-    ok = (out >= 0).all() & ((sums - 1).abs() <= _PROB_ATOL + _PROB_RTOL).all()
+    close = (sums - 1).abs() <= _PROB_ATOL + _PROB_RTOL
+    if k.abstain:  # a row of zeros is an abstention
+        close = close | (sums == 0)
+    ok = (out >= 0).all() & close.all()
     if not bool(ok):
         if not bool(th.isfinite(out).all()):
             raise _fail(k, "non-finite probabilities (NaN or inf)", "return finite values")
         if bool((out < 0).any()):
             raise _fail(k, f"a negative probability {out.min().item():.4g}", "probabilities must be >= 0")
-        worst = sums[(sums - 1).abs().argmax()].item()
+        worst = sums[th.where(close, 0.0, (sums - 1).abs()).argmax()].item()
         raise _fail(
             k, f"a row summing to {worst:.4g}", "each row of a 'probs' knowledge must sum to 1 (or use kind='mask')"
         )
@@ -351,11 +384,12 @@ def unbound(name: str, reason: str) -> Knowledge:
 # --------------------------------------------------------------------------------------------------
 def as_probs(kind: str, out: th.Tensor) -> th.Tensor:
     """A float discrete output of ``kind`` as probabilities: a mask becomes a uniform choice among its
-    suggested actions (uniform over all of them where it suggests none)."""
-    if kind == "probs":
-        return out
+    suggested actions (uniform over all of them where it suggests none, or where an abstaining knowledge's
+    probabilities are a row of zeros)."""
     total = out.sum(dim=-1, keepdim=True)
     uniform = th.full_like(out, 1.0 / out.shape[-1])
+    if kind == "probs":
+        return th.where(total > 0, out, uniform)
     return th.where(total > 0, out / total.clamp_min(1), uniform)
 
 
@@ -376,3 +410,14 @@ def as_policy(k: Knowledge, out: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
     """
     out = out.to(th.get_default_dtype()) if not th.is_floating_point(out) else out
     return as_probs(k.kind, out), has_suggestion(k.kind, out)
+
+
+def speaks(k: Knowledge, out: KnowledgeOutput) -> th.Tensor:
+    """Where a validated output of ``k`` has an opinion, ``(B,)`` bool: everywhere unless ``k`` abstains
+    (``abstain=True``) and marks the row (a row of zeros for masks and probabilities, ``speaks`` for a
+    Gaussian)."""
+    if k.kind == "gaussian":
+        return out[2] if len(out) == 3 else th.ones(out[0].shape[0], dtype=th.bool, device=out[0].device)
+    if not k.abstain:
+        return th.ones(out.shape[0], dtype=th.bool, device=out.device)
+    return (out != 0).any(dim=-1)

@@ -17,6 +17,10 @@ goal the observation carries, so relabelled transitions get relabelled suggestio
 Suggested means are in action units (the displacement in metres, as in the authors' code; the policy
 clips them to [-1, 1]); the log-std is -1 (A.2.2). The last action dim drives the fingers: +1 opens,
 -1 closes. "Stay" keeps the position and asks for the fingers' current displacement, as the authors do.
+
+Both rules are also registered abstaining, as ``move_to_goal_abstain`` and ``move_to_object_abstain``
+(kgrl's addition): where the paper's rule would "stay", the abstaining one has no opinion (weight 0 in the
+attention) instead. In Reach, ``move_to_goal_abstain`` always speaks and ``move_to_object_abstain`` never.
 """
 
 from __future__ import annotations
@@ -87,3 +91,33 @@ move_to_object: Knowledge = knowledge(
     action_dim=ACTION_DIM,
     description="Fetch KG2: away from the object, move straight to it with the fingers open",
 )(_move_to_object)
+
+
+def _move_to_goal_abstain(obs: Obs) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    mean, log_std = _move_to_goal(obs)
+    grip, _, rel, _ = _parts(obs, "move_to_goal_abstain")
+    return mean, log_std, _near_object(rel, grip).squeeze(-1)
+
+
+def _move_to_object_abstain(obs: Obs) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    mean, log_std = _move_to_object(obs)
+    grip, _, rel, _ = _parts(obs, "move_to_object_abstain")
+    if rel is None:  # Reach: no object to move to
+        return mean, log_std, th.zeros(grip.shape[0], dtype=th.bool, device=grip.device)
+    return mean, log_std, ~_near_object(rel, grip).squeeze(-1)
+
+
+move_to_goal_abstain: Knowledge = knowledge(
+    "move_to_goal_abstain",
+    kind="gaussian",
+    action_dim=ACTION_DIM,
+    abstain=True,
+    description="Fetch KG1, abstaining where the object is not in hand",
+)(_move_to_goal_abstain)
+move_to_object_abstain: Knowledge = knowledge(
+    "move_to_object_abstain",
+    kind="gaussian",
+    action_dim=ACTION_DIM,
+    abstain=True,
+    description="Fetch KG2, abstaining where the object is in hand",
+)(_move_to_object_abstain)

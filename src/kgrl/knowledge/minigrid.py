@@ -14,6 +14,10 @@ Each rule returns a suggestion mask over MiniGrid's seven actions ("go in the di
 turn right if it lies to the right, left if to the left, forward if it lies ahead; pick up or toggle
 when it is right in front). With no target in view a rule suggests nothing (a zero row).
 
+Each rule is also registered abstaining, as ``get_key_abstain``, ``open_door_abstain`` and
+``go_to_goal_abstain`` (kgrl's addition): the same masks, but with no target in view the rule abstains
+(weight 0 in the attention) instead of suggesting every action uniformly, as the paper's rules do.
+
 Difference from the authors' code: ``open_door`` targets doors that are not open yet. Their rule also
 "opens" an open door in front of the agent, which closes it again; a door already open needs no opening.
 """
@@ -37,6 +41,7 @@ N_ACTIONS = 7
 
 
 RULES = ("get_key", "open_door", "go_to_goal")
+ABSTAIN_SUFFIX = "_abstain"  # the abstaining variant of a built-in rule is registered under its name + this
 
 
 def _image(obs: Obs) -> th.Tensor:
@@ -113,4 +118,16 @@ get_key, open_door, go_to_goal = knowledge_group(
     ],
     kind="mask",
     n_actions=N_ACTIONS,
+)
+
+get_key_abstain, open_door_abstain, go_to_goal_abstain = knowledge_group(
+    "minigrid_rules_abstain",
+    rule_masks,
+    [
+        (f"{name}{ABSTAIN_SUFFIX}", f"{k.description}; abstains with no target in view")
+        for name, k in zip(RULES, (get_key, open_door, go_to_goal))
+    ],
+    kind="mask",
+    n_actions=N_ACTIONS,
+    abstain=True,
 )

@@ -35,8 +35,13 @@ def knowledge(
     action_dim: int | None = None,
     description: str | None = None,
     registered: bool = True,
+    abstain: bool = False,
 ) -> Callable[[Callable[[Obs], KnowledgeOutput]], Knowledge]:
     """Decorator turning a batched function into a :class:`Knowledge` (registered by default).
+
+    :param abstain: the function may say "no opinion" in a state: a row of zeros for ``"mask"`` and
+        ``"probs"``, a third output ``speaks`` for ``"gaussian"`` (:mod:`kgrl.knowledge.base`). The policy
+        then gives it weight 0 there. False (the default) keeps the paper's semantics.
 
     Example::
 
@@ -56,6 +61,7 @@ def knowledge(
             n_actions=n_actions,
             action_dim=action_dim,
             description=description if description is not None else (doc[0] if doc else ""),
+            abstain=abstain,
         )
         return register(k) if registered else k
 
@@ -121,6 +127,7 @@ def knowledge_group(
     n_actions: int | None = None,
     action_dim: int | None = None,
     registered: bool = True,
+    abstain: bool = False,
 ) -> tuple[Knowledge, ...]:
     """Declare knowledge that is computed together; returns the members, registered by default.
 
@@ -137,6 +144,7 @@ def knowledge_group(
         left, right = kgrl.knowledge_group("sides", both, ["go_left", "go_right"], kind="mask", n_actions=2)
 
     :param members: names, or ``(name, description)`` pairs, in the order ``fn`` returns them.
+    :param abstain: the members may say "no opinion" in a state (see :func:`knowledge`).
     """
     pairs = [(m, "") if isinstance(m, str) else (m[0], m[1]) for m in members]
     names = tuple(n for n, _ in pairs)
@@ -154,6 +162,7 @@ def knowledge_group(
             description=description,
             group=group,
             group_index=i,
+            abstain=abstain,
         )
         out.append(register(k) if registered else k)
     return tuple(out)

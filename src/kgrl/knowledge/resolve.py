@@ -40,7 +40,8 @@ def get_knowledge(spec: str | Knowledge) -> Knowledge:
 
     ``module:attribute`` may name a :class:`Knowledge` or a plain function; either way the returned
     knowledge is named by the spec string itself, so that a saved model can import it again.
-    A plain function's kind is read from its ``kgrl_kind`` attribute (default ``"probs"``).
+    A plain function's kind is read from its ``kgrl_kind`` attribute (default ``"probs"``), whether it may
+    abstain from ``kgrl_abstain`` (default False).
     """
     if isinstance(spec, Knowledge):
         return spec
@@ -86,6 +87,7 @@ def get_knowledge(spec: str | Knowledge) -> Knowledge:
             n_actions=getattr(obj, "kgrl_n_actions", None),
             action_dim=getattr(obj, "kgrl_action_dim", None),
             description=doc[0] if doc else "",
+            abstain=bool(getattr(obj, "kgrl_abstain", False)),
         )
     raise KnowledgeNotFoundError(f"knowledge '{spec}' is a {type(obj).__name__}, not a Knowledge or a function")
 

@@ -1,7 +1,9 @@
 """Mixture distributions of the KGRL actor (paper section 4.2).
 
 Discrete (eq. 3): ``pi = w_in pi_in + sum_g w_g pi_g``, a categorical with exact ``log_prob`` and
-``entropy``.
+``entropy``. Regulations (:mod:`kgrl.knowledge.regulations`) act on this final mixture: the forbidden
+actions get probability 0 and the rest renormalise, ``pi_R(a) = pi(a) 1[a allowed] / sum_b pi(b) 1[b
+allowed]``, and ``log_prob``, ``entropy`` and ``mode`` are those of ``pi_R``, so PPO's ratio stays exact.
 
 Continuous (eq. 4): pick one component with a hard, straight-through Gumbel-softmax over the weights,
 sample that component by reparameterisation and squash with tanh. The log-probability is the exact
@@ -58,32 +60,55 @@ class KGRLCategoricalDistribution(_FromParams):
     def __init__(self, action_dim: int):
         super().__init__()
         self.action_dim = action_dim
+        self.allowed: th.Tensor | None = None
 
     def proba_distribution_net(self, latent_dim: int) -> nn.Module:
         """The inner policy's logits head."""
         return nn.Linear(latent_dim, self.action_dim)
 
     def proba_distribution(  # type: ignore[override]
-        self, inner_logits: th.Tensor, scores: th.Tensor, knowledge_probs: th.Tensor
+        self,
+        inner_logits: th.Tensor,
+        scores: th.Tensor,
+        knowledge_probs: th.Tensor,
+        allowed: th.Tensor | None = None,
     ) -> KGRLCategoricalDistribution:
         """
         :param inner_logits: ``(B, A)`` logits of the inner policy.
         :param scores: ``(B, 1 + n)`` attention scores, inner first; the weights are their softmax.
         :param knowledge_probs: ``(B, n, A)`` probabilities of each knowledge.
+        :param allowed: ``(B, A)`` bool, the actions the regulations allow (each row allowing one at least);
+            None: every action. The mixture before them is kept as ``unregulated``.
         """
         weights = F.softmax(scores, dim=-1)
         components = th.cat([F.softmax(inner_logits, dim=-1).unsqueeze(1), knowledge_probs], dim=1)
         self.weights = weights
         self.probs = th.bmm(weights.unsqueeze(1), components).squeeze(1)  # (B, A)
-        # A probability can underflow to 0 only where every component does; keep its log finite.
-        self.log_probs = th.log(self.probs.clamp_min(th.finfo(self.probs.dtype).tiny))
+        self.allowed = allowed
+        tiny = th.finfo(self.probs.dtype).tiny
+        if allowed is not None:
+            self.unregulated = self.probs
+            allowed_f = allowed.to(self.probs.dtype)
+            kept = self.probs * allowed_f
+            total = kept.sum(dim=-1, keepdim=True)
+            # Where the mixture gives the allowed actions no mass at all (every component that acts puts
+            # exactly 0 there), the allowed actions are taken uniformly.
+            uniform = allowed_f / allowed_f.sum(dim=-1, keepdim=True)
+            self.probs = th.where(total > 0, kept / total.clamp_min(tiny), uniform)
+        # A probability can underflow to 0 only where every component does; keep its log finite (a
+        # forbidden action's too: log_prob reports it as -inf, and entropy multiplies it by 0).
+        self.log_probs = th.log(self.probs.clamp_min(tiny))
         return self
 
     def log_prob(self, actions: th.Tensor) -> th.Tensor:
         """Log-probability of ``actions`` of shape ``(B,)``, or ``(N, B)`` for N samples per state."""
         actions = actions.long()
         log_probs = self.log_probs.expand(*actions.shape[:-1], *self.log_probs.shape)
-        return log_probs.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+        out = log_probs.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+        if self.allowed is None:
+            return out
+        allowed = self.allowed.expand(*actions.shape[:-1], *self.allowed.shape)
+        return out.masked_fill(~allowed.gather(-1, actions.unsqueeze(-1)).squeeze(-1), -th.inf)
 
     def entropy(self) -> th.Tensor:
         return -(self.probs * self.log_probs).sum(dim=-1)

@@ -17,6 +17,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 
 from kgrl.knowledge.base import Knowledge
+from kgrl.knowledge.regulations import Regulation
 from kgrl.nn.distributions import KGRLCategoricalDistribution, KGRLSquashedMixtureDistribution
 from kgrl.policies.core import (
     KGRLHead,
@@ -40,12 +41,15 @@ class KGRLActorCriticPolicy(KnowledgeSetMixin, ActorCriticPolicy):
     :param beta: ``"one"`` (paper) or ``"norm"`` (``|u| |k_g|``, KIAN) for mask knowledge.
     :param key_query_arch: hidden sizes of separate query / inner-key MLPs reading the features;
         None (default) puts single linear heads on the actor's latent code.
+    :param regulations: regulations applied to the final mixture (names, ``module:function`` or
+        :class:`~kgrl.knowledge.regulations.Regulation`): forbidden actions get probability 0 in training,
+        evaluation and greedy acting alike. Discrete actions only. Saved models record the names only.
     :param kwargs: everything else goes to SB3's ``ActorCriticPolicy``. For ``Box`` actions the
         inner policy's log-std is SB3's state-independent ``log_std`` (``log_std_init``), and actions
         are tanh-squashed (``squash_output`` is set).
     """
 
-    kgrl_options = ("knowledge", "d_k", "similarity", "temperature", "beta", "key_query_arch")
+    kgrl_options = ("knowledge", "d_k", "similarity", "temperature", "beta", "key_query_arch", "regulations")
 
     def __init__(
         self,
@@ -59,6 +63,7 @@ class KGRLActorCriticPolicy(KnowledgeSetMixin, ActorCriticPolicy):
         temperature: float = 1.0,
         beta: str = "one",
         key_query_arch: Sequence[int] | None = None,
+        regulations: Sequence[str | Regulation] = (),
         **kwargs: Any,
     ):
         action_size(action_space)  # fail early on unsupported spaces
@@ -66,7 +71,13 @@ class KGRLActorCriticPolicy(KnowledgeSetMixin, ActorCriticPolicy):
             raise ValueError("KGRLActorCriticPolicy does not support gSDE (use_sde=True)")
         # Read by _build, which ActorCriticPolicy.__init__ calls.
         self._kgrl_kwargs = kgrl_kwargs(
-            knowledge, d_k=d_k, similarity=similarity, temperature=temperature, beta=beta, key_query_arch=key_query_arch
+            knowledge,
+            d_k=d_k,
+            similarity=similarity,
+            temperature=temperature,
+            beta=beta,
+            key_query_arch=key_query_arch,
+            regulations=list(regulations),
         )
         # SB3's ActorCriticPolicy accepts squash_output only with gSDE, so it is set after building
         # (a saved model records None here).

@@ -24,7 +24,8 @@ from stable_baselines3.common.type_aliases import PyTorchObs
 from torch import nn
 from torch.nn import functional as F
 
-from kgrl.knowledge.base import Knowledge, Obs, evaluate_knowledge, evaluate_stacked
+from kgrl.knowledge.base import Knowledge, Obs, evaluate_knowledge, evaluate_stacked, speaks
+from kgrl.knowledge.regulations import Regulation, allowed_actions, resolve_regulations
 from kgrl.knowledge.resolve import resolve
 from kgrl.nn.attention import KnowledgeKeys, mask_scores, restrict_log_weights
 from kgrl.nn.distributions import (
@@ -105,6 +106,13 @@ class KGRLHead(nn.Module):
         recorded by both (a policy saves the options it was given).
     :param key_query_arch: hidden sizes of separate query and inner-key MLPs (ReLU), or None.
     :param observation_space: the policy's; knowledge made for another (an exported agent) is refused.
+    :param regulations: regulations (names, ``module:function`` or :class:`Regulation`) applied to the
+        final mixture: their forbidden actions get probability 0 (discrete actions only).
+
+    A knowledge declared with ``abstain=True`` leaves the softmax in the states where it abstains (score
+    ``-inf``, the others renormalised), so the mixture there is exactly the one without it. Where every
+    component that may act abstains (the inner policy left out, :meth:`set_inner`), that state keeps the
+    paper's semantics: the knowledge acts as it would without abstention.
     """
 
     discrete: ClassVar[bool]
@@ -122,6 +130,7 @@ class KGRLHead(nn.Module):
         beta: str = "one",
         key_query_arch: Sequence[int] | None = None,
         observation_space: gym.Space | None = None,
+        regulations: Sequence[str | Regulation] = (),
     ):
         if type(self) is KGRLHead:
             raise TypeError(
@@ -149,6 +158,8 @@ class KGRLHead(nn.Module):
         self._cached: tuple[Obs, Any] | None = None
         self.keys = KnowledgeKeys([], d_k, similarity, temperature)
         self.set_knowledge(knowledge, warn_new=False)
+        self.regulations: list[Regulation] = []
+        self.set_regulations(regulations)
 
     @property
     def names(self) -> list[str]:
@@ -171,6 +182,7 @@ class KGRLHead(nn.Module):
             temperature=self.keys.temperature,
             beta=self.beta,
             key_query_arch=None if self.key_query_arch is None else list(self.key_query_arch),
+            regulations=self.regulation_names,
         )
         return config if options is None else {name: config[name] for name in options}
 
@@ -209,6 +221,49 @@ class KGRLHead(nn.Module):
             )
         self.knowledge = ks
         return added, removed
+
+    # -- regulations -----------------------------------------------------------------------------------
+    @property
+    def regulation_names(self) -> list[str]:
+        return [r.name for r in self.regulations]
+
+    def set_regulations(self, regulations: Sequence[str | Regulation]) -> None:
+        """Replace the regulations (no parameter depends on them: the optimizer stays)."""
+        rs = resolve_regulations(regulations)
+        for r in rs:
+            r.check_action_space(self.n_actions)
+        self.regulations = rs
+
+    def allowed(self, obs: Obs) -> th.Tensor | None:
+        """The actions every regulation allows in each state, ``(B, A)`` bool; None without regulations."""
+        return allowed_actions(self.regulations, obs, self.n_actions) if self.regulations else None
+
+    # -- abstention -----------------------------------------------------------------------------------
+    @property
+    def abstains(self) -> bool:
+        """Whether some knowledge may abstain (declared with ``abstain=True``)."""
+        return any(k.abstain for k in self.knowledge)
+
+    def speaking(self, outputs: Any) -> th.Tensor:
+        """Which components have an opinion in each state, ``(B, 1 + n)`` bool, inner first (always True), from
+        :meth:`knowledge_outputs`."""
+        raise NotImplementedError
+
+    def _with_abstention(self, outputs: Any, rows: th.Tensor | None) -> th.Tensor | None:
+        """``rows`` (the components that may act per state, or None) with the abstaining knowledge left out;
+        a state where that would leave nothing to act keeps ``rows``."""
+        if not self.abstains:
+            return rows
+        says = self.speaking(outputs)
+        out = says if rows is None else rows & says
+        none_left = ~self.may_act(out).any(dim=1, keepdim=True)  # type: ignore[union-attr]
+        return th.where(none_left, th.ones_like(says) if rows is None else rows, out)
+
+    def abstention_rows(self, obs: Obs, rows: th.Tensor | None = None) -> th.Tensor | None:
+        """:meth:`_with_abstention` for a batch of observations (the knowledge called, or its cached outputs)."""
+        if not self.abstains:
+            return rows
+        return self._with_abstention(self._outputs(obs, th.get_default_dtype()), rows)
 
     # -- which components may act -------------------------------------------------------------------
     def set_inner(self, use: bool) -> None:
@@ -253,13 +308,18 @@ class KGRLHead(nn.Module):
         scores = self.keys.scores(query, self.inner_key_net(kq_input), self.names, keys)
         return mask_scores(scores, self.may_act(may_act)), query, keys
 
-    def weights(self, kq_input: th.Tensor, restrict: th.Tensor | None = None) -> dict[str, th.Tensor]:
+    def weights(
+        self, kq_input: th.Tensor, restrict: th.Tensor | None = None, obs: Obs | None = None
+    ) -> dict[str, th.Tensor]:
         """Attention weights by name (``"inner"`` first), each ``(B,)``: the softmax of :meth:`attention`.
 
         :param restrict: boolean ``(1 + n,)`` or ``(B, 1 + n)``: the weights renormalised over these, as
             :meth:`KGRLSquashedMixtureDistribution.restrict` renormalises the weights an actor acts by.
+        :param obs: the observations ``kq_input`` comes from; with knowledge that abstains, needed for the
+            weights the policy acts by (0 where a knowledge abstains). None: the attention alone.
         """
-        scores = self.attention(kq_input)[0]
+        rows = None if obs is None else self.abstention_rows(obs)
+        scores = self.attention(kq_input, rows)[0]
         if restrict is None:
             w = F.softmax(scores, dim=-1)
         else:
@@ -318,10 +378,18 @@ class DiscreteKGRLHead(KGRLHead):
         """The outputs stacked ``(B, n, A)``: masks as given, probabilities as given."""
         return evaluate_stacked(self.knowledge, obs, self.n_actions, dtype)
 
-    def _discrete_probs(self, obs: Obs, query: th.Tensor, keys: th.Tensor | None = None) -> th.Tensor:
+    def speaking(self, outputs: th.Tensor) -> th.Tensor:
+        says = (outputs != 0).any(dim=-1)  # (B, n)
+        abstain = th.tensor([k.abstain for k in self.knowledge], dtype=th.bool, device=outputs.device)
+        return th.cat([says.new_ones(says.shape[0], 1), says | ~abstain], dim=1)
+
+    def _discrete_probs(
+        self, obs: Obs, query: th.Tensor, keys: th.Tensor | None = None, stacked: th.Tensor | None = None
+    ) -> th.Tensor:
         """``(B, n, A)`` probabilities of each knowledge, each knowledge called once for the batch.
 
         :param keys: the knowledge keys stacked (``beta="norm"`` reads their norms), if already at hand.
+        :param stacked: :meth:`knowledge_outputs` of ``obs``, if already at hand.
         """
         batch = query.shape[0]
         if not self.knowledge:
@@ -330,7 +398,7 @@ class DiscreteKGRLHead(KGRLHead):
         if self.beta == "norm":
             keys = self.keys.matrix(self.names) if keys is None else keys
             beta = query.norm(dim=-1, keepdim=True) * keys.norm(dim=-1)  # (B, n)
-        stacked = self._outputs(obs, query.dtype)
+        stacked = self._outputs(obs, query.dtype) if stacked is None else stacked
         if all(k.kind == "probs" for k in self.knowledge):
             return stacked
         # Masks become softmax(beta * mask); probability outputs pass through as they are.
@@ -349,9 +417,14 @@ class DiscreteKGRLHead(KGRLHead):
         dist: Any = None,
         may_act: th.Tensor | None = None,
     ) -> KGRLCategoricalDistribution:
+        stacked = None
+        if self.abstains:  # the knowledge is called first: its outputs say who abstains
+            stacked = self._outputs(obs, inner.dtype)
+            may_act = self._with_abstention(stacked, may_act)
         scores, query, keys = self._attend(kq_input, may_act)
         d = dist if isinstance(dist, KGRLCategoricalDistribution) else KGRLCategoricalDistribution(self.n_actions)
-        return d.proba_distribution(inner, scores, self._discrete_probs(obs, query, keys))
+        probs = self._discrete_probs(obs, query, keys, stacked)
+        return d.proba_distribution(inner, scores, probs, allowed=self.allowed(obs))
 
 
 class ContinuousKGRLHead(KGRLHead):
@@ -368,17 +441,27 @@ class ContinuousKGRLHead(KGRLHead):
         self.register_buffer("_low", low, persistent=False)
         self.register_buffer("_span", high - low, persistent=False)
 
-    def knowledge_outputs(self, obs: Obs, dtype: th.dtype = th.float32) -> tuple[th.Tensor, th.Tensor]:
-        """The components' pre-tanh means and log-stds, each ``(B, n, D)``."""
-        means, log_stds = [], []
-        for mean, log_std in evaluate_knowledge(self.knowledge, obs, self.action_dim):
+    def knowledge_outputs(self, obs: Obs, dtype: th.dtype = th.float32) -> tuple[th.Tensor, ...]:
+        """The components' pre-tanh means and log-stds, each ``(B, n, D)``; with knowledge that may abstain,
+        also where each speaks, ``(B, n)`` bool."""
+        means, log_stds, says = [], [], []
+        for k, out in zip(self.knowledge, evaluate_knowledge(self.knowledge, obs, self.action_dim)):
+            mean, log_std = out[0], out[1]
             scaled = 2.0 * (mean.to(dtype) - self._low) / self._span - 1.0
             means.append(knowledge_pre_tanh_mean(scaled))
             log_stds.append(log_std.to(dtype).expand_as(mean))
+            says.append(speaks(k, out))
+        if self.abstains:
+            return th.stack(means, dim=1), th.stack(log_stds, dim=1), th.stack(says, dim=1)
         return th.stack(means, dim=1), th.stack(log_stds, dim=1)
 
-    def _gaussians(self, obs: Obs, like: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        """Knowledge components in pre-tanh space: means and log-stds ``(B, n, D)``."""
+    def speaking(self, outputs: tuple[th.Tensor, ...]) -> th.Tensor:
+        says = outputs[2]
+        return th.cat([says.new_ones(says.shape[0], 1), says], dim=1)
+
+    def _gaussians(self, obs: Obs, like: th.Tensor) -> tuple[th.Tensor, ...]:
+        """Knowledge components in pre-tanh space: means and log-stds ``(B, n, D)`` (and, with knowledge that
+        may abstain, where each speaks: :meth:`knowledge_outputs`)."""
         batch = like.shape[0]
         if not self.knowledge:
             empty = like.new_zeros(batch, 0, self.action_dim)
@@ -396,8 +479,11 @@ class ContinuousKGRLHead(KGRLHead):
     ) -> KGRLSquashedMixtureDistribution:
         if inner_log_std is None:
             raise ValueError("the continuous head needs the inner policy's log-std (inner_log_std)")
+        outputs = self._gaussians(obs, inner)
+        k_means, k_log_stds = outputs[0], outputs[1]
+        if self.abstains:
+            may_act = self._with_abstention(outputs, may_act)
         scores, _, _ = self._attend(kq_input, may_act)
-        k_means, k_log_stds = self._gaussians(obs, inner)
         means = th.cat([inner.unsqueeze(1), k_means], dim=1)
         log_stds = th.cat([inner_log_std.expand_as(inner).unsqueeze(1), k_log_stds], dim=1)
         d = (
@@ -502,5 +588,32 @@ class KnowledgeSetMixin:
         obs = policy_obs(self, obs)  # type: ignore[arg-type]
         with th.no_grad():
             kq = self._attention_input(obs)
-            weights = self.kgrl.weights(kq, restrict=self._acting_mask(kq.shape[0]))
+            weights = self.kgrl.weights(kq, restrict=self._acting_mask(kq.shape[0]), obs=obs)
             return {n: w.cpu().numpy() for n, w in weights.items()}
+
+    @property
+    def regulation_names(self) -> list[str]:
+        return self.kgrl.regulation_names
+
+    def regulation_effect(
+        self, obs: np.ndarray | dict | th.Tensor
+    ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """What each regulation does to the agent's choice in a batch of states.
+
+        :return: ``(removed, changed)``, each by regulation name: the probability mass the regulation takes
+            from the unregulated mixture, ``(B,)`` float, and whether it forbids the action the unregulated
+            mixture would choose greedily, ``(B,)`` bool. Empty without regulations.
+        """
+        if not self.kgrl.regulations:
+            return {}, {}
+        obs = policy_obs(self, obs)  # type: ignore[arg-type]
+        with th.no_grad():
+            dist = self.get_distribution(obs)  # type: ignore[attr-defined]
+            mixture = dist.unregulated
+            greedy = mixture.argmax(dim=-1, keepdim=True)
+            removed, changed = {}, {}
+            for r in self.kgrl.regulations:
+                allowed = r(obs, self.kgrl.n_actions)  # type: ignore[arg-type]
+                removed[r.name] = (mixture * ~allowed).sum(dim=-1).cpu().numpy()
+                changed[r.name] = (~allowed.gather(1, greedy).squeeze(1)).cpu().numpy()
+            return removed, changed

@@ -72,7 +72,8 @@ class KnowledgePolicy(BasePolicy):
         if self.n_actions is not None:
             probs, _ = as_policy(self.combined, self.combined(observation, self.n_actions))
             return probs.argmax(dim=-1) if deterministic else th.multinomial(probs, 1).squeeze(-1)
-        mean, log_std = self.combined(observation, self.action_dim)
+        out = self.combined(observation, self.action_dim)  # an abstaining Gaussian adds where it speaks
+        mean, log_std = out[0], out[1]
         if deterministic:
             return mean
         return mean + th.randn_like(mean) * log_std.exp().expand_as(mean)

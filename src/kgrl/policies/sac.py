@@ -27,6 +27,7 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from stable_baselines3.sac.policies import LOG_STD_MAX, LOG_STD_MIN, Actor, SACPolicy
 from torch import nn
 
+from kgrl.errors import RegulationError
 from kgrl.knowledge.base import Knowledge
 from kgrl.nn.distributions import KGRLSquashedMixtureDistribution
 from kgrl.policies.core import ContinuousKGRLHead, KGRLHead, KnowledgeSetMixin, kgrl_kwargs
@@ -256,6 +257,11 @@ class KGRLSACPolicy(KnowledgeSetMixin, SACPolicy):
     ):
         if kwargs.get("use_sde"):
             raise ValueError("KGRLSACPolicy does not support gSDE (use_sde=True)")
+        if kwargs.pop("regulations", None):
+            raise RegulationError(
+                "regulations forbid discrete actions, but SAC acts in a continuous (Box) action space; regulations "
+                "apply to PPO and A2C on Discrete action spaces only"
+            )
         if features_extractor_class is None:
             dict_obs = isinstance(observation_space, gym.spaces.Dict)
             features_extractor_class = CombinedExtractor if dict_obs else FlattenExtractor
