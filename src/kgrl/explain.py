@@ -170,6 +170,9 @@ def plot_traces(traces: list[AttentionTrace], out_path: str | Path, title: str =
         mean = np.nanmean(table, axis=0)
         line = ax.plot(range(longest), mean, label=name, linestyle="--" if name == "inner" else "-")[0]
         ax.fill_between(range(longest), np.nanmin(table, 0), np.nanmax(table, 0), color=line.get_color(), alpha=0.15)
+    regulated = sorted({step for t in traces for step, _ in t.regulated})
+    if regulated:  # the steps where a regulation changed the choice in some episode
+        ax.plot(regulated, [0.0] * len(regulated), "|", color="tab:red", markersize=10, label="regulated")
     ax.set_xlabel("step")
     ax.set_ylabel("attention weight")
     ax.set_ylim(-0.02, 1.02)
