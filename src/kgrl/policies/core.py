@@ -445,13 +445,15 @@ class ContinuousKGRLHead(KGRLHead):
         """The components' pre-tanh means and log-stds, each ``(B, n, D)``; with knowledge that may abstain,
         also where each speaks, ``(B, n)`` bool."""
         means, log_stds, says = [], [], []
+        abstains = self.abstains
         for k, out in zip(self.knowledge, evaluate_knowledge(self.knowledge, obs, self.action_dim)):
             mean, log_std = out[0], out[1]
             scaled = 2.0 * (mean.to(dtype) - self._low) / self._span - 1.0
             means.append(knowledge_pre_tanh_mean(scaled))
             log_stds.append(log_std.to(dtype).expand_as(mean))
-            says.append(speaks(k, out))
-        if self.abstains:
+            if abstains:
+                says.append(speaks(k, out))
+        if abstains:
             return th.stack(means, dim=1), th.stack(log_stds, dim=1), th.stack(says, dim=1)
         return th.stack(means, dim=1), th.stack(log_stds, dim=1)
 
