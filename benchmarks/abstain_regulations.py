@@ -237,10 +237,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     except ImportError:
         has_maskable = False
         print("sb3-contrib is not installed: the MaskablePPO cells are skipped (pip install sb3-contrib)")
+    envs = set(args.envs.split(",")) if args.envs else None
     for part in args.parts.split(","):
-        for env_id in ENVS[part]:
+        for env_id in (e for e in ENVS[part] if envs is None or e in envs):
             for label, spec in METHODS[part].items():
                 if spec.get("maskable") and not has_maskable:
+                    continue
+                if args.methods and not any(m in label for m in args.methods.split(",")):
                     continue
                 for seed in range(args.seeds):
                     path = _cell_path(out, part, env_id, label, seed)
@@ -393,6 +396,8 @@ def main(argv: list[str] | None = None) -> int:
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="train the cells")
     r.add_argument("--parts", default="lava,doorkey,pickandplace")
+    r.add_argument("--envs", default=None, help="only these env ids (comma-separated)")
+    r.add_argument("--methods", default=None, help="only the methods whose label contains one of these")
     r.add_argument("--seeds", type=int, default=3)
     r.add_argument("--frames", type=int, default=50_000, help="frames of every cell")
     r.add_argument("--eval-episodes", type=int, default=50)
