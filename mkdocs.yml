@@ -20,7 +20,8 @@ nav:
   - Reuse, recomposition and interpretation: reuse.md
   - Continuous control: continuous-control.md
   - Baselines: baselines.md
-  # The safety and abstention/regulation pages join the nav here when they are merged.
+  - Abstention and regulations: abstention-and-regulations.md
+  # The safety page joins the nav here when it is merged.
   - Reproducing the paper: reproducing.md
   - Differences from the paper: differences.md
   - Performance: performance.md
