@@ -365,6 +365,25 @@ def report(out: Path) -> int:
             f"{r['alpha_range'][0]:.3g} to {r['alpha_range'][1]:.3g} | {'yes' if r['alpha_bounded'] else 'no'} | "
             f"{finals} | {r.get('target', '')} | {'yes' if r.get('met') else 'no' if 'met' in r else ''} |"
         )
+    lines += [
+        "",
+        "Each cell, with the command that trains it:",
+        "",
+        "| task | variant | seed | steps | minutes | alpha range | greedy return, last | knowledge alone | command |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for c in cells:
+        lo = min(p.get("alpha_min", p["alpha"]) for p in c["curve"])
+        hi = max(p.get("alpha_max", p["alpha"]) for p in c["curve"])
+        alone = c["knowledge_alone_return"]
+        command = f"python -m benchmarks.sac_entropy run --task {c['task']} --variant {c['variant']} --seed {c['seed']}"
+        command += f" --steps {c['steps']}"
+        note = f" ({c['note']})" if c.get("note") else ""
+        lines.append(
+            f"| {c['task']} | {c['variant']} | {c['seed']} | {c['steps']} | {c['seconds'] / 60:.0f} | "
+            f"{lo:.3g} to {hi:.3g} | {c['curve'][-1]['return']:.1f} | "
+            f"{'-' if alone is None else f'{alone:.1f}'} | `{command}`{note} |"
+        )
     lines += ["", "![curves](sac_entropy.png)", ""]
     (out / "sac_entropy.md").write_text("\n".join(lines))
     print("\n".join(lines))
