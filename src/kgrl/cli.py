@@ -8,6 +8,7 @@ kgrl eval runs/MiniGrid-DoorKey-5x5-v0_ppo-kgrl_s0 --env MiniGrid-Unlock-v0     
 kgrl explain runs/MiniGrid-DoorKey-5x5-v0_ppo-kgrl_s0    # attention weights over one episode (Fig. 4)
 kgrl knowledge list
 kgrl knowledge export runs/MiniGrid-Unlock-v0_ppo-kgrl_s0 --name unlock    # a trained agent as knowledge
+kgrl knowledge convert old.kgrl --out unlock.kgrl     # a pickle-format artifact rewritten as data (trusted only)
 kgrl train --env MiniGrid-DoorKey-8x8-v0 --knowledge unlock.kgrl,go_to_goal
 kgrl eval runs/MiniGrid-DoorKey-5x5-v0_ppo-kgrl_s0 --knowledge get_key,open_door --no-inner   # Table 2
 """
@@ -180,6 +181,15 @@ def _add_knowledge(sub: argparse._SubParsersAction) -> None:
     e.add_argument("run_dir", help="a directory written by `kgrl train` (method kgrl)")
     e.add_argument("--name", required=True, help="the exported agent's name (shown by kgrl; default file NAME.kgrl)")
     e.add_argument("--out", default=None, help="the .kgrl file to write (default NAME.kgrl here)")
+    c = ksub.add_parser(
+        "convert",
+        help="rewrite a .kgrl file of the older pickle format as data (trusted files only)",
+        description="Read OLD, a .kgrl file written by a kgrl whose artifacts were pickles, and write it in the "
+        "format kgrl reads: tensors and a JSON description, no code. Reading OLD unpickles it, which runs any "
+        "code the file carries: convert only files you trust (ones you exported yourself).",
+    )
+    c.add_argument("old", help="the pickle-format .kgrl file")
+    c.add_argument("--out", required=True, help="the .kgrl file to write")
 
 
 def _add_reproduce(sub: argparse._SubParsersAction) -> None:
@@ -368,6 +378,17 @@ def cmd_knowledge(args: argparse.Namespace) -> int:
         from kgrl.experiments.inspect import export_run
 
         path = export_run(args.run_dir, args.name, args.out)
+        print(f"wrote {path}: use it as knowledge with --knowledge {path}")
+        return 0
+    if args.knowledge_cmd == "convert":
+        from kgrl.knowledge.learned import convert_pickle_artifact
+
+        print(
+            f"warning: converting unpickles {args.old}, which runs any code the file carries; "
+            "convert only files you trust",
+            file=sys.stderr,
+        )
+        path = convert_pickle_artifact(args.old, args.out)
         print(f"wrote {path}: use it as knowledge with --knowledge {path}")
         return 0
 

@@ -18,7 +18,12 @@ under the same names (the source agent's keys for, say, ``get_key`` and ``open_d
 own key starts fresh, since the source agent had none for itself (its inner key is a function of the
 state, not one vector).
 
-The file is a ``torch.save`` pickle: load only artifacts you trust, as with SB3 model files.
+The file holds data, not code: a safetensors file of the actor's parameters and the keys, whose header
+is JSON: the actor's layers by type and size (:mod:`kgrl.nn.as_data`; kgrl rebuilds them), the spaces,
+the key names, where it came from, the kgrl version that wrote it and a hash of the whole content.
+Reading one never unpickles, so opening a file someone sent you runs nothing it carries. A file of the
+older pickle format is refused; ``kgrl knowledge convert OLD --out NEW`` rewrites one (it unpickles
+``OLD``: only for files you trust).
 
 This module holds what an artifact is (:class:`InnerActor`, the format) and reads and writes the files;
 taking the inner actor out of a trained SB3 model needs the KGRL policies, so it sits above them, in
@@ -27,12 +32,16 @@ taking the inner actor out of a trained SB3 model needs the KGRL policies, so it
 
 from __future__ import annotations
 
+import hashlib
+import json
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch as th
+from safetensors import safe_open
+from safetensors.torch import save_file
 from stable_baselines3.common.preprocessing import preprocess_obs
 from stable_baselines3.sac.policies import LOG_STD_MAX, LOG_STD_MIN
 from torch import nn
@@ -40,10 +49,14 @@ from torch.nn import functional as F
 
 from kgrl.errors import ConfigError, KnowledgeNotFoundError
 from kgrl.knowledge.base import Knowledge, Obs
+from kgrl.nn.as_data import DescriptionError, module_from_data, module_to_data, space_from_data, space_to_data
+from kgrl.version import __version__
 
 ARTIFACT_SUFFIX = ".kgrl"
-# The artifact's layout (the dict keys :func:`load_artifact` reads); a reader refuses any other.
-ARTIFACT_FORMAT = 1
+# The artifact's layout (the header :func:`load_artifact` reads); a reader refuses any other. Format 1 was
+# a ``torch.save`` pickle, which :func:`convert_pickle_artifact` rewrites.
+ARTIFACT_FORMAT = 2
+_HEADER = "kgrl_artifact"  # the safetensors metadata entry that holds the JSON header
 
 
 class InnerActor(nn.Module):
@@ -95,18 +108,94 @@ class InnerActor(nn.Module):
         return out, log_std
 
 
+def _tensor_bytes(t: th.Tensor) -> bytes:
+    return t.detach().cpu().contiguous().reshape(-1).view(th.uint8).numpy().tobytes()
+
+
+def _content_hash(header: dict[str, Any], tensors: dict[str, th.Tensor]) -> str:
+    """SHA-256 of the header (without its hash) and of every tensor's name, dtype, shape and bytes."""
+    h = hashlib.sha256()
+    h.update(json.dumps({k: v for k, v in header.items() if k != "sha256"}, sort_keys=True).encode())
+    for name in sorted(tensors):
+        t = tensors[name]
+        h.update(json.dumps([name, str(t.dtype), list(t.shape)]).encode())
+        h.update(_tensor_bytes(t))
+    return h.hexdigest()
+
+
+def _log_std_data(actor: InnerActor) -> dict[str, Any] | None:
+    if actor.log_std_param is not None:
+        return {"parameter": list(actor.log_std_param.shape)}
+    if actor.log_std_net is not None:
+        return {"module": module_to_data(actor.log_std_net)}
+    return None
+
+
 def save_artifact(artifact: dict[str, Any], path: str | Path) -> Path:
+    """Write ``artifact`` (as :func:`kgrl.policies.export.export_agent` makes it) to a ``.kgrl`` file:
+    safetensors holding the actor's parameters and the keys, its header the JSON description.
+
+    :raises ConfigError: if ``path`` does not end in ``.kgrl``, or the actor holds a layer kgrl cannot
+        write as data.
+    """
     path = Path(path)
     if path.suffix != ARTIFACT_SUFFIX:
         raise ConfigError(f"a knowledge artifact's file name ends in {ARTIFACT_SUFFIX}, got '{path}'")
+    actor: InnerActor = artifact["actor"]
+    key_names = list(artifact.get("keys", {}))
+    try:
+        header: dict[str, Any] = {
+            "format": ARTIFACT_FORMAT,
+            "name": str(artifact["name"]),
+            "kgrl_version": __version__,
+            "source": artifact.get("source", {}),
+            "observation_space": space_to_data(actor.observation_space),
+            "action_space": space_to_data(actor.action_space),
+            "actor": {
+                "features_extractor": module_to_data(actor.features_extractor),
+                "latent": module_to_data(actor.latent),
+                "head": module_to_data(actor.head),
+                "log_std": _log_std_data(actor),
+                "normalize_images": bool(actor.normalize_images),
+            },
+            "keys": key_names,
+        }
+    except DescriptionError as e:
+        raise ConfigError(f"cannot export this agent as knowledge: {e}") from e
+    tensors = {f"actor.{k}": v.detach().cpu().contiguous().clone() for k, v in actor.state_dict().items()}
+    tensors.update(
+        {f"key.{i}": artifact["keys"][n].detach().cpu().contiguous().clone() for i, n in enumerate(key_names)}
+    )
+    header["sha256"] = _content_hash(header, tensors)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    th.save(artifact, tmp)
+    save_file(tensors, str(tmp), metadata={_HEADER: json.dumps(header)})
     tmp.replace(path)
     return path
 
 
+def _refuse(path: Path, why: str) -> KnowledgeNotFoundError:
+    return KnowledgeNotFoundError(f"knowledge '{path}' is not a readable kgrl artifact ({why}); export it again")
+
+
+def is_pickle_artifact(path: str | Path) -> bool:
+    """Whether ``path`` starts as a ``torch.save`` file (a zip archive, or a bare pickle) does: the
+    format kgrl wrote before its artifacts held data only."""
+    with open(path, "rb") as f:
+        head = f.read(4)
+    return head == b"PK\x03\x04" or head[:1] == b"\x80"
+
+
 def load_artifact(path: str | Path) -> dict[str, Any]:
+    """Read a ``.kgrl`` file: its tensors with safetensors, its layers rebuilt from their description.
+
+    Nothing in the file is unpickled or imported: a file that is not this format is refused.
+
+    :return: ``name``, ``actor`` (an :class:`InnerActor` on the CPU, in eval mode), ``keys`` (by name),
+        ``observation_space``, ``action_space``, ``source``, ``kgrl_version`` and ``sha256``.
+    :raises KnowledgeNotFoundError: if the file is missing, damaged, of the older pickle format (the
+        message says how to convert it) or of a format this kgrl does not read.
+    """
     path = Path(path)
     if not path.is_file():
         where = "" if path.is_absolute() else f" (relative to the current directory, {Path.cwd()})"
@@ -114,17 +203,94 @@ def load_artifact(path: str | Path) -> dict[str, Any]:
             f"knowledge '{path}': no such file{where}; export one with `kgrl knowledge export RUN_DIR --name NAME`, "
             "or run from the directory the path was given in"
         )
+    if is_pickle_artifact(path):
+        raise KnowledgeNotFoundError(
+            f"knowledge '{path}' is a kgrl artifact in the older pickle format, which kgrl does not open (reading it "
+            f"would run any code it carries); if you trust it, convert it with "
+            f"`kgrl knowledge convert {path} --out {path.with_name(path.stem + '-v2.kgrl')}`"
+        )
     try:
-        art = th.load(path, map_location="cpu", weights_only=False)
+        with safe_open(str(path), framework="pt", device="cpu") as f:
+            meta = f.metadata() or {}
+            tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 (safe_open has no __iter__)
+        header = json.loads(meta[_HEADER])
+    except Exception as e:  # safetensors raises its own kinds for a damaged or foreign file
+        raise _refuse(path, f"{type(e).__name__}: {str(e)[:200]}") from e
+    if not isinstance(header, dict) or header.get("format") != ARTIFACT_FORMAT:
+        found = header.get("format") if isinstance(header, dict) else None
+        raise KnowledgeNotFoundError(
+            f"knowledge '{path}' is a kgrl artifact of format {found}, which this kgrl {__version__} (format "
+            f"{ARTIFACT_FORMAT}) does not read; export it again with this kgrl"
+        )
+    if header.get("sha256") != _content_hash(header, tensors):
+        raise _refuse(path, "its content does not match the hash it records: it was changed or damaged")
+    try:
+        actor = _actor_from(header, tensors)
+        keys = {str(n): tensors[f"key.{i}"] for i, n in enumerate(header["keys"])}
+    except (DescriptionError, KeyError, TypeError, ValueError, RuntimeError) as e:
+        raise _refuse(path, f"{type(e).__name__}: {str(e)[:200]}") from e
+    return {
+        "kgrl_artifact": ARTIFACT_FORMAT,
+        "name": str(header.get("name", path.stem)),
+        "actor": actor,
+        "keys": keys,
+        "observation_space": actor.observation_space,
+        "action_space": actor.action_space,
+        "source": header.get("source") if isinstance(header.get("source"), dict) else {},
+        "kgrl_version": header.get("kgrl_version"),
+        "sha256": header["sha256"],
+    }
+
+
+def _actor_from(header: dict[str, Any], tensors: dict[str, th.Tensor]) -> InnerActor:
+    observation_space = space_from_data(header["observation_space"])
+    action_space = space_from_data(header["action_space"])
+    arch = header["actor"]
+    log_std_data = arch["log_std"]
+    with th.random.fork_rng(devices=[]):  # nothing here may change what a seeded run draws
+        log_std: nn.Module | nn.Parameter | None = None
+        if log_std_data is not None and "parameter" in log_std_data:
+            log_std = nn.Parameter(th.zeros(*(int(n) for n in log_std_data["parameter"])))
+        elif log_std_data is not None:
+            log_std = module_from_data(log_std_data["module"])
+        actor = InnerActor(
+            observation_space,
+            action_space,
+            module_from_data(arch["features_extractor"], observation_space),
+            module_from_data(arch["latent"]),
+            module_from_data(arch["head"]),
+            log_std,
+            bool(arch["normalize_images"]),
+        )
+    state = {k[len("actor.") :]: v for k, v in tensors.items() if k.startswith("actor.")}
+    actor.load_state_dict(state, strict=True, assign=True)  # assign: the saved dtypes, as they are
+    actor.eval()
+    for p in actor.parameters():
+        p.requires_grad_(False)
+    return actor
+
+
+def convert_pickle_artifact(old: str | Path, new: str | Path) -> Path:
+    """Rewrite an artifact of the older pickle format in this one (``kgrl knowledge convert``).
+
+    This unpickles ``old``, which runs any code the file carries: convert only files you trust.
+
+    :raises KnowledgeNotFoundError: if ``old`` is missing or not such an artifact.
+    """
+    old = Path(old)
+    if not old.is_file():
+        raise KnowledgeNotFoundError(f"knowledge '{old}': no such file; give the path of the artifact to convert")
+    if not is_pickle_artifact(old):
+        raise KnowledgeNotFoundError(f"'{old}' is not a pickle-format kgrl artifact: there is nothing to convert")
+    try:
+        art = th.load(old, map_location="cpu", weights_only=False)
     except Exception as e:  # torch raises many kinds for a damaged or foreign file
         raise KnowledgeNotFoundError(
-            f"knowledge '{path}' is not a readable kgrl artifact ({type(e).__name__}: {e}); export it again"
+            f"'{old}' cannot be read as a pickle-format artifact ({type(e).__name__}: {e})"
         ) from e
-    if not isinstance(art, dict) or art.get("kgrl_artifact") != ARTIFACT_FORMAT or "actor" not in art:
-        raise KnowledgeNotFoundError(
-            f"knowledge '{path}' is not a kgrl artifact of format {ARTIFACT_FORMAT}; export it again with this kgrl"
-        )
-    return art
+    if not isinstance(art, dict) or art.get("kgrl_artifact") != 1 or not isinstance(art.get("actor"), InnerActor):
+        raise KnowledgeNotFoundError(f"'{old}' is not a kgrl artifact of the pickle format (format 1)")
+    return save_artifact(art, new)
 
 
 def artifact_knowledge(spec: str) -> Knowledge:
@@ -179,7 +345,9 @@ __all__ = [
     "ARTIFACT_SUFFIX",
     "InnerActor",
     "artifact_knowledge",
+    "convert_pickle_artifact",
     "is_artifact_spec",
+    "is_pickle_artifact",
     "load_artifact",
     "save_artifact",
 ]
