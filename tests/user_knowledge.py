@@ -5,6 +5,7 @@ from __future__ import annotations
 import glob
 import os
 import signal
+import time
 
 import torch as th
 
@@ -31,8 +32,21 @@ def lean_or_die(obs: th.Tensor) -> th.Tensor:
     return lean(obs)
 
 
+def lean_until_released(obs: th.Tensor) -> th.Tensor:
+    """``lean``; but once a checkpoint matches the glob $KGRL_TEST_HOLD_AFTER, it waits (up to two minutes)
+    until the file $KGRL_TEST_RELEASE exists: a run held mid-training, its run directory locked, for as
+    long as a test needs."""
+    release, after = os.environ.get("KGRL_TEST_RELEASE"), os.environ.get("KGRL_TEST_HOLD_AFTER")
+    if release and after and glob.glob(after):
+        deadline = time.monotonic() + 120
+        while not os.path.exists(release) and time.monotonic() < deadline:
+            time.sleep(0.01)
+    return lean(obs)
+
+
 lean.kgrl_kind = "mask"  # type: ignore[attr-defined]
 lean_or_die.kgrl_kind = "mask"  # type: ignore[attr-defined]
+lean_until_released.kgrl_kind = "mask"  # type: ignore[attr-defined]
 
 
 def broken(obs: th.Tensor) -> th.Tensor:

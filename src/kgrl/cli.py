@@ -143,6 +143,13 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
         action="store_false",
         help="leave the inner policy out: the weights are renormalised over the knowledge (Table 2, KG1+KG2)",
     )
+    p.add_argument(
+        "--checkpoint",
+        choices=["latest"],
+        default=None,
+        help="read the run's latest complete checkpoint instead of its model.zip: the way to evaluate a run that is "
+        "still training or was stopped",
+    )
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--deterministic", dest="deterministic", action="store_true", default=None, help="greedy")
     mode.add_argument("--stochastic", dest="deterministic", action="store_false", help="sampled actions")
@@ -164,6 +171,13 @@ def _add_explain(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--episodes", type=int, default=1, help="episodes to play; the plot aggregates them (default 1)")
     p.add_argument("--no-animation", action="store_true", help="the plot alone, no GIF")
     p.add_argument("--deterministic", action="store_true", help="greedy actions")
+    p.add_argument(
+        "--checkpoint",
+        choices=["latest"],
+        default=None,
+        help="read the run's latest complete checkpoint instead of its model.zip: the way to explain a run that is "
+        "still training or was stopped",
+    )
 
 
 def _add_knowledge(sub: argparse._SubParsersAction) -> None:
@@ -326,11 +340,26 @@ def _print_finish(run_dir: Any, result: Any) -> None:
     print(result.summary())
 
 
+def _checkpoint_arg(args: argparse.Namespace, doing: str) -> Any:
+    """The checkpoint ``--checkpoint`` names, said aloud (None without the flag)."""
+    from kgrl.experiments.inspect import checkpoint_to_read
+    from kgrl.experiments.run_dir import RunDir
+
+    if args.checkpoint is None:
+        return None
+    ckpt = checkpoint_to_read(args.run_dir, args.checkpoint)
+    state = "finished" if RunDir(args.run_dir).is_finished() else "unfinished"
+    print(f"run {args.run_dir} is {state}: {doing} its checkpoint at frame {ckpt.frames} ({ckpt.path.name})")
+    return ckpt
+
+
 def cmd_eval(args: argparse.Namespace) -> int:
     from kgrl.experiments.inspect import evaluate_run
 
+    checkpoint = _checkpoint_arg(args, "evaluating")
     result = evaluate_run(
         args.run_dir,
+        checkpoint=checkpoint,
         env_id=args.env,
         episodes=args.episodes,
         knowledge=args.knowledge,
@@ -349,8 +378,10 @@ def cmd_explain(args: argparse.Namespace) -> int:
 
     from kgrl.experiments.inspect import explain_run
 
+    checkpoint = _checkpoint_arg(args, "explaining")
     out = explain_run(
         args.run_dir,
+        checkpoint=checkpoint,
         env_id=args.env,
         knowledge=args.knowledge,
         seed=args.seed,
@@ -403,6 +434,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     import os
     from pathlib import Path
 
+    from kgrl.experiments.run_dir import exclusive
     from kgrl.reproduce.spec import EXPERIMENTS, expand, load_experiment
     from kgrl.reproduce.sweep import UNFINISHED, command_line, record_sweep, run_sweep
 
@@ -428,21 +460,22 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     workers = args.workers or os.cpu_count() or 1
     all_tasks = [t for _, tasks in plan for t in tasks]
     outcomes, interrupted = [], False
-    try:
-        outcomes = run_sweep(
-            all_tasks,
-            workers=workers,
-            use_ray=args.ray is not None,
-            ray_address=args.ray or None,
-            progress=not args.no_progress,
-        )
-    except KeyboardInterrupt:  # the workers got it too: each writes a checkpoint and stops
-        interrupted = True
-    finally:  # what ran is recorded, whatever stopped the sweep
-        seeds = args.seeds
-        for exp, tasks in plan:
-            path = record_sweep(out, exp, tasks, outcomes, args.budget_scale, seeds or exp.seeds, command_line())
-        print(f"recorded {path.parent}; make the tables and figures with `kgrl report {out}`")
+    with exclusive(out, "sweep directory"):  # one sweep at a time records into OUT
+        try:
+            outcomes = run_sweep(
+                all_tasks,
+                workers=workers,
+                use_ray=args.ray is not None,
+                ray_address=args.ray or None,
+                progress=not args.no_progress,
+            )
+        except KeyboardInterrupt:  # the workers got it too: each writes a checkpoint and stops
+            interrupted = True
+        finally:  # what ran is recorded, whatever stopped the sweep
+            seeds = args.seeds
+            for exp, tasks in plan:
+                path = record_sweep(out, exp, tasks, outcomes, args.budget_scale, seeds or exp.seeds, command_line())
+            print(f"recorded {path.parent}; make the tables and figures with `kgrl report {out}`")
     failed = [o for o in outcomes if o.status in UNFINISHED]
     for o in failed:
         print(f"{o.status}: {o.task.name}: {o.error}", file=sys.stderr)

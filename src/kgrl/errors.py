@@ -30,6 +30,10 @@ class RunDirError(KgrlError, FileNotFoundError):
     """A run directory (or the model inside it) that is missing or corrupt."""
 
 
+class RunDirInUseError(RunDirError):
+    """A run directory another process is writing (it holds the directory's lock)."""
+
+
 class ConfigError(KgrlError, ValueError):
     """A preset or config file with an unknown key or a bad value."""
 

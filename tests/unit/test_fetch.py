@@ -313,7 +313,7 @@ def test_kgrl_sac_runs_with_dict_obs_through_the_runner(tmp_path):
         warnings.simplefilter("ignore")
         run_dir, result = train(cfg, tmp_path / "run", progress_bar=False)
     assert (run_dir / "model.zip").is_file() and (run_dir / "eval.json").is_file()
-    assert list((run_dir / "checkpoints").glob("ckpt-*/replay_buffer.pkl"))
+    assert list((run_dir / "checkpoints").glob("ckpt-*/replay_buffer.npz"))
     assert result.knowledge == ["move_to_goal"]
     # Without an env (as `kgrl eval` loads) a HER model still loads, for prediction.
     model = load(run_dir / "model.zip", "sac")

@@ -191,3 +191,106 @@ def test_convert_rewrites_a_trusted_pickle_artifact(tmp_path: Path, capsys):
         assert th.equal(back["actor"].state_dict()[name], t), name
     assert main(["knowledge", "convert", str(new), "--out", str(tmp_path / "again.kgrl")]) == 2
     assert "nothing to convert" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------------------------------
+# Checkpoints: the replay buffer as arrays and JSON, the env state behind its recorded hash
+# --------------------------------------------------------------------------------------------------
+def _sac_pendulum(**kw: Any) -> SAC:
+    from kgrl.envs import make_env
+
+    model = SAC("MlpPolicy", make_env("Pendulum-v1", n_envs=2, seed=0), learning_starts=40, seed=0, **kw)
+    model.learn(90)
+    return model
+
+
+def _her_fetch() -> SAC:
+    pytest.importorskip("gymnasium_robotics")
+    from tests.unit.test_fetch import HER_KWARGS, tiny_sac
+
+    model = tiny_sac(["move_to_goal"], replay_buffer_kwargs={**HER_KWARGS, "copy_info_dict": True})
+    model.learn(110)  # two episodes of 50 steps and part of a third
+    return model
+
+
+def _checkpoint(model: Any, root: Path) -> Any:
+    from kgrl.experiments.checkpoints import write_checkpoint
+
+    return write_checkpoint(model, model.get_env(), root, log_rows=0, keep=3, version="test")
+
+
+def _same(a: Any, b: Any) -> bool:
+    if isinstance(a, np.ndarray):
+        return isinstance(b, np.ndarray) and a.dtype == b.dtype and a.shape == b.shape and bool((a == b).all())
+    if isinstance(a, dict):
+        return isinstance(b, dict) and list(a) == list(b) and all(_same(a[k], b[k]) for k in a)
+    return type(a) is type(b) and a == b
+
+
+@pytest.mark.parametrize("kind", ["replay", "her"])
+def test_a_replay_buffer_comes_back_whole_from_arrays_and_json(kind: str, tmp_path: Path):
+    from kgrl.experiments.checkpoints import restore_buffer
+    from kgrl.loading import load
+
+    model = _sac_pendulum() if kind == "replay" else _her_fetch()
+    ckpt = _checkpoint(model, tmp_path)
+    assert not list(ckpt.path.glob("*.pkl")) or [p.name for p in ckpt.path.glob("*.pkl")] == ["env.pkl"]
+    again = load(ckpt.model, "sac", env=model.get_env(), force_reset=False)
+    restore_buffer(again, ckpt, truncate_last_trajectory=False)
+    before, after = vars(model.replay_buffer), vars(again.replay_buffer)
+    state = [k for k, v in before.items() if isinstance(v, (np.ndarray, dict, bool, int, float))]
+    assert {"observations", "actions", "rewards", "pos", "full"} <= set(state)
+    if kind == "her":
+        assert {"ep_start", "ep_length", "_current_ep_start"} <= set(state)
+        assert before["infos"][5][0] and _same(after["infos"][5][0], before["infos"][5][0])  # copy_info_dict
+    for name in state:
+        if name != "infos":
+            assert _same(after[name], before[name]), name
+
+
+def test_a_crafted_replay_buffer_is_refused_and_its_code_never_runs(tmp_path: Path):
+    from kgrl.errors import CheckpointError
+    from kgrl.experiments.checkpoints import restore_buffer
+    from kgrl.loading import load
+
+    model = _sac_pendulum()
+    ckpt = _checkpoint(model, tmp_path)
+    planted = tmp_path / "planted"
+    np.savez(ckpt.replay_buffer, a0=np.array([_CreatesFile(planted)], dtype=object))  # numpy pickles object arrays
+    again = load(ckpt.model, "sac", env=model.get_env())
+    with pytest.raises(CheckpointError, match=r"replay buffer .* is missing or corrupt"):
+        restore_buffer(again, ckpt, truncate_last_trajectory=False)
+    assert not planted.exists()
+    np.load(ckpt.replay_buffer, allow_pickle=True)["a0"]
+    assert planted.exists()  # the payload is live: unpickled, it runs
+
+
+def test_an_env_state_that_is_not_the_one_written_is_not_unpickled(tmp_path: Path):
+    from kgrl.errors import CheckpointError
+    from kgrl.experiments.checkpoints import load_env_state
+
+    ckpt = _checkpoint(_sac_pendulum(), tmp_path)
+    assert ckpt.env_state is not None
+    load_env_state(ckpt).close()  # the file it wrote unpickles
+    planted = tmp_path / "planted"
+    ckpt.env_state.write_bytes(pickle.dumps(_CreatesFile(planted)))
+    with pytest.raises(CheckpointError, match="SHA-256 differs"):
+        load_env_state(ckpt)
+    assert not planted.exists()
+
+
+def test_a_checkpoint_of_the_pickle_format_is_refused_and_left_in_place(tmp_path: Path, capsys):
+    from kgrl.experiments.config import resolve_config
+    from kgrl.experiments.run_dir import RunDir
+
+    cfg = resolve_config("Pendulum-v1", "sac", overrides={"method": "rl", "timesteps": 100})
+    RunDir(tmp_path / "run").start(cfg)
+    old = tmp_path / "run" / "checkpoints" / "ckpt-000000000064"
+    old.mkdir(parents=True)
+    planted = tmp_path / "planted"
+    (old / "replay_buffer.pkl").write_bytes(pickle.dumps(_CreatesFile(planted)))
+    (old / "manifest.json").write_text(json.dumps({"frames": 64, "env_state": False, "kgrl_version": "0.1.0"}))
+    assert main(["train", "--resume", str(tmp_path / "run"), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "older checkpoint format" in err and "--overwrite" in err
+    assert not planted.exists() and (old / "replay_buffer.pkl").is_file()

@@ -4,7 +4,10 @@
 
 - ``model.zip``: SB3's save (parameters, optimizers, step counter, the last observation, episode
   statistics; for :class:`~kgrl.algos.InnerPolicySAC` the inner temperature and its optimizer);
-- ``replay_buffer.pkl`` (off-policy algorithms): the filled part of the replay buffer only;
+- ``replay_buffer.npz`` and ``replay_buffer.json`` (off-policy algorithms): the filled part of the
+  replay buffer's arrays (HER's episode bounds too), read back with ``numpy.load(allow_pickle=False)``,
+  and its position and other scalars as JSON. The rest of the buffer (its spaces, its env) is the
+  model's own: the arrays are loaded into the buffer the loaded model builds;
 - ``rng.pt``: the torch, numpy and Python random states (tensors and numbers only: read back with
   ``torch.load(weights_only=True)``, which runs no code);
 - ``env.pkl``: the vectorised env itself (its envs' states and random generators), where it can be
@@ -12,10 +15,11 @@
   as MuJoCo's Fetch envs do) cannot: their runs resume with fresh episodes;
 - ``logger.json``: values logged but not yet written (they go into the next row), and
   ``manifest.json``: the frame count, the number of ``progress.csv`` rows written so far, the kgrl
-  version.
+  version, the checkpoint format and the SHA-256 of ``env.pkl``.
 
-``replay_buffer.pkl`` and ``env.pkl`` are pickles, read back with ``pickle`` as SB3 reads its own replay
-buffers: resume only runs you trust, as with any SB3 model file.
+``env.pkl`` is the one pickle: an env's state is whatever objects its code keeps. Resume unpickles it
+only if its owner is the user resuming and its bytes have the hash the manifest recorded when it was
+written (:func:`load_env_state`); it is still code to run, so resume only run directories you wrote.
 
 A checkpoint is written into a temporary directory and renamed into place only when complete, so a
 run killed while writing one resumes from the one before. Checkpoints are taken where the next
@@ -25,9 +29,9 @@ so that a resumed run repeats, step for step, what the uninterrupted run would h
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import errno
+import hashlib
 import json
 import os
 import pickle
@@ -47,17 +51,22 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from kgrl.envs.shm_vec_env import SharedMemoryVecEnv
-from kgrl.errors import CheckpointError
+from kgrl.errors import CheckpointError, RunDirError
 from kgrl.experiments.run_dir import CHECKPOINTS, MODEL
 from kgrl.rng import rng_state
 
 MANIFEST = "manifest.json"
-REPLAY_BUFFER = "replay_buffer.pkl"
+REPLAY_BUFFER = "replay_buffer.npz"
+REPLAY_STATE = "replay_buffer.json"
+PICKLED_REPLAY_BUFFER = "replay_buffer.pkl"  # the older format's, refused (:func:`check_format`)
 RNG = "rng.pt"
 ENV_STATE = "env.pkl"
 LOG_STATE = "logger.json"
 _PREFIX = "ckpt-"
 _TMP_PREFIX = ".tmp-"
+# The checkpoint's layout. Format 1 (no "checkpoint_format" in the manifest) pickled the replay buffer
+# and recorded no hash of env.pkl; it is refused rather than unpickled.
+CHECKPOINT_FORMAT = 2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,7 +83,16 @@ class Checkpoint:
 
     @property
     def replay_buffer(self) -> Path:
+        """The replay buffer's arrays (its scalars are in :attr:`replay_state`)."""
         return self.path / REPLAY_BUFFER
+
+    @property
+    def replay_state(self) -> Path:
+        return self.path / REPLAY_STATE
+
+    @property
+    def format(self) -> int:
+        return int(self.manifest.get("checkpoint_format", 1))
 
     @property
     def env_state(self) -> Path | None:
@@ -133,41 +151,73 @@ def _unplain(value: Any) -> Any:
     return value
 
 
-def _compact_buffer(buffer: ReplayBuffer) -> ReplayBuffer:
-    """A copy of ``buffer`` whose per-entry arrays keep only the filled entries (SB3 preallocates all)."""
+_SCALARS = (bool, int, float, str, type(None))
+
+
+def _json_value(value: Any) -> Any:
+    """An info dict's value as JSON (HER keeps infos only with ``copy_info_dict``); numpy tagged with its dtype."""
+    if isinstance(value, np.ndarray):
+        return {"ndarray": value.dtype.str, "shape": list(value.shape), "values": value.reshape(-1).tolist()}
+    if isinstance(value, np.generic):
+        return {"numpy": value.dtype.str, "value": value.item()}
+    if isinstance(value, dict):
+        return {"dict": [[str(k), _json_value(v)] for k, v in value.items()]}
+    if isinstance(value, (list, tuple)):
+        return {"list": [_json_value(v) for v in value]}
+    if type(value) in _SCALARS:
+        return value
+    raise TypeError(f"an info value of type {type(value).__name__}")
+
+
+def _from_json_value(value: Any) -> Any:
+    if not isinstance(value, dict):
+        return value
+    if "ndarray" in value:
+        return np.asarray(value["values"], dtype=np.dtype(value["ndarray"])).reshape(value["shape"])
+    if "numpy" in value:
+        return np.dtype(value["numpy"]).type(value["value"])
+    if "dict" in value:
+        return {k: _from_json_value(v) for k, v in value["dict"]}
+    return [_from_json_value(v) for v in value["list"]]
+
+
+def _write_buffer(buffer: ReplayBuffer, arrays_path: Path, state_path: Path) -> None:
+    """The filled entries of ``buffer``'s arrays (SB3 preallocates all) to ``arrays_path``, its scalars to
+    ``state_path``. Objects that are the model's (spaces, device, HER's env) are not written."""
     size = buffer.buffer_size
     upper = size if buffer.full else buffer.pos
-    out = copy.copy(buffer)  # HerReplayBuffer's __getstate__ leaves its env out of the copy
-    sliced = []
-    for name, value in vars(buffer).items():
-        if isinstance(value, np.ndarray) and value.ndim and value.shape[0] == size:
-            setattr(out, name, value[:upper].copy())
-            sliced.append(name)
-        elif (
-            isinstance(value, dict)
-            and value
-            and all(isinstance(v, np.ndarray) and v.ndim and v.shape[0] == size for v in value.values())
-        ):
-            setattr(out, name, {k: v[:upper].copy() for k, v in value.items()})
-            sliced.append(name)
-    out._kgrl_compact = (upper, sliced)  # type: ignore[attr-defined]
-    return out
+    arrays: dict[str, np.ndarray] = {}
+    entries: list[dict[str, Any]] = []
+    scalars: dict[str, Any] = {}
+    infos = None
 
+    def add(attr: str, key: str | None, value: np.ndarray) -> None:
+        per_entry = value.ndim > 0 and value.shape[0] == size
+        name = f"a{len(entries)}"
+        arrays[name] = value[:upper] if per_entry else value
+        entries.append({"array": name, "attr": attr, "key": key, "per_entry": per_entry})
 
-def _expand_buffer(buffer: ReplayBuffer) -> ReplayBuffer:
-    """Undo :func:`_compact_buffer`: the same arrays, zero beyond the filled entries (as SB3 allocates)."""
-    upper, sliced = buffer.__dict__.pop("_kgrl_compact")
-    size = buffer.buffer_size
-
-    def full(v: np.ndarray) -> np.ndarray:
-        out = np.zeros((size, *v.shape[1:]), dtype=v.dtype)
-        out[:upper] = v
-        return out
-
-    for name in sliced:
-        value = getattr(buffer, name)
-        setattr(buffer, name, {k: full(v) for k, v in value.items()} if isinstance(value, dict) else full(value))
-    return buffer
+    for attr, value in vars(buffer).items():
+        if isinstance(value, np.ndarray) and value.dtype == object:
+            if attr == "infos" and isinstance(buffer, HerReplayBuffer) and buffer.copy_info_dict:
+                infos = [[_json_value(i) for i in row] for row in value[:upper]]
+            continue  # without copy_info_dict, HER's infos are empty dicts, as the loaded buffer's
+        if isinstance(value, np.ndarray):
+            add(attr, None, value)
+        elif isinstance(value, dict) and value and all(isinstance(v, np.ndarray) for v in value.values()):
+            for key, v in value.items():
+                add(attr, key, v)
+        elif type(value) in _SCALARS:  # exactly: an enum of ints is a setting of the model's, not state
+            scalars[attr] = value
+    state = {"class": type(buffer).__name__, "entries": entries, "scalars": scalars, "filled": upper, "infos": infos}
+    with open(arrays_path, "wb") as f:
+        np.savez(f, **arrays)
+        f.flush()
+        os.fsync(f.fileno())
+    with open(state_path, "w") as f:
+        json.dump(state, f)
+        f.flush()
+        os.fsync(f.fileno())
 
 
 def write_checkpoint(
@@ -203,15 +253,23 @@ def write_checkpoint(
         model.save(tmp / MODEL)
         files = [MODEL]
         if isinstance(model, OffPolicyAlgorithm) and model.replay_buffer is not None:
-            _dump(_compact_buffer(model.replay_buffer), tmp / REPLAY_BUFFER)
-            files.append(REPLAY_BUFFER)
+            try:
+                _write_buffer(model.replay_buffer, tmp / REPLAY_BUFFER, tmp / REPLAY_STATE)
+            except TypeError as e:  # an info dict HER keeps (copy_info_dict) holding an object
+                raise CheckpointError(
+                    f"the replay buffer's infos hold {e}, which a checkpoint cannot save without pickling; "
+                    "set replay_buffer_kwargs.copy_info_dict: false"
+                ) from e
+            files += [REPLAY_BUFFER, REPLAY_STATE]
         th.save(rng_state(model), tmp / RNG)
         files.append(RNG)
         env_saved = env_state_restorable(env)
+        env_hash = None
         if env_saved:
             try:
                 _dump(env, tmp / ENV_STATE)
                 files.append(ENV_STATE)
+                env_hash = _sha256(tmp / ENV_STATE)
             except (pickle.PicklingError, TypeError, AttributeError):  # an env holding a lock, a socket, ...
                 (tmp / ENV_STATE).unlink(missing_ok=True)
                 env_saved = False  # resumes with fresh episodes, as for Fetch
@@ -227,6 +285,8 @@ def write_checkpoint(
             "frames": frames,
             "log_rows": log_rows,
             "env_state": env_saved,
+            "env_state_sha256": env_hash,
+            "checkpoint_format": CHECKPOINT_FORMAT,
             "kgrl_version": version,
             "written": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
             "files": {name: (tmp / name).stat().st_size for name in files},
@@ -250,6 +310,14 @@ def write_checkpoint(
         ) from e
     prune(run_dir, keep)
     return Checkpoint(final, frames, manifest)
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 def _read_manifest(path: Path) -> dict[str, Any] | None:
@@ -332,25 +400,100 @@ def load_log_state(path: Path) -> dict[str, Any]:
         raise CheckpointError(f"log state '{path}' is missing or corrupt ({type(e).__name__}: {e})") from e
 
 
-def load_pickle(path: Path, what: str) -> Any:
+def check_format(ckpt: Checkpoint, run_dir: Path) -> None:
+    """Raise :class:`~kgrl.errors.RunDirError` for a checkpoint of the older format, whose replay buffer is a
+    pickle: it is refused, not unpickled, and left where it is."""
+    if ckpt.format != CHECKPOINT_FORMAT:
+        raise RunDirError(
+            f"the checkpoint at frame {ckpt.frames} of '{run_dir}' is in an older checkpoint format "
+            f"({PICKLED_REPLAY_BUFFER} and an env state without a recorded hash), which kgrl does not unpickle; "
+            f"finish the run with the kgrl that wrote it (kgrl {ckpt.manifest.get('kgrl_version', '?')}), or "
+            f"start it again with `kgrl train --overwrite`"
+        )
+
+
+def load_env_state(ckpt: Checkpoint) -> Any:
+    """Unpickle the checkpoint's env, once its file is shown to be the one the checkpoint wrote: owned by
+    this user, with the SHA-256 its manifest recorded.
+
+    :raises CheckpointError: if it is missing, changed, someone else's, or does not unpickle.
+    """
+    path = ckpt.path / ENV_STATE
+    try:
+        owners = {p.name: p.stat().st_uid for p in (path, ckpt.path / MANIFEST)}
+        expected = ckpt.manifest.get("env_state_sha256")
+        found = _sha256(path)
+    except OSError as e:
+        raise CheckpointError(f"env state '{path}' is missing or unreadable ({type(e).__name__}: {e})") from e
+    others = {name: uid for name, uid in owners.items() if uid != os.getuid()}
+    if others:
+        raise CheckpointError(
+            f"env state '{path}': {', '.join(f'{n} belongs to uid {u}' for n, u in others.items())}, not to you "
+            f"(uid {os.getuid()}); kgrl unpickles only env states its own user wrote"
+        )
+    if not isinstance(expected, str) or found != expected:
+        raise CheckpointError(
+            f"env state '{path}' is not the file its checkpoint wrote (its SHA-256 differs from the manifest's); "
+            "it was changed or damaged, and is not unpickled"
+        )
     try:
         with open(path, "rb") as f:
             return pickle.load(f)
     except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ImportError, ValueError) as e:
-        raise CheckpointError(f"{what} '{path}' is missing or corrupt ({type(e).__name__}: {e})") from e
+        raise CheckpointError(f"env state '{path}' is corrupt ({type(e).__name__}: {e})") from e
 
 
-def restore_buffer(model: OffPolicyAlgorithm, path: Path, truncate_last_trajectory: bool) -> None:
-    """Load a buffer written by :func:`write_checkpoint` into ``model`` (as SB3's ``load_replay_buffer``)."""
-    buffer = load_pickle(path, "replay buffer")
-    if not isinstance(buffer, ReplayBuffer):
-        raise CheckpointError(f"replay buffer '{path}' holds a {type(buffer).__name__}, not an SB3 replay buffer")
-    model.replay_buffer = _expand_buffer(buffer)
-    if isinstance(buffer, HerReplayBuffer):
-        buffer.set_env(model.get_env())
-        if truncate_last_trajectory:
-            buffer.truncate_last_trajectory()
-    buffer.device = model.device
+def restore_buffer(model: OffPolicyAlgorithm, ckpt: Checkpoint, truncate_last_trajectory: bool) -> None:
+    """Load the buffer written by :func:`write_checkpoint` into the buffer ``model`` built on loading.
+
+    The arrays are read with ``allow_pickle=False``: a file holding objects is refused, and nothing in it runs.
+
+    :raises CheckpointError: if the files are missing, damaged, or do not fit the model's buffer.
+    """
+    buffer = model.replay_buffer
+    where = ckpt.replay_buffer
+    try:
+        state = json.loads(ckpt.replay_state.read_text())
+        with np.load(where, allow_pickle=False) as data:
+            arrays = {name: data[name] for name in data.files}
+    except (OSError, ValueError, EOFError, KeyError) as e:  # a pickled object array raises ValueError here
+        raise CheckpointError(f"replay buffer '{where}' is missing or corrupt ({type(e).__name__}: {e})") from e
+    if buffer is None or state.get("class") != type(buffer).__name__:
+        found = type(buffer).__name__ if buffer is not None else "no buffer"
+        raise CheckpointError(f"replay buffer '{where}' holds a {state.get('class')}; the model has {found}")
+    try:
+        _fill(buffer, state, arrays)
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError) as e:
+        raise CheckpointError(
+            f"replay buffer '{where}' does not fit the model's {type(buffer).__name__} ({type(e).__name__}: {e})"
+        ) from e
+    if isinstance(buffer, HerReplayBuffer) and truncate_last_trajectory:
+        buffer.truncate_last_trajectory()
+
+
+def _fill(buffer: ReplayBuffer, state: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
+    upper = int(state["filled"])
+    for entry in state["entries"]:
+        value = arrays[entry["array"]]
+        attr, key = entry["attr"], entry["key"]
+        target = getattr(buffer, attr) if key is None else getattr(buffer, attr)[key]
+        if not isinstance(target, np.ndarray) or target.dtype != value.dtype:
+            raise TypeError(f"{attr} is {getattr(target, 'dtype', type(target).__name__)}, saved {value.dtype}")
+        if entry["per_entry"]:
+            if value.shape[0] != upper or value.shape[1:] != target.shape[1:] or upper > target.shape[0]:
+                raise ValueError(f"{attr} has the shape {target.shape}, saved {value.shape}")
+            target[:upper] = value  # the rest stays zero, as SB3 allocates it
+        elif value.shape == target.shape:
+            target[...] = value
+        else:
+            raise ValueError(f"{attr} has the shape {target.shape}, saved {value.shape}")
+    for attr, value in state["scalars"].items():
+        if not hasattr(buffer, attr) or type(getattr(buffer, attr)) is not type(value):
+            raise TypeError(f"the saved {attr}={value!r} is not a setting of this buffer")
+        setattr(buffer, attr, value)
+    if state.get("infos") is not None:
+        for i, row in enumerate(state["infos"]):
+            buffer.infos[i] = [_from_json_value(v) for v in row]  # type: ignore[attr-defined]
 
 
 class RunCheckpoints(BaseCallback):

@@ -1,5 +1,8 @@
 """Inspecting a finished run: evaluate it, explain its choices, export its agent as knowledge.
 
+A run that has not finished (no ``train.json``) may still be writing; these read only files written
+whole: its ``model.zip`` once it has finished, or, when asked, its latest complete checkpoint.
+
 Each function reads the run through :class:`~kgrl.experiments.run_dir.RunDir` and writes its results
 there (or, for an export, where it is told). :func:`evaluate_model` evaluates a model already in hand,
 as training does at its end; nothing here trains.
@@ -13,7 +16,7 @@ from pathlib import Path
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from kgrl.envs import is_fetch, make_env
-from kgrl.errors import ConfigError, KgrlError
+from kgrl.errors import ConfigError, KgrlError, RunDirError
 from kgrl.evaluation import EvalResult, evaluate
 from kgrl.experiments.build import (
     EVAL_SEED_OFFSET,
@@ -22,8 +25,9 @@ from kgrl.experiments.build import (
     eval_deterministic,
     set_threads,
 )
+from kgrl.experiments.checkpoints import Checkpoint, latest_checkpoint
 from kgrl.experiments.config import RunConfig
-from kgrl.experiments.run_dir import RunDir, as_run_dir, eval_stem
+from kgrl.experiments.run_dir import TRAIN_INFO, RunDir, as_run_dir, eval_stem
 from kgrl.explain import AttentionTrace
 from kgrl.loading import load
 from kgrl.policies import policy_knowledge
@@ -85,6 +89,7 @@ def evaluate_run(
     goal_scale: float | None = None,
     inner: bool = True,
     model_file: str | Path | None = None,
+    checkpoint: Checkpoint | None = None,
     save: bool = True,
     out: str | None = None,
 ) -> EvalResult:
@@ -96,6 +101,8 @@ def evaluate_run(
         knowledge (paper Table 2, "KG1+KG2").
     :param model_file: evaluate this saved model (a snapshot written during training) instead of the
         run's ``model.zip``.
+    :param checkpoint: evaluate the model of this checkpoint (:func:`checkpoint_to_read`) instead: the way to
+        evaluate a run that has not finished. Its result's name ends in ``_ckpt<frames>``.
     :param save: write the result into the run directory, in a file named after every setting that
         changes the result (env, knowledge, inner policy, goal scale, greedy or sampled, episodes, seed);
         an earlier result that differs is never replaced (a ``-2``, ``-3``, ... suffix is added).
@@ -107,7 +114,8 @@ def evaluate_run(
     if goal_scale is not None:
         cfg = dataclasses.replace(cfg, goal_scale=goal_scale)
     set_threads(cfg.threads)
-    model = load(model_file if model_file is not None else run.model, cfg.algo, knowledge=knowledge, device=cfg.device)
+    path = model_file if model_file is not None else model_to_read(run, checkpoint)
+    model = load(path, cfg.algo, knowledge=knowledge, device=cfg.device)
     if not inner:
         if not isinstance(model.policy, KnowledgeSetMixin):
             raise ConfigError(f"this model has no inner policy to leave out (method {cfg.method}; only kgrl's has one)")
@@ -121,8 +129,46 @@ def evaluate_run(
     if out is not None:
         return dataclasses.replace(result, path=run.write_eval(result.to_dict(), out))
     if save:
-        return dataclasses.replace(result, path=run.add_eval(result.to_dict(), eval_stem(result)))
+        stem = eval_stem(result) + (f"_ckpt{checkpoint.frames}" if checkpoint is not None else "")
+        return dataclasses.replace(result, path=run.add_eval(result.to_dict(), stem))
     return result
+
+
+def checkpoint_to_read(run_dir: str | Path | RunDir, which: str) -> Checkpoint:
+    """The checkpoint ``--checkpoint WHICH`` names: ``latest``, the newest complete one.
+
+    Checkpoints are written whole (into a temporary directory, then renamed), so one that is listed
+    is complete even while its run goes on writing newer ones.
+
+    :raises ConfigError: for another ``which``; :class:`RunDirError` if the run has no checkpoint.
+    """
+    run = as_run_dir(run_dir)
+    if which != "latest":
+        raise ConfigError(f"--checkpoint takes 'latest' (the newest complete checkpoint), got '{which}'")
+    run.check_readable()
+    last = latest_checkpoint(run.path)
+    if last is None:
+        raise RunDirError(f"run '{run}' has no complete checkpoint yet; wait for its first one, or train it")
+    return last
+
+
+def model_to_read(run: RunDir, checkpoint: Checkpoint | None) -> Path:
+    """The model file to read: the checkpoint's if one is given, else the finished run's ``model.zip``.
+
+    :raises RunDirError: if the run is unfinished (no ``train.json``) and no checkpoint is given: its
+        files may still be being written, and its ``model.zip`` is not there yet.
+    """
+    if checkpoint is not None:
+        return checkpoint.model
+    if not run.is_finished():
+        last = latest_checkpoint(run.path)
+        then = (
+            f"; read its latest checkpoint (frame {last.frames}) with --checkpoint latest"
+            if last is not None
+            else "; it has no checkpoint to read yet"
+        )
+        raise RunDirError(f"run '{run}' is unfinished (no {TRAIN_INFO}: it is still training, or it stopped){then}")
+    return run.model
 
 
 def export_run(run_dir: str | Path | RunDir, name: str, out: str | Path | None = None) -> Path:
@@ -136,7 +182,7 @@ def export_run(run_dir: str | Path | RunDir, name: str, out: str | Path | None =
     run = as_run_dir(run_dir)
     cfg = run.read_config()
     # The knowledge's code is not needed to export the inner actor and the keys.
-    model = load(run.model, cfg.algo, device="cpu", allow_unbound=True)
+    model = load(model_to_read(run, None), cfg.algo, device="cpu", allow_unbound=True)
     source = {"run_dir": str(run.path), "env": cfg.env, "algo": cfg.algo, "kgrl_version": __version__}
     return save_artifact(export_agent(model, name, source), out or f"{name}{ARTIFACT_SUFFIX}")
 
@@ -161,6 +207,7 @@ def explain_run(
     deterministic: bool = False,
     episodes: int = 1,
     animate: bool = True,
+    checkpoint: Checkpoint | None = None,
 ) -> Explanation:
     """Play episodes with a run's model and record the attention at every step (paper Figure 4).
 
@@ -173,13 +220,15 @@ def explain_run(
     :param knowledge: explain with another knowledge set.
     :param seed: seed of the first episode (offset as evaluation seeds are, away from the training envs').
     :param episodes: episodes to play; the plot aggregates them.
+    :param checkpoint: play the model of this checkpoint (:func:`checkpoint_to_read`): the way to explain a
+        run that has not finished.
     """
     from kgrl.explain import animate_trace, attention_trace, plot_trace, plot_traces, save_trace
 
     run = as_run_dir(run_dir)
     cfg = run.read_config()
     set_threads(cfg.threads)
-    model = load(run.model, cfg.algo, knowledge=knowledge, device=cfg.device)
+    model = load(model_to_read(run, checkpoint), cfg.algo, knowledge=knowledge, device=cfg.device)
     name = env_id or cfg.env
     traces: list[AttentionTrace] = []
     note = ""

@@ -12,20 +12,32 @@ Everything one run produced lives in one directory, and every reader and writer 
   their settings; ``evaluations.jsonl``: the evaluation curve (``--eval-every``);
 - ``learning_curve.png``, ``attention.{json,png,gif}`` (``kgrl explain``);
 - ``snapshots/model_<frames>.zip`` and named evaluations and exports of ``kgrl reproduce``;
-- ``train.json``: timing and the last attention weights, written last: it marks the run finished.
+- ``train.json``: timing and the last attention weights, written last: it marks the run finished;
+- ``kgrl.lock``: the lock its one writer holds (:meth:`RunDir.writing`), with that writer's pid and command.
+
+One process writes a run directory at a time: training, resuming and a sweep's task hold an exclusive
+``fcntl.flock`` on ``kgrl.lock`` for as long as they write. The kernel drops the lock when the process
+ends, however it ends, so a killed run leaves no stale lock: its file stays, unlocked, and the next
+writer takes it. The file is never deleted, since a lock on a deleted file would not stop a writer that
+opens the file again.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import os
+import shlex
 import shutil
+import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-from kgrl.errors import ConfigError, RunDirError
+from kgrl.errors import ConfigError, RunDirError, RunDirInUseError
 from kgrl.evaluation import EvalResult
 from kgrl.experiments.config import RunConfig
 from kgrl.knowledge.learned import ARTIFACT_SUFFIX
@@ -42,6 +54,7 @@ LEARNING_CURVE = "learning_curve.png"
 CHECKPOINTS = "checkpoints"
 SNAPSHOTS = "snapshots"
 ATTENTION = "attention"  # attention.json, attention.png, attention.gif
+LOCK = "kgrl.lock"
 RUN_FORMAT = 1  # bumped when a run directory written before can no longer be read
 
 
@@ -116,6 +129,17 @@ class RunDir:
     def export_file(self, name: str) -> Path:
         """The run's agent exported as knowledge named ``name``, kept in the run directory."""
         return self.path / f"{name}{ARTIFACT_SUFFIX}"
+
+    @property
+    def lock_file(self) -> Path:
+        return self.path / LOCK
+
+    def writing(self) -> contextlib.AbstractContextManager[None]:
+        """The run directory's lock, held while the block writes it (``with run.writing(): ...``).
+
+        :raises RunDirInUseError: if another process writes it; the message names its pid and command.
+        """
+        return exclusive(self.path, "run directory")
 
     # ----------------------------------------------------------------------------------- status
     def is_finished(self) -> bool:
@@ -229,6 +253,65 @@ class RunDir:
             return json.loads(self.eval_file(stem).read_text())
         except (OSError, json.JSONDecodeError):
             return None
+
+
+# The locks this process holds, by directory: a sweep's task holds its run's lock and trains inside it.
+_HELD: set[Path] = set()
+
+
+def this_command() -> str:
+    """The command line of this process, as a user typed it (``kgrl ...`` for the CLI)."""
+    argv = list(sys.argv)
+    if argv and Path(argv[0]).name in ("kgrl", "cli.py"):
+        return shlex.join(["kgrl", *argv[1:]])
+    return shlex.join([Path(sys.executable).name, *argv])
+
+
+@contextlib.contextmanager
+def exclusive(path: Path, what: str) -> Iterator[None]:
+    """Hold the lock of directory ``path`` (created if needed) while the block runs.
+
+    This process may take it again inside the block: the inner ``with`` holds what the outer one holds.
+
+    :param what: the directory's kind in the message (``run directory``, ``sweep directory``).
+    :raises RunDirInUseError: if another process holds it: one line naming that process's pid and command.
+    """
+    key = path.resolve()
+    if key in _HELD:
+        yield
+        return
+    path.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path / LOCK, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = _holder(os.pread(fd, 4096, 0))
+        os.close(fd)
+        raise RunDirInUseError(
+            f"{what} '{path}' is being written by another process ({holder}); wait for it to end, or stop it, "
+            "then run this again"
+        ) from None
+    except BaseException:
+        os.close(fd)
+        raise
+    try:
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, json.dumps({"pid": os.getpid(), "command": this_command()}).encode(), 0)
+        _HELD.add(key)
+        yield
+    finally:
+        _HELD.discard(key)
+        with contextlib.suppress(OSError):
+            os.ftruncate(fd, 0)  # the holder's name goes with it; the file stays (see the module's docstring)
+        os.close(fd)  # releases the lock
+
+
+def _holder(text: bytes) -> str:
+    try:
+        info = json.loads(text.decode())
+        return f"pid {int(info['pid'])}: {info['command']}"
+    except (ValueError, KeyError, TypeError, UnicodeDecodeError):
+        return "a process that has not written its pid yet"
 
 
 def eval_stem(result: EvalResult) -> str:

@@ -48,10 +48,11 @@ from kgrl.experiments.build import (
 from kgrl.experiments.checkpoints import (
     Checkpoint,
     RunCheckpoints,
+    check_format,
     latest_checkpoint,
     list_checkpoints,
+    load_env_state,
     load_log_state,
-    load_pickle,
     load_rng_state,
     restore_buffer,
     set_aside,
@@ -93,29 +94,41 @@ def train(
     run = as_run_dir(run_dir) if run_dir else RunDir.default(cfg)
     if init is not None and Path(init).resolve() == run.path.resolve():
         raise RunDirError(f"--init reads '{init}'; write the new run elsewhere (--out)")
-    last = latest_checkpoint(run.path)
-    if not overwrite and run.is_finished():
+    if run.path.is_dir():  # before building anything, for a quick answer; a writer at work is named first
+        with run.writing():
+            _check_free(run, overwrite)
+    set_threads(cfg.threads)
+    env = make_env(env_spec(cfg), n_envs=cfg.n_envs, seed=cfg.seed, vec_env=cfg.vec_env)
+    with contextlib.ExitStack() as lock:
+        try:
+            model = build_model(cfg, env) if init is None else init_model(cfg, RunDir(init), env)
+            check_knowledge_fits(model, cfg)  # before anything is written
+            lock.enter_context(run.writing())  # one writer from here to train.json
+            _check_free(run, overwrite)  # again: another process may have written it meanwhile
+        except Exception:
+            env.close()
+            raise
+        if overwrite:
+            run.clear()
+        run.start(cfg)
+        model.set_logger(run_logger(run))
+        return _learn_and_finish(cfg, run, model, env, progress_bar, callbacks, resumed_from=None)
+
+
+def _check_free(run: RunDir, overwrite: bool) -> None:
+    """Raise :class:`RunDirError` if ``run`` holds a run that ``train`` would replace without ``overwrite``."""
+    if overwrite:
+        return
+    if run.is_finished():
         raise RunDirError(
             f"run directory '{run}' already holds a trained model; choose another --out, or pass --overwrite"
         )
-    if not overwrite and last is not None:
+    last = latest_checkpoint(run.path)
+    if last is not None:
         raise RunDirError(
             f"run directory '{run}' holds an unfinished run (checkpoint at frame {last.frames}); continue it with "
             f"`kgrl train --resume {run}`, or pass --overwrite to start again"
         )
-    set_threads(cfg.threads)
-    env = make_env(env_spec(cfg), n_envs=cfg.n_envs, seed=cfg.seed, vec_env=cfg.vec_env)
-    try:
-        model = build_model(cfg, env) if init is None else init_model(cfg, RunDir(init), env)
-        check_knowledge_fits(model, cfg)  # before anything is written
-    except Exception:
-        env.close()
-        raise
-    if overwrite:
-        run.clear()
-    run.start(cfg)
-    model.set_logger(run_logger(run))
-    return _learn_and_finish(cfg, run, model, env, progress_bar, callbacks, resumed_from=None)
 
 
 def init_model(cfg: RunConfig, init: RunDir, env: Any) -> BaseAlgorithm:
@@ -163,6 +176,13 @@ def resume(
     """
     run = as_run_dir(run_dir)
     cfg = run.read_config()
+    with run.writing():  # one writer from here to train.json
+        return _resume_locked(run, cfg, progress_bar, callbacks)
+
+
+def _resume_locked(
+    run: RunDir, cfg: RunConfig, progress_bar: bool, callbacks: Sequence[BaseCallback]
+) -> tuple[Path, EvalResult]:
     if run.is_finished():
         raise RunDirError(f"run '{run}' has finished (model.zip and train.json are there): nothing to resume")
     found = list_checkpoints(run.path)
@@ -173,6 +193,7 @@ def resume(
     set_threads(cfg.threads)
     errors = []
     for ckpt in reversed(found):
+        check_format(ckpt, run.path)  # an older format is refused, not set aside: its checkpoints stay as they are
         try:
             model, env = _restore(cfg, run, ckpt)
         except (CheckpointError, RunDirError) as e:
@@ -192,13 +213,13 @@ def _restore(cfg: RunConfig, run: RunDir, ckpt: Checkpoint) -> tuple[BaseAlgorit
     manifest = ckpt.manifest
     env_state = ckpt.env_state is not None
     if ckpt.env_state is not None:
-        env = load_pickle(ckpt.env_state, "env state")
+        env = load_env_state(ckpt)
     else:
         env = make_env(env_spec(cfg), n_envs=cfg.n_envs, seed=cfg.seed, vec_env=cfg.vec_env)
     # force_reset=False keeps the observation the run stopped at (SB3 would reset the env on load).
     model = load(ckpt.model, cfg.algo, env=env, device=cfg.device, force_reset=not env_state, **demo_kwargs(cfg))
     if ckpt.replay_buffer.is_file():
-        restore_buffer(model, ckpt.replay_buffer, truncate_last_trajectory=not env_state)  # type: ignore[arg-type]
+        restore_buffer(model, ckpt, truncate_last_trajectory=not env_state)  # type: ignore[arg-type]
     logger = run_logger(run, resume_rows=int(manifest.get("log_rows", 0)), resume_step=ckpt.frames)
     pending = load_log_state(ckpt.log_state)
     logger.name_to_value.update(pending["name_to_value"])

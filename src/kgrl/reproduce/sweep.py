@@ -4,6 +4,8 @@ A task trains its run (or resumes it from its last checkpoint, where an earlier 
 killed), exports its agent where another cell reads it as knowledge, and runs its evaluations; each
 step is skipped where its output is already on disk, so a sweep run again does only what is left.
 A task that fails is reported and the others go on; the cells that read its agent are not started.
+A task holds its run directory's lock (:meth:`~kgrl.experiments.run_dir.RunDir.writing`) while it runs,
+so a hand-started run, or another sweep, cannot write the same directory at the same time.
 """
 
 from __future__ import annotations
@@ -152,11 +154,16 @@ def config_change(task: Task) -> str | None:
 
 def _run(task: Task) -> int:
     """The frames this call trained."""
+    run = RunDir(task.run_dir)
+    with run.writing():  # the whole task: its training, export and evaluations write into the run
+        return _run_locked(task, run)
+
+
+def _run_locked(task: Task, run: RunDir) -> int:
     from kgrl.experiments.checkpoints import latest_checkpoint
     from kgrl.experiments.inspect import evaluate_run, export_run
     from kgrl.experiments.runner import resume, train
 
-    run = RunDir(task.run_dir)
     trained = 0
     if not run.is_finished():
         callbacks = [Snapshots(run.path, task.snapshots)] if task.snapshots else []
