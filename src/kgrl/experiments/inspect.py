@@ -160,7 +160,7 @@ def model_to_read(run: RunDir, checkpoint: Checkpoint | None) -> Path:
     """
     if checkpoint is not None:
         return checkpoint.model
-    if not run.is_finished():
+    if not run.train_info.is_file():  # (a finished run that lost its model.zip gets the loader's message)
         last = latest_checkpoint(run.path)
         then = (
             f"; read its latest checkpoint (frame {last.frames}) with --checkpoint latest"
