@@ -21,7 +21,7 @@ nav:
   - Continuous control: continuous-control.md
   - Baselines: baselines.md
   - Abstention and regulations: abstention-and-regulations.md
-  # The safety page joins the nav here when it is merged.
+  - Safety: safety.md
   - Reproducing the paper: reproducing.md
   - Differences from the paper: differences.md
   - Performance: performance.md
