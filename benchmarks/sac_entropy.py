@@ -10,7 +10,8 @@ Tasks, each with a knowledge that solves it alone:
 
 - ``mountaincar``: MountainCarContinuous-v0 with ``push_with_velocity`` (``benchmarks.sac_attention``),
   the hyperparameters of that benchmark;
-- ``pendulum``: Pendulum-v1 with ``pendulum_swing_up`` below (energy shaping, then PD near the top), SAC
+- ``pendulum``: Pendulum-v1 with ``pendulum_swing_up`` (:mod:`kgrl.knowledge.classic`: energy shaping, then
+  PD near the top), SAC
   as rl-zoo3 runs Pendulum (lr 1e-3, gamma 0.99; the SAC preset otherwise);
 - ``fetchreach``: FetchReach-v4 with the preset (``move_to_goal``, HER, inner_sac and the handover).
 
@@ -42,7 +43,6 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
-import kgrl
 from benchmarks.sac_attention import HYPERPARAMETERS as MOUNTAINCAR_HYPERPARAMETERS
 from benchmarks.sac_attention import RULE as MOUNTAINCAR_RULE
 from kgrl.envs import make_env
@@ -52,26 +52,7 @@ from kgrl.experiments.config import RunConfig, resolve_config
 from kgrl.machine import cpu_model
 from kgrl.policies import AttentionPolicy
 
-PENDULUM_RULE = "pendulum_swing_up"
-# Pendulum-v1's dynamics (gymnasium's pendulum.py): theta'' = 3g/(2l) sin(theta) + 3/(m l^2) u, with
-# g = 10, m = l = 1, theta = 0 upright. E = theta'^2 / 2 + 15 (cos(theta) - 1) is conserved without torque,
-# 0 upright at rest, and u changes it at the rate 3 theta' u.
-_GRAVITY_TERM = 15.0
-_MAX_TORQUE = 2.0
-
-
-@kgrl.knowledge(PENDULUM_RULE, kind="gaussian", action_dim=1)
-def pendulum_swing_up(obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-    """Swing Pendulum-v1 up and hold it: pump energy (full torque along the velocity while below the upright
-    energy, against it above) until the pendulum is within about 30 degrees of the top, then PD; log-std -1."""
-    cos, sin, velocity = obs[:, 0], obs[:, 1], obs[:, 2]
-    angle = th.atan2(sin, cos)
-    energy = 0.5 * velocity**2 + _GRAVITY_TERM * (cos - 1.0)
-    along = th.where(velocity >= 0, 1.0, -1.0) * th.where(energy < 0, 1.0, -1.0)
-    # Linearised at the top, theta'' = 15 theta + 3u; u = -(10 theta + 2 theta') gives theta'' = -15 theta - 6 theta'.
-    pd = (-(10.0 * angle + 2.0 * velocity)).clamp(-_MAX_TORQUE, _MAX_TORQUE)
-    torque = th.where(cos > 0.85, pd, along * _MAX_TORQUE).unsqueeze(1).to(obs.dtype)
-    return torque, th.full_like(torque, -1.0)
+PENDULUM_RULE = "pendulum_swing_up"  # kgrl.knowledge.classic
 
 
 TASKS: dict[str, dict[str, Any]] = {
@@ -261,13 +242,18 @@ def targets(cells: list[dict[str, Any]]) -> list[dict[str, Any]]:
             row["target"] = "greedy >= 90 at every evaluation from 10k steps"
             row["met"] = bool(late) and min(late) >= 90
         elif task == "pendulum":
-            ref = [c["knowledge_alone_return"] for c in cs if c["knowledge_alone_return"] is not None]
-            ref_return = float(np.mean(ref)) if ref else _pendulum_reference(cells)
-            late = [p["return"] for c in cs for p in c["curve"] if p["steps"] >= 20_000]
-            bar = ref_return - 0.1 * abs(ref_return)
-            row.update(controller_return=ref_return, bar=bar, min_return_from_20k=min(late) if late else None)
-            row["target"] = "greedy within 10% of the controller's return at every evaluation from 20k steps"
-            row["met"] = bool(late) and min(late) >= bar
+            # Each seed against the controller alone on its own evaluation episodes (the same seeds).
+            gaps = []
+            for c in cs:
+                ref = c["knowledge_alone_return"]
+                bar = ref - 0.1 * abs(ref)
+                gaps += [p["return"] - bar for p in c["curve"] if p["steps"] >= 20_000]
+            row["controller_return"] = [c["knowledge_alone_return"] for c in cs]
+            row["worst_margin_from_20k"] = min(gaps) if gaps else None
+            row["target"] = (
+                "greedy within 10% of the controller's return (each seed's own) at every evaluation from 20k"
+            )
+            row["met"] = bool(gaps) and min(gaps) >= 0
         elif task == "fetchreach":
             at = [p["success"] for c in cs for p in c["curve"] if p["steps"] == 20_000]
             row["success_at_20k"] = at
@@ -275,11 +261,6 @@ def targets(cells: list[dict[str, Any]]) -> list[dict[str, Any]]:
             row["met"] = bool(at) and min(at) >= 1.0
         rows.append(row)
     return rows
-
-
-def _pendulum_reference(cells: list[dict[str, Any]]) -> float:
-    ref = [c["knowledge_alone_return"] for c in cells if c["task"] == "pendulum" and c["knowledge_alone_return"]]
-    return float(np.mean(ref)) if ref else float("nan")
 
 
 def plot(cells: list[dict[str, Any]], path: Path) -> Path:

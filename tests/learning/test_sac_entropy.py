@@ -15,7 +15,6 @@ import math
 
 import pytest
 
-from benchmarks.sac_entropy import PENDULUM_RULE
 from kgrl.envs import make_env
 from kgrl.experiments.build import build_model, env_spec, set_threads
 from kgrl.experiments.config import resolve_config
@@ -30,7 +29,7 @@ def _alpha_after_updates(entropy_of: str, seed: int) -> float:
         algo="sac",
         overrides={
             "seed": seed,
-            "knowledge": [PENDULUM_RULE],
+            "knowledge": ["pendulum_swing_up"],
             "entropy_of": entropy_of,
             "algo_kwargs": {"learning_rate": LEARNING_RATE, "learning_starts": 100, "batch_size": 64, "gamma": 0.99},
             "policy_kwargs": {"net_arch": [32, 32], "key_query_arch": [16]},

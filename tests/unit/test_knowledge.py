@@ -276,7 +276,10 @@ def test_knowledge_modules_import_no_cycle_and_nothing_above_them():
         m: [i for i in _imports(ast.parse(p.read_text())) if i.startswith("kgrl.")]
         for m, p in KNOWLEDGE_MODULES.items()
     }
-    above = {m: [i for i in deps if i not in KNOWLEDGE_MODULES and i != "kgrl.errors"] for m, deps in graph.items()}
+    # Below the knowledge: the errors and the version, and the networks-as-data module that reads a .kgrl
+    # file's layers (torch layers only; tests/unit/test_layers.py keeps it free of cycles).
+    below = {"kgrl.errors", "kgrl.version", "kgrl.nn.as_data"}
+    above = {m: [i for i in deps if i not in KNOWLEDGE_MODULES and i not in below] for m, deps in graph.items()}
     assert not any(above.values()), f"knowledge imports modules above it: {above}"
 
     def cycle_from(m: str, path: list[str]) -> list[str] | None:
@@ -291,3 +294,23 @@ def test_knowledge_modules_import_no_cycle_and_nothing_above_them():
     cycles = [c for m in graph if (c := cycle_from(m, []))]
     assert not cycles, f"import cycles in kgrl.knowledge: {cycles[0]}"
     assert graph["kgrl.knowledge.base"] == ["kgrl.errors"]  # the type and its validation depend on nothing else
+
+
+def test_the_pendulum_controller_swings_up_and_holds_and_names_a_wrong_observation():
+    import gymnasium as gym
+    import numpy as np
+
+    k = get_knowledge("pendulum_swing_up")
+    env = gym.make_vec("Pendulum-v1", num_envs=4)
+    obs, _ = env.reset(seed=0)
+    total = np.zeros(4)
+    for _ in range(200):
+        mean, log_std = k(th.as_tensor(obs))
+        obs, reward, *_ = env.step(mean.numpy())
+        total += reward
+    env.close()
+    # Upright at the end of every episode (cos theta near 1), which random torques never reach.
+    assert np.all(obs[:, 0] > 0.99), obs
+    assert float(log_std.max()) == -1.0
+    with pytest.raises(KnowledgeOutputError, match="Pendulum-v1"):
+        k(th.zeros(2, 4))

@@ -11,11 +11,12 @@ Modules, each importing only those listed before it:
   ``a|b``) and :func:`combine`;
 - :mod:`~kgrl.knowledge.regulations`: :class:`Regulation`, functions that forbid actions outright, by name
   as knowledge is;
-- :mod:`~kgrl.knowledge.minigrid`, :mod:`~kgrl.knowledge.fetch`: the paper's rules, registered when
-  this package is imported, so that their names resolve wherever ``kgrl`` is.
+- :mod:`~kgrl.knowledge.minigrid`, :mod:`~kgrl.knowledge.fetch`: the paper's rules, and
+  :mod:`~kgrl.knowledge.classic`: a Pendulum-v1 controller; registered when this package is imported, so
+  that their names resolve wherever ``kgrl`` is.
 """
 
-from kgrl.knowledge import fetch, minigrid  # noqa: F401  (imported for their registrations)
+from kgrl.knowledge import classic, fetch, minigrid  # noqa: F401  (imported for their registrations)
 from kgrl.knowledge.base import Knowledge, KnowledgeGroup, Obs, evaluate_knowledge, unbound
 from kgrl.knowledge.registry import knowledge, knowledge_group, list_knowledge, register
 from kgrl.knowledge.regulations import Regulation, get_regulation, list_regulations, regulation
