@@ -30,9 +30,8 @@ class RunConfig:
     method: str = dataclasses.field(
         default="kgrl",
         metadata={
-            "help": "kgrl (attend over the knowledge), rl (plain), bc (act with the knowledge combined, train "
-            "nothing), rl+bc (RL plus behaviour cloning of the knowledge: PPO-BC, A2C-BC, SAC-BC), a2t or kogun "
-            "(the authors' attention-free fusion baselines; PPO/A2C on discrete actions)",
+            "help": "kgrl (attend over the knowledge), rl, bc (the knowledge alone), rl+bc (RL with behaviour "
+            "cloning), a2t or kogun (the authors' fusion baselines)",
             "choices": METHODS,
         },
     )
@@ -47,9 +46,8 @@ class RunConfig:
     regulations: list[str] = dataclasses.field(
         default_factory=list,
         metadata={
-            "help": "regulations (method kgrl, PPO or A2C on discrete actions): registered names or module:function "
-            "of functions returning the allowed actions; forbidden actions get probability 0 after the attention, "
-            "in training and evaluation alike",
+            "help": "regulations that forbid actions after the attention (method kgrl, PPO or A2C): names or "
+            "module:function",
             "default_text": "none",
         },
     )
@@ -61,9 +59,8 @@ class RunConfig:
     vec_env: str = dataclasses.field(
         default="auto",
         metadata={
-            "help": "vectorised env: dummy (all in this process), subproc (a process per env), shm (a slice of the "
-            "envs per core, in shared memory; the same trajectories as dummy) or auto (shm for 8 envs or more on 2 "
-            "cores or more, else dummy)",
+            "help": "how the envs step: dummy (one process), subproc (a process per env), shm (shared memory, a "
+            "slice per core) or auto",
             "choices": ("auto", "dummy", "subproc", "shm"),
         },
     )
@@ -91,36 +88,32 @@ class RunConfig:
     inner_sac: bool = dataclasses.field(
         default=False,
         metadata={
-            "help": "SAC-KGRL: also train the inner policy as its own SAC actor on every replay batch "
-            "(kgrl.algos.InnerPolicySAC; kgrl's addition, not the paper's method; the Fetch presets turn it on)",
+            "help": "SAC-KGRL: also train the inner policy as a SAC actor of its own (kgrl's addition; on in the Fetch "
+            "presets)",
             "default_text": "the preset's",
         },
     )
     handover: float = dataclasses.field(
         default=0.0,
         metadata={
-            "help": "SAC-KGRL with inner_sac: the fraction of episodes, each, that measure the inner policy alone "
-            "and the knowledge alone (greedily); the inner policy acts only once its last 10 such episodes score "
-            "on average at least as well as the knowledge's, so that the agent never hands over to an inner "
-            "policy that cannot act alone yet (kgrl's addition; 0: off)",
+            "help": "SAC-KGRL with inner_sac: the fraction of episodes that measure the inner policy and the knowledge "
+            "alone, so the inner policy acts only once it scores as well (kgrl's addition; 0: off)",
             "default_text": "the preset's",
         },
     )
     attention_entropy: bool = dataclasses.field(
         default=True,
         metadata={
-            "help": "SAC-KGRL: SAC's entropy term also trains the attention (the paper's method); off, the attention "
-            "learns from Q alone, so the entropy bonus cannot push it off a rule that solves the task (the SAC "
-            "preset's default except on Fetch)",
+            "help": "SAC-KGRL with entropy_of mixture: let SAC's entropy term train the attention too (the paper's "
+            "method)",
             "default_text": "the preset's",
         },
     )
     entropy_of: str = dataclasses.field(
         default="mixture",
         metadata={
-            "help": "SAC-KGRL: whose entropy SAC's temperature keeps at its target and its soft value rewards: "
-            "'mixture' (the paper's method), or 'inner', the inner policy's alone, which the agent controls, so the "
-            "temperature stays bounded while a knowledge acts (kgrl's addition; the SAC presets' default)",
+            "help": "SAC-KGRL: the entropy SAC's temperature is tuned on, the whole mixture's (the paper's) or the "
+            "inner policy's (kgrl's, which stays bounded while a knowledge acts)",
             "choices": ENTROPY_OF,
             "default_text": "the preset's",
         },
@@ -162,16 +155,14 @@ class RunConfig:
     compile: bool = dataclasses.field(
         default=False,
         metadata={
-            "help": "PPO-KGRL: act in the rollouts with torch.compile of the policy's forward pass (compiled at "
-            "the start; needs a C++ compiler, else it warns and acts eagerly; rounds differently, so "
-            "not the same run as without)"
+            "help": "PPO-KGRL: act in the rollouts with torch.compile (needs a C++ compiler; not bit for bit the run "
+            "without)",
         },
     )
     train_threads: int = dataclasses.field(
         default=0,
         metadata={
-            "help": "PPO-KGRL: torch threads during PPO's updates (0: as --threads); with vec_env shm the other "
-            "cores idle then, so 2 uses the second core (another rounding: not the same run as with 1)"
+            "help": "PPO-KGRL: torch threads during PPO's updates (0: as --threads; not bit for bit the run with 1)",
         },
     )
     init_from: str | None = dataclasses.field(
