@@ -33,6 +33,7 @@ sit above it (:mod:`kgrl.knowledge.registry`, :mod:`kgrl.knowledge.resolve`).
 from __future__ import annotations
 
 import dataclasses
+import importlib
 from collections.abc import Callable, Sequence
 from typing import Any, Union
 
@@ -421,3 +422,25 @@ def speaks(k: Knowledge, out: KnowledgeOutput) -> th.Tensor:
     if not k.abstain:
         return th.ones(out.shape[0], dtype=th.bool, device=out.device)
     return (out != 0).any(dim=-1)
+
+
+def import_spec(spec: str, what: str, error: type[KgrlError]) -> Any:
+    """The object a ``module:attribute`` spec names, or ``error`` naming the spec and the fix.
+
+    Knowledge and regulations are both bound to code this way when they are not registered by name.
+
+    :param spec: ``"module:attribute"``.
+    :param what: what the spec is for, in the messages (``"knowledge"``, ``"regulation"``).
+    :param error: the error class to raise.
+    """
+    module_name, _, attr = spec.partition(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as e:
+        raise error(
+            f"{what} '{spec}': cannot import module '{module_name}' ({e}); "
+            "check the name and that the module is on PYTHONPATH"
+        ) from e
+    if not hasattr(module, attr):
+        raise error(f"{what} '{spec}': module '{module_name}' has no attribute '{attr}'")
+    return getattr(module, attr)

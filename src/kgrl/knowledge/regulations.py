@@ -16,14 +16,13 @@ from __future__ import annotations
 
 import copyreg
 import dataclasses
-import importlib
 from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
 import torch as th
 
 from kgrl.errors import RegulationError, RegulationNotFoundError
-from kgrl.knowledge.base import Obs, batch_size_of
+from kgrl.knowledge.base import Obs, batch_size_of, import_spec
 
 _REGISTRY: dict[str, Regulation] = {}
 _UNBOUND = "(unbound)"
@@ -178,22 +177,13 @@ def get_regulation(spec: str | Regulation) -> Regulation:
             f"unknown regulation '{spec}'; registered: {known}. Register it with @kgrl.regulation (import the "
             "module that defines it first) or give it as 'module:function'"
         )
-    module_name, _, attr = spec.partition(":")
-    try:
-        module = importlib.import_module(module_name)
-    except ImportError as e:
-        raise RegulationNotFoundError(
-            f"regulation '{spec}': cannot import module '{module_name}' ({e}); "
-            "check the name and that the module is on PYTHONPATH"
-        ) from e
-    obj = getattr(module, attr, None)
+    obj = import_spec(spec, "regulation", RegulationNotFoundError)
     if isinstance(obj, Regulation):
         return dataclasses.replace(obj, name=spec)
     if callable(obj):
         doc = (getattr(obj, "__doc__", None) or "").strip().splitlines()
         return Regulation(spec, obj, getattr(obj, "kgrl_n_actions", None), doc[0] if doc else "")
-    what = "no attribute" if obj is None else f"a {type(obj).__name__}, not a Regulation or a function, as"
-    raise RegulationNotFoundError(f"regulation '{spec}': module '{module_name}' has {what} '{attr}'")
+    raise RegulationNotFoundError(f"regulation '{spec}' is a {type(obj).__name__}, not a Regulation or a function")
 
 
 def resolve_regulations(specs: Iterable[str | Regulation]) -> list[Regulation]:

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import copyreg
 import dataclasses
-import importlib
 import itertools
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -31,7 +30,15 @@ import torch as th
 
 from kgrl.errors import ConfigError, KnowledgeNotFoundError, KnowledgeSpaceError
 from kgrl.knowledge import registry
-from kgrl.knowledge.base import Knowledge, KnowledgeOutput, Obs, as_probs, evaluate_knowledge, has_suggestion
+from kgrl.knowledge.base import (
+    Knowledge,
+    KnowledgeOutput,
+    Obs,
+    as_probs,
+    evaluate_knowledge,
+    has_suggestion,
+    import_spec,
+)
 from kgrl.knowledge.learned import ARTIFACT_SUFFIX, artifact_knowledge
 
 
@@ -64,18 +71,7 @@ def get_knowledge(spec: str | Knowledge) -> Knowledge:
             f"unknown knowledge '{spec}'; registered: {known}. "
             "Register it with @kgrl.knowledge or give it as 'module:function'"
         )
-    module_name, _, attr = spec.partition(":")
-    try:
-        module = importlib.import_module(module_name)
-    except ImportError as e:
-        raise KnowledgeNotFoundError(
-            f"knowledge '{spec}': cannot import module '{module_name}' ({e}); "
-            "check the name and that the module is on PYTHONPATH"
-        ) from e
-    try:
-        obj = getattr(module, attr)
-    except AttributeError as e:
-        raise KnowledgeNotFoundError(f"knowledge '{spec}': module '{module_name}' has no attribute '{attr}'") from e
+    obj = import_spec(spec, "knowledge", KnowledgeNotFoundError)
     if isinstance(obj, Knowledge):
         return dataclasses.replace(obj, name=spec)
     if callable(obj):
