@@ -172,6 +172,9 @@ def _add_explain(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the first episode (default 0)")
     p.add_argument("--episodes", type=int, default=1, help="episodes to play; the plot aggregates them (default 1)")
     p.add_argument("--no-animation", action="store_true", help="the plot alone, no GIF")
+    p.add_argument("--gif-stride", type=int, default=2, metavar="N", help="the GIF shows every Nth step (default 2)")
+    p.add_argument("--gif-size", type=int, default=160, metavar="PX", help="the GIF's height in pixels (default 160)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar while the GIF is written")
     p.add_argument("--deterministic", action="store_true", help="greedy actions")
     p.add_argument(
         "--checkpoint",
@@ -390,6 +393,9 @@ def cmd_explain(args: argparse.Namespace) -> int:
         deterministic=args.deterministic,
         episodes=args.episodes,
         animate=not args.no_animation,
+        gif_stride=args.gif_stride,
+        gif_size=args.gif_size,
+        progress=not args.no_progress,
     )
     for i, trace in enumerate(out.traces):
         events = ", ".join(f"{what} at step {step}" for step, what in trace.events) or "no events"

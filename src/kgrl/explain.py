@@ -186,33 +186,116 @@ def plot_traces(traces: list[AttentionTrace], out_path: str | Path, title: str =
     return out_path
 
 
-def animate_trace(trace: AttentionTrace, out_path: str | Path, title: str = "", fps: int = 4) -> Path:
-    """An animated GIF of the episode: the env's frame beside the weights so far, step by step."""
+_GIF_REFERENCE_HEIGHT = 200  # the weights panel's height in pixels at which its fonts have their nominal size
+_GIF_FADE = 0.3  # how much of the plot's colour the steps still to come keep (the rest is white)
+
+
+def _weights_image(trace: AttentionTrace, width: int, height: int, title: str) -> tuple[np.ndarray, Any]:
+    """The weights plot drawn once, as an RGB array, and where its axes lie on it.
+
+    Returns the image and ``(x_first, x_last, top, bottom)``: the pixel columns of the first and last
+    steps and the rows the axes span, so that each frame of the animation can place its cursor and grey
+    out the steps to come without drawing the figure again.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    dpi = 100 * height / _GIF_REFERENCE_HEIGHT  # the text keeps its size relative to the panel
+    with plt.rc_context({"font.size": 8}):
+        fig, ax = plt.subplots(figsize=(width / dpi, height / dpi), dpi=dpi)
+        _plot_weights(ax, trace)
+        ax.set_title(title, fontsize="small")
+        fig.tight_layout(pad=0.3)
+        fig.canvas.draw()
+        image = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()  # type: ignore[attr-defined]
+        (x_first, _), (x_last, _) = ax.transData.transform([(0, 0), (max(len(trace.frames) - 1, 1), 0)])
+        box = ax.bbox
+        plt.close(fig)
+    rows = image.shape[0]
+    # Display coordinates start at the bottom left, image rows at the top.
+    return image, (float(x_first), float(x_last), int(rows - box.y1), int(rows - box.y0))
+
+
+def _fit(frame: np.ndarray, height: int) -> Any:
+    """The env's frame scaled to ``height`` pixels, keeping its aspect."""
+    from PIL import Image
+
+    image = Image.fromarray(np.ascontiguousarray(frame[..., :3]).astype(np.uint8))
+    width = max(1, round(image.width * height / image.height))
+    return image.resize((width, height), Image.Resampling.LANCZOS)
+
+
+def check_gif_options(stride: int, size: int) -> None:
+    """Raise :class:`~kgrl.errors.ConfigError` for a stride or a size that :func:`animate_trace` cannot use."""
+    if stride < 1:
+        raise ConfigError(f"the GIF's stride must be a positive number of steps, got {stride}: give 1 or more")
+    if size < 32:
+        raise ConfigError(f"the GIF's size must be at least 32 pixels, got {size}: give 32 or more")
+
+
+def animate_trace(
+    trace: AttentionTrace,
+    out_path: str | Path,
+    title: str = "",
+    fps: int = 4,
+    stride: int = 2,
+    size: int = 160,
+    progress: bool = False,
+) -> Path:
+    """An animated GIF of the episode: the env's frame beside the weights so far, step by step.
+
+    The weights are plotted once over the whole episode; each frame puts the env's frame beside that plot,
+    with a cursor at its step and the steps to come faded. Every frame shares one palette, so the GIF
+    stores little more than what changes from one frame to the next.
+
+    :param fps: frames per second of the GIF.
+    :param stride: show every ``stride``-th step (steps 0, stride, 2 stride, ...): fewer frames, a smaller file.
+    :param size: the GIF's height in pixels; the env's frame is scaled to it and the plot beside it is twice as
+        wide as it is tall.
+    :param progress: show a progress bar over the frames (where there are more than 50).
+    """
+    from PIL import Image, ImageDraw, ImageFont
+    from tqdm.auto import tqdm
 
     if not trace.frames:
         raise ValueError("the trace has no frames: record it with frames=True on a rendering env")
+    check_gif_options(stride, size)
     out_path = Path(out_path)
-    fig, (left, right) = plt.subplots(1, 2, figsize=(9, 3.6), gridspec_kw={"width_ratios": [1, 1.6]})
-    image = left.imshow(trace.frames[0])
-    left.set_axis_off()
+    steps = list(range(0, len(trace.frames), stride))
+    first = _fit(trace.frames[0], size)
+    plot, (x_first, x_last, top, bottom) = _weights_image(trace, 2 * size, size, title)
+    faded = (plot * _GIF_FADE + 255 * (1 - _GIF_FADE)).astype(np.uint8)
+    font = ImageFont.load_default(size=max(8, size // 14))
+    last = max(len(trace.frames) - 1, 1)
 
-    def draw(t: int) -> list[Any]:
-        image.set_data(trace.frames[t])
-        left.set_title(f"step {t}", fontsize="small")
-        right.clear()
-        _plot_weights(right, trace, upto=t)
-        right.set_title(title, fontsize="small")
-        return [image]
+    def compose(t: int) -> Any:
+        frame = _fit(trace.frames[t], size)
+        x = round(x_first + (x_last - x_first) * t / last)
+        panel = plot.copy()
+        panel[top:bottom, x + 1 :] = faded[top:bottom, x + 1 :]
+        panel[top:bottom, max(x - 1, 0) : x + 1] = 0  # the cursor, two pixels wide
+        canvas = Image.new("RGB", (frame.width + panel.shape[1], size), "white")
+        canvas.paste(frame, (0, 0))
+        canvas.paste(Image.fromarray(panel), (frame.width, 0))
+        ImageDraw.Draw(canvas).text((3, 2), f"step {t}", fill="white", font=font, stroke_width=1, stroke_fill="black")
+        return canvas
 
-    fig.subplots_adjust(left=0.02, right=0.98, bottom=0.16, top=0.9, wspace=0.15)
-    animation = FuncAnimation(fig, draw, frames=len(trace.frames), blit=False)
-    animation.save(out_path, writer=PillowWriter(fps=fps))
-    plt.close(fig)
+    # One palette for every frame, taken from the plot (both shades) and a few of the env's frames, so
+    # that the colours do not flicker and unchanged pixels stay unchanged between frames.
+    sample = [compose(steps[0]), compose(steps[len(steps) // 2]), compose(steps[-1])]
+    swatch = Image.new("RGB", (sample[0].width, size * (len(sample) + 1)), "white")
+    for i, image in enumerate(sample):
+        swatch.paste(image, (0, i * size))
+    swatch.paste(Image.fromarray(faded), (first.width, len(sample) * size))
+    palette = swatch.quantize(colors=256, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE)
+    bar = tqdm(steps, desc="GIF", unit="frame", disable=not progress or len(steps) <= 50)
+    images = (compose(t).quantize(palette=palette, dither=Image.Dither.NONE) for t in bar)
+    head = next(images)
+    # PIL reads the remaining frames as it writes them, so the bar runs over the writing too.
+    head.save(out_path, save_all=True, append_images=images, duration=round(1000 / fps), loop=0, optimize=True)
+    bar.close()
     return out_path
 
 

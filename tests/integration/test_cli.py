@@ -121,7 +121,11 @@ def test_train_eval_and_corrupt_run_dir(tmp_path, capsys):
     from PIL import Image
 
     gif = Image.open(run / "attention.gif")
-    assert gif.n_frames == steps  # one frame per step, the weights beside it
+    assert gif.n_frames == (steps + 1) // 2  # a frame every other step (--gif-stride 2), the weights beside it
+    assert gif.size[1] == 160  # --gif-size
+    for flag, value in (("--gif-stride", "0"), ("--gif-size", "8")):  # refused before the episode is played
+        assert main(["explain", str(run), flag, value]) == 2
+        assert f"the GIF's {flag[6:]} must be" in capsys.readouterr().err
     assert main(["explain", str(run), "--episodes", "3", "--no-animation"]) == 0
     assert len(json.loads((run / "attention.json").read_text())["episodes"]) == 3
     assert "episode 2:" in capsys.readouterr().out

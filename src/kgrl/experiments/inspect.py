@@ -208,6 +208,9 @@ def explain_run(
     episodes: int = 1,
     animate: bool = True,
     checkpoint: Checkpoint | None = None,
+    gif_stride: int = 2,
+    gif_size: int = 160,
+    progress: bool = False,
 ) -> Explanation:
     """Play episodes with a run's model and record the attention at every step (paper Figure 4).
 
@@ -222,9 +225,14 @@ def explain_run(
     :param episodes: episodes to play; the plot aggregates them.
     :param checkpoint: play the model of this checkpoint (:func:`checkpoint_to_read`): the way to explain a
         run that has not finished.
+    :param gif_stride: the GIF shows every ``gif_stride``-th step (fewer frames, a smaller file).
+    :param gif_size: the GIF's height in pixels.
+    :param progress: show a progress bar while the GIF is written (where it has more than 50 frames).
     """
-    from kgrl.explain import animate_trace, attention_trace, plot_trace, plot_traces, save_trace
+    from kgrl.explain import animate_trace, attention_trace, check_gif_options, plot_trace, plot_traces, save_trace
 
+    if animate:  # before the episodes are played, not after
+        check_gif_options(gif_stride, gif_size)
     run = as_run_dir(run_dir)
     cfg = run.read_config()
     set_threads(cfg.threads)
@@ -267,5 +275,7 @@ def explain_run(
     gif = None
     if animate and traces[0].frames:
         caption = f"{name}, return {traces[0].episode_return:.2f}"
-        gif = animate_trace(traces[0], run.attention("gif"), title=caption)
+        gif = animate_trace(
+            traces[0], run.attention("gif"), title=caption, stride=gif_stride, size=gif_size, progress=progress
+        )
     return Explanation(traces, json_path, plot, gif, note)
