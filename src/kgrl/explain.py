@@ -190,12 +190,13 @@ _GIF_REFERENCE_HEIGHT = 200  # the weights panel's height in pixels at which its
 _GIF_FADE = 0.3  # how much of the plot's colour the steps still to come keep (the rest is white)
 
 
-def _weights_image(trace: AttentionTrace, width: int, height: int, title: str) -> tuple[np.ndarray, Any]:
-    """The weights plot drawn once, as an RGB array, and where its axes lie on it.
+def _weights_image(trace: AttentionTrace, width: int, height: int, title: str) -> tuple[np.ndarray, np.ndarray, Any]:
+    """The weights plot drawn once, as an RGB array, with where its axes lie on it.
 
-    Returns the image and ``(x_first, x_last, top, bottom)``: the pixel columns of the first and last
-    steps and the rows the axes span, so that each frame of the animation can place its cursor and grey
-    out the steps to come without drawing the figure again.
+    Returns the image, a mask of the pixels that fade for the steps to come (inside the axes, outside the
+    legend) and ``(x_first, x_last, top, bottom)``: the pixel columns of the first and last steps and the
+    rows the axes span. Each frame of the animation places its cursor from these, without drawing the
+    figure again.
     """
     import matplotlib
 
@@ -211,11 +212,21 @@ def _weights_image(trace: AttentionTrace, width: int, height: int, title: str) -
         fig.canvas.draw()
         image = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()  # type: ignore[attr-defined]
         (x_first, _), (x_last, _) = ax.transData.transform([(0, 0), (max(len(trace.frames) - 1, 1), 0)])
-        box = ax.bbox
+        axes, legend = ax.bbox, ax.get_legend().get_window_extent()
         plt.close(fig)
     rows = image.shape[0]
-    # Display coordinates start at the bottom left, image rows at the top.
-    return image, (float(x_first), float(x_last), int(rows - box.y1), int(rows - box.y0))
+
+    def rows_cols(box: Any, inset: int) -> tuple[slice, slice]:
+        # Display coordinates start at the bottom left, image rows at the top.
+        return (
+            slice(int(rows - box.y1) + inset, int(rows - box.y0) - inset),
+            slice(int(box.x0) + inset, int(box.x1) - inset),
+        )
+
+    fades = np.zeros(image.shape[:2], dtype=bool)
+    fades[rows_cols(axes, 1)] = True  # inside the spines
+    fades[rows_cols(legend, -1)] = False
+    return image, fades, (float(x_first), float(x_last), int(rows - axes.y1), int(rows - axes.y0))
 
 
 def _fit(frame: np.ndarray, height: int) -> Any:
@@ -265,8 +276,8 @@ def animate_trace(
     out_path = Path(out_path)
     steps = list(range(0, len(trace.frames), stride))
     first = _fit(trace.frames[0], size)
-    plot, (x_first, x_last, top, bottom) = _weights_image(trace, 2 * size, size, title)
-    faded = (plot * _GIF_FADE + 255 * (1 - _GIF_FADE)).astype(np.uint8)
+    plot, fades, (x_first, x_last, top, bottom) = _weights_image(trace, 2 * size, size, title)
+    faded = np.where(fades[..., None], (plot * _GIF_FADE + 255 * (1 - _GIF_FADE)).astype(np.uint8), plot)
     font = ImageFont.load_default(size=max(8, size // 14))
     last = max(len(trace.frames) - 1, 1)
 
@@ -274,7 +285,7 @@ def animate_trace(
         frame = _fit(trace.frames[t], size)
         x = round(x_first + (x_last - x_first) * t / last)
         panel = plot.copy()
-        panel[top:bottom, x + 1 :] = faded[top:bottom, x + 1 :]
+        panel[:, x + 1 :] = faded[:, x + 1 :]
         panel[top:bottom, max(x - 1, 0) : x + 1] = 0  # the cursor, two pixels wide
         canvas = Image.new("RGB", (frame.width + panel.shape[1], size), "white")
         canvas.paste(frame, (0, 0))
