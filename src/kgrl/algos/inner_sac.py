@@ -40,7 +40,7 @@ from stable_baselines3.common.distributions import SquashedDiagGaussianDistribut
 
 from kgrl.algos.base import KGRLAlgorithm
 from kgrl.errors import ConfigError
-from kgrl.policies.sac import MEASURE_INNER, MEASURE_KNOWLEDGE, TRAIN, KGRLSACPolicy
+from kgrl.policies.sac import MEASURE_INNER, MEASURE_KNOWLEDGE, TRAIN, KGRLSACPolicy, target_entropy_value
 
 
 class InnerPolicySAC(KGRLAlgorithm, SAC):
@@ -98,10 +98,7 @@ class InnerPolicySAC(KGRLAlgorithm, SAC):
                 "use KGRLSACPolicy, or plain SAC for a policy without knowledge"
             )
         dim = int(np.prod(self.action_space.shape))  # type: ignore[arg-type]
-        if self.inner_target_entropy == "auto":
-            self._inner_target = -float(dim)
-        else:
-            self._inner_target = float(self.inner_target_entropy)
+        self._inner_target = target_entropy_value(self.inner_target_entropy, self.action_space)  # type: ignore[arg-type]
         init = float(np.log(self.inner_ent_coef_init))
         self.inner_log_ent_coef = th.full((1,), init, device=self.device).requires_grad_(True)
         self.inner_ent_coef_optimizer = th.optim.Adam([self.inner_log_ent_coef], lr=self.lr_schedule(1))

@@ -41,6 +41,11 @@ ENTROPY_OF = ("mixture", "inner")
 TRAIN, MEASURE_INNER, MEASURE_KNOWLEDGE = 0, 1, 2
 
 
+def target_entropy_value(target_entropy: float | str, action_space: gym.spaces.Box) -> float:
+    """A target entropy as a number: ``"auto"`` is ``-dim(A)``, as SB3's SAC resolves its own (``_setup_model``)."""
+    return -float(np.prod(action_space.shape)) if target_entropy == "auto" else float(target_entropy)
+
+
 def check_entropy_of(entropy_of: str) -> str:
     """``entropy_of`` itself, or a :class:`~kgrl.errors.ConfigError` naming the choices."""
     if entropy_of not in ENTROPY_OF:
@@ -146,8 +151,7 @@ class KGRLActor(Actor):
         self.attention_entropy = attention_entropy
         self.entropy_of = entropy_of
         self.target_entropy = target_entropy
-        # SB3's SAC resolves its own "auto" the same way (sac.py, _setup_model).
-        self._target = -float(np.prod(action_space.shape)) if target_entropy == "auto" else float(target_entropy)
+        self._target = target_entropy_value(target_entropy, action_space)
         # Which components may act when the actor acts, beyond the head's mask (leave_out_when_acting,
         # acting_rows): kgrl.algos.InnerPolicySAC's handover sets them, the policy itself never does.
         self._acting_left_out: frozenset[str] = frozenset()
