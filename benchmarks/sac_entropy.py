@@ -13,6 +13,9 @@ Tasks, each with a knowledge that solves it alone:
 - ``pendulum``: Pendulum-v1 with ``pendulum_swing_up`` (:mod:`kgrl.knowledge.classic`: energy shaping, then
   PD near the top), SAC
   as rl-zoo3 runs Pendulum (lr 1e-3, gamma 0.99; the SAC preset otherwise);
+- ``lunarlander``: LunarLanderContinuous-v3 with ``lunar_lander_land`` (:mod:`kgrl.knowledge.classic`: PD on
+  a lean and a glide path), SAC as rl-zoo3 runs LunarLanderContinuous (lr 7.3e-4, tau 0.01, gamma 0.99;
+  the SAC preset's 1,000 warm-up steps and 256x256 networks), a task the issue's own report used;
 - ``fetchreach``: FetchReach-v4 with the preset (``move_to_goal``, HER, inner_sac and the handover).
 
 Variants, each on top of the task's preset:
@@ -53,6 +56,7 @@ from kgrl.machine import cpu_model
 from kgrl.policies import AttentionPolicy
 
 PENDULUM_RULE = "pendulum_swing_up"  # kgrl.knowledge.classic
+LANDER_RULE = "lunar_lander_land"  # kgrl.knowledge.classic
 
 
 TASKS: dict[str, dict[str, Any]] = {
@@ -71,6 +75,16 @@ TASKS: dict[str, dict[str, Any]] = {
         "knowledge": [PENDULUM_RULE],
         "overrides": {"algo_kwargs": {"learning_rate": 1e-3, "gamma": 0.99}},
         "steps": 50_000,
+        "every": 2_000,
+    },
+    "lunarlander": {
+        "env": "LunarLanderContinuous-v3",
+        "knowledge": [LANDER_RULE],
+        "overrides": {
+            "algo_kwargs": {"learning_rate": 7.3e-4, "tau": 0.01, "gamma": 0.99},
+            "policy_kwargs": {"net_arch": [256, 256]},
+        },
+        "steps": 30_000,
         "every": 2_000,
     },
     "fetchreach": {
@@ -236,7 +250,9 @@ def targets(cells: list[dict[str, Any]]) -> list[dict[str, Any]]:
             "alpha_bounded": bool(ALPHA_BOUNDS[0] <= lo and hi <= ALPHA_BOUNDS[1]),
             "final_return": [c["curve"][-1]["return"] for c in cs],
         }
-        if task == "mountaincar":
+        if variant == "sac":
+            pass  # plain SAC: the baseline the knowledge variants are compared with, no target of its own
+        elif task == "mountaincar":
             late = [p["return"] for c in cs for p in c["curve"] if p["steps"] >= 10_000]
             row["min_return_from_10k"] = min(late) if late else None
             row["target"] = "greedy >= 90 at every evaluation from 10k steps"
@@ -254,6 +270,15 @@ def targets(cells: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "greedy within 10% of the controller's return (each seed's own) at every evaluation from 20k"
             )
             row["met"] = bool(gaps) and min(gaps) >= 0
+        elif task == "lunarlander":
+            # Each seed's last evaluation against 70% of the controller alone, and the mean against plain SAC's.
+            finals = [c["curve"][-1]["return"] for c in cs]
+            bars = [c["knowledge_alone_return"] - 0.3 * abs(c["knowledge_alone_return"]) for c in cs]
+            sac = [c["curve"][-1]["return"] for c in cells if c["task"] == task and c["variant"] == "sac"]
+            row["controller_return"] = [c["knowledge_alone_return"] for c in cs]
+            row["sac_final_return"] = sac
+            row["target"] = "last greedy return >= 70% of the controller's (each seed's own), mean ahead of plain SAC's"
+            row["met"] = all(f >= b for f, b in zip(finals, bars)) and bool(sac) and np.mean(finals) > np.mean(sac)
         elif task == "fetchreach":
             at = [p["success"] for c in cs for p in c["curve"] if p["steps"] == 20_000]
             row["success_at_20k"] = at

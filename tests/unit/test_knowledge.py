@@ -314,3 +314,24 @@ def test_the_pendulum_controller_swings_up_and_holds_and_names_a_wrong_observati
     assert float(log_std.max()) == -1.0
     with pytest.raises(KnowledgeOutputError, match="Pendulum-v1"):
         k(th.zeros(2, 4))
+
+
+def test_the_lunar_lander_controller_lands_and_names_a_wrong_observation():
+    import gymnasium as gym
+    import numpy as np
+
+    k = get_knowledge("lunar_lander_land")
+    env = gym.make_vec("LunarLanderContinuous-v3", num_envs=4, vectorization_mode="sync")
+    obs, _ = env.reset(seed=0)
+    total, done = np.zeros(4), np.zeros(4, dtype=bool)
+    while not done.all():
+        mean, log_std = k(th.as_tensor(obs))
+        obs, reward, terminated, truncated, _ = env.step(mean.numpy())
+        total += np.where(done, 0.0, reward)
+        done |= terminated | truncated
+    env.close()
+    # Gymnasium counts 200 as solved; random actions score about -200, a crash -100 at the end alone.
+    assert np.all(total > 200), total
+    assert float(log_std.max()) == -1.0
+    with pytest.raises(KnowledgeOutputError, match="LunarLanderContinuous-v3"):
+        k(th.zeros(2, 3))

@@ -1,8 +1,9 @@
-"""A controller for a classic-control task outside the paper, registered as knowledge by name.
+"""Controllers for continuous-control tasks outside the paper, registered as knowledge by name.
 
-``pendulum_swing_up`` solves Gymnasium's Pendulum-v1 alone. It is the kind of knowledge the paper's
-method is for on continuous actions: a hand-written controller, given to SAC-KGRL as a Gaussian around
-its torque (log-std -1, as the paper's Fetch rules, A.2.2).
+``pendulum_swing_up`` solves Gymnasium's Pendulum-v1 alone, and ``lunar_lander_land`` its
+LunarLanderContinuous-v3. They are the kind of knowledge the paper's method is for on continuous actions:
+hand-written controllers, given to SAC-KGRL as a Gaussian around their action (log-std -1, as the paper's
+Fetch rules, A.2.2).
 """
 
 from __future__ import annotations
@@ -41,3 +42,37 @@ def pendulum_swing_up(obs: Obs) -> tuple[th.Tensor, th.Tensor]:
     pd = (-(_KP * angle + _KD * velocity)).clamp(-_MAX_TORQUE, _MAX_TORQUE)
     torque = th.where(cos > _NEAR_TOP_COS, pd, along * _MAX_TORQUE).unsqueeze(1).to(obs.dtype)
     return torque, th.full_like(torque, -1.0)
+
+
+# LunarLanderContinuous-v3 (gymnasium's box2d/lunar_lander.py): the observation is the lander's x and y
+# (0 at the pad), its velocities, its angle and angular velocity, and a contact flag for each leg. Action 0
+# is the main engine (off below 0, half to full throttle from 0 to 1), action 1 the side engines (off
+# within +-0.5; the sign turns the lander). Two PD loops: the angle tracks a lean towards the pad, bounded
+# so the main engine still holds the lander up, and the height tracks a glide path that stays higher the
+# farther the lander is from the pad. Once a leg touches, only the descent is damped.
+_LEAN_PER_OFFSET, _LEAN_PER_SPEED, _MAX_LEAN = 0.6, 1.2, 0.35
+_GLIDE_SLOPE = 0.5
+_KP_ANGLE, _KD_ANGLE = 0.6, 1.2
+_KP_HEIGHT, _KD_HEIGHT = 0.6, 0.6
+_ENGINE_GAIN = 15.0
+
+
+@knowledge("lunar_lander_land", kind="gaussian", action_dim=2)
+def lunar_lander_land(obs: Obs) -> tuple[th.Tensor, th.Tensor]:
+    """Land LunarLanderContinuous-v3 on the pad: PD on a lean towards the pad and on a glide path, then damp
+    the descent once a leg touches. Log-std -1."""
+    if not isinstance(obs, th.Tensor) or obs.shape[-1] != 8:
+        got = "a dict" if isinstance(obs, dict) else f"{obs.shape[-1]} dims"
+        raise KnowledgeOutputError(
+            f"knowledge 'lunar_lander_land' reads LunarLanderContinuous-v3's 8-dim observation, got {got}; "
+            "give it to an agent on LunarLanderContinuous-v3"
+        )
+    x, y, vx, vy, angle, spin = (obs[:, i] for i in range(6))
+    landed = (obs[:, 6] > 0.5) | (obs[:, 7] > 0.5)
+    lean = (_LEAN_PER_OFFSET * x + _LEAN_PER_SPEED * vx).clamp(-_MAX_LEAN, _MAX_LEAN)
+    turn = _KP_ANGLE * (lean - angle) - _KD_ANGLE * spin
+    lift = _KP_HEIGHT * (_GLIDE_SLOPE * x.abs() - y) - _KD_HEIGHT * vy
+    turn = th.where(landed, th.zeros_like(turn), turn)
+    lift = th.where(landed, -_KD_HEIGHT * vy, lift)
+    action = th.stack([_ENGINE_GAIN * lift - 1.0, -_ENGINE_GAIN * turn], dim=1).clamp(-1.0, 1.0).to(obs.dtype)
+    return action, th.full_like(action, -1.0)
