@@ -30,6 +30,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.buffers import DictRolloutBuffer, RolloutBuffer
 
 from kgrl.algos.base import KGRLAlgorithm
+from kgrl.algos.ppo_update import PPOUpdate
 from kgrl.policies.core import KGRLHead, KnowledgeSetMixin
 
 CHUNK = 4096  # states per knowledge call when the buffer computes its outputs
@@ -97,11 +98,14 @@ class DictKnowledgeRolloutBuffer(_KnowledgeOnce, DictRolloutBuffer):
         return {k: self.to_torch(v[start:stop]) for k, v in self.observations.items()}
 
 
-class KGRLPPO(KGRLAlgorithm, PPO):
+class KGRLPPO(KGRLAlgorithm, PPOUpdate, PPO):
     """SB3's ``PPO`` whose rollout buffer computes each knowledge once per collected state (see the
     module), and which collects its rollouts in ``torch.inference_mode`` (SB3's ``no_grad`` also keeps
     autograd's version counters; the values are the same). Takes every argument of ``PPO``; with a
     policy that has no knowledge head (method ``rl``) it is plain PPO.
+
+    Also takes torch-ac's semantics as options (:class:`~kgrl.algos.ppo_update.PPOUpdate`): ``value_loss``,
+    ``init`` and ``bootstrap_truncated``; by default the update is SB3's ``PPO.train`` itself.
 
     :param compile_rollouts: act in the rollouts with ``torch.compile`` of the policy's forward pass
         (compiled at the first rollout, which takes a while; not saved with the model). The compiled kernels

@@ -24,7 +24,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3 import A2C, PPO
@@ -34,6 +33,7 @@ from stable_baselines3.common.utils import explained_variance
 from torch.nn import functional as F
 
 from kgrl.algos.base import DEFAULT_BC_COEF, KGRLAlgorithm, KnowledgeCloning
+from kgrl.algos.ppo_update import PPOUpdate
 from kgrl.errors import ConfigError
 from kgrl.knowledge.base import Knowledge, as_policy
 from kgrl.knowledge.resolve import as_one, spec_names
@@ -125,80 +125,21 @@ def _entropy_loss(entropy: th.Tensor | None, log_prob: th.Tensor) -> th.Tensor:
     return -th.mean(-log_prob) if entropy is None else -th.mean(entropy)
 
 
-class PPOBC(KGRLAlgorithm, OnPolicyBCMixin, PPO):
-    """SB3's ``PPO`` plus ``c_BC * KL(pi || pi_KG)`` (PPO-BC, paper eq. 5).
+class PPOBC(KGRLAlgorithm, OnPolicyBCMixin, PPOUpdate, PPO):
+    """SB3's ``PPO`` plus ``c_BC * KL(pi || pi_KG)`` (PPO-BC, paper eq. 5) in each minibatch's loss.
 
-    Takes every argument of ``PPO``, and ``bc_knowledge`` and ``bc_coef`` (:class:`OnPolicyBCMixin`).
+    Takes every argument of ``PPO``, ``bc_knowledge`` and ``bc_coef`` (:class:`OnPolicyBCMixin`), and
+    torch-ac's semantics as options (:class:`~kgrl.algos.ppo_update.PPOUpdate`).
     """
 
     kgrl_algo = "ppo_bc"
 
-    def train(self) -> None:
-        """PPO's clipped update (SB3's, term for term) with the BC term in each minibatch's loss."""
-        self.policy.set_training_mode(True)
-        self._update_learning_rate(self.policy.optimizer)
-        clip_range = self.clip_range(self._current_progress_remaining)  # type: ignore[operator]
-        clip_range_vf = None if self.clip_range_vf is None else self.clip_range_vf(self._current_progress_remaining)  # type: ignore[operator]
-        logs: dict[str, list[float]] = {k: [] for k in ("entropy", "pg", "value", "bc", "clip", "kl")}
-        loss = th.zeros(())
-        stop = False
-        for _epoch in range(self.n_epochs):
-            logs["kl"] = []  # SB3 logs the last epoch's
-            for batch in self.rollout_buffer.get(self.batch_size):
-                actions = batch.actions.long().flatten()
-                values, log_prob, entropy, probs = self._evaluate(batch.observations, actions)
-                values = values.flatten()
-                advantages = batch.advantages
-                if self.normalize_advantage and len(advantages) > 1:
-                    advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
-                log_ratio = log_prob - batch.old_log_prob
-                ratio = th.exp(log_ratio)
-                clipped = th.clamp(ratio, 1 - clip_range, 1 + clip_range)
-                policy_loss = -th.min(advantages * ratio, advantages * clipped).mean()
-                if clip_range_vf is not None:
-                    values = batch.old_values + th.clamp(values - batch.old_values, -clip_range_vf, clip_range_vf)
-                value_loss = F.mse_loss(batch.returns, values)
-                entropy_loss = _entropy_loss(entropy, log_prob)
-                bc_loss = self.bc_loss(batch.observations, probs)
-                loss = policy_loss + self.ent_coef * entropy_loss + self.vf_coef * value_loss + self.bc_coef * bc_loss
-                with th.no_grad():
-                    approx_kl = float(th.mean((ratio - 1) - log_ratio))
-                for key, value in (
-                    ("entropy", entropy_loss),
-                    ("pg", policy_loss),
-                    ("value", value_loss),
-                    ("bc", bc_loss),
-                ):
-                    logs[key].append(float(value.item()))
-                logs["clip"].append(float(th.mean((th.abs(ratio - 1) > clip_range).float())))
-                logs["kl"].append(approx_kl)
-                if self.target_kl is not None and approx_kl > 1.5 * self.target_kl:
-                    stop = True  # SB3's early stop: this minibatch is not applied
-                    if self.verbose >= 1:
-                        print(f"Early stopping at step {_epoch} due to reaching max kl: {approx_kl:.2f}")
-                    break
-                self.policy.optimizer.zero_grad()
-                loss.backward()
-                th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
-                self.policy.optimizer.step()
-            self._n_updates += 1
-            if stop:
-                break
-        buffer = self.rollout_buffer
-        self.logger.record("train/entropy_loss", np.mean(logs["entropy"]))
-        self.logger.record("train/policy_gradient_loss", np.mean(logs["pg"]))
-        self.logger.record("train/value_loss", np.mean(logs["value"]))
-        self.logger.record("train/bc_loss", np.mean(logs["bc"]))
-        self.logger.record("train/approx_kl", np.mean(logs["kl"]))
-        self.logger.record("train/clip_fraction", np.mean(logs["clip"]))
-        self.logger.record("train/loss", float(loss.item()))
-        self.logger.record(
-            "train/explained_variance", explained_variance(buffer.values.flatten(), buffer.returns.flatten())
-        )
-        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        self.logger.record("train/clip_range", clip_range)
-        if clip_range_vf is not None:
-            self.logger.record("train/clip_range_vf", clip_range_vf)
+    def evaluate_minibatch(self, observations: PyTorchObs, actions: th.Tensor) -> tuple[Any, Any, Any, Any]:
+        return self._evaluate(observations, actions)
+
+    def extra_loss(self, observations: PyTorchObs, extra: Any) -> tuple[th.Tensor, dict[str, float]]:
+        bc_loss = self.bc_loss(observations, extra)
+        return self.bc_coef * bc_loss, {"bc_loss": float(bc_loss.item())}
 
 
 class A2CBC(KGRLAlgorithm, OnPolicyBCMixin, A2C):
