@@ -37,7 +37,9 @@ def discrete_mixtures(draw):
     inner = draw(tensor((b, a)))
     scores = draw(tensor((b, 1 + n)))
     # Knowledge probabilities: random non-negative rows (exact zeros and one-hots included), normalised.
-    raw = draw(tensor((b, n, a), st.sampled_from([0.0, 0.0, 1.0, 1e-30, 0.5, 3.0, 1e4])))
+    # 1e-30 as float32 holds it: hypothesis refuses an element that float32 would round.
+    tiny = float(np.float32(1e-30))
+    raw = draw(tensor((b, n, a), st.sampled_from([0.0, 0.0, 1.0, tiny, 0.5, 3.0, 1e4])))
     raw[..., 0] += (raw.sum(-1) == 0).float()  # a row of zeros is no distribution: give it one action
     knowledge = raw / raw.sum(-1, keepdim=True)
     return KGRLCategoricalDistribution(a).proba_distribution(inner, scores, knowledge)
@@ -112,7 +114,7 @@ def test_kgrl_head_on_random_minigrid_views(images, beta, temperature):
 raw_values = arrays(
     np.float32,
     st.tuples(st.integers(0, 5), st.integers(0, 5)),
-    elements=st.one_of(st.integers(-2, 2), st.sampled_from([0.25, 0.5, 1 / 3]), st.floats(width=32)),
+    elements=st.one_of(st.integers(-2, 2), st.sampled_from([0.25, 0.5, float(np.float32(1 / 3))]), st.floats(width=32)),
 ).map(th.from_numpy)
 outputs = st.one_of(
     st.tuples(raw_values, st.sampled_from([th.float32, th.float64, th.int64, th.bool, th.uint8])).map(
