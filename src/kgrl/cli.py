@@ -35,8 +35,10 @@ def _knowledge_list(text: str) -> list[str]:
 TRAIN_FLAGS = (
     "env",
     "algo",
+    "profile",
     "method",
     "knowledge",
+    "with_source_knowledge",
     "regulations",
     "timesteps",
     "seed",
@@ -44,6 +46,8 @@ TRAIN_FLAGS = (
     "vec_env",
     "view_size",
     "goal_scale",
+    "time_feature",
+    "ppo_semantics",
     "inner_sac",
     "handover",
     "attention_entropy",
@@ -212,6 +216,7 @@ def _add_knowledge(sub: argparse._SubParsersAction) -> None:
 
 
 def _add_reproduce(sub: argparse._SubParsersAction) -> None:
+    from kgrl.experiments.config import PROFILES
     from kgrl.reproduce.spec import EXPERIMENTS
 
     p = sub.add_parser(
@@ -243,6 +248,13 @@ def _add_reproduce(sub: argparse._SubParsersAction) -> None:
         metavar="ADDRESS",
         help="run the cells as Ray tasks, one CPU each: on a local Ray, or the cluster at ADDRESS (pip install "
         "'kgrl[ray]')",
+    )
+    p.add_argument(
+        "--profile",
+        choices=PROFILES,
+        default="kgrl",
+        help="kgrl (kgrl's defaults) or paper (the paper's method with the authors' settings); each profile's "
+        "cells have run directories of their own, and their reports say which (default: kgrl)",
     )
     p.add_argument("--out", default="runs/reproduce", help="where the runs and sweep records go (runs/reproduce)")
     p.add_argument("--list", action="store_true", help="list the cells and their run directories; run nothing")
@@ -455,7 +467,10 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     plan = []
     for exp in experiments:
         try:
-            plan.append((exp, expand(exp, out, seeds=args.seeds, budget_scale=args.budget_scale, only=args.only)))
+            tasks = expand(
+                exp, out, seeds=args.seeds, budget_scale=args.budget_scale, only=args.only, profile=args.profile
+            )
+            plan.append((exp, tasks))
         except KgrlError:
             if args.experiment != "all":
                 raise  # with `all`, --only may match the cells of some experiments only
@@ -485,7 +500,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         finally:  # what ran is recorded, whatever stopped the sweep
             seeds = args.seeds
             for exp, tasks in plan:
-                path = record_sweep(out, exp, tasks, outcomes, args.budget_scale, seeds or exp.seeds, command_line())
+                path = record_sweep(
+                    out, exp, tasks, outcomes, args.budget_scale, seeds or exp.seeds, command_line(), args.profile
+                )
             print(f"recorded {path.parent}; make the tables and figures with `kgrl report {out}`")
     failed = [o for o in outcomes if o.status in UNFINISHED]
     for o in failed:

@@ -81,12 +81,14 @@ class EnvSpec:
     :param view_size: MiniGrid only: side of the agent's square view (odd, >= 3).
     :param goal_scale: Fetch only: multiplies the goal sampling range (paper Figure 7).
     :param max_episode_steps: override the time limit (None: the env's own).
+    :param time_feature: append the remaining time of the episode (:class:`TimeFeature`).
     """
 
     env_id: str
     view_size: int = 7
     goal_scale: float = 1.0
     max_episode_steps: int | None = None
+    time_feature: bool = False
 
 
 class ImageIndexObs(gym.ObservationWrapper):
@@ -184,9 +186,60 @@ def check_env_id(env_id: str) -> None:
         raise EnvNotFoundError(f"unknown env '{env_id}'{hint}")
 
 
+class TimeFeature(gym.Wrapper):
+    """The observation with one more entry, the episode's remaining time ``1 - t / T`` (``T``: the time limit),
+    last in the vector (for a dict observation, last in its ``observation`` entry).
+
+    The authors' Fetch configs wrap every env so (sb3-contrib's ``TimeFeatureWrapper``): without it, a state
+    near the time limit looks like one at the start, though its value is not the same. Being last, it moves
+    no index the rules read.
+    """
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        limit = env.spec.max_episode_steps if env.spec is not None else None
+        if not limit:
+            raise ValueError(f"time_feature needs an env with a time limit; '{env.spec and env.spec.id}' has none")
+        self._limit, self._t = int(limit), 0
+        space = env.observation_space
+        inner = space["observation"] if isinstance(space, gym.spaces.Dict) else space
+        if not isinstance(inner, gym.spaces.Box) or len(inner.shape) != 1:
+            raise ValueError(f"time_feature appends to a flat Box observation, got {inner}")
+        wider = gym.spaces.Box(
+            np.append(inner.low, 0.0).astype(inner.dtype),
+            np.append(inner.high, 1.0).astype(inner.dtype),
+            dtype=inner.dtype,
+        )
+        if isinstance(space, gym.spaces.Dict):
+            self.observation_space = gym.spaces.Dict({**space.spaces, "observation": wider})
+        else:
+            self.observation_space = wider
+
+    def _with_time(self, obs: Any) -> Any:
+        feature = 1.0 - self._t / self._limit
+        if isinstance(obs, dict):
+            return {**obs, "observation": np.append(obs["observation"], feature).astype(obs["observation"].dtype)}
+        return np.append(obs, feature).astype(obs.dtype)
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        self._t = 0
+        obs, info = self.env.reset(**kwargs)
+        return self._with_time(obs), info
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        self._t += 1
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return self._with_time(obs), reward, terminated, truncated, info
+
+
 def make_single_env(spec: EnvSpec | str, render_mode: str | None = None) -> gym.Env:
     """One environment, wrapped as kgrl's policies and rules expect."""
     spec = EnvSpec(spec) if isinstance(spec, str) else spec
+    env = _make_single_env(spec, render_mode)
+    return TimeFeature(env) if spec.time_feature else env
+
+
+def _make_single_env(spec: EnvSpec, render_mode: str | None) -> gym.Env:
     check_env_id(spec.env_id)
     kwargs: dict[str, Any] = {"render_mode": render_mode}
     if spec.max_episode_steps is not None:

@@ -37,6 +37,13 @@ ACTIVATIONS = {"tanh": th.nn.Tanh, "relu": th.nn.ReLU, "elu": th.nn.ELU, "leaky_
 EVAL_SEED_OFFSET = 10_000  # evaluation envs never share seeds with training envs
 CURVE_SEED_OFFSET = 30_000  # the evaluations during training (--eval-every): seeds of their own too
 DEMO_SEED = 20_000  # SAC-BC's demonstrations: one env seed for every run, apart from training and evaluation
+# ppo_semantics torch_ac as kgrl's PPO options (kgrl.algos.ppo_update); the hyperparameters are the presets'.
+TORCH_AC_PPO = {
+    "normalize_advantage": False,
+    "value_loss": "torch_ac",
+    "init": "rl_starter",
+    "bootstrap_truncated": False,
+}
 
 
 def set_threads(threads: int) -> None:
@@ -47,7 +54,7 @@ def set_threads(threads: int) -> None:
 
 
 def env_spec(cfg: RunConfig, env_id: str | None = None) -> EnvSpec:
-    return EnvSpec(env_id or cfg.env, view_size=cfg.view_size, goal_scale=cfg.goal_scale)
+    return EnvSpec(env_id or cfg.env, view_size=cfg.view_size, goal_scale=cfg.goal_scale, time_feature=cfg.time_feature)
 
 
 def policy_kwargs_for(cfg: RunConfig, observation_space: gym.Space) -> dict[str, Any]:
@@ -117,6 +124,9 @@ def algo_kwargs_for(cfg: RunConfig, env: Any) -> dict[str, Any]:
     if cfg.method == "bc":
         return {}  # KnowledgeOnlyAgent: nothing to set
     kwargs = sac_algo_kwargs(cfg.algo_kwargs, env) if cfg.algo == "sac" else dict(cfg.algo_kwargs)
+    if cfg.ppo_semantics == "torch_ac":
+        for key, value in TORCH_AC_PPO.items():
+            kwargs.setdefault(key, value)
     if cfg.method == "rl+bc":
         kwargs.update(bc_knowledge=list(cfg.knowledge), bc_coef=cfg.bc_coef, **demo_kwargs(cfg))
     if uses_inner_sac(cfg) and cfg.handover > 0:
@@ -159,6 +169,8 @@ def algo_name(cfg: RunConfig) -> str:
         return algos.InnerPolicySAC.kgrl_algo
     if cfg.method == "kgrl" and cfg.algo == "ppo":
         return algos.KGRLPPO.kgrl_algo  # each knowledge computed once per collected state, not once per epoch
+    if cfg.algo == "ppo" and cfg.ppo_semantics != "sb3":
+        return algos.KGRLPPO.kgrl_algo  # torch-ac's semantics are its options; without knowledge it is plain PPO
     return cfg.algo
 
 

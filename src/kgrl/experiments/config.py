@@ -19,6 +19,8 @@ ALGOS = ("ppo", "a2c", "sac")
 METHODS = ("kgrl", "rl", "bc", "rl+bc", "a2t", "kogun")
 DISCRETE_ONLY_METHODS = ("a2t", "kogun")  # the authors' fusion baselines: PPO or A2C on discrete actions
 DEFAULT_ENV = "MiniGrid-DoorKey-5x5-v0"  # what `kgrl train` trains with no --env (its preset: PPO-KGRL, 3 rules)
+PROFILES = ("kgrl", "paper")  # paper: presets/paper.yml on top of the presets (docs/differences.md)
+PPO_SEMANTICS = ("sb3", "torch_ac")
 
 
 @dataclasses.dataclass
@@ -27,6 +29,13 @@ class RunConfig:
 
     env: str = dataclasses.field(default=DEFAULT_ENV, metadata={"help": "Gymnasium env id"})
     algo: str = dataclasses.field(default="ppo", metadata={"help": "algorithm", "choices": ALGOS})
+    profile: str = dataclasses.field(
+        default="kgrl",
+        metadata={
+            "help": "kgrl (kgrl's defaults) or paper (the paper's method with the authors' published settings)",
+            "choices": PROFILES,
+        },
+    )
     method: str = dataclasses.field(
         default="kgrl",
         metadata={
@@ -41,6 +50,13 @@ class RunConfig:
             "help": "knowledge: registered names, module:function, or combinations a+b (first suggestion) and "
             "a|b (union of masks)",
             "default_text": "the env's preset",
+        },
+    )
+    with_source_knowledge: bool = dataclasses.field(
+        default=False,
+        metadata={
+            "help": "an exported agent in the knowledge brings the knowledge it was trained with, each under the key "
+            "it learned (the paper's reuse, Figure 5)"
         },
     )
     regulations: list[str] = dataclasses.field(
@@ -66,6 +82,13 @@ class RunConfig:
     )
     view_size: int = dataclasses.field(default=7, metadata={"help": "MiniGrid agent view size (odd, >= 3)"})
     goal_scale: float = dataclasses.field(default=1.0, metadata={"help": "Fetch goal-range scale (paper Figure 7)"})
+    time_feature: bool = dataclasses.field(
+        default=False,
+        metadata={
+            "help": "append the episode's remaining time, 1 - t/T, to the observation (as the authors' Fetch configs)",
+            "default_text": "the preset's",
+        },
+    )
     eval_episodes: int = dataclasses.field(default=100, metadata={"help": "evaluation episodes after training"})
     eval_every: int = dataclasses.field(
         default=0,
@@ -115,6 +138,15 @@ class RunConfig:
             "help": "SAC-KGRL: the entropy SAC's temperature is tuned on, the whole mixture's (the paper's) or the "
             "inner policy's (kgrl's, which stays bounded while a knowledge acts)",
             "choices": ENTROPY_OF,
+            "default_text": "the preset's",
+        },
+    )
+    ppo_semantics: str = dataclasses.field(
+        default="sb3",
+        metadata={
+            "help": "PPO's update: SB3's, or torch-ac's as the paper's (no advantage normalisation, torch-ac's value "
+            "clip, rl-starter-files' initialisation, time-limit ends not bootstrapped)",
+            "choices": PPO_SEMANTICS,
             "default_text": "the preset's",
         },
     )
@@ -187,6 +219,14 @@ class RunConfig:
     def validate(self, where: str = "config") -> None:
         if self.algo not in ALGOS:
             raise ConfigError(f"{where}: algo must be one of {', '.join(ALGOS)}, got '{self.algo}'")
+        if self.profile not in PROFILES:
+            raise ConfigError(f"{where}: profile must be one of {', '.join(PROFILES)}, got '{self.profile}'")
+        if self.ppo_semantics not in PPO_SEMANTICS:
+            raise ConfigError(
+                f"{where}: ppo_semantics must be one of {', '.join(PPO_SEMANTICS)}, got '{self.ppo_semantics}'"
+            )
+        if self.ppo_semantics != "sb3" and self.algo != "ppo":
+            raise ConfigError(f"{where}: ppo_semantics {self.ppo_semantics} is PPO's update; it needs algo ppo")
         if self.method not in METHODS:
             raise ConfigError(f"{where}: method must be one of {', '.join(METHODS)}, got '{self.method}'")
         positive = (
@@ -264,17 +304,31 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
     return data
 
 
-def preset(algo: str, env_id: str) -> dict[str, Any]:
-    """The preset for ``algo`` on ``env_id``: ``default``, then matching glob patterns, then the env's own."""
-    if algo not in ALGOS:
-        raise ConfigError(f"algo must be one of {', '.join(ALGOS)}, got '{algo}'")
-    text = resources.files("kgrl.experiments").joinpath("presets").joinpath(f"{algo}.yml").read_text()
-    table = yaml.safe_load(text)
+def _lookup(table: dict[str, Any], env_id: str) -> dict[str, Any]:
+    """``default``, then the glob patterns that match ``env_id``, then its own entry."""
     merged = dict(table.get("default", {}))
     for pattern, entry in table.items():
         if pattern not in ("default", env_id) and any(c in pattern for c in "*?[") and fnmatch(env_id, pattern):
             merged = _deep_merge(merged, entry)
     return _deep_merge(merged, table.get(env_id, {}))
+
+
+def _preset_file(name: str) -> dict[str, Any]:
+    return yaml.safe_load(resources.files("kgrl.experiments").joinpath("presets").joinpath(name).read_text()) or {}
+
+
+def preset(algo: str, env_id: str, profile: str = "kgrl") -> dict[str, Any]:
+    """The preset for ``algo`` on ``env_id``: ``default``, then matching glob patterns, then the env's own;
+    for the ``paper`` profile, ``presets/paper.yml``'s entries for the algo, looked up the same way, on top."""
+    if algo not in ALGOS:
+        raise ConfigError(f"algo must be one of {', '.join(ALGOS)}, got '{algo}'")
+    if profile not in PROFILES:
+        raise ConfigError(f"profile must be one of {', '.join(PROFILES)}, got '{profile}'")
+    merged = _lookup(_preset_file(f"{algo}.yml"), env_id)
+    if profile == "paper":
+        merged = _deep_merge(merged, _lookup(_preset_file("paper.yml").get(algo, {}), env_id))
+        merged["profile"] = "paper"
+    return merged
 
 
 def resolve_config(
@@ -290,11 +344,16 @@ def resolve_config(
     overrides = {k: v for k, v in (overrides or {}).items() if v is not None}
     env_id = env or overrides.get("env") or file_data.get("env") or RunConfig.env
     algo_name = algo or overrides.get("algo") or file_data.get("algo") or RunConfig.algo
-    merged = _deep_merge(preset(algo_name, env_id), file_data)
+    profile = overrides.get("profile") or file_data.get("profile") or RunConfig.profile
+    merged = _deep_merge(preset(algo_name, env_id, profile), file_data)
     merged = _deep_merge(merged, overrides)
     merged["env"], merged["algo"] = env_id, algo_name
     if merged.get("method") == "rl":
         merged["knowledge"] = []
+    if merged.get("with_source_knowledge") and merged.get("knowledge"):
+        from kgrl.knowledge.resolve import with_source_knowledge
+
+        merged["knowledge"] = with_source_knowledge(merged["knowledge"])
     if merged.get("method") != "kgrl":
         merged["inner_sac"] = False  # SAC-KGRL's own; the Fetch presets turn it on for method kgrl
     if not merged.get("inner_sac"):

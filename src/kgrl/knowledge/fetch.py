@@ -11,6 +11,9 @@ batch first, not normalised). ``observation`` is laid out as documented by Gymna
   object rotation and velocities, gripper velocities. In modified Reach the relative position is zero,
   so the "object" is always in hand and KG1 always acts, as in plain Reach.
 
+With ``time_feature`` (the ``paper`` profile), one more entry, the remaining time, comes last: 11 and
+26 dims, the same indices.
+
 ``desired_goal`` (3 dims) is the goal position; SAC with HER relabels it, and the rules read whatever
 goal the observation carries, so relabelled transitions get relabelled suggestions.
 
@@ -44,12 +47,13 @@ def _parts(obs: Obs, who: str) -> tuple[th.Tensor, th.Tensor, th.Tensor | None, 
             "build the env with kgrl.envs.make_env('FetchReach-v4') or a Fetch PickAndPlace id"
         )
     o, goal = obs["observation"], obs["desired_goal"]
-    if o.shape[-1] == 10:
+    if o.shape[-1] in (10, 11):  # 11: the time feature last
         return o[:, 0:3], goal, None, o[:, 3:4]
-    if o.shape[-1] == 25:
+    if o.shape[-1] in (25, 26):
         return o[:, 0:3], goal, o[:, 6:9], o[:, 9:10]
     raise KnowledgeOutputError(
-        f"knowledge '{who}' expects a 10-dim (Reach) or 25-dim (PickAndPlace) Fetch observation, got {o.shape[-1]} dims"
+        f"knowledge '{who}' expects a 10-dim (Reach) or 25-dim (PickAndPlace) Fetch observation, or either with "
+        f"the time feature, got {o.shape[-1]} dims"
     )
 
 

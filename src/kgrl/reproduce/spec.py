@@ -257,13 +257,15 @@ def matches(cell: Cell, pattern: str) -> bool:
     return any(fnmatch(n, pattern) or pattern in n for n in names)
 
 
-def cell_training(exp: Experiment, cell: Cell, budget_scale: float) -> dict[str, Any]:
+def cell_training(exp: Experiment, cell: Cell, budget_scale: float, profile: str = "kgrl") -> dict[str, Any]:
     """Everything that defines a cell's training (its run directory's hash is over this)."""
     from kgrl.experiments.config import preset
 
     algo = cell.algo or default_algo(cell.env)
     overrides: dict[str, Any] = {**cell.config, **(cell.scaled if budget_scale < 1 else {})}
-    given = cell.timesteps or {**preset(algo, cell.env), **overrides}.get("timesteps")
+    if profile != "kgrl":  # kgrl's own cells keep the run directories (and hashes) they had without profiles
+        overrides["profile"] = profile
+    given = cell.timesteps or {**preset(algo, cell.env, profile), **overrides}.get("timesteps")
     timesteps = 0 if cell.method == "bc" else int(given or 0)
     timesteps = scale_frames(timesteps, budget_scale) if timesteps else 0
     overrides.update(method=cell.method, timesteps=timesteps)
@@ -289,7 +291,12 @@ def _hash(data: Any) -> str:
 
 
 def expand(
-    exp: Experiment, out: Path, seeds: int | None = None, budget_scale: float = 1.0, only: str | None = None
+    exp: Experiment,
+    out: Path,
+    seeds: int | None = None,
+    budget_scale: float = 1.0,
+    only: str | None = None,
+    profile: str = "kgrl",
 ) -> list[Task]:
     """The tasks of ``exp``: its cells (those ``only`` matches, and the cells they read knowledge from)
     times its seeds."""
@@ -315,7 +322,7 @@ def expand(
     hashes: dict[str, str] = {}
     tasks = []
     for cell in wanted.values():  # dependencies come first
-        training = cell_training(exp, cell, budget_scale)
+        training = cell_training(exp, cell, budget_scale, profile)
         keyed = {**training, "deps": {d: hashes[d] for d in cell.deps}}
         hashes[cell.id] = _hash(keyed)
         label = cell.label or default_label(cell)

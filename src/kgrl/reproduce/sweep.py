@@ -418,6 +418,11 @@ def command_line() -> str:
     return shlex.join(["kgrl", *sys.argv[1:]])
 
 
+def sweep_stem(experiment: str, budget_scale: float, profile: str = "kgrl") -> str:
+    """A sweep record's and its report's name: ``<experiment>_x<scale>``, and ``_paper`` for that profile."""
+    return f"{experiment}_x{budget_scale:g}" + ("" if profile == "kgrl" else f"_{profile}")
+
+
 def record_sweep(
     out: Path,
     experiment: Any,
@@ -426,12 +431,14 @@ def record_sweep(
     budget_scale: float,
     seeds: int,
     command: str,
+    profile: str = "kgrl",
 ) -> Path:
-    """``OUT/sweeps/<experiment>_x<scale>.json``: what was run, how, where and when, and how each task
-    ended; a later sweep of the same experiment and scale adds to it (``kgrl report`` reads these)."""
+    """``OUT/sweeps/<experiment>_x<scale>.json`` (``..._paper.json`` for the paper profile): what was run, how,
+    where and when, and how each task ended; a later sweep of the same experiment, scale and profile adds to
+    it (``kgrl report`` reads these)."""
     from kgrl.machine import machine_info
 
-    path = out / SWEEPS / f"{experiment.name}_x{budget_scale:g}.json"
+    path = out / SWEEPS / f"{sweep_stem(experiment.name, budget_scale, profile)}.json"
     old = json.loads(path.read_text()) if path.is_file() else {}
     status = {o.task.run_dir: o for o in outcomes}
     rows = {(r["cell_id"], r["seed"]): r for r in old.get("tasks", [])}
@@ -453,6 +460,7 @@ def record_sweep(
         "notes": experiment.notes,
         "report": experiment.report,
         "budget_scale": budget_scale,
+        "profile": profile,
         "seeds": max(seeds, old.get("seeds", 0)),
         "commands": [*old.get("commands", []), {"command": command, "machine": machine_info()}],
         "tasks": sorted(rows.values(), key=lambda r: (order.get(r["cell_id"], len(order)), r["seed"])),

@@ -1,0 +1,106 @@
+"""The `paper` profile: the paper's method with the authors' settings, beside kgrl's defaults."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from kgrl.cli import main
+from kgrl.errors import ConfigError
+from kgrl.experiments.build import build_model, env_spec
+from kgrl.experiments.config import resolve_config
+from kgrl.reproduce.spec import expand, load_experiment
+from kgrl.reproduce.sweep import sweep_stem
+
+TINY = ["--timesteps", "256", "--n-envs", "2", "--eval-episodes", "2", "--no-progress"]
+
+
+def test_kgrl_train_profile_paper_writes_the_papers_minigrid_method(tmp_path: Path) -> None:
+    run = tmp_path / "paper"
+    assert main(["train", "--env", "MiniGrid-DoorKey-5x5-v0", "--profile", "paper", "--out", str(run), *TINY]) == 0
+    cfg = yaml.safe_load((run / "config.yaml").read_text())
+    assert cfg["profile"] == "paper"
+    assert (cfg["policy_kwargs"]["similarity"], cfg["policy_kwargs"]["beta"]) == ("dot", "one")
+    assert cfg["ppo_semantics"] == "torch_ac"
+    # The default profile is kgrl's own.
+    default = resolve_config(env="MiniGrid-DoorKey-5x5-v0")
+    assert (default.profile, default.ppo_semantics, default.policy_kwargs["beta"]) == ("kgrl", "sb3", "norm")
+
+
+@pytest.mark.parametrize("method", ["kgrl", "rl", "rl+bc"])
+def test_every_ppo_method_of_the_paper_profile_updates_as_torch_ac(method: str) -> None:
+    from kgrl.envs import make_env
+
+    cfg = resolve_config(
+        env="MiniGrid-Empty-5x5-v0",
+        overrides={"profile": "paper", "method": method, "knowledge": ["go_to_goal"], "n_envs": 2},
+    )
+    env = make_env(env_spec(cfg), n_envs=cfg.n_envs)
+    model = build_model(cfg, env)
+    env.close()
+    assert (model.value_loss, model.init, model.bootstrap_truncated) == ("torch_ac", "rl_starter", False)
+    assert model.normalize_advantage is False and not model.uses_sb3_train()
+    assert model.policy.ortho_init is False
+
+
+def test_kgrl_train_profile_paper_writes_the_papers_sac_kgrl_on_fetch(tmp_path: Path) -> None:
+    run = tmp_path / "reach"
+    argv = ["train", "--env", "FetchReach-v4", "--algo", "sac", "--profile", "paper", "--out", str(run)]
+    assert main([*argv, "--timesteps", "100", "--eval-episodes", "1", "--no-progress"]) == 0
+    cfg = yaml.safe_load((run / "config.yaml").read_text())
+    assert (cfg["inner_sac"], cfg["handover"], cfg["attention_entropy"], cfg["entropy_of"]) == (
+        False,
+        0.0,
+        True,
+        "mixture",
+    )
+    assert cfg["time_feature"] is True
+    kgrl = resolve_config(env="FetchReach-v4", algo="sac")
+    assert (kgrl.inner_sac, kgrl.entropy_of, kgrl.time_feature) == (True, "inner", False)
+    pick = resolve_config(env="FetchPickAndPlace-v4", algo="sac", overrides={"profile": "paper"})
+    assert (pick.algo_kwargs["tau"], pick.algo_kwargs["learning_starts"]) == (0.05, 100)
+
+
+def test_the_time_feature_counts_down_and_the_rules_read_past_it() -> None:
+    import numpy as np
+    import torch as th
+
+    from kgrl.envs import make_env
+    from kgrl.knowledge import get_knowledge
+
+    cfg = resolve_config(env="FetchReach-v4", algo="sac", overrides={"profile": "paper"})
+    env = make_env(env_spec(cfg), n_envs=1, seed=0)
+    obs = env.reset()
+    assert obs["observation"].shape == (1, 11) and obs["observation"][0, -1] == 1.0
+    for _ in range(5):
+        obs, *_ = env.step(np.zeros((1, 4)))
+    assert obs["observation"][0, -1] == pytest.approx(1 - 5 / 50)
+    rule = get_knowledge("move_to_goal")
+    with_time = rule({k: th.as_tensor(v) for k, v in obs.items()})[0]
+    without = rule(
+        {**{k: th.as_tensor(v) for k, v in obs.items()}, "observation": th.as_tensor(obs["observation"][:, :10])}
+    )[0]
+    assert th.equal(with_time, without)
+    env.close()
+
+
+def test_a_config_file_chooses_the_profile_and_a_bad_one_is_named(tmp_path: Path) -> None:
+    path = tmp_path / "c.yaml"
+    path.write_text("profile: paper\n")
+    assert resolve_config(env="MiniGrid-Unlock-v0", config_file=path).ppo_semantics == "torch_ac"
+    with pytest.raises(ConfigError, match="profile must be one of kgrl, paper"):
+        resolve_config(env="MiniGrid-Unlock-v0", overrides={"profile": "authors"})
+    with pytest.raises(ConfigError, match="ppo_semantics torch_ac is PPO's update; it needs algo ppo"):
+        resolve_config(env="MiniGrid-Unlock-v0", algo="a2c", overrides={"ppo_semantics": "torch_ac"})
+
+
+def test_reproduce_keeps_each_profiles_runs_and_records_apart(tmp_path: Path) -> None:
+    exp = load_experiment("table1")
+    kgrl = expand(exp, tmp_path, seeds=1, only="dk5-ppo")
+    paper = expand(exp, tmp_path, seeds=1, only="dk5-ppo", profile="paper")
+    assert "profile" not in kgrl[0].overrides  # kgrl's cells keep the run directories they had
+    assert paper[0].overrides["profile"] == "paper"
+    assert kgrl[0].run_dir != paper[0].run_dir
+    assert sweep_stem("table1", 1.0) == "table1_x1" and sweep_stem("table1", 1.0, "paper") == "table1_x1_paper"
