@@ -150,7 +150,8 @@ def test_sweep_runs_resumes_a_killed_cell_skips_and_reports(tmp_path: Path, monk
     assert "| PPO | " in md and "| 9.9 |" in md and "| 8.8 |" in md  # the paper's column beside ours
     row = next(line for line in md.splitlines() if line.startswith("| PPO | "))
     plain_final = json.loads((plain / "eval.json").read_text())
-    assert f"{plain_final['mean_return']:.2f} ({plain_final['min_return']:.2f}) [1]" in row
+    mean, low = plain_final["mean_return"], plain_final["min_return"]
+    assert f"{mean:.2f} ({low:.2f} / {mean:.2f}) [1]" in row  # one seed: the lowest agent's mean is the mean
     assert "Frames to mean return 20" in md and "`pytest`" in md
     for suffix in ("_curves.png", "_sweep1.png"):
         png = next(p for p in written if p.name.endswith(suffix))
@@ -277,6 +278,20 @@ def test_snapshots_are_saved_at_their_frames(tmp_path: Path) -> None:
 
     train(_cfg(), tmp_path / "run", progress_bar=False, callbacks=[Snapshots(tmp_path / "run", [100, 256])])
     assert RunDir(tmp_path / "run").snapshot(100).is_file() and RunDir(tmp_path / "run").snapshot(256).is_file()
+
+
+def test_a_return_entry_gives_both_minima_over_episodes_and_over_agents() -> None:
+    from kgrl.reproduce.report import table_entry
+
+    class Two:  # a sweep of two seeds: one always 1, one with a 0 episode
+        metric = "return"
+
+        def evals(self, cell_id: str, key: str) -> list[dict]:
+            return [{"returns": [1.0, 1.0, 1.0, 1.0]}, {"returns": [1.0, 0.0, 0.6, 0.6]}]
+
+    text, n = table_entry(Two(), "cell:final", "return")
+    # Mean 0.775 over the 8 episodes; lowest episode 0; the lower agent's mean 0.55.
+    assert (text, n) == ("0.78 (0.00 / 0.55)", 2)
 
 
 def test_bootstrap_band_holds_the_mean() -> None:

@@ -74,6 +74,19 @@ def test_artifact_keys_land_on_their_names_and_its_own_key_starts_fresh(source):
     th.testing.assert_close(probs(again, obs), probs(reused, obs), rtol=0, atol=0)
 
 
+def test_with_source_knowledge_an_exported_agent_brings_its_knowledge_and_learned_keys(source):
+    _, artifact, model = source
+    spec = str(artifact)
+    cfg = resolve_config(ENV, overrides={"knowledge": [spec, "go_to_goal"], "with_source_knowledge": True})
+    # The source agent's rules come right after it, each once (go_to_goal was given already).
+    assert cfg.knowledge == [spec, "get_key", "open_door", "go_to_goal"]
+    assert resolve_config(ENV, overrides={"knowledge": [spec, "go_to_goal"]}).knowledge == [spec, "go_to_goal"]
+    reused = tiny_model(knowledge=cfg.knowledge)
+    learned = model.policy.kgrl.keys
+    for name in ("get_key", "open_door", "go_to_goal"):
+        assert th.equal(reused.policy.kgrl.keys.key(name), learned.key(name)), name
+
+
 @pytest.mark.expensive
 def test_an_artifact_for_other_spaces_is_refused_naming_both(source, capsys):
     _, artifact, _ = source

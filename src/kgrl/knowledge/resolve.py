@@ -39,7 +39,7 @@ from kgrl.knowledge.base import (
     has_suggestion,
     import_spec,
 )
-from kgrl.knowledge.learned import ARTIFACT_SUFFIX, artifact_knowledge
+from kgrl.knowledge.learned import ARTIFACT_SUFFIX, artifact_knowledge, is_artifact_spec, load_artifact
 
 
 def get_knowledge(spec: str | Knowledge) -> Knowledge:
@@ -102,6 +102,24 @@ def resolve(specs: Iterable[str | Knowledge]) -> list[Knowledge]:
     dupes = sorted({n for n in names if names.count(n) > 1})
     if dupes:
         raise KnowledgeSpaceError(f"knowledge given twice: {', '.join(dupes)}; each name may appear once")
+    return out
+
+
+def with_source_knowledge(specs: Sequence[str]) -> list[str]:
+    """``specs`` with, after each exported agent, the knowledge that agent was trained with (the names it
+    learned keys for), each name once.
+
+    The new agent's keys for those start from the ones the exported agent learned (:mod:`kgrl.knowledge.learned`),
+    so the exported agent brings its knowledge set and how it attended to it: the paper's "inner knowledge
+    policy and embeddings learned in Unlock" (section 5.1, Figure 5).
+    """
+    given = set(specs)
+    out: list[str] = []
+    for spec in specs:
+        if spec not in out:
+            out.append(spec)
+        if is_artifact_spec(spec):
+            out += [name for name in load_artifact(spec)["keys"] if name not in given and name not in out]
     return out
 
 

@@ -78,6 +78,7 @@ class Sweep:
         self.data = data
         self.name: str = data["experiment"]
         self.scale: float = float(data["budget_scale"])
+        self.profile: str = data.get("profile", "kgrl")  # records written before profiles are kgrl's
         self.metric: str = data.get("metric", "return")
         self.threshold: float = float(data.get("threshold", 0.9))
         self.tasks = data["tasks"]
@@ -85,7 +86,9 @@ class Sweep:
 
     @property
     def stem(self) -> str:
-        return f"{self.name}_x{self.scale:g}"
+        from kgrl.reproduce.sweep import sweep_stem
+
+        return sweep_stem(self.name, self.scale, self.profile)
 
     def run_dir(self, task: dict[str, Any]) -> Path:
         return self.root / task["run_dir"]
@@ -129,7 +132,8 @@ def _fmt(x: float) -> str:
 
 def table_entry(sweep: Sweep, ref: str, value: str) -> tuple[str, int]:
     """``CELL:KEY`` (``KEY`` an eval key, ``final``, or ``best(K1,K2,...)``: the best of those per seed) as the
-    paper writes it: ``mean (min)`` for returns, the success rate otherwise; and the number of seeds."""
+    paper writes it: for returns ``mean (min)``, with both minima, the lowest episode's return and the lowest
+    seed's mean return (``mean (episode / agent)``); the success rate otherwise; and the number of seeds."""
     cell_id, _, key = ref.partition(":")
     if key.startswith("best(") and key.endswith(")"):
         keys = [k.strip() for k in key[5:-1].split(",")]
@@ -146,8 +150,11 @@ def table_entry(sweep: Sweep, ref: str, value: str) -> tuple[str, int]:
     if not results:
         return "—", 0
     if value == "return":
+        # Both minima: the paper's "minimal return" of its 5 agents may be either.
         returns = [r for res in results for r in res["returns"]]
-        return f"{_fmt(float(np.mean(returns)))} ({_fmt(float(np.min(returns)))})", len(results)
+        lowest_agent = min(float(np.mean(res["returns"])) for res in results)
+        text = f"{_fmt(float(np.mean(returns)))} ({_fmt(float(np.min(returns)))} / {_fmt(lowest_agent)})"
+        return text, len(results)
     return _fmt(statistics.fmean(r["success_rate"] for r in results)), len(results)
 
 
@@ -186,9 +193,17 @@ def frames_to_threshold_md(sweep: Sweep) -> list[str]:
         "(per seed; the median over the seeds that reached it). Final: the evaluation after training "
         "(mean over seeds). The paper publishes these curves as figures only, so there is no paper value to "
         "put beside them.",
+    ]
+    # A cell that reads other cells' agents (reuse, "@CELL") also counts the frames that trained them, as the
+    # paper's claim for Figure 5 does ("even counting the Unlock agent's own frames").
+    sources = any(t.get("deps") for t in sweep.tasks)
+    if sources:
+        lines[-1] += " With the sources' frames: the median plus the frames that trained the agents it reuses."
+    lines += [
         "",
-        "| env | method | median frames | reached | per seed | final |",
-        "|---|---|---|---|---|---|",
+        "| env | method | median frames | reached | per seed | final |"
+        + (" with the sources' frames |" if sources else ""),
+        "|---|---|---|---|---|---|" + ("---|" if sources else ""),
     ]
     for group, labels in sweep.curve_cells().items():
         for label, tasks in labels.items():
@@ -209,10 +224,22 @@ def frames_to_threshold_md(sweep: Sweep) -> list[str]:
             finals = sweep.finals(tasks)
             median = f"{int(statistics.median(reached)):,}" if reached else "never"
             final = _fmt(statistics.fmean(finals)) if finals else "—"
-            lines.append(
-                f"| {group} | {label} | {median} | {len(reached)}/{len(tasks)} | {', '.join(per_seed)} | {final} |"
-            )
+            row = f"| {group} | {label} | {median} | {len(reached)}/{len(tasks)} | {', '.join(per_seed)} | {final} |"
+            if sources:
+                row += f" {_with_sources(sweep, tasks, reached)} |"
+            lines.append(row)
     return [*lines, ""]
+
+
+def _with_sources(sweep: Sweep, tasks: list[dict[str, Any]], reached: list[int]) -> str:
+    """The median frames to the threshold plus the training frames of the cells a cell reads agents from."""
+    deps = tasks[0].get("deps") or {}
+    if not deps:
+        return "—"
+    if not reached:
+        return "never"
+    frames = {t["cell_id"]: int(t["overrides"].get("timesteps", 0)) for t in sweep.tasks}
+    return f"{int(statistics.median(reached)) + sum(frames.get(d, 0) for d in deps):,}"
 
 
 def has_curves(sweep: Sweep) -> bool:
@@ -263,6 +290,7 @@ def plot_curves(sweep: Sweep, path: Path) -> Path | None:
     for ax in list(axes.flat)[len(groups) :]:
         ax.axis("off")
     scale = "" if sweep.scale == 1 else f", budget scale {sweep.scale:g}"
+    scale += "" if sweep.profile == "kgrl" else f", profile {sweep.profile}"
     title = f"{sweep.data['title']}{scale}: mean over seeds (n), 95% bootstrap band"
     fig.suptitle(textwrap.fill(title, width=55 * cols), fontsize=10)
     fig.tight_layout()
@@ -336,7 +364,13 @@ def header_md(sweep: Sweep) -> list[str]:
     d = sweep.data
     done = sum(t["status"] in ("done", "skipped") for t in sweep.tasks)
     seeds = sorted({t["seed"] for t in sweep.tasks})
-    lines = [f"# {d['title']}", ""]
+    lines = [f"# {d['title']}" + (f" (profile {sweep.profile})" if sweep.profile != "kgrl" else ""), ""]
+    if sweep.profile != "kgrl":
+        lines += [
+            f"**Profile `{sweep.profile}`: the paper's method with the authors' settings (`--profile "
+            f"{sweep.profile}`), not kgrl's defaults; the differences are in docs/differences.md.**",
+            "",
+        ]
     if sweep.scale != 1:
         lines += [
             f"**Budget scale {sweep.scale:g}: every training budget is {sweep.scale:g} times the paper's "

@@ -9,8 +9,9 @@ seeds: 5
 metric: return
 notes: >-
   Each entry is the mean return over all evaluation episodes of all seeds (100 episodes a seed), and in
-  brackets the lowest episode return among them. The paper reports "the average and minimal returns" of
-  its 5 agents; it does not say whether the minimum is over episodes or over agents' means.
+  brackets two minima: the lowest episode return among them, then the lowest seed's mean return. The paper
+  reports "the average and minimal returns" of its 5 agents; it does not say whether the minimum is over
+  episodes or over agents' means.
 cells:
   - {id: empty-ppo, env: MiniGrid-Empty-5x5-v0, method: rl,
      evals: [{key: empty-random, env: MiniGrid-Empty-Random-5x5-v0}]}
@@ -40,7 +41,7 @@ cells:
      knowledge: [get_key, open_door]}
 report:
   tables:
-    - title: "Table 1: zero-shot evaluation, mean return (minimum)"
+    - title: "Table 1: zero-shot evaluation, mean return (lowest episode / lowest agent)"
       value: return
       columns:
         - Empty → Empty-Random
