@@ -1,0 +1,148 @@
+"""Figure 4 over many episodes: whom a MiniGrid DoorKey agent follows before the key, before the door, after.
+
+The paper's Figure 4 shows one DoorKey-8x8 episode: the key knowledge leads until the key is picked up, the
+door knowledge until the door opens, and the goal knowledge after. One episode can be chance; this counts
+it over many. After ``kgrl explain RUN --episodes 30 --no-animation`` has written ``RUN/attention.json``::
+
+    python -m benchmarks.attention_phases RUN[=LABEL] ... --out DIR
+
+splits every episode at its events (the key picked up, the door opened) into three phases, and gives, per
+run, each component's mean attention weight in each phase (the mean over steps of an episode, then over
+episodes), how often each leads the phase (its mean weight there is the largest), and how many episodes
+reached each phase. It writes ``DIR/attention_phases.json``, ``.md`` and ``.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from kgrl.machine import cpu_model
+
+PHASES = ("to the key", "to the door", "to the goal")
+
+
+def phases_of(episode: dict[str, Any]) -> list[int]:
+    """The phase of each step: 0 until the key is picked up, 1 until the door opens, then 2."""
+    n = len(episode["rewards"])
+    key = next((t for t, what in episode["events"] if str(what).startswith("pick up")), None)
+    door = next((t for t, what in episode["events"] if what == "open door"), None)
+    out = []
+    for t in range(n):
+        if key is None or t <= key:
+            out.append(0)
+        elif door is None or t <= door:
+            out.append(1)
+        else:
+            out.append(2)
+    return out
+
+
+def summarise(path: Path) -> dict[str, Any]:
+    data = json.loads(path.read_text())
+    episodes = data.get("episodes", [data])
+    names = list(episodes[0]["weights"])
+    # per phase: one row per episode that reached it, the component's mean weight over its steps there
+    per_phase: list[list[np.ndarray]] = [[] for _ in PHASES]
+    for ep in episodes:
+        phase = np.asarray(phases_of(ep))
+        weights = np.asarray([ep["weights"][n] for n in names])  # (components, steps)
+        for p in range(len(PHASES)):
+            if np.any(phase == p):
+                per_phase[p].append(weights[:, phase == p].mean(axis=1))
+    rows = []
+    for p, label in enumerate(PHASES):
+        means = np.asarray(per_phase[p])
+        if not len(means):
+            rows.append({"phase": label, "episodes": 0})
+            continue
+        leads = np.bincount(means.argmax(axis=1), minlength=len(names))
+        rows.append(
+            {
+                "phase": label,
+                "episodes": len(means),
+                "mean_weight": {n: float(means[:, i].mean()) for i, n in enumerate(names)},
+                "leads": {n: int(leads[i]) for i, n in enumerate(names)},
+            }
+        )
+    success = float(np.mean([sum(ep["rewards"]) > 0 for ep in episodes]))
+    return {"path": str(path), "episodes": len(episodes), "success": success, "components": names, "phases": rows}
+
+
+def plot(results: dict[str, dict[str, Any]], path: Path) -> Path:
+    from kgrl.plots import plt
+
+    fig, axes = plt.subplots(1, len(results), figsize=(5.5 * len(results), 3.8), squeeze=False)
+    for ax, (label, r) in zip(axes[0], results.items()):
+        names = r["components"]
+        width = 0.8 / len(names)
+        for i, n in enumerate(names):
+            values = [row.get("mean_weight", {}).get(n, np.nan) for row in r["phases"]]
+            ax.bar(np.arange(len(PHASES)) + i * width, values, width, label=n, color=f"C{i}")
+        ax.set_xticks(np.arange(len(PHASES)) + 0.4 - width / 2)
+        ax.set_xticklabels([f"{row['phase']}\n({row['episodes']} ep.)" for row in r["phases"]])
+        ax.set_ylim(0, 1)
+        ax.set_ylabel("mean attention weight")
+        ax.set_title(f"{label}: {r['episodes']} episodes, success {r['success']:.2f}", fontsize=9)
+        ax.grid(axis="y", alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="python -m benchmarks.attention_phases",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("runs", nargs="+", metavar="RUN[=LABEL]", help="run directories with an attention.json")
+    p.add_argument("--out", default="bench-results", help="where the JSON, Markdown and PNG go")
+    args = p.parse_args(argv)
+    results = {}
+    for spec in args.runs:
+        run, _, label = spec.partition("=")
+        path = Path(run) / "attention.json"
+        if not path.is_file():
+            p.error(f"{path} does not exist; write it with `kgrl explain {run} --episodes 30 --no-animation`")
+        results[label or Path(run).name] = summarise(path)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    meta = {"machine": cpu_model(), "date": time.strftime("%Y-%m-%d"), "runs": args.runs}
+    (out / "attention_phases.json").write_text(json.dumps({"meta": meta, "results": results}, indent=2))
+    plot(results, out / "attention_phases.png")
+    lines = ["# Whom the agent follows, by phase of the episode", "", f"{meta['machine']}, {meta['date']}.", ""]
+    for label, r in results.items():
+        names = r["components"]
+        lines += [
+            f"## {label}",
+            "",
+            f"{r['episodes']} episodes, success {r['success']:.2f}. Each entry: the mean weight over the phase's "
+            "steps, averaged over the episodes that reached the phase; in brackets, in how many of them the "
+            "component led (its mean weight was the largest).",
+            "",
+            "| phase | episodes | " + " | ".join(names) + " |",
+            "|---|---|" + "---|" * len(names),
+        ]
+        for row in r["phases"]:
+            if not row["episodes"]:
+                lines.append(f"| {row['phase']} | 0 | " + " | ".join("—" for _ in names) + " |")
+                continue
+            cells = [f"{row['mean_weight'][n]:.2f} ({row['leads'][n]})" for n in names]
+            lines.append(f"| {row['phase']} | {row['episodes']} | " + " | ".join(cells) + " |")
+        lines.append("")
+    lines += ["![weights by phase](attention_phases.png)", ""]
+    (out / "attention_phases.md").write_text("\n".join(lines))
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
