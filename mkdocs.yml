@@ -26,6 +26,7 @@ nav:
   - Differences from the paper: differences.md
   - Performance: performance.md
   - Results: results/README.md
+  - The paper's claims, checked: results/CLAIMS.md
   - CLI reference: cli.md
   - API reference: api.md
   - Changelog: changelog.md
