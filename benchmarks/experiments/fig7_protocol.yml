@@ -3,9 +3,9 @@
 # 0.1x, 0.4x, 0.7x and 1x (100 greedy episodes each), 20k steps, one candidate cause per group of cells:
 # - base: as fig7 (HER relabelling, 1,000 random warm-up steps, kgrl's SAC-KGRL);
 # - no-her: SB3's plain replay buffer, so the agent learns from the goals it was given alone;
-# (kgrl's 1,000 random warm-up steps are already the authors' Reach value, rl-baselines3-zoo's
-# hyperparams/sac.yml in their release, so there is no cell for it;)
 # - paper: the paper profile's SAC-KGRL (no inner_sac, no handover, the remaining time appended).
+# kgrl's 1,000 random warm-up steps are already the authors' Reach value (hyperparams/sac.yml of the
+# rl-baselines3-zoo in their release), so no cell changes them.
 # `kgrl reproduce benchmarks/experiments/fig7_protocol.yml --seeds 2`; `python -m benchmarks.fig7_protocol`
 # measures the share of training goals already reached at reset.
 title: "Figure 7's protocol: what keeps Reach at 1.00 on every test range"
