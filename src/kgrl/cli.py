@@ -336,7 +336,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     if cfg.method == "bc":
         print(f"BC on {cfg.env}: the knowledge combined ({'+'.join(cfg.knowledge)}) acts alone; nothing is trained")
     else:
-        extra = " + inner_sac (--no-inner-sac for the paper's method)" if uses_inner_sac(cfg) else ""
+        extra = " + inner_sac (--profile paper for the paper's method)" if uses_inner_sac(cfg) else ""
+        extra += f" (profile {cfg.profile})" if cfg.profile != "kgrl" else ""
         print(
             f"training {method_label(cfg)}{extra} on {cfg.env} for {cfg.timesteps} frames "
             f"(seed {cfg.seed}, {cfg.n_envs} envs in {VEC_ENVS[resolve_vec_env(cfg.vec_env, cfg.n_envs)].__name__}, "

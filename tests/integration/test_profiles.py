@@ -96,6 +96,13 @@ def test_a_config_file_chooses_the_profile_and_a_bad_one_is_named(tmp_path: Path
         resolve_config(env="MiniGrid-Unlock-v0", algo="a2c", overrides={"ppo_semantics": "torch_ac"})
 
 
+def test_a_run_is_not_continued_under_another_profile() -> None:
+    base = resolve_config(env="MiniGrid-Unlock-v0").to_dict()
+    with pytest.raises(ConfigError, match="trained under profile kgrl, not paper"):
+        resolve_config(env="MiniGrid-Unlock-v0", base=base, overrides={"profile": "paper"})
+    assert resolve_config(env="MiniGrid-Unlock-v0", base=base).profile == "kgrl"
+
+
 def test_reproduce_keeps_each_profiles_runs_and_records_apart(tmp_path: Path) -> None:
     exp = load_experiment("table1")
     kgrl = expand(exp, tmp_path, seeds=1, only="dk5-ppo")

@@ -345,6 +345,12 @@ def resolve_config(
     env_id = env or overrides.get("env") or file_data.get("env") or RunConfig.env
     algo_name = algo or overrides.get("algo") or file_data.get("algo") or RunConfig.algo
     profile = overrides.get("profile") or file_data.get("profile") or RunConfig.profile
+    if base and base.get("profile", RunConfig.profile) != profile:
+        # The other run's settings (its network among them) are its profile's: they would override the new one's.
+        raise ConfigError(
+            f"the run to start from was trained under profile {base.get('profile', RunConfig.profile)}, not "
+            f"{profile}; start a new run for profile {profile}, or keep the run's profile"
+        )
     merged = _deep_merge(preset(algo_name, env_id, profile), file_data)
     merged = _deep_merge(merged, overrides)
     merged["env"], merged["algo"] = env_id, algo_name
