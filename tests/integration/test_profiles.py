@@ -111,3 +111,20 @@ def test_reproduce_keeps_each_profiles_runs_and_records_apart(tmp_path: Path) ->
     assert paper[0].overrides["profile"] == "paper"
     assert kgrl[0].run_dir != paper[0].run_dir
     assert sweep_stem("table1", 1.0) == "table1_x1" and sweep_stem("table1", 1.0, "paper") == "table1_x1_paper"
+
+
+def test_the_time_feature_on_a_flat_observation_and_an_env_without_a_time_limit() -> None:
+    import gymnasium as gym
+    import numpy as np
+
+    from kgrl.envs import EnvSpec, make_single_env
+    from kgrl.envs.factory import TimeFeature
+
+    env = make_single_env(EnvSpec("Pendulum-v1", time_feature=True))
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (4,) and obs[-1] == 1.0 and env.observation_space.contains(obs)
+    for _ in range(200):
+        obs, _, _, truncated, _ = env.step(np.zeros(1, np.float32))
+    assert truncated and obs[-1] == 0.0 and env.observation_space.contains(obs)
+    with pytest.raises(ValueError, match="needs an env with a time limit"):
+        TimeFeature(gym.make("Pendulum-v1", max_episode_steps=None).unwrapped)
