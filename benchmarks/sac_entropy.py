@@ -25,6 +25,7 @@ Variants, each on top of the task's preset:
 - ``inner_unweighted``: a candidate measured and not kept: SAC's losses read the inner policy's log-density
   alone, at full weight wherever the knowledge acts (``entropy_of: inner`` at commit 6f8e145);
 - ``paper``: the paper's method: mixture entropy differentiated through the attention, no inner_sac;
+- ``handover``: ``inner``, with the inner policy trained apart (inner_sac) and the handover, as on Fetch;
 - ``sac``: plain SAC, no knowledge.
 
 Every step records SAC's temperature (alpha), so each point of a cell's curve holds alpha then and its
@@ -100,6 +101,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "inner": {"method": "kgrl", "entropy_of": "inner"},
     "inner_unweighted": {"method": "kgrl", "entropy_of": "inner"},
     "paper": {"method": "kgrl", "entropy_of": "mixture", "attention_entropy": True, "inner_sac": False},
+    "handover": {"method": "kgrl", "entropy_of": "inner", "inner_sac": True, "handover": 0.2},
     "sac": {"method": "rl"},
 }
 ALPHA_BOUNDS = (1e-3, 10.0)
