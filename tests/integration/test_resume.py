@@ -130,6 +130,22 @@ def test_resume_from_each_checkpoint_gives_the_uninterrupted_curve(tmp_path):
             assert th.equal(p, q), name
 
 
+def test_a_paper_profile_run_resumes_to_the_same_curve_with_torch_acs_update(tmp_path):
+    a, _ = train(small_cfg(profile="paper"), tmp_path / "a", progress_bar=False)
+    b = tmp_path / "b"
+    shutil.copytree(a, b)
+    cut_after(b, 1024)
+    resume(b, progress_bar=False)
+    pd.testing.assert_frame_equal(curve(b), curve(a), check_exact=True, obj="paper profile resumed")
+    model = kgrl.load(b / "model.zip")
+    assert (model.value_loss, model.init, model.bootstrap_truncated, model.normalize_advantage) == (
+        "torch_ac",
+        "rl_starter",
+        False,
+        False,
+    )
+
+
 @pytest.mark.expensive
 def test_same_seed_same_curve_for_ppo_kgrl_and_sac_kgrl(tmp_path):
     # Rows: PPO one per rollout of 4 x 64 frames; SAC (one env) every 4 episodes of FetchReach's 50 steps.
