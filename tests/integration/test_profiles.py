@@ -58,7 +58,8 @@ def test_kgrl_train_profile_paper_writes_the_papers_sac_kgrl_on_fetch(tmp_path: 
     )
     assert cfg["time_feature"] is True
     kgrl = resolve_config(env="FetchReach-v4", algo="sac")
-    assert (kgrl.inner_sac, kgrl.entropy_of, kgrl.time_feature) == (True, "inner", False)
+    assert (kgrl.inner_sac, kgrl.entropy_of, kgrl.time_feature) == (True, "mixture", False)
+    assert resolve_config(env="Pendulum-v1", algo="sac").entropy_of == "inner"
     pick = resolve_config(env="FetchPickAndPlace-v4", algo="sac", overrides={"profile": "paper"})
     assert (pick.algo_kwargs["tau"], pick.algo_kwargs["learning_starts"]) == (0.05, 100)
 
