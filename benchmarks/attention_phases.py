@@ -105,6 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("runs", nargs="+", metavar="RUN[=LABEL]", help="run directories with an attention.json")
     p.add_argument("--out", default="bench-results", help="where the JSON, Markdown and PNG go")
+    p.add_argument("--made-by", default="", help="how the runs were trained, for the record (one line)")
     args = p.parse_args(argv)
     results = {}
     for spec in args.runs:
@@ -115,10 +116,12 @@ def main(argv: list[str] | None = None) -> int:
         results[label or Path(run).name] = summarise(path)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    meta = {"machine": cpu_model(), "date": time.strftime("%Y-%m-%d"), "runs": args.runs}
+    command = "python -m benchmarks.attention_phases " + " ".join(f"'{r}'" for r in args.runs)
+    meta = {"machine": cpu_model(), "date": time.strftime("%Y-%m-%d"), "runs": args.runs, "made_by": args.made_by}
     (out / "attention_phases.json").write_text(json.dumps({"meta": meta, "results": results}, indent=2))
     plot(results, out / "attention_phases.png")
-    lines = ["# Whom the agent follows, by phase of the episode", "", f"{meta['machine']}, {meta['date']}.", ""]
+    lines = ["# Whom the agent follows, by phase of the episode", "", f"{meta['machine']}, {meta['date']}."]
+    lines += ([f"Runs: {args.made_by}"] if args.made_by else []) + [f"Then: `{command}`.", ""]
     for label, r in results.items():
         names = r["components"]
         lines += [

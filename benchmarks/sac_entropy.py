@@ -284,6 +284,8 @@ def targets(cells: list[dict[str, Any]]) -> list[dict[str, Any]]:
         elif task == "fetchreach":
             at = [p["success"] for c in cs for p in c["curve"] if p["steps"] == 20_000]
             row["success_at_20k"] = at
+            # The handover's transition shows as a dip between the points, which the target does not see.
+            row["lowest_success"] = min(p["success"] for c in cs for p in c["curve"])
             row["target"] = "success 1.00 at 20k steps"
             row["met"] = bool(at) and min(at) >= 1.0
         rows.append(row)
@@ -373,6 +375,9 @@ def report(out: Path) -> int:
             f"{r['alpha_range'][0]:.3g} to {r['alpha_range'][1]:.3g} | {'yes' if r['alpha_bounded'] else 'no'} | "
             f"{finals} | {r.get('target', '')} | {'yes' if r.get('met') else 'no' if 'met' in r else ''} |"
         )
+    lowest = [f"{r['variant']} {r['lowest_success']:.2f}" for r in rows if "lowest_success" in r]
+    if lowest:
+        lines += ["", "FetchReach, the lowest greedy success at any point of any seed: " + ", ".join(lowest) + "."]
     lines += [
         "",
         "Each cell, with the command that trains it:",
