@@ -280,7 +280,7 @@ def targets(cells: list[dict[str, Any]]) -> list[dict[str, Any]]:
             row["controller_return"] = [c["knowledge_alone_return"] for c in cs]
             row["sac_final_return"] = sac
             row["target"] = "last greedy return >= 70% of the controller's (each seed's own), mean ahead of plain SAC's"
-            row["met"] = all(f >= b for f, b in zip(finals, bars)) and bool(sac) and np.mean(finals) > np.mean(sac)
+            row["met"] = bool(all(f >= b for f, b in zip(finals, bars)) and sac and np.mean(finals) > np.mean(sac))
         elif task == "fetchreach":
             at = [p["success"] for c in cs for p in c["curve"] if p["steps"] == 20_000]
             row["success_at_20k"] = at
