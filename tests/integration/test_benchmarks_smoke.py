@@ -137,3 +137,25 @@ def test_every_benchmark_module_imports():
     assert proc.returncode == 0, proc.stderr  # an import error (a moved helper) fails here, by name
     proc = bench("benchmarks", "--help")
     assert "throughput" in proc.stdout and "sample-efficiency" in proc.stdout
+
+
+def test_attention_phases_splits_episodes_at_their_events(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    run.mkdir()
+    # One episode of 6 steps: the key at step 1, the door at step 3; the weights follow key, door, goal.
+    weights = {
+        "inner": [0.1, 0.1, 0.2, 0.2, 0.1, 0.1],
+        "get_key": [0.8, 0.8, 0.1, 0.1, 0.0, 0.0],
+        "open_door": [0.1, 0.1, 0.6, 0.6, 0.1, 0.1],
+        "go_to_goal": [0.0, 0.0, 0.1, 0.1, 0.8, 0.8],
+    }
+    episode = {"weights": weights, "rewards": [0, 0, 0, 0, 0, 0.9], "events": [[1, "pick up key"], [3, "open door"]]}
+    (run / "attention.json").write_text(json.dumps({"episodes": [episode, episode]}))
+    bench("benchmarks.attention_phases", f"{run}=tiny", "--out", str(tmp_path / "out"))
+    data = json.loads((tmp_path / "out" / "attention_phases.json").read_text())["results"]["tiny"]
+    phases = data["phases"]
+    assert [p["episodes"] for p in phases] == [2, 2, 2] and data["success"] == 1.0
+    assert phases[0]["mean_weight"]["get_key"] == pytest.approx(0.8) and phases[0]["leads"]["get_key"] == 2
+    assert phases[1]["mean_weight"]["open_door"] == pytest.approx(0.6) and phases[1]["leads"]["open_door"] == 2
+    assert phases[2]["mean_weight"]["go_to_goal"] == pytest.approx(0.8) and phases[2]["leads"]["go_to_goal"] == 2
+    assert (tmp_path / "out" / "attention_phases.png").stat().st_size > 5_000
