@@ -33,7 +33,7 @@ from stable_baselines3.common.utils import explained_variance
 from torch.nn import functional as F
 
 from kgrl.algos.base import DEFAULT_BC_COEF, KGRLAlgorithm, KnowledgeCloning
-from kgrl.algos.ppo_update import PPOUpdate
+from kgrl.algos.ppo_update import PPOUpdate, entropy_loss
 from kgrl.errors import ConfigError
 from kgrl.knowledge.base import Knowledge, as_policy
 from kgrl.knowledge.resolve import as_one, spec_names
@@ -121,10 +121,6 @@ class OnPolicyBCMixin(KnowledgeCloning):
         return policy.value_net(latent_vf), dist.log_prob(actions), dist.entropy(), probs
 
 
-def _entropy_loss(entropy: th.Tensor | None, log_prob: th.Tensor) -> th.Tensor:
-    return -th.mean(-log_prob) if entropy is None else -th.mean(entropy)
-
-
 class PPOBC(KGRLAlgorithm, OnPolicyBCMixin, PPOUpdate, PPO):
     """SB3's ``PPO`` plus ``c_BC * KL(pi || pi_KG)`` (PPO-BC, paper eq. 5) in each minibatch's loss.
 
@@ -162,9 +158,9 @@ class A2CBC(KGRLAlgorithm, OnPolicyBCMixin, A2C):
             advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
         policy_loss = -(advantages * log_prob).mean()
         value_loss = F.mse_loss(batch.returns, values.flatten())
-        entropy_loss = _entropy_loss(entropy, log_prob)
+        e_loss = entropy_loss(entropy, log_prob)
         bc_loss = self.bc_loss(batch.observations, probs)
-        loss = policy_loss + self.ent_coef * entropy_loss + self.vf_coef * value_loss + self.bc_coef * bc_loss
+        loss = policy_loss + self.ent_coef * e_loss + self.vf_coef * value_loss + self.bc_coef * bc_loss
         self.policy.optimizer.zero_grad()
         loss.backward()
         th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
@@ -175,7 +171,7 @@ class A2CBC(KGRLAlgorithm, OnPolicyBCMixin, A2C):
         self.logger.record(
             "train/explained_variance", explained_variance(buffer.values.flatten(), buffer.returns.flatten())
         )
-        self.logger.record("train/entropy_loss", entropy_loss.item())
+        self.logger.record("train/entropy_loss", e_loss.item())
         self.logger.record("train/policy_loss", policy_loss.item())
         self.logger.record("train/value_loss", value_loss.item())
         self.logger.record("train/bc_loss", bc_loss.item())

@@ -54,6 +54,12 @@ def value_loss(
     raise ConfigError(f"value_loss must be one of {', '.join(VALUE_LOSSES)}, got '{form}'")
 
 
+def entropy_loss(entropy: th.Tensor | None, log_prob: th.Tensor) -> th.Tensor:
+    """SB3's entropy loss: minus the mean entropy, estimated from the log-probabilities where the
+    distribution has no closed form."""
+    return -th.mean(-log_prob) if entropy is None else -th.mean(entropy)
+
+
 def rl_starter_init(module: nn.Module) -> None:
     """Re-initialise every ``nn.Linear`` in ``module`` as rl-starter-files does: weight rows from N(0, 1),
     each scaled to unit norm, and zero bias. Other layers (convolutions, the attention's keys) are left
@@ -71,9 +77,6 @@ class TruncationAsTermination(VecEnvWrapper):
     """The vec env without SB3's ``TimeLimit.truncated`` flag in its infos, so SB3's rollout collection ends a
     truncated episode's returns as it ends a terminated one's (torch-ac's ``mask = 1 - done``), rather than
     bootstrapping ``gamma * V(s_T)`` into the last reward."""
-
-    def __init__(self, venv: VecEnv):
-        super().__init__(venv)
 
     def reset(self) -> Any:
         return self.venv.reset()
@@ -177,8 +180,8 @@ class PPOUpdate:
                 clipped = th.clamp(ratio, 1 - clip_range, 1 + clip_range)
                 policy_loss = -th.min(advantages * ratio, advantages * clipped).mean()
                 v_loss = value_loss(values, batch.old_values, batch.returns, value_clip, self.value_loss)
-                entropy_loss = -th.mean(-log_prob) if entropy is None else -th.mean(entropy)
-                loss = policy_loss + self.ent_coef * entropy_loss + self.vf_coef * v_loss  # type: ignore[attr-defined]
+                e_loss = entropy_loss(entropy, log_prob)
+                loss = policy_loss + self.ent_coef * e_loss + self.vf_coef * v_loss  # type: ignore[attr-defined]
                 added = self.extra_loss(batch.observations, extra)
                 if added is not None:
                     loss = loss + added[0]
@@ -186,7 +189,7 @@ class PPOUpdate:
                         extra_logs.setdefault(key, []).append(value)
                 with th.no_grad():
                     approx_kl = float(th.mean((ratio - 1) - log_ratio))
-                logs["entropy"].append(entropy_loss.item())
+                logs["entropy"].append(e_loss.item())
                 logs["pg"].append(policy_loss.item())
                 logs["value"].append(v_loss.item())
                 logs["clip"].append(float(th.mean((th.abs(ratio - 1) > clip_range).float())))
