@@ -60,8 +60,8 @@ default:
   # `handover: 0` turns it off.
   handover: 0.2
   # With the handover the mixture's entropy stays the temperature's target on Fetch: on Reach its alpha stays
-  # between 0.004 and 1 while the rule acts, and the inner policy takes over without a drop in success, which
-  # tuning on the inner policy's entropy alone shows when the handover opens (docs/results/sac_entropy.md).
+  # bounded while the rule acts, and the inner policy takes over without the drop in success that tuning on
+  # the inner policy's entropy alone shows when the handover opens (docs/results/sac_entropy.md).
   entropy_of: mixture
   algo_kwargs:
     replay_buffer_class: her
