@@ -80,9 +80,16 @@ HYPERPARAMETERS = {
 }
 
 
+# The SAC preset these variants were measured against: SAC's temperature on the mixture's entropy, and the
+# inner policy trained apart only where a variant says so. The preset's defaults differ on both
+# (benchmarks.sac_entropy measures them).
+MEASURED_AGAINST = {"entropy_of": "mixture", "inner_sac": False}
+
+
 def config_for(variant: str, seed: int, steps: int, env: str = ENV_ID):
     over = dict(VARIANTS[variant])
     over = {
+        **MEASURED_AGAINST,
         **over,
         "seed": seed,
         "timesteps": steps,

@@ -18,14 +18,16 @@ Tasks, each with a knowledge that solves it alone:
   the SAC preset's 1,000 warm-up steps and 256x256 networks), a task the issue's own report used;
 - ``fetchreach``: FetchReach-v4 with the preset (``move_to_goal``, HER, inner_sac and the handover).
 
-Variants, each on top of the task's preset:
+Variants, each on top of the task's preset (on the three classic-control tasks, without inner_sac and the
+handover unless the variant names them):
 
 - ``mixture``: ``entropy_of: mixture``, the temperature tuned on the mixture's entropy;
 - ``inner``: ``entropy_of: inner``, tuned on the inner policy's entropy (:class:`kgrl.policies.sac.KGRLActor`);
 - ``inner_unweighted``: a candidate measured and not kept: SAC's losses read the inner policy's log-density
   alone, at full weight wherever the knowledge acts (``entropy_of: inner`` at commit 6f8e145);
 - ``paper``: the paper's method: mixture entropy differentiated through the attention, no inner_sac;
-- ``handover``: ``inner``, with the inner policy trained apart (inner_sac) and the handover, as on Fetch;
+- ``handover``: ``inner``, with the inner policy trained apart (inner_sac) and the handover: the SAC preset's
+  default;
 - ``sac``: plain SAC, no knowledge.
 
 Every step records SAC's temperature (alpha), so each point of a cell's curve holds alpha then and its
@@ -60,6 +62,9 @@ PENDULUM_RULE = "pendulum_swing_up"  # kgrl.knowledge.classic
 LANDER_RULE = "lunar_lander_land"  # kgrl.knowledge.classic
 
 
+# On the classic-control tasks a variant starts from the SAC preset without inner_sac and the handover, and
+# names them where it uses them: the preset's own default is the ``handover`` variant.
+WITHOUT_INNER_SAC = {"inner_sac": False}
 TASKS: dict[str, dict[str, Any]] = {
     "mountaincar": {
         "env": "MountainCarContinuous-v0",
@@ -67,6 +72,7 @@ TASKS: dict[str, dict[str, Any]] = {
         "overrides": {
             "algo_kwargs": dict(MOUNTAINCAR_HYPERPARAMETERS),
             "policy_kwargs": {"net_arch": [256, 256]},
+            **WITHOUT_INNER_SAC,
         },
         "steps": 50_000,
         "every": 2_000,
@@ -74,7 +80,7 @@ TASKS: dict[str, dict[str, Any]] = {
     "pendulum": {
         "env": "Pendulum-v1",
         "knowledge": [PENDULUM_RULE],
-        "overrides": {"algo_kwargs": {"learning_rate": 1e-3, "gamma": 0.99}},
+        "overrides": {"algo_kwargs": {"learning_rate": 1e-3, "gamma": 0.99}, **WITHOUT_INNER_SAC},
         "steps": 50_000,
         "every": 2_000,
     },
@@ -84,6 +90,7 @@ TASKS: dict[str, dict[str, Any]] = {
         "overrides": {
             "algo_kwargs": {"learning_rate": 7.3e-4, "tau": 0.01, "gamma": 0.99},
             "policy_kwargs": {"net_arch": [256, 256]},
+            **WITHOUT_INNER_SAC,
         },
         "steps": 30_000,
         "every": 2_000,

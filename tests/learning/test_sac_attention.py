@@ -1,4 +1,7 @@
-"""SAC-KGRL keeps a rule that solves the task (issue 14): the entropy term must not drive the attention away."""
+"""SAC-KGRL keeps a rule that solves the task: the entropy term must not drive the attention away.
+
+The MountainCar test measures the attention itself, so it runs without inner_sac: the SAC preset's handover
+would keep the rule acting whatever the attention chose."""
 
 from __future__ import annotations
 
@@ -39,6 +42,7 @@ def _steps_to_leave_the_valley(seed: int, budget: int, **over) -> tuple[int | No
                 "buffer_size": 20_000,
             },
             "policy_kwargs": {"net_arch": [64, 64]},
+            "inner_sac": False,
             **over,
         },
     )

@@ -528,7 +528,7 @@ def test_inner_sac_is_chosen_by_the_config_and_refuses_other_policies():
     from kgrl.experiments.build import algo_class_for
     from kgrl.experiments.config import resolve_config
 
-    assert resolve_config(env=REACH, algo="sac").inner_sac  # the Fetch presets turn it on
+    assert resolve_config(env=REACH, algo="sac").inner_sac  # the SAC presets turn it on
     assert algo_class_for(resolve_config(env=REACH, algo="sac")) is InnerPolicySAC
     assert algo_class_for(resolve_config(env=REACH, algo="sac", overrides={"inner_sac": False})) is SAC
     plain = resolve_config(env=REACH, algo="sac", overrides={"method": "rl"})
@@ -537,7 +537,7 @@ def test_inner_sac_is_chosen_by_the_config_and_refuses_other_policies():
         InnerPolicySAC("MultiInputPolicy", make_env(REACH, seed=0), learning_starts=10, buffer_size=100)
     with pytest.raises(ConfigError, match=r"inner_sac.*algo sac"):
         resolve_config(env="MiniGrid-Empty-5x5-v0", algo="ppo", overrides={"inner_sac": True})
-    # The handover comes with inner_sac on Fetch, and goes with it.
+    # The handover comes with inner_sac, and goes with it.
     assert resolve_config(env=REACH, algo="sac").handover == 0.2
     assert resolve_config(env=REACH, algo="sac", overrides={"inner_sac": False}).handover == 0.0
     assert resolve_config(env=REACH, algo="sac", overrides={"method": "rl"}).handover == 0.0
@@ -545,6 +545,15 @@ def test_inner_sac_is_chosen_by_the_config_and_refuses_other_policies():
         resolve_config(env=REACH, algo="sac", overrides={"inner_sac": False, "handover": 0.3})
     with pytest.raises(ConfigError, match=r"handover is a fraction.*0.6"):
         resolve_config(env=REACH, algo="sac", overrides={"handover": 0.6})
+    # Every SAC preset attends with both, where it has knowledge: without any, the mixture is the inner policy.
+    pendulum = resolve_config(env="Pendulum-v1", algo="sac", overrides={"knowledge": ["pendulum_swing_up"]})
+    assert (pendulum.inner_sac, pendulum.handover) == (True, 0.2)
+    bare = resolve_config(env="Pendulum-v1", algo="sac")
+    assert (bare.method, bare.knowledge, bare.inner_sac, bare.handover) == ("kgrl", [], False, 0.0)
+    with pytest.raises(ConfigError, match=r"handover 0.2 .*at least one knowledge"):
+        resolve_config(env="Pendulum-v1", algo="sac", overrides={"handover": 0.2})
+    with pytest.raises(ConfigError, match=r"handover compares the inner policy with the knowledge.*none"):
+        tiny_sac([], algo=InnerPolicySAC, handover_episodes=0.2)
 
 
 # ------------------------------------------------------------------------------------------ handover

@@ -13,7 +13,7 @@ inner policy has its own entropy temperature ``alpha_in``, tuned as SAC tunes it
 mixture's temperature collapses while a fixed-variance knowledge is followed. The attention, the keys
 and the critics are not moved by this step.
 
-The handover (``handover_episodes > 0``; the Fetch presets use 0.2) keeps the knowledge acting until
+The handover (``handover_episodes > 0``; the SAC presets use 0.2) keeps the knowledge acting until
 the inner policy has shown, over whole episodes, that it can act alone. A fraction of the training
 episodes is run greedily by the inner policy alone, as many greedily by the knowledge alone (while the
 handover is closed), and the inner policy acts only once its last ``handover_window`` episodes average at
@@ -96,6 +96,11 @@ class InnerPolicySAC(KGRLAlgorithm, SAC):
             raise ConfigError(
                 f"InnerPolicySAC trains the inner policy of kgrl's KGRLSACPolicy, not of {type(self.policy).__name__}; "
                 "use KGRLSACPolicy, or plain SAC for a policy without knowledge"
+            )
+        if self.handover_episodes > 0 and not self.policy.knowledge_names:
+            raise ConfigError(
+                "the handover compares the inner policy with the knowledge, and this policy has none: "
+                "give it knowledge, or handover_episodes=0"
             )
         dim = int(np.prod(self.action_space.shape))  # type: ignore[arg-type]
         self._inner_target = target_entropy_value(self.inner_target_entropy, self.action_space)  # type: ignore[arg-type]

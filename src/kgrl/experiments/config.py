@@ -111,8 +111,8 @@ class RunConfig:
     inner_sac: bool = dataclasses.field(
         default=False,
         metadata={
-            "help": "SAC-KGRL: also train the inner policy as a SAC actor of its own (kgrl's addition; on in the Fetch "
-            "presets)",
+            "help": "SAC-KGRL: also train the inner policy as a SAC actor of its own (kgrl's addition; on in the SAC "
+            "presets; off without knowledge)",
             "default_text": "the preset's",
         },
     )
@@ -360,13 +360,15 @@ def resolve_config(
         from kgrl.knowledge.resolve import with_source_knowledge
 
         merged["knowledge"] = with_source_knowledge(merged["knowledge"])
-    if merged.get("method") != "kgrl":
-        merged["inner_sac"] = False  # SAC-KGRL's own; the Fetch presets turn it on for method kgrl
+    if merged.get("method") != "kgrl" or not merged.get("knowledge"):
+        # SAC-KGRL's own, where it attends over knowledge: without any, the mixture is the inner policy alone,
+        # which SAC's own actor step already trains.
+        merged["inner_sac"] = False
     if not merged.get("inner_sac"):
         if ("handover" in overrides or "handover" in file_data) and merged.get("handover"):
             raise ConfigError(
                 f"handover {merged['handover']} measures and trains the inner policy apart: it needs inner_sac "
-                "(method kgrl, algo sac, --inner-sac)"
+                "(method kgrl, algo sac, at least one knowledge, --inner-sac)"
             )
         merged["handover"] = 0.0  # the preset's, for a run without inner_sac
     if merged.get("method") == "bc":

@@ -23,6 +23,17 @@ default:
   # narrow one, the mixture's entropy stays below the target whatever the actor does, and SAC's temperature
   # grows without bound (docs/results/sac_entropy.md).
   entropy_of: inner
+  # inner_sac (kgrl's addition, not in the paper): the inner policy is also trained as a SAC actor of its
+  # own on every replay batch, so it learns while the agent follows the knowledge (docs/continuous-control.md).
+  # Without knowledge the mixture is the inner policy alone, and inner_sac is off.
+  inner_sac: true
+  # The handover (kgrl's addition): 20% of episodes measure the inner policy alone and 20% the
+  # knowledge alone, greedily; the inner policy acts only once its last 10 measured episodes score on
+  # average at least as well as the knowledge's. The critic scores one step at a time, so without it the
+  # attention can move to an inner policy that cannot act alone yet, and the agent falls below its knowledge
+  # until that policy catches up (docs/continuous-control.md). `handover: 0` turns it off; `inner_sac: false`
+  # or `kgrl train --no-inner-sac` turns off both.
+  handover: 0.2
   n_envs: 1
   eval_episodes: 100
   algo_kwargs:
@@ -44,21 +55,12 @@ default:
     key_query_arch: [32]
 
 # Fetch tasks: goal dicts, so HER relabels the desired goal (the knowledge reads the relabelled one).
-# inner_sac (kgrl's addition, not in the paper): the inner policy is also trained as a SAC actor of its
-# own on every replay batch, so it learns while the agent follows the rule (docs/continuous-control.md);
-# `inner_sac: false` or `kgrl train --no-inner-sac` is the paper's method.
+# They keep the default's inner_sac and handover.
 "Fetch*":
-  inner_sac: true
   # With `entropy_of: mixture`, on Fetch the other way round: without the entropy term's gradient the attention leaves the rule
   # at once, while the inner policy cannot yet reach the goal; the paper's gradient keeps the rule
   # (FetchReach runs in docs/continuous-control.md). So Fetch keeps the paper's gradient.
   attention_entropy: true
-  # The handover (kgrl's addition): 20% of episodes measure the inner policy alone and 20% the
-  # knowledge alone, greedily; the inner policy acts only once its last 10 measured episodes score on
-  # average at least as well as the knowledge's. Without it the attention moves to an inner policy that
-  # cannot act alone yet, and the agent's success drops until that policy catches up (docs/continuous-control.md).
-  # `handover: 0` turns it off.
-  handover: 0.2
   # With the handover the mixture's entropy stays the temperature's target on Fetch: on Reach its alpha stays
   # bounded while the rule acts, and the inner policy takes over without the drop in success that tuning on
   # the inner policy's entropy alone shows when the handover opens (docs/results/sac_entropy.md).
