@@ -243,6 +243,19 @@ def run_cell(task: str, variant: str, seed: int, steps: int, every: int, episode
     }
 
 
+SETTINGS = ("method", "entropy_of", "attention_entropy", "inner_sac", "handover")
+
+
+def is_preset(task: str, variant: str) -> bool:
+    """Whether the variant is what the SAC preset itself runs on the task, with its knowledge."""
+    if variant == "inner_unweighted":  # the same config as ``inner``, with a patched actor
+        return False
+    t = TASKS[task]
+    ours = config_for(task, variant, seed=0, steps=t["steps"])
+    preset = resolve_config(env=t["env"], algo="sac", overrides={"knowledge": list(t["knowledge"])})
+    return all(getattr(ours, k) == getattr(preset, k) for k in SETTINGS)
+
+
 def targets(cells: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """The benchmark's targets, one row per (task, variant): each checked on every seed present."""
     rows = []
@@ -258,6 +271,7 @@ def targets(cells: list[dict[str, Any]]) -> list[dict[str, Any]]:
             "alpha_range": [lo, hi],
             "alpha_bounded": bool(ALPHA_BOUNDS[0] <= lo and hi <= ALPHA_BOUNDS[1]),
             "final_return": [c["curve"][-1]["return"] for c in cs],
+            "preset": is_preset(task, variant),
         }
         if variant == "sac":
             pass  # plain SAC: the baseline the knowledge variants are compared with, no target of its own
@@ -365,20 +379,23 @@ def report(out: Path) -> int:
     (out / "sac_entropy.json").write_text(json.dumps({"meta": meta, "targets": rows, "cells": cells}, indent=2))
     plot(cells, out / "sac_entropy.png")
     lines = [
-        "# SAC-KGRL's entropy temperature: `entropy_of` mixture against inner",
+        "# SAC-KGRL's entropy temperature while the agent follows a knowledge",
         "",
         f"Machine: {meta['machine']}. Date: {meta['date']}. Cells: `{meta['command']}`.",
         "",
         f"Alpha is bounded when it stays within [{ALPHA_BOUNDS[0]:g}, {ALPHA_BOUNDS[1]:g}] at every step after"
         " the random warm-up.",
         "",
+        "The variant marked *(preset)* is what the SAC preset runs on that task (`sac.yml`).",
+        "",
         "| task | variant | seeds | steps | alpha range | alpha bounded | final greedy return | target | met |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         finals = ", ".join(f"{x:.1f}" for x in r["final_return"])
+        variant = f"{r['variant']} *(preset)*" if r["preset"] else r["variant"]
         lines.append(
-            f"| {r['task']} | {r['variant']} | {len(r['seeds'])} | {r['steps']} | "
+            f"| {r['task']} | {variant} | {len(r['seeds'])} | {r['steps']} | "
             f"{r['alpha_range'][0]:.3g} to {r['alpha_range'][1]:.3g} | {'yes' if r['alpha_bounded'] else 'no'} | "
             f"{finals} | {r.get('target', '')} | {'yes' if r.get('met') else 'no' if 'met' in r else ''} |"
         )
