@@ -24,9 +24,11 @@ train: $(BIN)/.kgrl-installed
 	$(BIN)/kgrl train
 
 # Everything: ruff, every layer of tests/ (unit, integration, learning), then the docs site. What CI runs (.ci/run).
+# The tests run in parallel (pytest-xdist), one worker a core, at most 4: each test is in one process, and
+# the slowest ones are trainings that use one core each.
 test: $(BIN)/.kgrl-docs-installed
 	$(BIN)/ruff check src tests benchmarks
-	$(BIN)/pytest -q
+	$(BIN)/pytest -q -n auto --maxprocesses 4
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --quiet
 
 # The site in site/ (mkdocs.yml); --strict fails on a broken link, reference or snippet.
@@ -36,7 +38,7 @@ docs: $(BIN)/.kgrl-docs-installed
 # While working: ruff, the unit tests and the quick integration tests (no learning tests, nothing marked expensive).
 test-fast: $(BIN)/.kgrl-installed
 	$(BIN)/ruff check src tests benchmarks
-	$(BIN)/pytest -q -m "not learning and not expensive"
+	$(BIN)/pytest -q -n auto --maxprocesses 4 -m "not learning and not expensive"
 
 bench: $(BIN)/.kgrl-installed
 	$(BIN)/python -m benchmarks

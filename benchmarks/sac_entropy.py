@@ -33,7 +33,8 @@ handover unless the variant names them):
 Every step records SAC's temperature (alpha), so each point of a cell's curve holds alpha then and its
 extremes since the last point. Every ``--every`` steps, over a fixed batch of states (the first 256 of the
 replay buffer): the mixture's entropy ``-E log pi(a)`` and the inner policy's, the mean attention weight of
-each component, and the greedy mean return (and success) over ``--episodes`` episodes on their own seeds.
+each component, and the greedy mean return (and success) over ``--episodes`` episodes on their own seeds;
+with the handover, whether it is open and the mean return of its last measured episodes of each kind.
 """
 
 from __future__ import annotations
@@ -184,6 +185,9 @@ class Probe(BaseCallback):
                     point["entropy"] = point["inner_entropy"] = float(-log_prob.mean())
         if hasattr(model, "handover_open"):
             point["handover_open"] = bool(model.handover_open)
+            for kind, returns in model._handover_returns.items():  # its last measured episodes, each kind
+                if returns:
+                    point[f"handover_{kind}_return"] = float(np.mean(returns))
         self.eval_env.seed(self.eval_seed)
         result = evaluate(model, self.eval_env, self.episodes, deterministic=True)
         point.update({"return": result.mean_return, "success": result.success_rate})
@@ -254,6 +258,17 @@ def is_preset(task: str, variant: str) -> bool:
     ours = config_for(task, variant, seed=0, steps=t["steps"])
     preset = resolve_config(env=t["env"], algo="sac", overrides={"knowledge": list(t["knowledge"])})
     return all(getattr(ours, k) == getattr(preset, k) for k in SETTINGS)
+
+
+def handover_opened(cell: dict[str, Any]) -> str:
+    """The first point from which the handover stayed open to the end: ``-`` without a handover, ``never``."""
+    flags = [p.get("handover_open") for p in cell["curve"]]
+    if not any(f is not None for f in flags) or not cell["config"].get("inner_sac"):
+        return "-"
+    if not flags[-1]:
+        return "never"
+    first = len(flags) - next(i for i, f in enumerate(reversed(flags)) if not f) if not all(flags) else 0
+    return f"{cell['curve'][first]['steps']:,}"
 
 
 def targets(cells: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -406,10 +421,12 @@ def report(out: Path) -> int:
         "",
         "Each cell, with the command that trains it:",
         "",
-        "| task | variant | seed | steps | minutes | alpha range | greedy return, last | knowledge alone | command |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| task | variant | seed | steps | minutes | alpha range | greedy return, last | knowledge alone | "
+        "handover open from | command |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for c in cells:
+        opened = handover_opened(c)
         lo = min(p.get("alpha_min", p["alpha"]) for p in c["curve"])
         hi = max(p.get("alpha_max", p["alpha"]) for p in c["curve"])
         alone = c["knowledge_alone_return"]
@@ -419,7 +436,7 @@ def report(out: Path) -> int:
         lines.append(
             f"| {c['task']} | {c['variant']} | {c['seed']} | {c['steps']} | {c['seconds'] / 60:.0f} | "
             f"{lo:.3g} to {hi:.3g} | {c['curve'][-1]['return']:.1f} | "
-            f"{'-' if alone is None else f'{alone:.1f}'} | `{command}`{note} |"
+            f"{'-' if alone is None else f'{alone:.1f}'} | {opened} | `{command}`{note} |"
         )
     lines += ["", "![curves](sac_entropy.png)", ""]
     (out / "sac_entropy.md").write_text("\n".join(lines))

@@ -178,4 +178,8 @@ def test_sac_entropy_cell_and_report_mark_the_presets_variant(tmp_path: Path) ->
         assert all(p["alpha"] > 0 for p in c["curve"]) and c["knowledge_alone_return"] < 0  # Pendulum's costs
     report = (tmp_path / "sac_entropy.md").read_text()
     assert "| pendulum | handover *(preset)* | 1 | 1200 |" in report
+    # 1,200 steps hold too few measured episodes (10 of each kind) for the handover to open.
+    (handover_row,) = [line for line in report.splitlines() if line.startswith("| pendulum | handover | 0 |")]
+    (inner_row,) = [line for line in report.splitlines() if line.startswith("| pendulum | inner | 0 |")]
+    assert "| never |" in handover_row and "| - |" in inner_row
     assert (tmp_path / "sac_entropy.png").stat().st_size > 0
