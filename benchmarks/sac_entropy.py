@@ -28,6 +28,8 @@ handover unless the variant names them):
 - ``paper``: the paper's method: mixture entropy differentiated through the attention, no inner_sac;
 - ``handover``: ``inner``, with the inner policy trained apart (inner_sac) and the handover: the SAC preset's
   default;
+- ``handover_shared``: ``handover``, with SAC's temperature the inner step's
+  (:class:`kgrl.algos.InnerPolicySAC`'s ``shared_temperature``);
 - ``sac``: plain SAC, no knowledge.
 
 Every step records SAC's temperature (alpha), so each point of a cell's curve holds alpha then and its
@@ -110,6 +112,13 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "inner_unweighted": {"method": "kgrl", "entropy_of": "inner"},
     "paper": {"method": "kgrl", "entropy_of": "mixture", "attention_entropy": True, "inner_sac": False},
     "handover": {"method": "kgrl", "entropy_of": "inner", "inner_sac": True, "handover": 0.2},
+    "handover_shared": {
+        "method": "kgrl",
+        "entropy_of": "inner",
+        "inner_sac": True,
+        "handover": 0.2,
+        "algo_kwargs": {"shared_temperature": True},
+    },
     "sac": {"method": "rl"},
 }
 ALPHA_BOUNDS = (1e-3, 10.0)
@@ -257,7 +266,8 @@ def is_preset(task: str, variant: str) -> bool:
     t = TASKS[task]
     ours = config_for(task, variant, seed=0, steps=t["steps"])
     preset = resolve_config(env=t["env"], algo="sac", overrides={"knowledge": list(t["knowledge"])})
-    return all(getattr(ours, k) == getattr(preset, k) for k in SETTINGS)
+    shared = [c.algo_kwargs.get("shared_temperature", False) for c in (ours, preset)]
+    return all(getattr(ours, k) == getattr(preset, k) for k in SETTINGS) and shared[0] == shared[1]
 
 
 def handover_opened(cell: dict[str, Any]) -> str:

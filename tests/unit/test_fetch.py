@@ -649,3 +649,17 @@ def test_handover_state_survives_save_and_load(tmp_path):
     more.learning_starts = 120  # HER samples only finished episodes: 2 envs x 60 steps, one episode each
     more.learn(240)
     assert more.num_timesteps == 240
+
+
+def test_shared_temperature_gives_sac_the_inner_steps_temperature():
+    from kgrl.errors import ConfigError
+
+    model = tiny_sac(["move_to_goal"], algo=InnerPolicySAC, shared_temperature=True)
+    model.learn(100)  # 40 updates after the 60 random steps
+    assert model.inner_log_ent_coef.item() != 0.0  # the inner temperature was tuned...
+    th.testing.assert_close(model.log_ent_coef.detach(), model.inner_log_ent_coef.detach(), rtol=0, atol=0)
+    alone = tiny_sac(["move_to_goal"], algo=InnerPolicySAC)
+    alone.learn(100)  # ...and without sharing, SAC tunes its own
+    assert alone.log_ent_coef.item() != alone.inner_log_ent_coef.item()
+    with pytest.raises(ConfigError, match=r"shared_temperature.*ent_coef='auto'"):
+        tiny_sac(["move_to_goal"], algo=InnerPolicySAC, shared_temperature=True, ent_coef=0.1)

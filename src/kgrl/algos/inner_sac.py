@@ -61,6 +61,13 @@ class InnerPolicySAC(KGRLAlgorithm, SAC):
         ``"shared"``: it takes the batch SAC's gradient step of the same index drew (one replay sample
         per update instead of two, HER's relabelling included). The losses are the same functions; the
         inner step then sees SAC's batch rather than an independent one, so a run differs from a fresh one.
+    :param shared_temperature: SAC's temperature is the inner step's: after the inner steps, SAC's
+        log-temperature is set to the inner one, so every SAC loss uses the temperature that keeps the inner
+        policy's entropy at its target on the replay batches, unweighted. SAC's own tuning still runs, and is
+        overwritten. Why: with ``entropy_of="inner"`` SAC tunes its temperature on the inner policy's
+        entropy weighted by its attention weight, and Adam normalises a gradient's scale away, so where that
+        weight is small but not zero the temperature still moves at Adam's full rate, in whichever direction
+        the inner entropy is off its target there. Needs ``ent_coef="auto"``.
     """
 
     kgrl_algo = "sac_inner"
@@ -75,6 +82,7 @@ class InnerPolicySAC(KGRLAlgorithm, SAC):
         handover_episodes: float = 0.0,
         handover_window: int = 10,
         inner_batch: str = "fresh",
+        shared_temperature: bool = False,
         **kwargs: Any,
     ):
         if inner_batch not in ("fresh", "shared"):
@@ -88,6 +96,7 @@ class InnerPolicySAC(KGRLAlgorithm, SAC):
         self.handover_episodes = handover_episodes
         self.handover_window = handover_window
         self.inner_batch = inner_batch
+        self.shared_temperature = shared_temperature
         super().__init__(policy, env, *args, **kwargs)
 
     def _setup_model(self) -> None:
@@ -101,6 +110,11 @@ class InnerPolicySAC(KGRLAlgorithm, SAC):
             raise ConfigError(
                 "the handover compares the inner policy with the knowledge, and this policy has none: "
                 "give it knowledge, or handover_episodes=0"
+            )
+        if getattr(self, "shared_temperature", False) and self.log_ent_coef is None:
+            raise ConfigError(
+                f"shared_temperature sets SAC's learned temperature to the inner one; SAC's ent_coef is "
+                f"{self.ent_coef!r}, not learned: use ent_coef='auto', or shared_temperature=False"
             )
         dim = int(np.prod(self.action_space.shape))  # type: ignore[arg-type]
         self._inner_target = target_entropy_value(self.inner_target_entropy, self.action_space)  # type: ignore[arg-type]
@@ -208,6 +222,9 @@ class InnerPolicySAC(KGRLAlgorithm, SAC):
             loss, coef = self.inner_step(batch_size, batches[i] if batches else None)
             losses.append(loss)
             coefs.append(coef)
+        if gradient_steps > 0 and getattr(self, "shared_temperature", False):  # models saved before it: off
+            with th.no_grad():
+                self.log_ent_coef.copy_(self.inner_log_ent_coef)  # type: ignore[union-attr]
         if gradient_steps > 0:
             self.logger.record("train/inner_actor_loss", float(np.mean(losses)))
             self.logger.record("train/inner_ent_coef", float(np.mean(coefs)))
