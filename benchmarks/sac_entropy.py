@@ -26,10 +26,9 @@ handover unless the variant names them):
 - ``inner_unweighted``: a candidate measured and not kept: SAC's losses read the inner policy's log-density
   alone, at full weight wherever the knowledge acts (``entropy_of: inner`` at commit 6f8e145);
 - ``paper``: the paper's method: mixture entropy differentiated through the attention, no inner_sac;
-- ``handover``: ``inner``, with the inner policy trained apart (inner_sac) and the handover: the SAC preset's
-  default;
-- ``handover_shared``: ``handover``, with SAC's temperature the inner step's
-  (:class:`kgrl.algos.InnerPolicySAC`'s ``shared_temperature``);
+- ``handover``: ``inner``, with the inner policy trained apart (inner_sac) and the handover;
+- ``handover_shared``: ``handover``, with SAC's temperature the inner step's (``shared_temperature``): the SAC
+  preset's default;
 - ``sac``: plain SAC, no knowledge.
 
 Every step records SAC's temperature (alpha), so each point of a cell's curve holds alpha then and its
@@ -66,7 +65,7 @@ LANDER_RULE = "lunar_lander_land"  # kgrl.knowledge.classic
 
 
 # On the classic-control tasks a variant starts from the SAC preset without inner_sac and the handover, and
-# names them where it uses them: the preset's own default is the ``handover`` variant.
+# names them where it uses them: the preset's own default is the ``handover_shared`` variant.
 WITHOUT_INNER_SAC = {"inner_sac": False}
 TASKS: dict[str, dict[str, Any]] = {
     "mountaincar": {
@@ -111,13 +110,19 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "inner": {"method": "kgrl", "entropy_of": "inner"},
     "inner_unweighted": {"method": "kgrl", "entropy_of": "inner"},
     "paper": {"method": "kgrl", "entropy_of": "mixture", "attention_entropy": True, "inner_sac": False},
-    "handover": {"method": "kgrl", "entropy_of": "inner", "inner_sac": True, "handover": 0.2},
+    "handover": {
+        "method": "kgrl",
+        "entropy_of": "inner",
+        "inner_sac": True,
+        "handover": 0.2,
+        "shared_temperature": False,
+    },
     "handover_shared": {
         "method": "kgrl",
         "entropy_of": "inner",
         "inner_sac": True,
         "handover": 0.2,
-        "algo_kwargs": {"shared_temperature": True},
+        "shared_temperature": True,
     },
     "sac": {"method": "rl"},
 }
@@ -251,12 +256,13 @@ def run_cell(task: str, variant: str, seed: int, steps: int, every: int, episode
             "entropy_of": cfg.entropy_of,
             "attention_entropy": cfg.attention_entropy,
             "inner_sac": cfg.inner_sac,
+            "shared_temperature": cfg.shared_temperature,
         },
         "curve": probe.points,
     }
 
 
-SETTINGS = ("method", "entropy_of", "attention_entropy", "inner_sac", "handover")
+SETTINGS = ("method", "entropy_of", "attention_entropy", "inner_sac", "handover", "shared_temperature")
 
 
 def is_preset(task: str, variant: str) -> bool:
@@ -266,8 +272,7 @@ def is_preset(task: str, variant: str) -> bool:
     t = TASKS[task]
     ours = config_for(task, variant, seed=0, steps=t["steps"])
     preset = resolve_config(env=t["env"], algo="sac", overrides={"knowledge": list(t["knowledge"])})
-    shared = [c.algo_kwargs.get("shared_temperature", False) for c in (ours, preset)]
-    return all(getattr(ours, k) == getattr(preset, k) for k in SETTINGS) and shared[0] == shared[1]
+    return all(getattr(ours, k) == getattr(preset, k) for k in SETTINGS)
 
 
 def handover_opened(cell: dict[str, Any]) -> str:

@@ -50,6 +50,7 @@ TRAIN_FLAGS = (
     "ppo_semantics",
     "inner_sac",
     "handover",
+    "shared_temperature",
     "attention_entropy",
     "entropy_of",
     "bc_coef",

@@ -164,22 +164,22 @@ def test_attention_phases_splits_episodes_at_their_events(tmp_path: Path) -> Non
 def test_sac_entropy_cell_and_report_mark_the_presets_variant(tmp_path: Path) -> None:
     out = str(tmp_path)
     cell = ["--task", "pendulum", "--seed", "0", "--steps", "1200", "--every", "600", "--episodes", "1"]
-    for variant in ("handover", "inner"):
+    for variant in ("handover_shared", "inner"):
         bench("benchmarks.sac_entropy", "run", *cell, "--variant", variant, "--out", out)
     again = bench("benchmarks.sac_entropy", "run", *cell, "--variant", "inner", "--out", out).stdout
     assert "is finished" in again  # a finished cell is skipped, so an interrupted list can run again
     bench("benchmarks.sac_entropy", "report", "--out", out)
     data = json.loads((tmp_path / "sac_entropy.json").read_text())
     rows = {r["variant"]: r for r in data["targets"]}
-    assert rows["handover"]["preset"] and not rows["inner"]["preset"]  # sac.yml's default on Pendulum
+    assert rows["handover_shared"]["preset"] and not rows["inner"]["preset"]  # sac.yml's default on Pendulum
     for c in data["cells"]:
         assert [p["steps"] for p in c["curve"]] == [600, 1200]
-        assert c["config"]["inner_sac"] == (c["variant"] == "handover")
+        assert c["config"]["inner_sac"] == c["config"]["shared_temperature"] == (c["variant"] == "handover_shared")
         assert all(p["alpha"] > 0 for p in c["curve"]) and c["knowledge_alone_return"] < 0  # Pendulum's costs
     report = (tmp_path / "sac_entropy.md").read_text()
-    assert "| pendulum | handover *(preset)* | 1 | 1200 |" in report
+    assert "| pendulum | handover_shared *(preset)* | 1 | 1200 |" in report
     # 1,200 steps hold too few measured episodes (10 of each kind) for the handover to open.
-    (handover_row,) = [line for line in report.splitlines() if line.startswith("| pendulum | handover | 0 |")]
+    (handover_row,) = [line for line in report.splitlines() if line.startswith("| pendulum | handover_shared | 0 |")]
     (inner_row,) = [line for line in report.splitlines() if line.startswith("| pendulum | inner | 0 |")]
     assert "| never |" in handover_row and "| - |" in inner_row
     assert (tmp_path / "sac_entropy.png").stat().st_size > 0

@@ -372,6 +372,7 @@ def test_sac_kgrl_with_inner_sac_resumes_exactly(tmp_path, handover):
         assert th.equal(one.inner_log_ent_coef, two.inner_log_ent_coef)
         assert th.equal(one.log_ent_coef, two.log_ent_coef)
         assert one.handover_episodes == two.handover_episodes == handover
+        assert one.shared_temperature and two.shared_temperature  # the SAC preset's: SAC's is the inner one
         assert one._handover_returns == two._handover_returns
         assert result_a.returns == result_b.returns
 

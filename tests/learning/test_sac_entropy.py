@@ -70,9 +70,10 @@ def test_with_the_inner_policys_entropy_the_temperature_stays_bounded(seed):
 @pytest.mark.parametrize("seed", [0, 1])
 def test_the_sac_presets_temperature_stays_bounded_while_the_handover_keeps_the_controller_acting(seed):
     # The preset as it is: the inner policy keeps its attention weight and is trained apart (inner_sac), and
-    # the controller acts in every training episode while the handover is closed. The temperature follows
-    # the inner policy's entropy, which starts above the target and which its own step drives towards it from
-    # above: alpha falls, by at most a factor of about e^2 in 400 updates at 5e-3, and must not rise above its
-    # start, 1. With the mixture's entropy instead, on top of this same preset, it rises above 1 on both seeds.
+    # the controller acts in every training episode while the handover is closed. The temperature is the
+    # inner step's (shared_temperature), tuned on the inner policy's entropy, which starts above the target
+    # and which that step drives towards it from above: alpha falls, by at most a factor of about e^2 in 400
+    # updates at 5e-3, and must not rise above its start, 1. With the mixture's entropy and SAC's own
+    # temperature instead, on top of this same preset, it rises above 1 on both seeds.
     alpha = _alpha_after_updates(seed, knowledge_alone=False)
     assert 1e-3 < alpha < 1.0

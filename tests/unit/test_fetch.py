@@ -547,9 +547,13 @@ def test_inner_sac_is_chosen_by_the_config_and_refuses_other_policies():
         resolve_config(env=REACH, algo="sac", overrides={"handover": 0.6})
     # Every SAC preset attends with both, where it has knowledge: without any, the mixture is the inner policy.
     pendulum = resolve_config(env="Pendulum-v1", algo="sac", overrides={"knowledge": ["pendulum_swing_up"]})
-    assert (pendulum.inner_sac, pendulum.handover) == (True, 0.2)
+    assert (pendulum.inner_sac, pendulum.handover, pendulum.shared_temperature) == (True, 0.2, True)
+    assert not resolve_config(env=REACH, algo="sac").shared_temperature  # Fetch tunes the mixture's own
     bare = resolve_config(env="Pendulum-v1", algo="sac")
     assert (bare.method, bare.knowledge, bare.inner_sac, bare.handover) == ("kgrl", [], False, 0.0)
+    assert not bare.shared_temperature
+    with pytest.raises(ConfigError, match=r"shared_temperature .*needs inner_sac"):
+        resolve_config(env=REACH, algo="sac", overrides={"inner_sac": False, "shared_temperature": True})
     with pytest.raises(ConfigError, match=r"handover 0.2 .*at least one knowledge"):
         resolve_config(env="Pendulum-v1", algo="sac", overrides={"handover": 0.2})
     with pytest.raises(ConfigError, match=r"handover compares the inner policy with the knowledge.*none"):

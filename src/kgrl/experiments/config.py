@@ -124,6 +124,14 @@ class RunConfig:
             "default_text": "the preset's",
         },
     )
+    shared_temperature: bool = dataclasses.field(
+        default=False,
+        metadata={
+            "help": "SAC-KGRL with inner_sac: SAC's temperature is the inner step's, tuned on the inner policy's "
+            "entropy (kgrl's addition; on in the SAC presets but Fetch's)",
+            "default_text": "the preset's",
+        },
+    )
     attention_entropy: bool = dataclasses.field(
         default=True,
         metadata={
@@ -371,6 +379,14 @@ def resolve_config(
                 "(method kgrl, algo sac, at least one knowledge, --inner-sac)"
             )
         merged["handover"] = 0.0  # the preset's, for a run without inner_sac
+        if ("shared_temperature" in overrides or "shared_temperature" in file_data) and merged.get(
+            "shared_temperature"
+        ):
+            raise ConfigError(
+                "shared_temperature gives SAC the inner step's temperature: it needs inner_sac "
+                "(method kgrl, algo sac, at least one knowledge, --inner-sac)"
+            )
+        merged["shared_temperature"] = False
     if merged.get("method") == "bc":
         merged["timesteps"] = 0  # the knowledge acts; nothing is trained
     return RunConfig.from_dict(merged, where=str(config_file or "preset"))

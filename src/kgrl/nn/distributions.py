@@ -240,8 +240,10 @@ class KGRLSquashedMixtureDistribution(_FromParams):
         ``w_in * H(pi_in) + (1 - w_in) * target``: each knowledge counts at the target entropy, whatever its
         own spread, and the inner policy at its own. SAC's temperature loss
         ``-log_alpha * (log pi + target)`` is then ``-log_alpha * w_in * (log pi_in + target)``: it tunes the
-        temperature on the inner policy's entropy where the inner policy has weight, and leaves it where it
-        has none.
+        temperature on the inner policy's entropy where the inner policy has weight, and leaves it where its
+        weight is exactly 0. SB3 steps the temperature with Adam, which normalises the gradient's scale away:
+        where the weight is small but not 0, the temperature still moves at Adam's full rate
+        (:class:`kgrl.algos.InnerPolicySAC`'s ``shared_temperature`` takes the inner step's instead).
 
         :param target_entropy: SAC's target entropy (``-dim(A)`` for its ``"auto"``).
         """

@@ -34,6 +34,11 @@ default:
   # until that policy catches up (docs/continuous-control.md). `handover: 0` turns it off; `inner_sac: false`
   # or `kgrl train --no-inner-sac` turns off both.
   handover: 0.2
+  # SAC's temperature is the inner step's (kgrl's addition), tuned as SAC tunes its own on the inner policy's
+  # entropy. SAC's own tuning reads that entropy weighted by the inner policy's attention weight, and Adam
+  # ignores a gradient's scale: while the knowledge acts and that weight is small, the temperature still
+  # moves at Adam's full rate, and on Pendulum it fell towards 0 (docs/results/sac_entropy.md).
+  shared_temperature: true
   n_envs: 1
   eval_episodes: 100
   algo_kwargs:
@@ -65,6 +70,8 @@ default:
   # bounded while the rule acts, and the inner policy takes over without the drop in success that tuning on
   # the inner policy's entropy alone shows when the handover opens (docs/results/sac_entropy.md).
   entropy_of: mixture
+  # The mixture's entropy has its own temperature, SAC's.
+  shared_temperature: false
   algo_kwargs:
     replay_buffer_class: her
     replay_buffer_kwargs:
