@@ -251,6 +251,8 @@ def run_cell(task: str, variant: str, seed: int, steps: int, every: int, episode
         "seed": seed,
         "steps": steps,
         "seconds": seconds,
+        "machine": cpu_model(),
+        "date": time.strftime("%Y-%m-%d"),
         "knowledge_alone_return": knowledge_alone,
         "config": {
             "entropy_of": cfg.entropy_of,
@@ -411,7 +413,8 @@ def report(out: Path) -> int:
     lines = [
         "# SAC-KGRL's entropy temperature while the agent follows a knowledge",
         "",
-        f"Machine: {meta['machine']}. Date: {meta['date']}. Cells: `{meta['command']}`.",
+        f"Report made on {meta['machine']}, {meta['date']}. Cells: `{meta['command']}`, each on the machine and "
+        "date its row names (the minutes are wall time on that machine, under its load then).",
         "",
         f"Alpha is bounded when it stays within [{ALPHA_BOUNDS[0]:g}, {ALPHA_BOUNDS[1]:g}] at every step after"
         " the random warm-up.",
@@ -437,8 +440,8 @@ def report(out: Path) -> int:
         "Each cell, with the command that trains it:",
         "",
         "| task | variant | seed | steps | minutes | alpha range | greedy return, last | knowledge alone | "
-        "handover open from | command |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "handover open from | machine, date | command |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for c in cells:
         opened = handover_opened(c)
@@ -451,7 +454,8 @@ def report(out: Path) -> int:
         lines.append(
             f"| {c['task']} | {c['variant']} | {c['seed']} | {c['steps']} | {c['seconds'] / 60:.0f} | "
             f"{lo:.3g} to {hi:.3g} | {c['curve'][-1]['return']:.1f} | "
-            f"{'-' if alone is None else f'{alone:.1f}'} | {opened} | `{command}`{note} |"
+            f"{'-' if alone is None else f'{alone:.1f}'} | {opened} | {c.get('machine', '?')}, {c.get('date', '?')} | "
+            f"`{command}`{note} |"
         )
     lines += ["", "![curves](sac_entropy.png)", ""]
     (out / "sac_entropy.md").write_text("\n".join(lines))
