@@ -67,8 +67,8 @@ default:
   # (FetchReach runs in docs/continuous-control.md). So Fetch keeps the paper's gradient.
   attention_entropy: true
   # With the handover the mixture's entropy stays the temperature's target on Fetch: on Reach its alpha stays
-  # bounded while the rule acts, and the inner policy takes over without the drop in success that tuning on
-  # the inner policy's entropy alone shows when the handover opens (docs/results/sac_entropy.md).
+  # bounded while the rule acts, and the drop in success when the handover opens is shorter and rarer than
+  # with the inner policy's entropy (docs/results/sac_entropy.md).
   entropy_of: mixture
   # The mixture's entropy has its own temperature, SAC's.
   shared_temperature: false
