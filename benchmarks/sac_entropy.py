@@ -284,7 +284,9 @@ def handover_opened(cell: dict[str, Any]) -> str:
         return "-"
     if not flags[-1]:
         return "never"
-    first = len(flags) - next(i for i, f in enumerate(reversed(flags)) if not f) if not all(flags) else 0
+    first = len(flags) - 1
+    while first > 0 and flags[first - 1]:  # back over the open points to the last one closed
+        first -= 1
     return f"{cell['curve'][first]['steps']:,}"
 
 

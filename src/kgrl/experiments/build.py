@@ -129,10 +129,11 @@ def algo_kwargs_for(cfg: RunConfig, env: Any) -> dict[str, Any]:
             kwargs.setdefault(key, value)
     if cfg.method == "rl+bc":
         kwargs.update(bc_knowledge=list(cfg.knowledge), bc_coef=cfg.bc_coef, **demo_kwargs(cfg))
-    if uses_inner_sac(cfg) and cfg.handover > 0:
-        kwargs["handover_episodes"] = cfg.handover
-    if uses_inner_sac(cfg) and cfg.shared_temperature:
-        kwargs["shared_temperature"] = True
+    if uses_inner_sac(cfg):
+        if cfg.handover > 0:
+            kwargs["handover_episodes"] = cfg.handover
+        if cfg.shared_temperature:
+            kwargs["shared_temperature"] = True
     if cfg.compile:
         kwargs["compile_rollouts"] = True
     if cfg.train_threads:

@@ -373,20 +373,17 @@ def resolve_config(
         # which SAC's own actor step already trains.
         merged["inner_sac"] = False
     if not merged.get("inner_sac"):
-        if ("handover" in overrides or "handover" in file_data) and merged.get("handover"):
-            raise ConfigError(
-                f"handover {merged['handover']} measures and trains the inner policy apart: it needs inner_sac "
-                "(method kgrl, algo sac, at least one knowledge, --inner-sac)"
-            )
-        merged["handover"] = 0.0  # the preset's, for a run without inner_sac
-        if ("shared_temperature" in overrides or "shared_temperature" in file_data) and merged.get(
-            "shared_temperature"
+        # inner_sac's own settings: one given explicitly is refused, the preset's is turned off.
+        for key, off, what in (
+            ("handover", 0.0, "measures and trains the inner policy apart"),
+            ("shared_temperature", False, "gives SAC the inner step's temperature"),
         ):
-            raise ConfigError(
-                "shared_temperature gives SAC the inner step's temperature: it needs inner_sac "
-                "(method kgrl, algo sac, at least one knowledge, --inner-sac)"
-            )
-        merged["shared_temperature"] = False
+            if (key in overrides or key in file_data) and merged.get(key):
+                raise ConfigError(
+                    f"{key} {merged[key]} {what}: it needs inner_sac "
+                    "(method kgrl, algo sac, at least one knowledge, --inner-sac)"
+                )
+            merged[key] = off
     if merged.get("method") == "bc":
         merged["timesteps"] = 0  # the knowledge acts; nothing is trained
     return RunConfig.from_dict(merged, where=str(config_file or "preset"))
