@@ -185,6 +185,7 @@ def _evaluate(model: Any, cfg: Any, episodes: int, maskable: bool, success: bool
 
 def run_cell(part: str, env_id: str, label: str, seed: int, frames: int, eval_episodes: int) -> dict[str, Any]:
     from kgrl.envs import make_env
+    from kgrl.machine import cpu_model
 
     spec = METHODS[part][label]
     algo = "sac" if part == "pickandplace" else "ppo"
@@ -219,6 +220,8 @@ def run_cell(part: str, env_id: str, label: str, seed: int, frames: int, eval_ep
         "curve": tracker.curve,
         "weights": tracker.weights,
         "seconds": round(time.time() - start, 1),
+        "machine": f"{cpu_model()}, {os.cpu_count()} cores",
+        "date": time.strftime("%Y-%m-%d"),
     }
 
 
@@ -295,14 +298,12 @@ def _fmt(xs: list[Any]) -> str:
     return ", ".join("never" if x is None else f"{x:,}" for x in xs)
 
 
-def markdown(rows: list[dict[str, Any]], commands: list[str], seconds: float) -> str:
-    from kgrl.machine import cpu_model
-
+def markdown(rows: list[dict[str, Any]], commands: list[str], machines: list[str], seconds: float) -> str:
     lines = [
         "# Regulations and abstention, measured",
         "",
-        f"Machine: {cpu_model()}, {os.cpu_count()} cores; {time.strftime('%Y-%m-%d')}; "
-        f"{seconds / 60:.1f} minutes (wall) of training and evaluation in all. Commands:",
+        f"Machines and dates: {'; '.join(machines)}. {seconds / 60:.1f} minutes (wall) of training and "
+        "evaluation in all. Commands:",
         "",
         *[f"    {c}" for c in commands],
         "",
@@ -383,8 +384,10 @@ def cmd_report(args: argparse.Namespace) -> int:
         return 1
     rows = _summary(cells)
     commands = sorted({c.get("command", "python -m benchmarks.abstain_regulations run") for c in cells})
+    # cells written before they recorded their machine say so rather than borrow this one's
+    machines = sorted({f"{c.get('machine', 'machine not recorded')} ({c.get('date', 'undated')})" for c in cells})
     seconds = sum(c["seconds"] for c in cells)
-    (out / "abstain_regulations.md").write_text(markdown(rows, commands, seconds))
+    (out / "abstain_regulations.md").write_text(markdown(rows, commands, machines, seconds))
     (out / "abstain_regulations.json").write_text(json.dumps({"rows": rows}, indent=1))
     plot(cells, out / "abstain_regulations.png")
     print((out / "abstain_regulations.md").read_text())
