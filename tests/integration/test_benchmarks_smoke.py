@@ -183,3 +183,31 @@ def test_sac_entropy_cell_and_report_mark_the_presets_variant(tmp_path: Path) ->
     (inner_row,) = [line for line in report.splitlines() if line.startswith("| pendulum | inner | 0 |")]
     assert "| never |" in handover_row and "| - |" in inner_row
     assert (tmp_path / "sac_entropy.png").stat().st_size > 0
+
+
+def test_abstain_regulations_cells_keep_the_regulated_agents_out_of_lava_and_report(tmp_path: Path) -> None:
+    out = str(tmp_path)
+    tiny = ["--seeds", "1", "--frames", "2048", "--eval-episodes", "3", "--out", out]
+    lava = ["--parts", "lava", "--envs", "MiniGrid-LavaGapS5-v0", "--methods", "regulation,MaskablePPO"]
+    bench("benchmarks.abstain_regulations", "run", *lava, *tiny)
+    bench("benchmarks.abstain_regulations", "run", "--parts", "doorkey", "--methods", "abstaining", *tiny)
+    again = bench("benchmarks.abstain_regulations", "run", *lava, *tiny).stdout
+    assert "lava deaths" not in again  # every cell is written already, so nothing trains twice
+    cells = {c["method"]: c for c in (json.loads(p.read_text()) for p in (tmp_path / "cells").rglob("*.json"))}
+    assert set(cells) == {
+        "PPO-KGRL (rule as regulation)",
+        "MaskablePPO (mask from the env)",
+        "PPO-KGRL (abstaining rules)",
+    }
+    for method in ("PPO-KGRL (rule as regulation)", "MaskablePPO (mask from the env)"):
+        c = cells[method]
+        assert c["train_episodes"] > 0 and c["train_lava_deaths"] == 0 and c["final"]["lava_deaths"] == 0
+    for c in cells.values():
+        assert c["frames"] == 2048 and c["machine"] and c["date"]
+    doorkey = cells["PPO-KGRL (abstaining rules)"]
+    assert doorkey["weights"] and all(0.0 <= w["inner"] <= 1.0 for w in doorkey["weights"])
+    bench("benchmarks.abstain_regulations", "report", "--out", out)
+    report = (tmp_path / "abstain_regulations.md").read_text()
+    assert "| lava | MiniGrid-LavaGapS5-v0 | PPO-KGRL (rule as regulation) | 1 | 2,048 | 0 (" in report
+    assert cells["MaskablePPO (mask from the env)"]["machine"] in report
+    assert (tmp_path / "abstain_regulations.png").stat().st_size > 5_000

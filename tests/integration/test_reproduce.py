@@ -16,9 +16,10 @@ from kgrl.errors import ConfigError
 from kgrl.experiments.config import resolve_config
 from kgrl.experiments.run_dir import RunDir
 from kgrl.experiments.runner import resume, train
+from kgrl.knowledge.resolve import resolve
 from kgrl.reproduce.report import bootstrap_band, write_reports
 from kgrl.reproduce.spec import EXPERIMENTS, expand, load_experiment
-from kgrl.reproduce.sweep import record_sweep, run_sweep, sweep_eval_stem
+from kgrl.reproduce.sweep import record_sweep, run_sweep, sweep_eval_stem, task_config
 
 TINY = Path(__file__).parents[1] / "data" / "tiny_experiment.yml"
 SMALL = {"n_envs": 2, "eval_episodes": 3, "algo_kwargs": {"n_steps": 64, "batch_size": 64, "n_epochs": 1}}
@@ -47,6 +48,15 @@ def test_every_paper_experiment_loads_and_expands(name: str, tmp_path: Path) -> 
             assert t.overrides["timesteps"] == 0
         else:
             assert t.overrides["timesteps"] > 0
+
+
+@pytest.mark.parametrize("path", sorted((Path(__file__).parents[2] / "benchmarks" / "experiments").glob("*.yml")))
+def test_every_benchmark_experiment_file_loads_and_its_cells_resolve(path: Path, tmp_path: Path) -> None:
+    exp = load_experiment(str(path))
+    for t in expand(exp, tmp_path, seeds=1):
+        cfg = task_config(t)  # what the sweep trains it with: a bad key or value stops here
+        assert cfg.timesteps == t.overrides["timesteps"] > 0
+        assert [k.name for k in resolve(cfg.knowledge)] == list(cfg.knowledge)  # every name is registered
 
 
 def test_the_papers_cells_and_values() -> None:
