@@ -4,7 +4,7 @@
 # and plain SAC. kgrl's SAC-KGRL defaults otherwise (the Fetch entry of sac.yml).
 #   kgrl reproduce benchmarks/experiments/abstain_pickandplace.yml --out runs/reproduce
 #   kgrl report runs/reproduce
-# Each run checkpoints every 50k steps, so an interrupted sweep goes on from its last checkpoint.
+# Each run writes a checkpoint every 10 minutes (kgrl's default), so an interrupted sweep goes on from there.
 # `python -m benchmarks.abstain_regulations run --parts pickandplace` trains the same three methods as one
 # cell each, without checkpoints, for the budgets that fit one sitting.
 title: "Abstention on Pick-And-Place: the paper's rules against abstaining ones"
@@ -20,8 +20,7 @@ cells:
     env: FetchPickAndPlace-v4
     method: rl
     timesteps: 200000
-    config: &scaled {checkpoint_freq: 50000, algo_kwargs: {buffer_size: 200000, batch_size: 512},
-                     policy_kwargs: {net_arch: [256, 256, 256]}}
+    config: &scaled {algo_kwargs: {buffer_size: 200000, batch_size: 512}, policy_kwargs: {net_arch: [256, 256, 256]}}
   - {id: kgrl-paper, label: "SAC-KGRL (paper's rules)", group: PickAndPlace (scaled), env: FetchPickAndPlace-v4,
      method: kgrl, knowledge: [move_to_goal, move_to_object], timesteps: 200000, config: *scaled}
   - {id: kgrl-abstain, label: SAC-KGRL (abstaining rules), group: PickAndPlace (scaled), env: FetchPickAndPlace-v4,
