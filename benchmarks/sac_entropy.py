@@ -301,7 +301,7 @@ def targets(cells: list[dict[str, Any]]) -> list[dict[str, Any]]:
             "task": task,
             "variant": variant,
             "seeds": sorted(c["seed"] for c in cs),
-            "steps": max(c["steps"] for c in cs),
+            "steps": [c["steps"] for c in cs],  # per seed: a row may hold cells of different lengths
             "alpha_range": [lo, hi],
             "alpha_bounded": bool(ALPHA_BOUNDS[0] <= lo and hi <= ALPHA_BOUNDS[1]),
             "final_return": [c["curve"][-1]["return"] for c in cs],
@@ -423,14 +423,15 @@ def report(out: Path) -> int:
         "",
         "The variant marked *(preset)* is what the SAC preset runs on that task (`sac.yml`).",
         "",
-        "| task | variant | seeds | steps | alpha range | alpha bounded | final greedy return | target | met |",
+        "| task | variant | seeds | steps, per seed | alpha range | alpha bounded | final greedy return | target "
+        "| met |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         finals = ", ".join(f"{x:.1f}" for x in r["final_return"])
         variant = f"{r['variant']} *(preset)*" if r["preset"] else r["variant"]
         lines.append(
-            f"| {r['task']} | {variant} | {len(r['seeds'])} | {r['steps']} | "
+            f"| {r['task']} | {variant} | {len(r['seeds'])} | {', '.join(map(str, r['steps']))} | "
             f"{r['alpha_range'][0]:.3g} to {r['alpha_range'][1]:.3g} | {'yes' if r['alpha_bounded'] else 'no'} | "
             f"{finals} | {r.get('target', '')} | {'yes' if r.get('met') else 'no' if 'met' in r else ''} |"
         )
