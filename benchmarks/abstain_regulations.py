@@ -256,11 +256,15 @@ def cmd_run(args: argparse.Namespace) -> int:
                     cell["command"] = " ".join(["python -m benchmarks.abstain_regulations", *sys.argv[1:]])
                     path.parent.mkdir(parents=True, exist_ok=True)
                     path.write_text(json.dumps(cell))
+                    deaths = (
+                        f"lava deaths {cell['train_lava_deaths']} in {cell['train_episodes']} training episodes, "
+                        f"{cell['final']['lava_deaths']} in evaluation; "
+                        if part == "lava"
+                        else f"{cell['train_episodes']} training episodes; "
+                    )
                     print(
-                        f"{part} {env_id} {label} s{seed}: lava deaths {cell['train_lava_deaths']} in "
-                        f"{cell['train_episodes']} training episodes, {cell['final']['lava_deaths']} in evaluation; "
-                        f"frames to 0.9 {cell['frames_to_0.9']}; final {cell['final']['mean']:.3f} "
-                        f"({cell['seconds']} s)",
+                        f"{part} {env_id} {label} s{seed}: {deaths}frames to 0.9 {cell['frames_to_0.9']}; "
+                        f"final {cell['final']['mean']:.3f} ({cell['seconds']} s)",
                         flush=True,
                     )
     return 0
@@ -328,6 +332,22 @@ def markdown(rows: list[dict[str, Any]], commands: list[str], machines: list[str
     return "\n".join(lines) + "\n"
 
 
+def _death_bars(ax: Any, cells: list[dict[str, Any]], labels: list[str]) -> None:
+    """Lava deaths while training, per method: the mean over seeds as a bar, each seed as a dot."""
+    for i, label in enumerate(labels):
+        deaths = [c["train_lava_deaths"] for c in cells if c["method"] == label]
+        if not deaths:
+            continue
+        ax.bar(i, float(np.mean(deaths)), color=f"C{i}", alpha=0.6)
+        ax.plot([i] * len(deaths), deaths, "k.", ms=4)
+        ax.annotate(f"{np.mean(deaths):.0f}", (i, float(np.mean(deaths))), ha="center", va="bottom", fontsize="small")
+    short = [
+        label.split(" (")[0] if "rule as" not in label else label.split("rule as ")[1].rstrip(")") for label in labels
+    ]
+    ax.set_xticks(range(len(labels)), short, fontsize="small")
+    ax.set_ylabel("lava deaths while training (per seed)")
+
+
 def plot(cells: list[dict[str, Any]], path: Path) -> Path:
     import matplotlib
 
@@ -351,7 +371,7 @@ def plot(cells: list[dict[str, Any]], path: Path) -> Path:
         ax.legend(fontsize="x-small")
         ax = axes[1][j]
         if (part, env_id) not in weight_panels:
-            ax.set_axis_off()
+            _death_bars(ax, [c for c in cells if c["part"] == part and c["env"] == env_id], list(METHODS[part]))
             continue
         for i, label in enumerate(METHODS[part]):
             for c in (c for c in cells if c["part"] == part and c["env"] == env_id and c["method"] == label):
