@@ -13,7 +13,8 @@ interrupted sweep goes on where it stopped); ``report [--out DIR]`` reads the ce
 - **doorkey** (MiniGrid DoorKey-8x8): PPO-KGRL with the three built-in rules, the paper's semantics
   against their abstaining variants (``*_abstain``), with the attention curves.
 - **pickandplace** (FetchPickAndPlace-v4, the scaled preset's settings): SAC-KGRL with KG1 and KG2,
-  the paper's against abstaining, and plain SAC.
+  the paper's against abstaining, and plain SAC. At the preset's budget a cell outlasts a sitting, so the
+  same comparison is also a resumable sweep: ``kgrl reproduce benchmarks/experiments/abstain_pickandplace.yml``.
 
 Per cell: lava deaths while training and in the evaluation after it (episodes that end on lava: reward
 0 and not truncated), frames until the mean return of the last 100 training episodes (at least 20)
@@ -239,7 +240,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         has_maskable = True
     except ImportError:
         has_maskable = False
-        print("sb3-contrib is not installed: the MaskablePPO cells are skipped (pip install sb3-contrib)")
+        print("sb3-contrib is not installed: the MaskablePPO cells are skipped (pip install 'kgrl[contrib]')")
     envs = set(args.envs.split(",")) if args.envs else None
     for part in args.parts.split(","):
         for env_id in (e for e in ENVS[part] if envs is None or e in envs):
