@@ -339,9 +339,10 @@ def _death_bars(ax: Any, cells: list[dict[str, Any]], labels: list[str]) -> None
         deaths = [c["train_lava_deaths"] for c in cells if c["method"] == label]
         if not deaths:
             continue
-        ax.bar(i, float(np.mean(deaths)), color=f"C{i}", alpha=0.6)
+        mean = float(np.mean(deaths))
+        ax.bar(i, mean, color=f"C{i}", alpha=0.6)
         ax.plot([i] * len(deaths), deaths, "k.", ms=4)
-        ax.annotate(f"{np.mean(deaths):.0f}", (i, float(np.mean(deaths))), ha="center", va="bottom", fontsize="small")
+        ax.annotate(f"{mean:.0f}", (i, mean), ha="center", va="bottom", fontsize="small")
     short = [
         label.split(" (")[0] if "rule as" not in label else label.split("rule as ")[1].rstrip(")") for label in labels
     ]
