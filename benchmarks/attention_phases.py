@@ -4,12 +4,14 @@ The paper's Figure 4 shows one DoorKey-8x8 episode: the key knowledge leads unti
 door knowledge until the door opens, and the goal knowledge after. One episode can be chance; this counts
 it over many. After ``kgrl explain RUN --episodes 30 --no-animation`` has written ``RUN/attention.json``::
 
-    python -m benchmarks.attention_phases RUN[=LABEL] ... --out DIR
+    python -m benchmarks.attention_phases RUN[,RUN...][=LABEL] ... --out DIR
 
 splits every episode at its events (the key picked up, the door opened) into three phases, and gives, per
-run, each component's mean attention weight in each phase (the mean over steps of an episode, then over
+entry, each component's mean attention weight in each phase (the mean over steps of an episode, then over
 episodes), how often each leads the phase (its mean weight there is the largest), and how many episodes
-reached each phase. It writes ``DIR/attention_phases.json``, ``.md`` and ``.png``.
+reached each phase. An entry of several runs (several seeds of one setting) pools their episodes and lists
+each run's success. It writes ``DIR/<stem>.json``, ``.md`` and ``.png`` (``--stem``, default
+``attention_phases``).
 """
 
 from __future__ import annotations
@@ -43,10 +45,17 @@ def phases_of(episode: dict[str, Any]) -> list[int]:
     return out
 
 
-def summarise(path: Path) -> dict[str, Any]:
+def episodes_of(path: Path) -> list[dict[str, Any]]:
     data = json.loads(path.read_text())
-    episodes = data.get("episodes", [data])
-    names = list(episodes[0]["weights"])
+    return data.get("episodes", [data])
+
+
+def success_of(episodes: list[dict[str, Any]]) -> float:
+    return float(np.mean([sum(ep["rewards"]) > 0 for ep in episodes]))
+
+
+def phase_rows(episodes: list[dict[str, Any]], names: list[str]) -> list[dict[str, Any]]:
+    """Per phase: how many episodes reached it, each component's mean weight there, and how often it led."""
     # per phase: one row per episode that reached it, the component's mean weight over its steps there
     per_phase: list[list[np.ndarray]] = [[] for _ in PHASES]
     for ep in episodes:
@@ -70,8 +79,39 @@ def summarise(path: Path) -> dict[str, Any]:
                 "leads": {n: int(leads[i]) for i, n in enumerate(names)},
             }
         )
-    success = float(np.mean([sum(ep["rewards"]) > 0 for ep in episodes]))
-    return {"path": str(path), "episodes": len(episodes), "success": success, "components": names, "phases": rows}
+    return rows
+
+
+def leader(row: dict[str, Any]) -> str | None:
+    """The component with the largest mean weight in a phase, None where no episode reached it."""
+    return max(row["mean_weight"], key=row["mean_weight"].get) if row["episodes"] else None
+
+
+def summarise(paths: list[Path]) -> dict[str, Any]:
+    """The phases of every episode of the runs' ``attention.json`` files, pooled; and each run's own leaders."""
+    per_run = {str(path): episodes_of(path) for path in paths}
+    episodes = [ep for eps in per_run.values() for ep in eps]
+    names = list(episodes[0]["weights"])
+    for path, eps in per_run.items():
+        if any(list(ep["weights"]) != names for ep in eps):
+            raise SystemExit(f"{path}: its components differ from {names}; pool only runs with one knowledge set")
+    runs = [
+        {
+            "path": path,
+            "episodes": len(eps),
+            "success": success_of(eps),
+            "leaders": [leader(row) for row in phase_rows(eps, names)],
+        }
+        for path, eps in per_run.items()
+    ]
+    return {
+        "paths": list(per_run),
+        "runs": runs,
+        "episodes": len(episodes),
+        "success": success_of(episodes),
+        "components": names,
+        "phases": phase_rows(episodes, names),
+    }
 
 
 def plot(results: dict[str, dict[str, Any]], path: Path) -> Path:
@@ -103,23 +143,30 @@ def main(argv: list[str] | None = None) -> int:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("runs", nargs="+", metavar="RUN[=LABEL]", help="run directories with an attention.json")
+    p.add_argument(
+        "runs",
+        nargs="+",
+        metavar="RUN[,RUN...][=LABEL]",
+        help="run directories with an attention.json; runs joined by commas are pooled into one entry",
+    )
     p.add_argument("--out", default="bench-results", help="where the JSON, Markdown and PNG go")
+    p.add_argument("--stem", default="attention_phases", help="the output files' name (default attention_phases)")
     p.add_argument("--made-by", default="", help="how the runs were trained, for the record (one line)")
     args = p.parse_args(argv)
     results = {}
     for spec in args.runs:
-        run, _, label = spec.partition("=")
-        path = Path(run) / "attention.json"
-        if not path.is_file():
-            p.error(f"{path} does not exist; write it with `kgrl explain {run} --episodes 30 --no-animation`")
-        results[label or Path(run).name] = summarise(path)
+        runs, _, label = spec.partition("=")
+        paths = [Path(run) / "attention.json" for run in runs.split(",")]
+        for run, path in zip(runs.split(","), paths):
+            if not path.is_file():
+                p.error(f"{path} does not exist; write it with `kgrl explain {run} --episodes 30 --no-animation`")
+        results[label or Path(runs.split(",")[0]).name] = summarise(paths)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     command = "python -m benchmarks.attention_phases " + " ".join(f"'{r}'" for r in args.runs)
     meta = {"machine": cpu_model(), "date": time.strftime("%Y-%m-%d"), "runs": args.runs, "made_by": args.made_by}
-    (out / "attention_phases.json").write_text(json.dumps({"meta": meta, "results": results}, indent=2))
-    plot(results, out / "attention_phases.png")
+    (out / f"{args.stem}.json").write_text(json.dumps({"meta": meta, "results": results}, indent=2))
+    plot(results, out / f"{args.stem}.png")
     lines = ["# Whom the agent follows, by phase of the episode", "", f"{meta['machine']}, {meta['date']}."]
     lines += ([f"Runs: {args.made_by}"] if args.made_by else []) + [f"Then: `{command}`.", ""]
     for label, r in results.items():
@@ -131,6 +178,16 @@ def main(argv: list[str] | None = None) -> int:
             "steps, averaged over the episodes that reached the phase; in brackets, in how many of them the "
             "component led (its mean weight was the largest).",
             "",
+        ]
+        if len(r["runs"]) > 1:
+            lines += [f"Pooled over {len(r['runs'])} runs. Each run's success, and its leader in each phase:", ""]
+            lines += [
+                f"- `{run['path']}`: success {run['success']:.2f}; "
+                + " → ".join(f"{name or '—'}" for name in run["leaders"])
+                for run in r["runs"]
+            ]
+            lines.append("")
+        lines += [
             "| phase | episodes | " + " | ".join(names) + " |",
             "|---|---|" + "---|" * len(names),
         ]
@@ -141,8 +198,8 @@ def main(argv: list[str] | None = None) -> int:
             cells = [f"{row['mean_weight'][n]:.2f} ({row['leads'][n]})" for n in names]
             lines.append(f"| {row['phase']} | {row['episodes']} | " + " | ".join(cells) + " |")
         lines.append("")
-    lines += ["![weights by phase](attention_phases.png)", ""]
-    (out / "attention_phases.md").write_text("\n".join(lines))
+    lines += [f"![weights by phase]({args.stem}.png)", ""]
+    (out / f"{args.stem}.md").write_text("\n".join(lines))
     print("\n".join(lines))
     return 0
 

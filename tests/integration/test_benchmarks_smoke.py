@@ -160,6 +160,24 @@ def test_attention_phases_splits_episodes_at_their_events(tmp_path: Path) -> Non
     assert phases[2]["mean_weight"]["go_to_goal"] == pytest.approx(0.8) and phases[2]["leads"]["go_to_goal"] == 2
     assert (tmp_path / "out" / "attention_phases.png").stat().st_size > 5_000
 
+    # A second run whose one episode fails and follows go_to_goal throughout: pooled with the first, its
+    # episode counts in the phase it reached, and its own leader says what it did.
+    other = tmp_path / "other"
+    other.mkdir()
+    stuck = {"weights": {n: [1.0 if n == "go_to_goal" else 0.0] * 4 for n in weights}, "rewards": [0] * 4, "events": []}
+    (other / "attention.json").write_text(json.dumps({"episodes": [stuck]}))
+    bench("benchmarks.attention_phases", f"{run},{other}=both", "--out", str(tmp_path / "out"), "--stem", "pooled")
+    pooled = json.loads((tmp_path / "out" / "pooled.json").read_text())["results"]["both"]
+    assert pooled["episodes"] == 3 and pooled["success"] == pytest.approx(2 / 3)
+    assert [p["episodes"] for p in pooled["phases"]] == [3, 2, 2]
+    assert pooled["phases"][0]["mean_weight"]["get_key"] == pytest.approx(1.6 / 3)
+    assert pooled["phases"][0]["leads"] == {"inner": 0, "get_key": 2, "open_door": 0, "go_to_goal": 1}
+    assert [r["leaders"] for r in pooled["runs"]] == [
+        ["get_key", "open_door", "go_to_goal"],
+        ["go_to_goal", None, None],
+    ]
+    assert "Pooled over 2 runs" in (tmp_path / "out" / "pooled.md").read_text()
+
 
 def test_sac_entropy_cell_and_report_mark_the_presets_variant(tmp_path: Path) -> None:
     out = str(tmp_path)
