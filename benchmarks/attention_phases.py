@@ -105,7 +105,6 @@ def summarise(paths: list[Path]) -> dict[str, Any]:
         for path, eps in per_run.items()
     ]
     return {
-        "paths": list(per_run),
         "runs": runs,
         "episodes": len(episodes),
         "success": success_of(episodes),
@@ -155,12 +154,13 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     results = {}
     for spec in args.runs:
-        runs, _, label = spec.partition("=")
-        paths = [Path(run) / "attention.json" for run in runs.split(",")]
-        for run, path in zip(runs.split(","), paths):
+        joined, _, label = spec.partition("=")
+        runs = joined.split(",")
+        paths = [Path(run) / "attention.json" for run in runs]
+        for run, path in zip(runs, paths):
             if not path.is_file():
                 p.error(f"{path} does not exist; write it with `kgrl explain {run} --episodes 30 --no-animation`")
-        results[label or Path(runs.split(",")[0]).name] = summarise(paths)
+        results[label or Path(runs[0]).name] = summarise(paths)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     command = "python -m benchmarks.attention_phases " + " ".join(f"'{r}'" for r in args.runs)
