@@ -6,7 +6,7 @@
 # - sb3-ppo: the same with SB3's PPO update (ppo_semantics: sb3), beta = 1 kept.
 # - authors-code: beta norm and cosine similarity together, as the authors' MiniGrid code has them
 #   (Pascalson/KGRL, minigrid-kgrl/models/kian_model.py), with torch-ac's PPO.
-# Run it under the paper profile (each cell changes one of its settings):
+# Run it under the paper profile (each cell changes the settings its label names):
 #   kgrl reproduce benchmarks/experiments/paper_profile_doorkey8x8.yml --profile paper --out runs/reproduce
 title: "PPO-KGRL on DoorKey-8x8 under the paper profile, one setting changed at a time"
 seeds: 3
