@@ -226,7 +226,8 @@ def _add_reproduce(sub: argparse._SubParsersAction) -> None:
         description="Train and evaluate every cell of a paper experiment (src/kgrl/reproduce/paper/NAME.yml, "
         "or a YAML file of the same form) on a local process pool or on Ray. Finished cells are skipped, "
         "interrupted ones resume from their last checkpoint, and a failed cell is reported without stopping the "
-        "others. Runs go under OUT/runs, one record per experiment under OUT/sweeps; `kgrl report OUT` makes "
+        "others. Ctrl-C or SIGTERM stops the sweep: each running cell writes a checkpoint first. Runs go "
+        "under OUT/runs, one record per experiment under OUT/sweeps; `kgrl report OUT` makes "
         "the tables and figures.",
     )
     p.add_argument("experiment", help=f"{', '.join(EXPERIMENTS)}, all, or an experiment YAML file")

@@ -55,7 +55,7 @@ class TrainingStopped(KgrlError, RuntimeError):
 
 
 class TrainingInterrupted(KgrlError):
-    """Training stopped on request (Ctrl-C) after writing a checkpoint."""
+    """Training stopped on request (Ctrl-C or SIGTERM) after writing a checkpoint."""
 
 
 class RegulationNotFoundError(KgrlError, KeyError):

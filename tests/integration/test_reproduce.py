@@ -4,7 +4,12 @@ failures, on a process pool and on a local Ray; and the evaluation during traini
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +18,7 @@ import torch as th
 
 from kgrl.callbacks import read_curve
 from kgrl.errors import ConfigError
+from kgrl.experiments.checkpoints import list_checkpoints
 from kgrl.experiments.config import resolve_config
 from kgrl.experiments.run_dir import RunDir
 from kgrl.experiments.runner import resume, train
@@ -220,6 +226,68 @@ def test_an_interrupted_cell_stops_the_sweep_where_it_can_go_on(tmp_path: Path, 
     assert "0.0003" in third["plain"].error and str(plain) in third["plain"].error
     assert {c: o.status for c, o in third.items() if c != "plain"} == {"lean": "skipped", "later": "skipped"}
     assert {p: p.stat().st_mtime_ns for p in plain.rglob("*")} == files
+
+
+@pytest.mark.expensive
+def test_sigterm_stops_a_sweep_with_a_checkpoint_in_its_running_cell(tmp_path: Path) -> None:
+    """`kill PID` of a `kgrl reproduce` (a scheduler's time limit, a stopped background job): the cell in
+    training writes a checkpoint and stops, no other cell starts, and the same command goes on from there."""
+    text = TINY.read_text().replace("tests.user_knowledge:lean_or_die", "tests.user_knowledge:lean_until_released")
+    (tmp_path / "held.yml").write_text(
+        text.replace("report:", "  - {id: later, env: CartPole-v1, timesteps: 128}\nreport:")
+    )
+    lean = tmp_path / "out" / "runs" / "cartpole" / "ppo-kgrl_*" / "s0"
+    root = str(Path(__file__).resolve().parents[2])  # for `tests.user_knowledge` in the workers
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join(p for p in (os.environ.get("PYTHONPATH", ""), root) if p),
+        "PYTHONWARNINGS": "ignore",
+        "PYTHONUNBUFFERED": "1",
+        "KGRL_TEST_HOLD_AFTER": str(lean / "checkpoints" / "*" / "manifest.json"),  # held after its first one
+        "KGRL_TEST_RELEASE": str(tmp_path / "release"),
+    }
+    command = [
+        sys.executable,
+        "-m",
+        "kgrl.cli",
+        "reproduce",
+        "held.yml",
+        "--out",
+        "out",
+        "--workers",
+        "1",
+        "--no-progress",
+    ]
+    proc = subprocess.Popen(command, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not list(tmp_path.glob(str((lean / "checkpoints" / "*" / "manifest.json").relative_to(tmp_path)))):
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, "the held cell wrote no checkpoint in 2 minutes"
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.stdout is not None
+    said = []  # the sweep's lines up to the one it prints on SIGTERM, or to its end if it never does
+    while not said or (said[-1] and not said[-1].startswith("SIGTERM:")):
+        said.append(proc.stdout.readline())
+    assert said[-1].startswith("SIGTERM: each running cell writes a checkpoint"), said
+    (tmp_path / "release").touch()
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "SIGTERM: writing a checkpoint at the next rollout start" in err  # the worker got it, in training
+    assert "interrupted: run the same command again" in err and "Traceback" not in err, err
+    run = next(tmp_path.glob(str(lean.relative_to(tmp_path))))
+    assert len(list_checkpoints(run)) == 2 and not (run / "train.json").exists()  # the first, and the stop's
+    record = json.loads(next((tmp_path / "out" / "sweeps").glob("*.json")).read_text())
+    assert {r["cell_id"]: r["status"] for r in record["tasks"]} == {
+        "plain": "done",
+        "lean": "interrupted",
+        "later": "not run",
+    }
+
+    again = subprocess.run(command, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr
+    assert json.loads((run / "train.json").read_text())["resumed_from"] is not None
+    assert "done: held/later/s0" in again.stdout, again.stdout
 
 
 @pytest.mark.expensive

@@ -23,8 +23,9 @@ from gymnasium.envs.classic_control.cartpole import CartPoleEnv
 
 import kgrl
 from kgrl.cli import main
-from kgrl.errors import CheckpointError, RunDirError, TrainingStopped
+from kgrl.errors import CheckpointError, RunDirError, TrainingInterrupted, TrainingStopped
 from kgrl.experiments import checkpoints as ckpts
+from kgrl.experiments import runner
 from kgrl.experiments.checkpoints import list_checkpoints
 from kgrl.experiments.config import resolve_config
 from kgrl.experiments.runner import resume, train
@@ -128,6 +129,27 @@ def test_resume_from_each_checkpoint_gives_the_uninterrupted_curve(tmp_path):
             kgrl.load(b / "model.zip").policy.state_dict().values(),
         ):
             assert th.equal(p, q), name
+
+
+def test_a_stop_signal_held_outside_training_stops_the_next_one_at_its_first_checkpoint(tmp_path, monkeypatch):
+    """A sweep's worker defers SIGTERM (and Ctrl-C) outside training: one that comes while it sets up a run
+    does not kill it; the run writes its first checkpoint and stops there, resumable."""
+    monkeypatch.setattr(runner, "_held_stop", [])
+    previous = {s: signal.getsignal(s) for s in runner.STOP_SIGNALS}
+    try:
+        runner.defer_stop_signals()
+        signal.raise_signal(signal.SIGTERM)  # would end this process without the deferral
+        assert runner.stop_held() == "SIGTERM"
+        with pytest.raises(TrainingInterrupted, match="checkpoint written at frame 0 of 2048"):
+            train(small_cfg(), tmp_path / "run", progress_bar=False)
+        assert signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL  # training put the deferral back
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+    assert [c.frames for c in list_checkpoints(tmp_path / "run")] == [0]
+    monkeypatch.setattr(runner, "_held_stop", [])
+    resume(tmp_path / "run", progress_bar=False)
+    assert json.loads((tmp_path / "run" / "train.json").read_text())["resumed_from"] is not None
 
 
 def test_a_paper_profile_run_resumes_to_the_same_curve_with_torch_acs_update(tmp_path):

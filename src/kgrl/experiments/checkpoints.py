@@ -500,7 +500,7 @@ class RunCheckpoints(BaseCallback):
     """Checkpoints every ``every_frames`` frames and/or ``every_minutes`` minutes, at rollout starts.
 
     The first rollout start of a run always writes one, so that a run that fails early has a state
-    to resume from. :meth:`request_stop` (Ctrl-C) writes one at the next rollout start and stops.
+    to resume from. :meth:`request_stop` (Ctrl-C, SIGTERM) writes one at the next rollout start and stops.
 
     :param write: writes a checkpoint of the model (the runner knows the env, the log and the run dir).
     """

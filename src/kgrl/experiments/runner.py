@@ -80,7 +80,7 @@ def train(
     """Train, save, evaluate and plot one run. Returns the run directory and the evaluation.
 
     Checkpoints are written as training goes (``cfg.checkpoint_minutes``, ``cfg.checkpoint_freq``);
-    :func:`resume` continues a run that was killed. Ctrl-C writes a checkpoint and stops
+    :func:`resume` continues a run that was killed. Ctrl-C or SIGTERM writes a checkpoint and stops
     (:class:`~kgrl.errors.TrainingInterrupted`); a knowledge function that fails stops the run with
     :class:`~kgrl.errors.TrainingStopped`, its checkpoints intact.
 
@@ -278,7 +278,7 @@ def _learn_and_finish(
     if cfg.eval_every:
         learn_callbacks.append(eval_curve(cfg, run, resumed_from.frames if resumed_from else None))
     try:
-        with _stop_on_sigint(checkpoints):
+        with _stop_on_signals(checkpoints):
             model.learn(
                 cfg.timesteps - (model.num_timesteps if resumed_from else 0),
                 callback=CallbackList([*learn_callbacks, *callbacks]),
@@ -342,23 +342,51 @@ def _close_quietly(env: Any) -> None:
         warnings.warn(f"closing the env failed ({type(e).__name__}: {e})", stacklevel=2)
 
 
+# A terminal's Ctrl-C sends SIGINT; `kill`, and a job scheduler at its time limit, send SIGTERM. Both ask
+# for the same clean stop, so a run or a sweep stopped either way resumes from the checkpoint it wrote.
+STOP_SIGNALS = {signal.SIGINT: "Ctrl-C", signal.SIGTERM: "SIGTERM"}
+_held_stop: list[str] = []  # a stop signal that came outside training, in a process that defers them
+
+
+def defer_stop_signals() -> None:
+    """For a process that runs one training after another (a sweep's worker): a stop signal that comes
+    outside training does not kill the process; it is held, and the next training stops at its first
+    rollout start (:func:`stop_held` tells whether one came)."""
+
+    def hold(signum: int, frame: Any) -> None:
+        _held_stop.append(STOP_SIGNALS[signal.Signals(signum)])
+
+    for s in STOP_SIGNALS:
+        signal.signal(s, hold)
+
+
+def stop_held() -> str | None:
+    """The name of the stop signal :func:`defer_stop_signals` held, or None."""
+    return _held_stop[0] if _held_stop else None
+
+
 @contextlib.contextmanager
-def _stop_on_sigint(checkpoints: RunCheckpoints) -> Iterator[None]:
-    """The first Ctrl-C asks for a checkpoint and a stop at the next rollout start; a second one stops now."""
+def _stop_on_signals(checkpoints: RunCheckpoints) -> Iterator[None]:
+    """The first Ctrl-C or SIGTERM asks for a checkpoint and a stop at the next rollout start; a second
+    one of the same signal stops now."""
     if threading.current_thread() is not threading.main_thread():
         yield  # signal handlers can only be set in the main thread
         return
 
     def handler(signum: int, frame: Any) -> None:
+        name = STOP_SIGNALS[signal.Signals(signum)]
         print(
-            "\nCtrl-C: writing a checkpoint at the next rollout start, then stopping (Ctrl-C again: now)",
+            f"\n{name}: writing a checkpoint at the next rollout start, then stopping ({name} again: now)",
             file=sys.stderr,
         )
         checkpoints.request_stop()
-        signal.signal(signal.SIGINT, previous)
+        signal.signal(signum, signal.default_int_handler if signum == signal.SIGINT else signal.SIG_DFL)
 
-    previous = signal.signal(signal.SIGINT, handler)
+    previous = {s: signal.signal(s, handler) for s in STOP_SIGNALS}
+    if stop_held():
+        checkpoints.request_stop()
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for s, h in previous.items():
+            signal.signal(s, h)

@@ -11,12 +11,15 @@ so a hand-started run, or another sweep, cannot write the same directory at the 
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import dataclasses
 import json
 import multiprocessing
 import os
 import shlex
+import signal
 import sys
+import threading
 import time
 import traceback
 from collections.abc import Callable, Iterable
@@ -83,7 +86,10 @@ def _knowledge(task: Task) -> list[str] | None:
 def run_task(task: Task) -> dict[str, Any]:
     """Train, export and evaluate one task (in a worker). Never raises: a failure is returned."""
     from kgrl.envs.factory import set_cpus_per_run
+    from kgrl.experiments.runner import stop_held
 
+    if stop_held():  # the sweep was stopped while this worker waited for its task
+        return {"status": "interrupted", "error": f"{stop_held()} before it started", "seconds": 0.0}
     set_cpus_per_run(1)  # a cell has one core (the pool runs one cell per core; Ray gives each one CPU)
     start = time.perf_counter()
     try:
@@ -219,8 +225,13 @@ class PoolBackend:
         self._pool = self._new()
 
     def _new(self) -> cf.ProcessPoolExecutor:
+        from kgrl.experiments.runner import defer_stop_signals
+
         return cf.ProcessPoolExecutor(
-            max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"), max_tasks_per_child=1
+            max_workers=self.workers,
+            mp_context=multiprocessing.get_context("spawn"),
+            max_tasks_per_child=1,
+            initializer=defer_stop_signals,  # an idle worker that gets SIGTERM must not die: the pool would break
         )
 
     def submit(self, task: Task) -> Any:
@@ -244,6 +255,13 @@ class PoolBackend:
 
     def shutdown(self) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)
+
+    def forward(self, sig: int) -> bool:
+        """Send ``sig`` to every worker process: each running cell writes a checkpoint and stops."""
+        for p in multiprocessing.active_children():  # the pool's workers are this process's only children
+            with contextlib.suppress(ProcessLookupError):  # it has just exited
+                os.kill(p.pid, sig)
+        return True
 
 
 class RayBackend:
@@ -283,6 +301,9 @@ class RayBackend:
     def shutdown(self) -> None:
         pass  # a local Ray is shut down when the process exits; a cluster stays up
 
+    def forward(self, sig: int) -> bool:
+        return False  # Ray's workers are not this process's children
+
 
 # ---------------------------------------------------------------------------------------------- sweep
 
@@ -293,8 +314,8 @@ UNFINISHED = ("failed", "blocked", "interrupted")  # the outcomes a sweep and it
 @dataclasses.dataclass
 class Outcome:
     task: Task
-    # done | skipped (finished before) | failed | blocked (a cell it reads failed) | interrupted (Ctrl-C:
-    # its checkpoint is written; the sweep starts no other cell)
+    # done | skipped (finished before) | failed | blocked (a cell it reads failed) | interrupted (Ctrl-C or
+    # SIGTERM: its checkpoint is written; the sweep starts no other cell)
     status: str
     seconds: float = 0.0
     frames: int = 0
@@ -365,6 +386,17 @@ def run_sweep(
             say(f"{o.status.upper()}: {o.task.name}: {o.error}")
 
     stopping = False  # a cell was interrupted: let the running ones end, start no other
+
+    def on_sigterm(signum: int, frame: Any) -> None:
+        nonlocal stopping
+        signal.signal(signal.SIGTERM, previous_sigterm)  # a second SIGTERM stops now
+        if not backend.forward(signal.SIGTERM):
+            raise KeyboardInterrupt  # as Ctrl-C: the cells in flight keep their last checkpoints
+        stopping = True
+        say("SIGTERM: each running cell writes a checkpoint at its next rollout start and stops; no other starts")
+
+    main_thread = threading.current_thread() is threading.main_thread()  # where handlers can be set
+    previous_sigterm = signal.signal(signal.SIGTERM, on_sigterm) if main_thread else None
     try:
         while running or (pending and not stopping):
             for t in [] if stopping else list(pending):
@@ -408,6 +440,8 @@ def run_sweep(
             fps = (trained + now) / max(time.perf_counter() - start, 1e-9)
             bar.set_postfix_str(f"running {len(running)}, left {len(pending)}, {fps:,.0f} frames/s", refresh=True)
     finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous_sigterm)
         backend.shutdown()
         bar.close()
     return [outcomes[t.run_dir] for t in tasks if t.run_dir in outcomes]
