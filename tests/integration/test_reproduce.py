@@ -372,6 +372,32 @@ def test_a_return_entry_gives_both_minima_over_episodes_and_over_agents() -> Non
     assert (text, n) == ("0.78 (0.00 / 0.55)", 2)
 
 
+def test_frames_to_threshold_tell_a_seed_still_training_from_one_that_never_got_there(tmp_path: Path) -> None:
+    from kgrl.reproduce.report import Sweep, frames_to_threshold_md
+
+    def run(seed: int, curve: list[float], final: float | None) -> dict:
+        path = tmp_path / "runs" / f"s{seed}"
+        path.mkdir(parents=True)
+        points = [json.dumps({"frames": 100 * (i + 1), "mean_return": v}) for i, v in enumerate(curve)]
+        (path / "evaluations.jsonl").write_text("\n".join(points) + "\n")
+        if final is not None:
+            (path / "eval.json").write_text(json.dumps({"mean_return": final, "returns": [final]}))
+        return {"cell_id": "c", "seed": seed, "group": "Env", "label": "M", "run_dir": f"runs/s{seed}", "overrides": {}}
+
+    def row(*tasks: dict) -> str:
+        record = tmp_path / "sweeps" / "e_x1.json"
+        record.parent.mkdir(exist_ok=True)
+        record.write_text(json.dumps({"experiment": "e", "budget_scale": 1, "threshold": 0.9, "tasks": list(tasks)}))
+        return next(line for line in frames_to_threshold_md(Sweep(tmp_path, record)) if line.startswith("| Env |"))
+
+    finished_short = run(0, [0.1, 0.5], final=0.6)  # finished below the threshold: never
+    training_short = run(1, [0.2], final=None)  # still training, below it so far: undecided
+    training_past = run(2, [0.3, 0.95], final=None)  # still training, past it at 200 frames: that counts
+    assert row(finished_short, training_short, training_past) == "| Env | M | 200 | 1/3 | never, —, 200 | 0.60 |"
+    assert row(finished_short, training_short) == "| Env | M | — | 0/2 | never, — | 0.60 |"  # not decided yet
+    assert row(finished_short) == "| Env | M | never | 0/1 | never | 0.60 |"
+
+
 def test_bootstrap_band_holds_the_mean() -> None:
     rng = np.random.default_rng(0)
     values = rng.random((5, 7))

@@ -190,9 +190,9 @@ def frames_to_threshold_md(sweep: Sweep) -> list[str]:
         f"### Frames to {what} {sweep.threshold:g}",
         "",
         f"The first evaluated frame count at which the periodic evaluation's {what} reached {sweep.threshold:g} "
-        "(per seed; the median over the seeds that reached it). Final: the evaluation after training "
-        "(mean over seeds). The paper publishes these curves as figures only, so there is no paper value to "
-        "put beside them.",
+        "(per seed; the median over the seeds that reached it; — for a seed not finished that has not reached it "
+        "yet). Final: the evaluation after training (mean over the finished seeds). The paper publishes these "
+        "curves as figures only, so there is no paper value to put beside them.",
     ]
     # A cell that reads other cells' agents (reuse, "@CELL") also counts the frames that trained them, as the
     # paper's claim for Figure 5 does ("even counting the Unlock agent's own frames").
@@ -212,17 +212,17 @@ def frames_to_threshold_md(sweep: Sweep) -> list[str]:
             for t in tasks:
                 curve = sweep.curve(t)
                 hit = next((f for f, v in curve if v >= sweep.threshold), None)
+                final = read_eval(sweep.run_dir(t), "final")
                 if t["overrides"].get("method") == "bc" or not curve:
-                    final = read_eval(sweep.run_dir(t), "final")
-                    if final is None:
-                        per_seed.append("—")
-                        continue
-                    hit = 0 if metric_of(final, sweep.metric) >= sweep.threshold else None
-                per_seed.append("never" if hit is None else f"{hit:,}")
+                    hit = None if final is None or metric_of(final, sweep.metric) < sweep.threshold else 0
+                # A run still training has its first crossing if it made one; if not, it is undecided, not
+                # "never" (a later evaluation may reach the threshold).
+                per_seed.append(f"{hit:,}" if hit is not None else "never" if final is not None else "—")
                 if hit is not None:
                     reached.append(hit)
             finals = sweep.finals(tasks)
-            median = f"{int(statistics.median(reached)):,}" if reached else "never"
+            undecided = per_seed.count("—")
+            median = f"{int(statistics.median(reached)):,}" if reached else "—" if undecided else "never"
             final = _fmt(statistics.fmean(finals)) if finals else "—"
             row = f"| {group} | {label} | {median} | {len(reached)}/{len(tasks)} | {', '.join(per_seed)} | {final} |"
             if sources:
