@@ -1,11 +1,14 @@
-# PPO-KGRL under kgrl's profile, its attention's dot products (eq. 1) against cosine similarity.
-# On Empty-5x5 the dot-product agents reach 0.9 within 10k frames, and on some seeds fall to 0 before 50k:
-# the scores u.k grow without bound, the attention's softmax saturates, one update moves a set of states to
-# the inner policy, and the saturated softmax gives no gradient back. Cosine scores are bounded by 1.
+# PPO-KGRL with its attention's dot products (eq. 1) against cosine similarity, the rest as the profile has it.
+# Under kgrl's profile on Empty-5x5 the dot-product agents reach 0.9 within 15k frames, and on some seeds fall
+# to 0 before 50k: the scores u.k grow without bound, the attention's softmax saturates, one update moves a set
+# of states to the inner policy, and the saturated softmax gives no gradient back. Cosine scores lie in [-1, 1].
 # DoorKey-8x8 asks whether bounded scores cost sample efficiency where the knowledge matters most.
+# Under the paper profile (beta = 1) the cosine cells are cosine with the mask's softmax unscaled; the authors'
+# code has cosine with beta norm (benchmarks/experiments/paper_profile_doorkey8x8.yml, cell authors-code).
 #   kgrl reproduce benchmarks/experiments/attention_similarity.yml --only empty --out runs/reproduce
 #   kgrl reproduce benchmarks/experiments/attention_similarity.yml --out runs/reproduce   # DoorKey-8x8 too
-title: "PPO-KGRL under kgrl's profile: dot-product against cosine attention"
+#   kgrl reproduce benchmarks/experiments/attention_similarity.yml --profile paper --only empty --out runs/reproduce
+title: "PPO-KGRL: dot-product against cosine attention"
 seeds: 3
 eval_points: 20
 eval_curve_episodes: 10
