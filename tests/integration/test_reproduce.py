@@ -372,7 +372,7 @@ def test_a_return_entry_gives_both_minima_over_episodes_and_over_agents() -> Non
     assert (text, n) == ("0.78 (0.00 / 0.55)", 2)
 
 
-def test_frames_to_threshold_tell_a_seed_still_training_from_one_that_never_got_there(tmp_path: Path) -> None:
+def test_a_report_of_a_running_sweep_tells_runs_still_training_from_finished_ones(tmp_path: Path) -> None:
     from kgrl.reproduce.report import Sweep, frames_to_threshold_md
 
     def run(seed: int, curve: list[float], final: float | None) -> dict:
@@ -396,6 +396,19 @@ def test_frames_to_threshold_tell_a_seed_still_training_from_one_that_never_got_
     assert row(finished_short, training_short, training_past) == "| Env | M | 200 | 1/3 | never, —, 200 | 0.60 |"
     assert row(finished_short, training_short) == "| Env | M | — | 0/2 | never, — | 0.60 |"  # not decided yet
     assert row(finished_short) == "| Env | M | never | 0/1 | never | 0.60 |"
+
+    # The header counts a run finished since its sweep recorded it as interrupted, and names no stop for it.
+    from kgrl.reproduce.report import header_md
+
+    stopped = {**training_short, "status": "interrupted", "error": "TrainingInterrupted: checkpoint written"}
+    record = tmp_path / "sweeps" / "e_x1.json"
+    record.write_text(json.dumps({"experiment": "e", "title": "E", "budget_scale": 1, "tasks": [stopped]}))
+    assert "1 tasks, 0 finished" in "\n".join(header_md(Sweep(tmp_path, record)))
+    assert "interrupted: c seed 1" in "\n".join(header_md(Sweep(tmp_path, record)))
+    (tmp_path / "runs" / "s1" / "model.zip").touch()
+    (tmp_path / "runs" / "s1" / "train.json").write_text("{}")
+    header = "\n".join(header_md(Sweep(tmp_path, record)))
+    assert "1 tasks, 1 finished" in header and "interrupted" not in header
 
 
 def test_bootstrap_band_holds_the_mean() -> None:

@@ -93,6 +93,13 @@ class Sweep:
     def run_dir(self, task: dict[str, Any]) -> Path:
         return self.root / task["run_dir"]
 
+    def finished(self, task: dict[str, Any]) -> bool:
+        """Whether a task's run is finished: as its record says, or, where the record says it stopped or had
+        not run, as its run directory says (a sweep still running records its outcomes only at its end)."""
+        if task["status"] in ("done", "skipped"):
+            return True
+        return task["status"] in ("interrupted", "not run") and RunDir(self.run_dir(task)).is_finished()
+
     def seeds_of(self, cell_id: str) -> list[dict[str, Any]]:
         return [t for t in self.tasks if t["cell_id"] == cell_id]
 
@@ -362,7 +369,7 @@ def missing_cells(sweep: Sweep) -> list[str]:
 
 def header_md(sweep: Sweep) -> list[str]:
     d = sweep.data
-    done = sum(t["status"] in ("done", "skipped") for t in sweep.tasks)
+    done = sum(sweep.finished(t) for t in sweep.tasks)
     seeds = sorted({t["seed"] for t in sweep.tasks})
     lines = [f"# {d['title']}" + (f" (profile {sweep.profile})" if sweep.profile != "kgrl" else ""), ""]
     if sweep.profile != "kgrl":
@@ -392,7 +399,7 @@ def header_md(sweep: Sweep) -> list[str]:
     missing = missing_cells(sweep)
     if missing:
         lines.append(f"- **Not run** (this report covers part of the experiment): {', '.join(missing)}.")
-    failed = [t for t in sweep.tasks if t["status"] in UNFINISHED]
+    failed = [t for t in sweep.tasks if t["status"] in UNFINISHED and not sweep.finished(t)]
     for t in failed:
         lines.append(f"- {t['status']}: {t['cell_id']} seed {t['seed']}: {t['error']}")
     if d.get("notes"):
