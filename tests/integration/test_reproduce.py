@@ -396,6 +396,14 @@ def test_a_report_of_a_running_sweep_tells_runs_still_training_from_finished_one
     assert row(finished_short, training_short, training_past) == "| Env | M | 200 | 1/3 | never, —, 200 | 0.60 |"
     assert row(finished_short, training_short) == "| Env | M | — | 0/2 | never, — | 0.60 |"  # not decided yet
     assert row(finished_short) == "| Env | M | never | 0/1 | never | 0.60 |"
+    assert "The paper publishes" not in "\n".join(
+        frames_to_threshold_md(Sweep(tmp_path, tmp_path / "sweeps" / "e_x1.json"))
+    )
+    paper = tmp_path / "sweeps" / "fig3_x1.json"  # the paper's own experiment: its curves have no paper numbers
+    paper.write_text(json.dumps({"experiment": "fig3", "budget_scale": 1, "tasks": [finished_short]}))
+    assert "The paper publishes these curves as figures only" in "\n".join(
+        frames_to_threshold_md(Sweep(tmp_path, paper))
+    )
 
     # The header counts a run finished since its sweep recorded it as interrupted, and names no stop for it.
     from kgrl.reproduce.report import header_md

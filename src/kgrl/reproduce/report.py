@@ -192,15 +192,18 @@ def tables_md(sweep: Sweep) -> list[str]:
 
 
 def frames_to_threshold_md(sweep: Sweep) -> list[str]:
+    from kgrl.reproduce.spec import EXPERIMENTS
+
     what = "success rate" if sweep.metric == "success" else "mean return"
     lines = [
         f"### Frames to {what} {sweep.threshold:g}",
         "",
         f"The first evaluated frame count at which the periodic evaluation's {what} reached {sweep.threshold:g} "
         "(per seed; the median over the seeds that reached it; — for a seed not finished that has not reached it "
-        "yet). Final: the evaluation after training (mean over the finished seeds). The paper publishes these "
-        "curves as figures only, so there is no paper value to put beside them.",
+        "yet). Final: the evaluation after training (mean over the finished seeds).",
     ]
+    if sweep.name in EXPERIMENTS:  # the paper's own experiment, not a file of the user's or of benchmarks/
+        lines[-1] += " The paper publishes these curves as figures only, so there is no paper value to put beside them."
     # A cell that reads other cells' agents (reuse, "@CELL") also counts the frames that trained them, as the
     # paper's claim for Figure 5 does ("even counting the Unlock agent's own frames").
     sources = any(t.get("deps") for t in sweep.tasks)
