@@ -219,19 +219,22 @@ def frames_to_threshold_md(sweep: Sweep) -> list[str]:
         for label, tasks in labels.items():
             per_seed: list[str] = []
             reached = []
+            finals: list[float] = []  # the final evaluation's metric of each finished seed
+            undecided = False
             for t in tasks:
                 curve = sweep.curve(t)
                 hit = next((f for f, v in curve if v >= sweep.threshold), None)
                 final = read_eval(sweep.run_dir(t), "final")
+                if final is not None:
+                    finals.append(metric_of(final, sweep.metric))
                 if t["overrides"].get("method") == "bc" or not curve:
-                    hit = None if final is None or metric_of(final, sweep.metric) < sweep.threshold else 0
+                    hit = None if final is None or finals[-1] < sweep.threshold else 0
                 # A run still training has its first crossing if it made one; if not, it is undecided, not
                 # "never" (a later evaluation may reach the threshold).
+                undecided = undecided or (hit is None and final is None)
                 per_seed.append(f"{hit:,}" if hit is not None else "never" if final is not None else "—")
                 if hit is not None:
                     reached.append(hit)
-            finals = sweep.finals(tasks)
-            undecided = per_seed.count("—")
             median = f"{int(statistics.median(reached)):,}" if reached else "—" if undecided else "never"
             final = _fmt(statistics.fmean(finals)) if finals else "—"
             row = f"| {group} | {label} | {median} | {len(reached)}/{len(tasks)} | {', '.join(per_seed)} | {final} |"
