@@ -74,6 +74,14 @@ def curve(run: Path) -> pd.DataFrame:
     return log[sorted(c for c in log.columns if not c.startswith("time/"))]
 
 
+def user_knowledge_env(**extra: str) -> dict[str, str]:
+    """The environment of a fresh ``kgrl`` interpreter that imports ``tests.user_knowledge`` from any
+    directory (this checkout's root on its path), warnings off, with ``extra`` set."""
+    root = str(Path(__file__).resolve().parents[1])
+    path = os.pathsep.join(p for p in (os.environ.get("PYTHONPATH", ""), root) if p)
+    return {**os.environ, "PYTHONPATH": path, "PYTHONWARNINGS": "ignore", **extra}
+
+
 def kgrl_cli(*args: str, cwd: Path) -> subprocess.Popen:
     """``kgrl ARGS`` in a fresh interpreter, in ``cwd``."""
     return subprocess.Popen(

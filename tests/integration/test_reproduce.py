@@ -4,7 +4,6 @@ failures, on a process pool and on a local Ray; and the evaluation during traini
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import signal
 import subprocess
@@ -26,6 +25,7 @@ from kgrl.knowledge.resolve import resolve
 from kgrl.reproduce.report import bootstrap_band, write_reports
 from kgrl.reproduce.spec import EXPERIMENTS, expand, load_experiment
 from kgrl.reproduce.sweep import record_sweep, run_sweep, sweep_eval_stem, task_config
+from tests.helpers import user_knowledge_env
 
 TINY = Path(__file__).parents[1] / "data" / "tiny_experiment.yml"
 SMALL = {"n_envs": 2, "eval_episodes": 3, "algo_kwargs": {"n_steps": 64, "batch_size": 64, "n_epochs": 1}}
@@ -237,15 +237,11 @@ def test_sigterm_stops_a_sweep_with_a_checkpoint_in_its_running_cell(tmp_path: P
         text.replace("report:", "  - {id: later, env: CartPole-v1, timesteps: 128}\nreport:")
     )
     lean = tmp_path / "out" / "runs" / "cartpole" / "ppo-kgrl_*" / "s0"
-    root = str(Path(__file__).resolve().parents[2])  # for `tests.user_knowledge` in the workers
-    env = {
-        **os.environ,
-        "PYTHONPATH": os.pathsep.join(p for p in (os.environ.get("PYTHONPATH", ""), root) if p),
-        "PYTHONWARNINGS": "ignore",
-        "PYTHONUNBUFFERED": "1",
-        "KGRL_TEST_HOLD_AFTER": str(lean / "checkpoints" / "*" / "manifest.json"),  # held after its first one
-        "KGRL_TEST_RELEASE": str(tmp_path / "release"),
-    }
+    env = user_knowledge_env(
+        PYTHONUNBUFFERED="1",  # its lines as it prints them
+        KGRL_TEST_HOLD_AFTER=str(lean / "checkpoints" / "*" / "manifest.json"),  # held after its first one
+        KGRL_TEST_RELEASE=str(tmp_path / "release"),
+    )
     command = [
         sys.executable,
         "-m",

@@ -7,7 +7,6 @@ so the second writer meets a lock that is certainly held, on a fast machine as o
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -21,8 +20,8 @@ import yaml
 from kgrl.cli import main
 from kgrl.experiments.checkpoints import list_checkpoints
 from kgrl.experiments.run_dir import RunDir
+from tests.helpers import user_knowledge_env
 
-ROOT = Path(__file__).resolve().parents[2]  # for `tests.user_knowledge` in the subprocess
 TIMESTEPS, ROLLOUT = 512, 128  # 2 envs x 64 steps: four rollouts, four log rows
 
 
@@ -39,14 +38,9 @@ def _held_trainer(root: Path) -> tuple[subprocess.Popen, Path]:
     second) until ``root/release`` exists."""
     (root / "small.yml").write_text(yaml.safe_dump({"algo_kwargs": {"n_steps": 64, "batch_size": 64}}))
     run = root / "run"
-    path = os.pathsep.join(p for p in (os.environ.get("PYTHONPATH", ""), str(ROOT)) if p)
-    env = {
-        **os.environ,
-        "PYTHONPATH": path,
-        "PYTHONWARNINGS": "ignore",
-        "KGRL_TEST_HOLD_AFTER": str(run / "checkpoints" / f"ckpt-{ROLLOUT:012d}"),
-        "KGRL_TEST_RELEASE": str(root / "release"),
-    }
+    env = user_knowledge_env(
+        KGRL_TEST_HOLD_AFTER=str(run / "checkpoints" / f"ckpt-{ROLLOUT:012d}"), KGRL_TEST_RELEASE=str(root / "release")
+    )
     proc = subprocess.Popen(
         [sys.executable, "-m", "kgrl.cli", *_flags("run")],
         cwd=root,
