@@ -260,6 +260,15 @@ def test_sigterm_stops_a_sweep_with_a_checkpoint_in_its_running_cell(tmp_path: P
         assert proc.poll() is None, proc.communicate()
         assert time.monotonic() < deadline, "the held cell wrote no checkpoint in 2 minutes"
         time.sleep(0.05)
+    # The record is on disk while the sweep runs, as a SIGKILL would leave it: its command, and the cell
+    # that has finished.
+    record = json.loads(next((tmp_path / "out" / "sweeps").glob("*.json")).read_text())
+    assert [c["command"] for c in record["commands"]] == ["kgrl reproduce held.yml --out out --workers 1 --no-progress"]
+    assert {r["cell_id"]: r["status"] for r in record["tasks"]} == {
+        "plain": "done",
+        "lean": "not run",
+        "later": "not run",
+    }
     proc.send_signal(signal.SIGTERM)
     assert proc.stdout is not None
     said = []  # the sweep's lines up to the one it prints on SIGTERM, or to its end if it never does
@@ -279,6 +288,7 @@ def test_sigterm_stops_a_sweep_with_a_checkpoint_in_its_running_cell(tmp_path: P
         "lean": "interrupted",
         "later": "not run",
     }
+    assert len(record["commands"]) == 1  # one sweep, one command, however often it rewrote its record
 
     again = subprocess.run(command, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stderr

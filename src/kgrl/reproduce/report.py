@@ -95,7 +95,8 @@ class Sweep:
 
     def finished(self, task: dict[str, Any]) -> bool:
         """Whether a task's run is finished: as its record says, or, where the record says it stopped or had
-        not run, as its run directory says (a sweep still running records its outcomes only at its end)."""
+        not run, as its run directory says (a task still training when its record was last written, or when
+        its sweep was killed, is 'not run' there)."""
         if task["status"] in ("done", "skipped"):
             return True
         return task["status"] in ("interrupted", "not run") and RunDir(self.run_dir(task)).is_finished()

@@ -342,8 +342,11 @@ def run_sweep(
     use_ray: bool = False,
     progress: bool = True,
     log: Callable[[str], None] | None = None,
+    on_outcome: Callable[[list[Outcome]], None] | None = None,
 ) -> list[Outcome]:
-    """Run every task not complete yet, ``workers`` at a time, in dependency order."""
+    """Run every task not complete yet, ``workers`` at a time, in dependency order. ``on_outcome`` gets the
+    outcomes so far once the finished tasks are known and again as each task ends, so that what has run is
+    on disk even if the sweep is killed without a chance to clean up."""
     from tqdm.auto import tqdm
 
     tasks = dedupe(tasks)
@@ -362,6 +365,8 @@ def run_sweep(
             pending.append(t)
     bar = tqdm(total=len(tasks), initial=len(outcomes), desc="cells", unit="cell", disable=not progress, smoothing=0)
     say = log or bar.write
+    tell = on_outcome or (lambda _: None)
+    tell(list(outcomes.values()))
     for o in outcomes.values():
         if o.status == "skipped":
             say(f"finished already: {o.task.name} ({o.task.run_dir})")
@@ -379,6 +384,7 @@ def run_sweep(
 
     def finish(o: Outcome) -> None:
         outcomes[o.task.run_dir] = o
+        tell(list(outcomes.values()))
         bar.update(1)
         if o.status == "done":
             say(f"done: {o.task.name} in {o.seconds:.0f} s ({o.task.run_dir})")
@@ -464,12 +470,13 @@ def record_sweep(
     outcomes: list[Outcome],
     budget_scale: float,
     seeds: int,
-    command: str,
+    command: str | None,
     profile: str = "kgrl",
 ) -> Path:
     """``OUT/sweeps/<experiment>_x<scale>.json`` (``..._paper.json`` for the paper profile): what was run, how,
     where and when, and how each task ended; a later sweep of the same experiment, scale and profile adds to
-    it (``kgrl report`` reads these)."""
+    it (``kgrl report`` reads these). ``command`` (with this machine) is added to the record's commands; None
+    updates the tasks of a sweep whose command is recorded already."""
     from kgrl.machine import machine_info
 
     path = out / SWEEPS / f"{sweep_stem(experiment.name, budget_scale, profile)}.json"
@@ -496,7 +503,7 @@ def record_sweep(
         "budget_scale": budget_scale,
         "profile": profile,
         "seeds": max(seeds, old.get("seeds", 0)),
-        "commands": [*old.get("commands", []), {"command": command, "machine": machine_info()}],
+        "commands": [*old.get("commands", []), *([{"command": command, "machine": machine_info()}] if command else [])],
         "tasks": sorted(rows.values(), key=lambda r: (order.get(r["cell_id"], len(order)), r["seed"])),
     }
     path.parent.mkdir(parents=True, exist_ok=True)
