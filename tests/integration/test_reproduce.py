@@ -436,6 +436,16 @@ def test_bootstrap_band_holds_the_mean() -> None:
     assert np.all(same[0] == 1) and np.all(same[1] == 1)
 
 
+def test_a_method_has_one_colour_in_every_panel_of_a_figure() -> None:
+    from kgrl.reproduce.report import label_colors
+
+    # Unlock has no BC cell here, DoorKey-5x5 has: PPO must not take BC's colour in one panel and not the other.
+    cells = {"Unlock": {"PPO": [], "PPO-KGRL (KG1)": []}, "DoorKey-5x5": {"BC": [], "PPO": [], "PPO-KGRL (KG1)": []}}
+    colors = label_colors(cells)
+    assert set(colors) == {"BC", "PPO", "PPO-KGRL (KG1)"}
+    assert len(set(colors.values())) == 3  # a colour each
+
+
 def test_cli_lists_cells_and_names_bad_input(tmp_path: Path, capsys) -> None:
     from kgrl.cli import main
 

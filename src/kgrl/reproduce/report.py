@@ -260,6 +260,13 @@ def has_curves(sweep: Sweep) -> bool:
     return any(sweep.curve(t) for t in sweep.tasks)
 
 
+def label_colors(cells: dict[str, dict[str, list[dict[str, Any]]]]) -> dict[str, str]:
+    """One colour a method label, the same in every panel, so that PPO is one colour across the envs even
+    where a panel lacks a method that comes before it (BC on an env with no rules to clone)."""
+    order = dict.fromkeys(label for labels in cells.values() for label in labels)
+    return {label: f"C{i % 10}" for i, label in enumerate(order)}
+
+
 def plot_curves(sweep: Sweep, path: Path) -> Path | None:
     import matplotlib
 
@@ -275,11 +282,12 @@ def plot_curves(sweep: Sweep, path: Path) -> Path | None:
     rows = -(-len(groups) // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 3.4 * rows), squeeze=False)
     ylabel = "success rate" if sweep.metric == "success" else "mean return"
+    colors = label_colors({g: cells[g] for g in groups})
     for ax, group in zip(axes.flat, groups):
         labels = cells[group]
         x_max = 1
-        for i, (label, tasks) in enumerate(labels.items()):
-            color = f"C{i % 10}"
+        for label, tasks in labels.items():
+            color = colors[label]
             curves = [c for c in (sweep.curve(t) for t in tasks) if c]
             if not curves:
                 finals = sweep.finals(tasks)
