@@ -488,12 +488,11 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     print(f"kgrl reproduce {args.experiment}: {sum(len(t) for _, t in plan)} tasks{scale}; runs in {out}")
     workers = args.workers or os.cpu_count() or 1
     all_tasks = [t for _, tasks in plan for t in tasks]
-    outcomes, so_far, interrupted = [], [], False
+    outcomes, interrupted = [], False
 
     def record(outcomes: list, command: str | None = None) -> Path:
         # Each experiment's record: written first with the command, then again as each task ends, so a
         # sweep killed outright (SIGKILL, a machine shut down) still says what ran it and what finished.
-        so_far[:] = outcomes
         for exp, tasks in plan:
             seeds = args.seeds or exp.seeds
             path = record_sweep(out, exp, tasks, outcomes, args.budget_scale, seeds, command, args.profile)
@@ -512,8 +511,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
             )
         except KeyboardInterrupt:  # the workers got it too: each writes a checkpoint and stops
             interrupted = True
-        finally:  # what ran is recorded, whatever stopped the sweep
-            path = record(outcomes or so_far)  # so_far: the outcomes up to a Ctrl-C
+        finally:  # what ran is recorded already, as each task ended, whatever stopped the sweep
             print(f"recorded {path.parent}; make the tables and figures with `kgrl report {out}`")
     failed = [o for o in outcomes if o.status in UNFINISHED]
     for o in failed:
