@@ -425,6 +425,27 @@ def test_a_report_of_a_running_sweep_tells_runs_still_training_from_finished_one
     assert "1 tasks, 1 finished" in header and "interrupted" not in header
 
 
+def test_a_report_of_a_running_sweep_draws_each_panel_to_its_budget(tmp_path: Path, monkeypatch) -> None:
+    import matplotlib.pyplot as plt
+
+    from kgrl.reproduce.report import Sweep, plot_curves
+
+    path = tmp_path / "runs" / "s0"
+    path.mkdir(parents=True)
+    (path / "evaluations.jsonl").write_text(json.dumps({"frames": 0, "mean_return": 0.1}) + "\n")  # just started
+    task = {"cell_id": "c", "seed": 0, "group": "Env", "label": "M", "run_dir": "runs/s0"}
+    task["overrides"] = {"timesteps": 5000}
+    record = tmp_path / "sweeps" / "e_x1.json"
+    record.parent.mkdir()
+    record.write_text(json.dumps({"experiment": "e", "title": "E", "budget_scale": 1, "tasks": [task]}))
+    figures = []
+    monkeypatch.setattr(plt, "close", figures.append)
+    assert plot_curves(Sweep(tmp_path, record), tmp_path / "curves.png") == tmp_path / "curves.png"
+    assert figures[0].axes[0].get_xlim() == (0, 5000)
+    monkeypatch.undo()
+    plt.close(figures[0])
+
+
 def test_bootstrap_band_holds_the_mean() -> None:
     rng = np.random.default_rng(0)
     values = rng.random((5, 7))

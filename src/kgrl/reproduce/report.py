@@ -285,7 +285,9 @@ def plot_curves(sweep: Sweep, path: Path) -> Path | None:
     colors = label_colors({g: cells[g] for g in groups})
     for ax, group in zip(axes.flat, groups):
         labels = cells[group]
-        x_max = 1
+        # The axis spans the panel's budget, so a report of a sweep still running shows how far its runs have
+        # got, not an axis as long as the shortest curve (a cell with only its frame-0 evaluation so far).
+        x_max = max([1] + [int(t["overrides"].get("timesteps", 0)) for ts in labels.values() for t in ts])
         for label, tasks in labels.items():
             color = colors[label]
             curves = [c for c in (sweep.curve(t) for t in tasks) if c]
