@@ -3,9 +3,13 @@ site_description: Knowledge-grounded reinforcement learning on stable-baselines3
 docs_dir: docs
 site_dir: site
 strict: true
+# Pages are page.html, not page/index.html: the built site then works opened from disk (site/index.html),
+# where a link to a folder shows the folder's listing.
+use_directory_urls: false
 
 theme:
   name: material
+  font: false  # the system's fonts: Material would fetch its web fonts from the network
   features:
     - navigation.sections
     - navigation.top
@@ -37,6 +41,8 @@ exclude_docs: |
 
 hooks:
   - docs/hooks/cli_reference.py
+  - docs/hooks/offline_math.py
+  - docs/hooks/changelog_links.py
 
 markdown_extensions:
   - admonition
@@ -56,9 +62,11 @@ markdown_extensions:
 extra_css:
   - stylesheets/extra.css
 
+# MathJax from the docs extra (django-static-mathjax), copied into the site by docs/hooks/offline_math.py:
+# nothing is fetched from the network.
 extra_javascript:
   - javascripts/mathjax.js
-  - https://cdn.jsdelivr.net/npm/mathjax@3/es5/tex-mml-chtml.js
+  - javascripts/mathjax/tex-svg-full.js
 
 plugins:
   - search

@@ -39,9 +39,12 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
 import kgrl
+from kgrl.budget import cap_frames
 from kgrl.callbacks import AttentionLogger
 from kgrl.experiments.build import EVAL_SEED_OFFSET, algo_kwargs_for, build_model, env_spec, policy_kwargs_for
 from kgrl.experiments.config import resolve_config
+
+OUT = "bench-results/abstain_regulations"  # --out docs/results/abstain_regulations updates the docs' record
 
 LAVA, FORWARD, N_ACTIONS = 9, 2, 7  # minigrid.core.constants.OBJECT_TO_IDX["lava"], Actions.forward
 THRESHOLD = 0.9
@@ -424,12 +427,14 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--envs", default=None, help="only these env ids (comma-separated)")
     r.add_argument("--methods", default=None, help="only the methods whose label contains one of these")
     r.add_argument("--seeds", type=int, default=3)
-    r.add_argument("--frames", type=int, default=50_000, help="frames of every cell")
+    r.add_argument("--frames", type=int, default=50_000, help="frames of every cell (KGRL_MAX_FRAMES caps it)")
     r.add_argument("--eval-episodes", type=int, default=50)
-    r.add_argument("--out", default="docs/results/abstain_regulations")
+    r.add_argument("--out", default=OUT, help=f"where the cells and the report go (default {OUT})")
     rep = sub.add_parser("report", help="write the report from the cells")
-    rep.add_argument("--out", default="docs/results/abstain_regulations")
+    rep.add_argument("--out", default=OUT, help=f"the cells' directory (default {OUT})")
     args = p.parse_args(argv)
+    if args.cmd == "run":
+        args.frames = cap_frames(args.frames)
     return cmd_run(args) if args.cmd == "run" else cmd_report(args)
 
 

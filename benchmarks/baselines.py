@@ -84,7 +84,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             print(f"[{i}/{len(cells)}] {env} {label} seed {seed}: finished already", flush=True)
             continue
         curve = {"eval_every": args.eval_every, "eval_curve_episodes": args.eval_episodes} if args.eval_every else {}
-        overrides = {**METHODS[label], "seed": seed, "threads": 1, **curve}
+        overrides = {**METHODS[label], "seed": seed, "threads": 1, "timesteps": args.timesteps, **curve}
         cfg = resolve_config(env=env, algo=algo, overrides=overrides)
         start = time.perf_counter()
         _, result = train(cfg, run_dir, progress_bar=False, overwrite=True)
@@ -282,6 +282,12 @@ def main(argv: list[str] | None = None) -> int:
         help="default: BC RL RL+BC KGRL A2T KoGuN on MiniGrid, BC RL RL+BC KGRL on Fetch",
     )
     r.add_argument("--seeds", type=int, default=3)
+    r.add_argument(
+        "--timesteps",
+        type=int,
+        default=None,
+        help="frames of every cell (default: the preset's; KGRL_MAX_FRAMES caps it)",
+    )
     r.add_argument("--out", default="bench-results/baselines")
     r.add_argument(
         "--eval-every",

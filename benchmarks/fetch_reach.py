@@ -32,6 +32,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
+from kgrl.budget import cap_frames
 from kgrl.envs import make_env
 from kgrl.evaluation import evaluate
 from kgrl.experiments.build import EVAL_SEED_OFFSET, build_model, env_spec, uses_inner_sac
@@ -227,7 +228,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=1, help="number of seeds (0, 1, ...)")
     parser.add_argument("--first-seed", type=int, default=0, help="first seed")
-    parser.add_argument("--steps", type=int, default=20_000, help="training steps per run")
+    parser.add_argument("--steps", type=int, default=20_000, help="training steps per run (KGRL_MAX_FRAMES caps it)")
     parser.add_argument("--episodes", type=int, default=100, help="final evaluation episodes")
     parser.add_argument(
         "--methods",
@@ -249,6 +250,7 @@ def main(argv: list[str] | None = None) -> int:
         help="train nothing: combine the runs of earlier result files into --out (table and plot)",
     )
     args = parser.parse_args(argv)
+    args.steps = cap_frames(args.steps)
     if args.merge:
         files = [json.loads(Path(f).read_text()) for f in args.merge]
         records = [r for f in files for r in f["runs"]]

@@ -22,16 +22,18 @@ import numpy as np
 if not __package__:  # run as a file (python benchmarks/kill_resume.py): the harness lives in tests/helpers.py
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from kgrl.budget import cap_frames
 from tests.helpers import trial, uninterrupted
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.kill_resume", description=__doc__)
     p.add_argument("--trials", type=int, default=10, help="kills at random moments")
-    p.add_argument("--timesteps", type=int, default=8192, help="frames of each run")
+    p.add_argument("--timesteps", type=int, default=8192, help="frames of each run (KGRL_MAX_FRAMES caps it)")
     p.add_argument("--seed", type=int, default=None, help="seed of the random kill moments (default: a fresh one)")
     p.add_argument("--out", default=None, help="JSON output path")
     args = p.parse_args(argv)
+    args.timesteps = cap_frames(args.timesteps)  # the runs kgrl train starts are capped the same way
     seed = int(np.random.SeedSequence().entropy % 2**32) if args.seed is None else args.seed
     print(f"kill moments from --seed {seed}", flush=True)
     rng = np.random.default_rng(seed)

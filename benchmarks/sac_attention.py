@@ -44,6 +44,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
 import kgrl
+from kgrl.budget import cap_frames
 from kgrl.envs import make_env
 from kgrl.evaluation import evaluate
 from kgrl.experiments.build import EVAL_SEED_OFFSET, build_model, env_spec, set_threads
@@ -220,11 +221,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
     p.add_argument("--seeds", type=int, default=3)
-    p.add_argument("--steps", type=int, default=10_000)
+    p.add_argument("--steps", type=int, default=10_000, help="training steps per run (KGRL_MAX_FRAMES caps it)")
     p.add_argument("--every", type=int, default=500)
     p.add_argument("--episodes", type=int, default=5)
     p.add_argument("--out", default="bench-results/sac_attention")
     args = p.parse_args(argv)
+    args.steps = cap_frames(args.steps)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     log = out / "runs.jsonl"

@@ -53,6 +53,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from benchmarks.sac_attention import HYPERPARAMETERS as MOUNTAINCAR_HYPERPARAMETERS
 from benchmarks.sac_attention import RULE as MOUNTAINCAR_RULE
+from kgrl.budget import cap_frames
 from kgrl.envs import make_env
 from kgrl.evaluation import evaluate
 from kgrl.experiments.build import EVAL_SEED_OFFSET, build_model, env_spec, set_threads
@@ -477,7 +478,9 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--task", choices=list(TASKS), required=True)
     r.add_argument("--variant", choices=list(VARIANTS), required=True)
     r.add_argument("--seed", type=int, default=0)
-    r.add_argument("--steps", type=int, default=None, help="training steps (default: the task's)")
+    r.add_argument(
+        "--steps", type=int, default=None, help="training steps (default: the task's; KGRL_MAX_FRAMES caps it)"
+    )
     r.add_argument("--every", type=int, default=None, help="steps between points (default: the task's)")
     r.add_argument("--episodes", type=int, default=5, help="greedy evaluation episodes per point")
     for q in (r, sub.add_parser("report", help="gather the cells into a report")):
@@ -492,7 +495,12 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     task = TASKS[args.task]
     cell = run_cell(
-        args.task, args.variant, args.seed, args.steps or task["steps"], args.every or task["every"], args.episodes
+        args.task,
+        args.variant,
+        args.seed,
+        cap_frames(args.steps or task["steps"]),
+        args.every or task["every"],
+        args.episodes,
     )
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp")

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks.common import machine_info, median, print_table, set_threads, write_result
+from kgrl.budget import cap_frames
 
 DEFAULT_ENVS = ("MiniGrid-Unlock-v0", "MiniGrid-DoorKey-5x5-v0", "MiniGrid-DoorKey-8x8-v0")
 METHODS = ("kgrl", "rl")
@@ -27,7 +28,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS, help="kgrl and/or rl")
     p.add_argument("--seeds", type=int, default=3, help="number of seeds (0, 1, ...)")
     p.add_argument("--seed-offset", type=int, default=0, help="first seed")
-    p.add_argument("--max-frames", type=int, default=3_000_000, help="frame cap per run (paper: 3M)")
+    p.add_argument(
+        "--max-frames", type=int, default=3_000_000, help="frame cap per run (paper: 3M; KGRL_MAX_FRAMES caps it)"
+    )
     p.add_argument("--eval-every", type=int, default=25_000, help="evaluate every N training frames")
     p.add_argument("--eval-episodes", type=int, default=30, help="episodes per periodic evaluation")
     p.add_argument("--confirm-episodes", type=int, default=100, help="episodes to confirm the threshold")
@@ -108,6 +111,7 @@ def _median_frames(runs: list[dict[str, Any]], cap: int) -> int | str:
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     set_threads(args.threads)
+    args.max_frames = cap_frames(args.max_frames)
     log = args.log or Path(args.results_dir) / f"sample-efficiency-{time.strftime('%Y%m%d-%H%M%S')}.jsonl"
     log.parent.mkdir(parents=True, exist_ok=True)
     print(f"progress log: {log}", flush=True)

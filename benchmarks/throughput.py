@@ -34,24 +34,29 @@ machine's load drifts; each repeat's value is kept in the JSON. ``--paper-beta``
 authors' published settings exactly: the preset's hyperparameters are rl-starter-files', which their code
 uses, and only beta differs (``beta: one``, as in the paper, instead of the preset's ``norm``).
 
-The authors' released code cannot be run from here (it is not a package); its rate is the issue's
-measurement on a quiet 2-core Intel Xeon, 2026-12-14 (``--authors-fps``, 2260 frames/s with its
-attention model), and the ratio to it is labelled as taken from that measurement, not from this run.
+With ``--authors-code PATH`` (a checkout of the authors' repository), the authors' own code runs in the same
+interleaved turns: ``authors_kian``, their KIAN (PPO-KGRL's model), and ``authors_ppo``, their PPO's network,
+each on torch-ac's ``PPOAlgo`` with their train.py's defaults and as many envs (their ``ParallelEnv``: a worker
+process per env but the first), under today's Gymnasium and MiniGrid through kgrl's adapter
+(:mod:`benchmarks.authors_adapter`). The ``_over_authors`` ratios divide by their KIAN's rate in this run;
+without ``--authors-code`` there are none.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import time
 from typing import Any
 
 import numpy as np
 
 from benchmarks.common import DOORKEY_8, build, median, print_table, set_threads, write_result
+from kgrl.budget import cap_frames
 
 PPO_VARIANTS = ("raw", "raw_shm", "ppo", "ppo_shm", "kgrl_dummy", "kgrl", "kgrl_fast", "ppo_torchpool", "kgrl_sb3")
 DEFAULT_VARIANTS = PPO_VARIANTS[:-2]
-AUTHORS_FPS = 2260.0  # issue 12: the authors' code, its attention model, quiet 2-core Intel Xeon, 2026-12-14
+AUTHORS_VARIANTS = {"authors_kian": "kian", "authors_ppo": "original"}  # with --authors-code: their train.py's --model
 LABELS = {
     "raw": "raw env, DummyVecEnv (random actions)",
     "raw_shm": "raw env, SharedMemoryVecEnv (random actions)",
@@ -62,6 +67,8 @@ LABELS = {
     "kgrl_fast": "PPO-KGRL, --compile --train-threads 2",
     "ppo_torchpool": "PPO (SB3, DummyVecEnv), torch's MaxPool2d",
     "kgrl_sb3": "PPO-KGRL on SB3's PPO (knowledge in every epoch)",
+    "authors_kian": "the authors' KIAN (their code, torch-ac)",
+    "authors_ppo": "the authors' PPO (their code, torch-ac)",
     "sac": "SAC (FetchReach, HER)",
     "sac_kgrl": "SAC-KGRL + inner_sac (FetchReach, HER)",
     "sac_kgrl_shared": "SAC-KGRL + inner_sac, inner_batch shared",
@@ -71,7 +78,12 @@ LABELS = {
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--env", default=DOORKEY_8, help="MiniGrid env id")
-    p.add_argument("--frames", type=int, default=32_768, help="training frames per repeat (multiple of 2048)")
+    p.add_argument(
+        "--frames",
+        type=int,
+        default=32_768,
+        help="training frames per repeat (multiple of 2048; KGRL_MAX_FRAMES caps it)",
+    )
     p.add_argument("--repeats", type=int, default=3, help="interleaved repeats; medians are reported")
     p.add_argument("--n-envs", type=int, default=16, help="envs in the vec env")
     p.add_argument(
@@ -94,11 +106,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "with it every hyperparameter is the authors' published one",
     )
     p.add_argument(
-        "--authors-fps",
-        type=float,
-        default=AUTHORS_FPS,
-        help="the authors' code's frames/s with its attention model on this kind of machine (default: issue "
-        "12's measurement, 2026-12-14)",
+        "--authors-code",
+        default=None,
+        metavar="PATH",
+        help="a checkout of the authors' repository (github.com/Pascalson/KGRL): also run their KIAN and their "
+        "PPO, interleaved with the rest",
     )
     p.add_argument("--sac", action="store_true", help="also SAC-KGRL (inner_sac) vs SAC on FetchReach")
     p.add_argument("--sac-steps", type=int, default=600, help="SAC steps per repeat, updates on")
@@ -210,7 +222,7 @@ def _interleaved(names: list[str], repeats: int, measure: Any) -> dict[str, list
 
 
 def ratios(
-    med: dict[str, float], fps: dict[str, list[float]], authors_fps: float, inner_ms: dict[str, float] | None = None
+    med: dict[str, float], fps: dict[str, list[float]], inner_ms: dict[str, float] | None = None
 ) -> dict[str, float]:
     """The issue's targets, for every variant present (``paired``: the median of same-repeat ratios).
 
@@ -230,8 +242,9 @@ def ratios(
         put(f"{k}_over_ppo", k, "ppo")  # against plain SB3 PPO as SB3 runs it (DummyVecEnv)
     for k in ("kgrl_dummy", "kgrl", "kgrl_fast"):
         put(f"{k}_over_raw_env", k, "raw")  # target >= 0.6
-        if k in med:
-            out[f"{k}_over_authors"] = med[k] / authors_fps  # target >= 2.5 (the authors' rate: not this run)
+        put(f"{k}_over_authors", k, "authors_kian")  # against the authors' KIAN, in this run
+    put("ppo_over_authors_ppo", "ppo", "authors_ppo")
+    put("authors_kian_over_authors_ppo", "authors_kian", "authors_ppo")  # the knowledge's cost in their code
     put("ppo_over_raw_env", "ppo", "raw")
     put("ppo_over_ppo_torchpool", "ppo", "ppo_torchpool")
     put("kgrl_over_raw_shm", "kgrl", "raw_shm")
@@ -247,17 +260,51 @@ def ratios(
     return out
 
 
+def authors_trainers(args: argparse.Namespace, stack: contextlib.ExitStack) -> dict[str, Any]:
+    """The authors' KIAN and PPO (``--authors-code``), built as their train.py builds them, warmed up by one
+    update; their env workers end when ``stack`` closes. None without ``--authors-code``."""
+    if not args.authors_code:
+        return {}
+    from benchmarks.authors_adapter import AuthorsTrainer, authors_code
+
+    folder = stack.enter_context(authors_code(args.authors_code))
+    trainers = {}
+    for name, model in AUTHORS_VARIANTS.items():
+        trainer = AuthorsTrainer(folder, args.env, model=model, procs=args.n_envs, seed=0)
+        stack.callback(trainer.close)
+        trainer.train(1)  # warm-up: one update, as the models' first rollout
+        trainers[name] = trainer
+    return trainers
+
+
+def authors_fps(trainer: Any, frames: int) -> float:
+    """Frames/s of the authors' training (collect, then update, as their train.py's loop) over ``frames``."""
+    start = time.perf_counter()
+    done = trainer.train(frames)
+    return done / (time.perf_counter() - start)
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     set_threads(args.threads)
+    args.frames = cap_frames(args.frames)
+    with contextlib.ExitStack() as stack:
+        return _run(args, stack)
+
+
+def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> dict[str, Any]:
     names = [n for n in PPO_VARIANTS if n in args.variants]
     models = {n: build_variant(n, args) for n in names}
     for m in models.values():  # warm-up: first rollout, allocator, lazy imports, the compiled forward
         if m is not None:
             m.learn(m.n_steps * m.n_envs, reset_num_timesteps=False)
+    authors = authors_trainers(args, stack)
+    names += list(authors)
 
     def measure(name: str, r: int) -> float:
         if name.startswith("raw"):
             return raw_env_fps(args.env, args.frames, args.n_envs, seed=r, vec_env="shm" if "shm" in name else "dummy")
+        if name in authors:
+            return authors_fps(authors[name], args.frames)
         return train_fps(models[name], args.frames)
 
     fps = _interleaved(names, args.repeats, measure)
@@ -265,6 +312,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     for m in models.values():
         if m is not None:
             m.env.close()
+    stack.close()  # the authors' env workers
     if args.sac:
         sac = sac_models()
 
@@ -281,7 +329,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             m.env.close()
     med = {k: median(v) for k, v in fps.items()}
     inner_med = {k: median(v) for k, v in inner_ms.items()}
-    out_ratios = ratios(med, fps, args.authors_fps, inner_med)
+    out_ratios = ratios(med, fps, inner_med)
     beta = ", beta one (the authors' settings)" if args.paper_beta else ""
     print_table(
         f"Training throughput on {args.env}, {args.n_envs} envs, {args.frames} frames x {args.repeats}{beta} "
@@ -291,8 +339,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         [[LABELS[k], med[k], " ".join(f"{x:.0f}" for x in v)] for k, v in fps.items()],
     )
     print_table(
-        f"Ratios (of medians; _paired: median of same-repeat ratios; _over_authors: against {args.authors_fps:.0f} "
-        "frames/s, the issue's measurement of the authors' code, not this run)",
+        "Ratios (of medians; _paired: median of same-repeat ratios"
+        + ("; _over_authors: against the authors' KIAN in this run)" if authors else ")"),
         ["ratio", "value"],
         [[k, v] for k, v in out_ratios.items()],
     )
@@ -306,6 +354,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     result = {"settings": settings, "fps": fps, "median_fps": med, "ratios": out_ratios}
     if inner_ms:
         result["inner_step_ms"] = inner_ms
+    if authors:
+        from benchmarks.authors_adapter import AUTHORS_REPO, CHANGES, commit_of
+
+        result["authors_code"] = {"repository": AUTHORS_REPO, "commit": commit_of(args.authors_code)}
+        result["authors_code"]["changes"] = list(CHANGES)
     path = write_result("throughput", result, args.results_dir)
     print(f"\nwrote {path}")
     return {"median_fps": med, "ratios": out_ratios}

@@ -1,6 +1,7 @@
 """The figure of the docs' "Writing knowledge" tutorial: a user's rule on CartPole-v1, from rule to trained agent.
 
-``python -m benchmarks.tutorial_cartpole [--out runs/tutorial] [--dest docs/results]`` runs, as a user runs them:
+``python -m benchmarks.tutorial_cartpole [--out runs/tutorial] [--dest DIR] [--timesteps N]`` runs, as a user runs
+them (``--dest docs/results`` updates the docs' figure; the default writes under bench-results/):
 
 - ``kgrl train --env CartPole-v1 --knowledge docs.snippets.cartpole_rule:push_towards_pole`` (PPO-KGRL);
 - ``kgrl train --env CartPole-v1 --method rl`` (plain PPO, the same network and settings);
@@ -73,7 +74,17 @@ def plot(curves: dict[str, pd.DataFrame], weights: pd.DataFrame, path: Path) -> 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.tutorial_cartpole", description=__doc__)
     p.add_argument("--out", default="runs/tutorial", help="where the two run directories go")
-    p.add_argument("--dest", default="docs/results", help="where the figure and its JSON go")
+    p.add_argument(
+        "--dest",
+        default="bench-results/tutorial_cartpole",
+        help="where the figure and its JSON go (default bench-results/tutorial_cartpole; docs/results for the docs)",
+    )
+    p.add_argument(
+        "--timesteps",
+        type=int,
+        default=None,
+        help="frames of each training (default: the CartPole preset's, as the tutorial; KGRL_MAX_FRAMES caps it)",
+    )
     args = p.parse_args(argv)
     from kgrl.machine import machine_info
 
@@ -85,6 +96,9 @@ def main(argv: list[str] | None = None) -> int:
         ["train", "--env", "CartPole-v1", "--method", "rl", "--out", str(runs["PPO"])],
         ["explain", str(runs["PPO-KGRL (push_towards_pole)"]), "--no-animation"],
     ]
+    budget = [] if args.timesteps is None else ["--timesteps", str(args.timesteps)]
+    commands[0] += budget
+    commands[1] += budget
     for cmd in commands:
         _run(_kgrl(*cmd, *(["--overwrite", "--no-progress"] if cmd[0] == "train" else [])))
     curves = {label: pd.read_csv(run / "progress.csv") for label, run in runs.items()}

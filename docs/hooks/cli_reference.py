@@ -9,14 +9,33 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import sys
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 MARKER = "<!-- kgrl-cli-reference -->"
-WIDTH = "100"  # columns argparse wraps at: fixed, so the page does not depend on the terminal that built it
+WIDTH = "88"  # columns argparse wraps at: fixed, so the page does not depend on the terminal that built it, and
+# narrow enough that a line fits the page at a 1280-pixel-wide window (tests/site_check.py measures it)
 SRC = Path(__file__).resolve().parents[2] / "src"
+_TRAILING_COMMENT = re.compile(r"^(?P<indent> *)(?P<code>\S.*?\S) {2,}# (?P<comment>.*)$")
+
+
+def fit(text: str, width: int = int(WIDTH)) -> str:
+    """``text`` with each example line wider than ``width`` split in two: its ``# comment`` above its command.
+
+    argparse wraps its own text at ``WIDTH``, but not an epilog's examples (``RawDescriptionHelpFormatter``);
+    those are a command and a comment, and a comment on its own line above reads the same.
+    """
+    lines = []
+    for line in text.splitlines():
+        m = _TRAILING_COMMENT.match(line)
+        if len(line) > width and m:
+            lines += [f"{m['indent']}# {m['comment']}", f"{m['indent']}{m['code']}"]
+        else:
+            lines.append(line)
+    return "\n".join(lines)
 
 
 def _subcommands(parser: argparse.ArgumentParser, path: tuple[str, ...]) -> Iterator[tuple[tuple[str, ...], Any]]:
@@ -39,7 +58,7 @@ def cli_markdown() -> str:
         parts = []
         for path, parser in _subcommands(build_parser(), ("kgrl",)):
             title = " ".join(path)
-            parts.append(f"## `{title}`\n\n```text\n{parser.format_help().rstrip()}\n```\n")
+            parts.append(f"## `{title}`\n\n```text\n{fit(parser.format_help().rstrip())}\n```\n")
         return "\n".join(parts)
     finally:
         if before is None:

@@ -6,8 +6,11 @@ from kgrl.envs import make_env
 from kgrl.policies.sac import KGRLSACPolicy
 
 env = make_env("FetchReach-v4")
-policy_kwargs = dict(knowledge=["move_to_goal"], net_arch=[64, 64], key_query_arch=[32], d_k=4)
-model = InnerPolicySAC(  # SAC(KGRLSACPolicy, env, ...) is the paper's method, without the inner step
+policy_kwargs = dict(
+    knowledge=["move_to_goal"], net_arch=[64, 64], key_query_arch=[32], d_k=4
+)
+# SAC(KGRLSACPolicy, env, ...) is the paper's method; InnerPolicySAC adds the inner step
+model = InnerPolicySAC(
     KGRLSACPolicy,
     env,
     replay_buffer_class=HerReplayBuffer,
@@ -16,6 +19,7 @@ model = InnerPolicySAC(  # SAC(KGRLSACPolicy, env, ...) is the paper's method, w
     handover_episodes=0.2,
     policy_kwargs=policy_kwargs,
 )
-model.learn(400)  # a short try; the Fetch preset trains 20k steps, the first 1000 at random
+model.learn(400)  # a short try; the Fetch preset trains 20k steps, 1000 of them at random
 model.save("reach.zip")
-again = kgrl.load("reach.zip", env=env)  # an InnerPolicySAC again, its inner temperature and handover included
+# An InnerPolicySAC again, its inner temperature and handover included:
+again = kgrl.load("reach.zip", env=env)

@@ -159,14 +159,15 @@ class EvalCurve(BaseCallback):
             "mean_return": result.mean_return,
             "min_return": result.min_return,
             "success_rate": result.success_rate,
-            "episodes": self.episodes,
+            "episodes": len(result.returns),  # KGRL_MAX_FRAMES may cap them
             "deterministic": self.deterministic,
         }
         with self.path.open("a") as f:
             f.write(json.dumps(point) + "\n")
         self._last_frames = point["frames"]
         self.logger.record("eval/mean_return", point["mean_return"])
-        self.logger.record("eval/success_rate", point["success_rate"])
+        if point["success_rate"] is not None:  # None: the env defines no success
+            self.logger.record("eval/success_rate", point["success_rate"])
 
 
 def read_curve(path: Any) -> list[dict[str, Any]]:

@@ -7,21 +7,84 @@ kgrl eval runs/MiniGrid-DoorKey-5x5-v0_ppo-kgrl_s0 --knowledge go_to_goal,open_d
 kgrl eval runs/MiniGrid-DoorKey-5x5-v0_ppo-kgrl_s0 --env MiniGrid-Unlock-v0             # zero-shot
 kgrl explain runs/MiniGrid-DoorKey-5x5-v0_ppo-kgrl_s0    # attention weights over one episode (Fig. 4)
 kgrl knowledge list
-kgrl knowledge export runs/MiniGrid-Unlock-v0_ppo-kgrl_s0 --name unlock    # a trained agent as knowledge
+kgrl knowledge export runs/MiniGrid-Unlock-v0_ppo-kgrl_s0_k-open_door --name unlock   # an agent as knowledge
 kgrl knowledge convert old.kgrl --out unlock.kgrl     # a pickle-format artifact rewritten as data (trusted only)
 kgrl train --env MiniGrid-DoorKey-8x8-v0 --knowledge unlock.kgrl,go_to_goal
 kgrl eval runs/MiniGrid-DoorKey-5x5-v0_ppo-kgrl_s0 --knowledge get_key,open_door --no-inner   # Table 2
+
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 from kgrl.errors import ConfigError, KgrlError, TrainingInterrupted
+
+
+class _Parser(argparse.ArgumentParser):
+    """kgrl's parsers: no abbreviated flags (``--timestep`` is not ``--timesteps``), and an unknown flag gets
+    its command's usage and the nearest flag's name."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
+
+    def flags(self) -> list[str]:
+        return [flag for action in self._actions for flag in action.option_strings if flag.startswith("--")]
+
+    def unknown(self, extras: Sequence[str]) -> None:
+        """Exit with the usage and an error naming ``extras``, with the nearest flag to each unknown one."""
+        import difflib
+
+        hints = []
+        for arg in extras:
+            if arg.startswith("--"):
+                close = difflib.get_close_matches(arg.split("=", 1)[0], self.flags(), n=1, cutoff=0.6)
+                if close:
+                    hints.append(f"{arg.split('=', 1)[0]}: did you mean {close[0]}?")
+        self.error(f"unrecognized arguments: {' '.join(extras)}" + (f" ({'; '.join(hints)})" if hints else ""))
+
+
+def _non_negative(least: int) -> Any:
+    """An argparse type: a whole number of at least ``least`` (argparse's message names the flag)."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"takes a whole number, got '{text}'") from None
+        if value < least:
+            raise argparse.ArgumentTypeError(f"must be {'> 0' if least == 1 else '>= 0'}, got {value}")
+        return value
+
+    parse.__name__ = "int"  # argparse names the type in its messages
+    return parse
+
+
+# Counts a flag must give above 0 (or at least 0): refused by argparse, naming the flag, before any setting
+# is resolved (RunConfig.validate refuses the same in a config file).
+POSITIVE = ("timesteps", "n_envs", "eval_episodes", "eval_curve_episodes", "keep_checkpoints", "demo_steps")
+NON_NEGATIVE = ("eval_every", "checkpoint_freq", "threads", "train_threads", "demo_batch_size")
+
+
+def _environment_help() -> str:
+    """The ``environment:`` section of ``kgrl --help``, with :mod:`kgrl.budget`'s numbers."""
+    from kgrl.budget import ENV_VAR, MAX_EVAL_EPISODES, MAX_SEEDS
+
+    return f"""
+environment:
+  {ENV_VAR}=N  a cap for tests and quick checks. Every training kgrl starts
+      (kgrl train, make train, each cell of kgrl reproduce, the benchmarks that train)
+      trains at most N frames (rounded up to a whole rollout), every evaluation plays
+      at most {MAX_EVAL_EPISODES} episodes, and kgrl reproduce runs {MAX_SEEDS} seed per cell and records
+      the sweep apart (sweeps/NAME_xSCALE_maxN.json). A command it caps says so in one
+      line on stderr: "{ENV_VAR}=N caps this run at N frames, ..."
+"""
 
 
 def _knowledge_list(text: str) -> list[str]:
@@ -90,6 +153,9 @@ def _add_config_flags(p: argparse.ArgumentParser, names: Sequence[str]) -> None:
             kwargs["type"] = _knowledge_list
             kwargs["metavar"] = "NAME,..."
             kwargs["help"] = "comma-separated " + kwargs["help"]
+        elif name in POSITIVE or name in NON_NEGATIVE:
+            kwargs["type"] = _non_negative(1 if name in POSITIVE else 0)
+            kwargs["metavar"] = "N"
         else:
             kwargs["type"] = str if hint == (str | None) else hint
         if "choices" in f.metadata:
@@ -105,7 +171,14 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         "the algo and env (src/kgrl/experiments/presets), then --config, then the flags below.",
     )
     _add_config_flags(p, TRAIN_FLAGS)
-    p.add_argument("--out", default=None, help="run directory (default runs/ENV_ALGO-METHOD_sSEED)")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="run directory (default runs/ENV_ALGO-METHOD_sSEED, then _PROFILE for a profile other than kgrl, "
+        "_k-NAMES for knowledge other than the preset's and _r-NAMES for regulations, NAMES joined by + in "
+        "filename-safe characters, a long or ambiguous set shortened with a hash: different settings get "
+        "different directories)",
+    )
     p.add_argument(
         "--init",
         metavar="RUN_DIR",
@@ -128,7 +201,9 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "eval",
         help="evaluate a trained run",
-        description="Evaluate RUN_DIR/model.zip; prints the mean and minimum return and the success rate, and "
+        description="Evaluate RUN_DIR/model.zip; prints the mean and minimum return and, where the env defines "
+        "success (its is_success info, as Fetch's; MiniGrid's reward at the goal), the success rate (elsewhere "
+        "none: success_rate is null in the JSON), and "
         "saves them as RUN_DIR/eval_<settings>.json, named after the env, knowledge, greedy or sampled actions, "
         "episodes, seed and goal scale. No earlier result is replaced (a different result under the same name "
         "gets a -2, -3, ... suffix), and the evaluation `kgrl train` wrote stays in RUN_DIR/eval.json.",
@@ -228,7 +303,10 @@ def _add_reproduce(sub: argparse._SubParsersAction) -> None:
         "interrupted ones resume from their last checkpoint, and a failed cell is reported without stopping the "
         "others. Ctrl-C or SIGTERM stops the sweep: each running cell writes a checkpoint first. Runs go "
         "under OUT/runs, one record per experiment under OUT/sweeps; `kgrl report OUT` makes "
-        "the tables and figures.",
+        "the tables and figures. Before it starts it prints the frames left to train and a rough estimate of the "
+        "time, at the frames/s of the runs already finished in OUT (measured on this machine), or, before any has "
+        "finished, at round planning rates per worker (2,000 frames/s for PPO and A2C, 50 for SAC); it asks for "
+        "no confirmation. The full experiments train millions of frames: hours to days on a few cores.",
     )
     p.add_argument("experiment", help=f"{', '.join(EXPERIMENTS)}, all, or an experiment YAML file")
     p.add_argument("--seeds", type=int, default=None, metavar="N", help="seeds per cell (default: the experiment's, 5)")
@@ -255,8 +333,8 @@ def _add_reproduce(sub: argparse._SubParsersAction) -> None:
         "--profile",
         choices=PROFILES,
         default="kgrl",
-        help="kgrl (kgrl's defaults) or paper (the paper's method with the authors' settings); each profile's "
-        "cells have run directories of their own, and their reports say which (default: kgrl)",
+        help=", ".join(f"{name} ({what})" for name, what in PROFILES.items())
+        + "; each profile's cells have run directories of their own, and their reports say which (default: kgrl)",
     )
     p.add_argument("--out", default="runs/reproduce", help="where the runs and sweep records go (runs/reproduce)")
     p.add_argument("--list", action="store_true", help="list the cells and their run directories; run nothing")
@@ -277,14 +355,40 @@ def _add_report(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--experiment", default=None, help="only this experiment's reports")
 
 
+def _add_traceback(parser: argparse.ArgumentParser, top: bool) -> None:
+    """``--traceback`` on ``parser`` and every command under it, so that it may come before or after the
+    command (the error messages advise it): below the top, its default leaves the top's value alone."""
+    parser.add_argument(
+        "--traceback",
+        action="store_true",
+        default=False if top else argparse.SUPPRESS,
+        help="show the full traceback on errors",
+    )
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for child in action.choices.values():
+                _add_traceback(child, top=False)
+
+
+def _command_parser(parser: argparse.ArgumentParser, args: argparse.Namespace) -> _Parser:
+    """The parser of the (sub)command ``args`` ran: the one whose usage and flags an error should show."""
+    path = [args.command, getattr(args, "knowledge_cmd", None)]
+    for name in path:
+        sub = next((a for a in parser._actions if isinstance(a, argparse._SubParsersAction)), None)
+        if sub is None or name not in sub.choices:
+            break
+        parser = sub.choices[name]
+    assert isinstance(parser, _Parser)
+    return parser
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="kgrl",
         description="Knowledge-grounded RL on stable-baselines3 (Chiu et al., KGRL).",
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog=__doc__,
+        epilog=__doc__ + _environment_help(),
     )
-    parser.add_argument("--traceback", action="store_true", help="show the full traceback on errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     _add_train(sub)
@@ -293,16 +397,17 @@ def build_parser() -> argparse.ArgumentParser:
     _add_knowledge(sub)
     _add_reproduce(sub)
     _add_report(sub)
+    _add_traceback(parser, top=True)
     return parser
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from kgrl.envs import check_env_id
+    from kgrl.envs import check_env_id, make_env
     from kgrl.envs.factory import VEC_ENVS, resolve_vec_env
-    from kgrl.experiments.build import uses_inner_sac
+    from kgrl.experiments.build import check_algo_fits, env_spec, uses_inner_sac
     from kgrl.experiments.config import DEFAULT_ENV, method_label, resolve_config
     from kgrl.experiments.run_dir import RunDir
-    from kgrl.experiments.runner import resume, train
+    from kgrl.experiments.runner import capped, check_free, planned_frames, resume, train
     from kgrl.knowledge.resolve import resolve
 
     if args.resume is not None:
@@ -332,17 +437,30 @@ def cmd_train(args: argparse.Namespace) -> int:
         overrides=overrides,
         base=base,
     )
+    cfg = capped(cfg)  # KGRL_MAX_FRAMES, said aloud before the "training" line gives the frames
     check_env_id(cfg.env)
     resolve(cfg.knowledge)
+    run = RunDir(args.out) if args.out else RunDir.default(cfg)
+    if run.path.is_dir():  # a run there already, or its writer at work: said before the "training" line
+        with run.writing():
+            check_free(run, args.overwrite)
+    if cfg.algo == "sac":  # SAC's continuous actions: checked before the "training" line, on one env
+        env = make_env(env_spec(cfg), n_envs=1, seed=cfg.seed, vec_env="dummy")
+        try:
+            check_algo_fits(cfg, env.action_space)
+        finally:
+            env.close()
     kg = ", ".join(cfg.knowledge) if cfg.knowledge else "none"
     if cfg.method == "bc":
         print(f"BC on {cfg.env}: the knowledge combined ({'+'.join(cfg.knowledge)}) acts alone; nothing is trained")
     else:
         extra = " + inner_sac (--profile paper for the paper's method)" if uses_inner_sac(cfg) else ""
         extra += f" (profile {cfg.profile})" if cfg.profile != "kgrl" else ""
+        frames = planned_frames(cfg)
+        rounded = f"{cfg.timesteps:,} rounded up to whole rollouts; " if frames != cfg.timesteps else ""
         print(
-            f"training {method_label(cfg)}{extra} on {cfg.env} for {cfg.timesteps} frames "
-            f"(seed {cfg.seed}, {cfg.n_envs} envs in {VEC_ENVS[resolve_vec_env(cfg.vec_env, cfg.n_envs)].__name__}, "
+            f"training {method_label(cfg)}{extra} on {cfg.env} for {frames:,} frames ({rounded}"
+            f"seed {cfg.seed}, {cfg.n_envs} envs in {VEC_ENVS[resolve_vec_env(cfg.vec_env, cfg.n_envs)].__name__}, "
             f"knowledge: {kg})"
         )
     run_dir, result = train(cfg, args.out, progress_bar=not args.no_progress, overwrite=args.overwrite, init=args.init)
@@ -351,13 +469,28 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def _print_finish(run_dir: Any, result: Any) -> None:
+    """The run's result, the files it wrote and the commands to run next."""
+    import shlex
+
     from kgrl.experiments.run_dir import RunDir
 
+    run = RunDir(run_dir)
     print(f"run directory: {run_dir}")
-    attention = RunDir(run_dir).read_train_info().get("attention") or {}
+    attention = run.read_train_info().get("attention") or {}
     if attention:
         print("attention at the end of training: " + ", ".join(f"{n} {w:.3f}" for n, w in attention.items()))
     print(result.summary())
+    files = [
+        (run.model, "the trained agent"),
+        (run.learning_curve, "the training return against frames"),
+        (run.final_eval, "this evaluation"),
+    ]
+    for i, (path, what) in enumerate((path, what) for path, what in files if path.is_file()):
+        print(f"{'wrote' if i == 0 else '':<5} {path}    # {what}")
+    where = shlex.quote(str(run_dir))
+    print(f"next: kgrl eval {where}    # evaluate again; --env or --knowledge to change them")
+    if run.read_config().method == "kgrl":
+        print(f"      kgrl explain {where}    # which knowledge the agent follows over one episode")
 
 
 def _checkpoint_arg(args: argparse.Namespace, doing: str) -> Any:
@@ -373,21 +506,40 @@ def _checkpoint_arg(args: argparse.Namespace, doing: str) -> Any:
     return ckpt
 
 
+@contextlib.contextmanager
+def _reading_run(args: argparse.Namespace, doing: str) -> Iterator[dict[str, Any]]:
+    """The settings ``kgrl eval`` and ``kgrl explain`` share (the checkpoint ``--checkpoint`` names, env,
+    knowledge, seed, greedy or not), for reading ``args.run_dir``. A model that cannot be read (cut short,
+    corrupt) where the run has a checkpoint: the error says how to read that instead."""
+    from kgrl.errors import RunDirError
+    from kgrl.experiments.checkpoints import latest_checkpoint
+
+    common = {
+        "checkpoint": _checkpoint_arg(args, doing),
+        "env_id": args.env,
+        "knowledge": args.knowledge,
+        "seed": args.seed,
+        "deterministic": args.deterministic,
+    }
+    try:
+        yield common
+    except RunDirError as e:
+        last = None
+        if args.checkpoint is None and "--checkpoint" not in str(e):
+            with contextlib.suppress(OSError, KgrlError):
+                last = latest_checkpoint(args.run_dir)
+        if last is None:
+            raise
+        raise RunDirError(f"{e}; or read its latest checkpoint (frame {last.frames}) with --checkpoint latest") from e
+
+
 def cmd_eval(args: argparse.Namespace) -> int:
     from kgrl.experiments.inspect import evaluate_run
 
-    checkpoint = _checkpoint_arg(args, "evaluating")
-    result = evaluate_run(
-        args.run_dir,
-        checkpoint=checkpoint,
-        env_id=args.env,
-        episodes=args.episodes,
-        knowledge=args.knowledge,
-        deterministic=args.deterministic,
-        seed=args.seed,
-        goal_scale=args.goal_scale,
-        inner=args.inner,
-    )
+    with _reading_run(args, "evaluating") as common:
+        result = evaluate_run(
+            args.run_dir, **common, episodes=args.episodes, goal_scale=args.goal_scale, inner=args.inner
+        )
     print(result.summary())
     print(f"wrote {result.path}")
     return 0
@@ -398,20 +550,16 @@ def cmd_explain(args: argparse.Namespace) -> int:
 
     from kgrl.experiments.inspect import explain_run
 
-    checkpoint = _checkpoint_arg(args, "explaining")
-    out = explain_run(
-        args.run_dir,
-        checkpoint=checkpoint,
-        env_id=args.env,
-        knowledge=args.knowledge,
-        seed=args.seed,
-        deterministic=args.deterministic,
-        episodes=args.episodes,
-        animate=not args.no_animation,
-        gif_stride=args.gif_stride,
-        gif_size=args.gif_size,
-        progress=not args.no_progress,
-    )
+    with _reading_run(args, "explaining") as common:
+        out = explain_run(
+            args.run_dir,
+            **common,
+            episodes=args.episodes,
+            animate=not args.no_animation,
+            gif_stride=args.gif_stride,
+            gif_size=args.gif_size,
+            progress=not args.no_progress,
+        )
     for i, trace in enumerate(out.traces):
         events = ", ".join(f"{what} at step {step}" for step, what in trace.events) or "no events"
         print(f"episode {i}: {len(trace.actions)} steps, return {trace.episode_return:.3f}; {events}")
@@ -460,9 +608,10 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     import os
     from pathlib import Path
 
+    from kgrl.budget import cap_seeds
     from kgrl.experiments.run_dir import exclusive
     from kgrl.reproduce.spec import EXPERIMENTS, expand, load_experiment
-    from kgrl.reproduce.sweep import UNFINISHED, command_line, record_sweep, run_sweep
+    from kgrl.reproduce.sweep import UNFINISHED, command_line, estimate, record_sweep, run_sweep
 
     out = Path(args.out)
     names = list(EXPERIMENTS) if args.experiment == "all" else [args.experiment]
@@ -488,13 +637,14 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     print(f"kgrl reproduce {args.experiment}: {sum(len(t) for _, t in plan)} tasks{scale}; runs in {out}")
     workers = args.workers or os.cpu_count() or 1
     all_tasks = [t for _, tasks in plan for t in tasks]
+    print(estimate(all_tasks, workers).summary(workers), flush=True)
     outcomes, interrupted = [], False
 
     def record(outcomes: list, command: str | None = None) -> Path:
         # Each experiment's record: written first with the command, then again as each task ends, so a
         # sweep killed outright (SIGKILL, a machine shut down) still says what ran it and what finished.
         for exp, tasks in plan:
-            seeds = args.seeds or exp.seeds
+            seeds = cap_seeds(args.seeds or exp.seeds)
             path = record_sweep(out, exp, tasks, outcomes, args.budget_scale, seeds, command, args.profile)
         return path
 
@@ -549,7 +699,9 @@ def _import_from_cwd() -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     _import_from_cwd()
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extras = parser.parse_known_args(argv)
+    if extras:  # after the command: its usage and the nearest flag, not the top-level usage
+        _command_parser(parser, args).unknown(extras)
     handlers = {
         "train": cmd_train,
         "eval": cmd_eval,

@@ -46,6 +46,11 @@ class CheckpointError(KgrlError, OSError):
     """A checkpoint that cannot be written (a full disk) or read (missing, corrupt, incompatible)."""
 
 
+class CheckpointIncompatibleError(CheckpointError):
+    """A checkpoint that is whole but cannot be read with the packages installed here (a class it pickled
+    moved or went): it is left in place, to be read once the packages are the ones that wrote it."""
+
+
 class KnowledgeError(KgrlError, RuntimeError):
     """A knowledge function that raised while the policy called it."""
 

@@ -83,11 +83,47 @@ def test_throughput_medians_and_ratios_agree_with_the_measurements(tmp_path):
         "ppo_over_raw_env": ("ppo", "raw"),
         "ppo_over_ppo_torchpool": ("ppo", "ppo_torchpool"),
     }
-    assert set(ratios) == {*pairs, *(f"{k}_paired" for k in pairs), "kgrl_dummy_over_authors"}
+    assert set(ratios) == {*pairs, *(f"{k}_paired" for k in pairs)}  # no authors' rows without --authors-code
     for name, (a, b) in pairs.items():
         assert ratios[name] == med[a] / med[b], name
         assert ratios[f"{name}_paired"] == statistics.median([x / y for x, y in zip(fps[a], fps[b])]), name
-    assert ratios["kgrl_dummy_over_authors"] == med["kgrl_dummy"] / data["settings"]["authors_fps"]
+
+
+AUTHORS_CODE = os.environ.get("KGRL_AUTHORS_CODE")  # a checkout of github.com/Pascalson/KGRL
+needs_authors_code = pytest.mark.skipif(
+    not AUTHORS_CODE, reason="set KGRL_AUTHORS_CODE to a checkout of https://github.com/Pascalson/KGRL"
+)
+
+
+@needs_authors_code
+def test_throughput_runs_the_authors_code_in_the_same_turns(tmp_path):
+    tiny = ["--env", "MiniGrid-DoorKey-5x5-v0", "--n-envs", "4", "--frames", "512", "--repeats", "2"]
+    bench("benchmarks", "--results-dir", str(tmp_path), "throughput", *tiny, "--variants", "kgrl_dummy", "ppo",
+          "--authors-code", AUTHORS_CODE)  # fmt: skip
+    _, data = only_result(tmp_path, "throughput")
+    fps, med, ratios = data["fps"], data["median_fps"], data["ratios"]
+    assert list(fps) == ["ppo", "kgrl_dummy", "authors_kian", "authors_ppo"] and all(len(v) == 2 for v in fps.values())
+    for name, (a, b) in {"kgrl_dummy_over_authors": ("kgrl_dummy", "authors_kian"),
+                         "ppo_over_authors_ppo": ("ppo", "authors_ppo")}.items():  # fmt: skip
+        assert ratios[name] == med[a] / med[b]  # measured in this run, not a figure from elsewhere
+        assert ratios[f"{name}_paired"] == statistics.median([x / y for x, y in zip(fps[a], fps[b])])
+    assert any("cuda:0" in change for change in data["authors_code"]["changes"])  # what ran is recorded
+
+
+@needs_authors_code
+def test_authors_learning_comparison_trains_their_kian_evaluates_and_reports(tmp_path):
+    out = tmp_path / "authors"
+    tiny = ["--env", "MiniGrid-DoorKey-5x5-v0", "--seeds", "1", "--frames", "2048", "--eval-points", "1"]
+    tiny += ["--eval-curve-episodes", "2", "--eval-episodes", "2", "--out", str(out)]
+    bench("benchmarks.authors_code", "learn", "--authors-code", AUTHORS_CODE, *tiny)
+    record = json.loads((out / "MiniGrid-DoorKey-5x5-v0" / "s0" / "record.json").read_text())
+    assert [(p["frames"], p["updates"]) for p in record["curve"]] == [(0, 0), (2048, 0)]
+    assert record["frames_trained"] == 2048 and len(record["final"]["returns"]) == 2
+    assert any("cuda:0" in change for change in record["authors_code"]["changes"])
+    again = bench("benchmarks.authors_code", "learn", "--authors-code", AUTHORS_CODE, *tiny).stdout
+    assert "skipped" in again  # a finished seed is not trained again
+    bench("benchmarks.authors_code", "report", "--authors", str(out), "--out", str(tmp_path / "cmp.md"))
+    assert "| the authors' code (kian) | 1 |" in (tmp_path / "cmp.md").read_text()
 
 
 @pytest.mark.parametrize(("threshold", "reached"), [(0.0, "1/1"), (2.0, "0/1")])
@@ -229,3 +265,22 @@ def test_abstain_regulations_cells_keep_the_regulated_agents_out_of_lava_and_rep
     assert "| lava | MiniGrid-LavaGapS5-v0 | PPO-KGRL (rule as regulation) | 1 | 2,048 | 0 (" in report
     assert cells["MaskablePPO (mask from the env)"]["machine"] in report
     assert (tmp_path / "abstain_regulations.png").stat().st_size > 5_000
+
+
+def test_tutorial_cartpole_runs_at_a_tiny_budget_and_writes_where_it_is_told(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.setenv("KGRL_MAX_FRAMES", "4096")  # above --timesteps: it caps the evaluations alone
+    dest = tmp_path / "figures"
+    tiny = ["--timesteps", "2048", "--out", str(tmp_path / "runs"), "--dest", str(dest)]  # one rollout each
+    out = bench("benchmarks.tutorial_cartpole", *tiny).stdout
+    data = json.loads((dest / "tutorial_cartpole.json").read_text())
+    assert all(run["train"]["timesteps"] == 2048 for run in data["final_eval"].values())
+    assert all(run["episodes"] == 2 for run in data["final_eval"].values())
+    assert (dest / "tutorial_cartpole.png").is_file() and f"wrote {dest / 'tutorial_cartpole.png'}" in out
+
+
+def test_no_benchmark_writes_into_the_docs_by_default() -> None:
+    # A benchmark writes docs/results only when told (--out docs/..., --dest docs/...): a run at its defaults
+    # must not overwrite the figures and records the docs show.
+    for path in sorted((ROOT / "benchmarks").glob("*.py")):
+        text = path.read_text()
+        assert 'default="docs' not in text and "default='docs" not in text, path.name

@@ -1,8 +1,8 @@
-"""The docs site's code: every Python snippet a page includes runs, and the generated references match the code.
+"""The docs site's code: every snippet is on a page, and the generated references match the code.
 
 The pages include their snippets from ``docs/snippets/`` (``--8<--``, pymdownx.snippets), so the code a
-reader copies is the code run here; ``mkdocs build --strict`` (``make docs``, run by ``make test``) fails on a
-snippet path that does not exist.
+reader copies is the code run, on its page, by ``test_docs_run.py``; ``mkdocs build --strict`` (``make docs``,
+run by ``make test``) fails on a snippet path that does not exist.
 """
 
 from __future__ import annotations
@@ -11,22 +11,16 @@ import contextlib
 import importlib.util
 import io
 import re
-import runpy
-import sys
 from pathlib import Path
 
 import pytest
 
 from kgrl.cli import build_parser
-from kgrl.knowledge import registry
 
 ROOT = Path(__file__).resolve().parents[2]
 DOCS = ROOT / "docs"
 SNIPPETS = DOCS / "snippets"
 INCLUDE = re.compile(r'--8<--\s+"([^":]+)(?::\d+:\d+)?"')  # a path, and optionally a line range
-# Snippets that train for longer than a few seconds here: a whole run with its evaluation twice over
-# (reuse), and SAC-KGRL's first updates on MuJoCo's FetchReach (sac_kgrl).
-SLOW = {"reuse.py", "sac_kgrl.py"}
 
 
 def _pages() -> dict[Path, str]:
@@ -35,23 +29,6 @@ def _pages() -> dict[Path, str]:
 
 def _snippet_files() -> list[Path]:
     return sorted(SNIPPETS.glob("*.py"))
-
-
-@pytest.mark.parametrize(
-    "name",
-    [pytest.param(p.name, marks=pytest.mark.expensive) if p.name in SLOW else p.name for p in _snippet_files()],
-)
-def test_snippet_runs(name: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """Each snippet runs as a reader runs it: in a fresh directory, its sibling files importable."""
-    if name == "sac_kgrl.py" and importlib.util.find_spec("gymnasium_robotics") is None:
-        pytest.skip("needs the robotics extra (gymnasium-robotics)")
-    monkeypatch.chdir(tmp_path)
-    monkeypatch.syspath_prepend(str(SNIPPETS))
-    with registry.isolated():
-        for module in [m for m in sys.modules if m == "cartpole_rule"]:
-            monkeypatch.delitem(sys.modules, module)
-        with contextlib.redirect_stdout(io.StringIO()):
-            runpy.run_path(str(SNIPPETS / name), run_name="__main__")
 
 
 def test_every_snippet_is_on_a_page_and_every_include_exists() -> None:
@@ -69,11 +46,16 @@ def test_readme_python_is_the_quickstart_snippet() -> None:
     assert blocks == [(SNIPPETS / "quickstart.py").read_text()]
 
 
-def test_readme_is_short_and_starts_with_the_two_commands() -> None:
+def test_readme_is_short_and_starts_with_make_train_make_test_and_the_venv() -> None:
+    """The README opens with the two commands that do everything on a fresh machine, then the PATH line."""
     lines = (ROOT / "README.md").read_text().splitlines()
     assert len(lines) <= 150
-    first_block = lines[lines.index("```bash") + 1 : lines.index("```bash") + 3]
-    assert [line.split()[:2] for line in first_block] == [["make", "train"], ["make", "test"]]
+    first_block = lines[lines.index("```bash") + 1 : lines.index("```bash") + 4]
+    assert [line.split("#")[0].split() for line in first_block] == [
+        ["make", "train"],
+        ["make", "test"],
+        ["source", ".venv/bin/activate"],
+    ]
 
 
 def _hook():
@@ -98,4 +80,5 @@ def test_cli_reference_is_every_commands_help(monkeypatch: pytest.MonkeyPatch) -
         with contextlib.redirect_stdout(out), pytest.raises(SystemExit):
             parser.parse_args([*argv, "--help"])
         assert f"## `{' '.join(['kgrl', *argv])}`" in page
-        assert out.getvalue().rstrip() in page, f"kgrl {' '.join(argv)} --help differs from the page"
+        # as the page shows it: an example line too wide for the page has its comment moved above it
+        assert hook.fit(out.getvalue().rstrip()) in page, f"kgrl {' '.join(argv)} --help differs from the page"

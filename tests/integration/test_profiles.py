@@ -1,4 +1,5 @@
-"""The `paper` profile: the paper's method with the authors' settings, beside kgrl's defaults."""
+"""The `paper` and `authors` profiles: the paper's method as its text states it and as the authors' code sets it,
+beside kgrl's defaults."""
 
 from __future__ import annotations
 
@@ -17,25 +18,32 @@ from kgrl.reproduce.sweep import sweep_stem
 TINY = ["--timesteps", "256", "--n-envs", "2", "--eval-episodes", "2", "--no-progress"]
 
 
-def test_kgrl_train_profile_paper_writes_the_papers_minigrid_method(tmp_path: Path) -> None:
-    run = tmp_path / "paper"
-    assert main(["train", "--env", "MiniGrid-DoorKey-5x5-v0", "--profile", "paper", "--out", str(run), *TINY]) == 0
+@pytest.mark.parametrize(
+    ("profile", "attention"),
+    [("paper", ("dot", "one")), ("authors", ("cosine", "norm"))],  # the text's eq. 1-3; the code's kian_model.py
+)
+def test_kgrl_train_with_a_profile_writes_its_minigrid_method(
+    profile: str, attention: tuple[str, str], tmp_path: Path
+) -> None:
+    run = tmp_path / profile
+    assert main(["train", "--env", "MiniGrid-DoorKey-5x5-v0", "--profile", profile, "--out", str(run), *TINY]) == 0
     cfg = yaml.safe_load((run / "config.yaml").read_text())
-    assert cfg["profile"] == "paper"
-    assert (cfg["policy_kwargs"]["similarity"], cfg["policy_kwargs"]["beta"]) == ("dot", "one")
-    assert cfg["ppo_semantics"] == "torch_ac"
+    assert cfg["profile"] == profile
+    assert (cfg["policy_kwargs"]["similarity"], cfg["policy_kwargs"]["beta"]) == attention
+    assert (cfg["ppo_semantics"], cfg["view_size"]) == ("torch_ac", 7)
     # The default profile is kgrl's own.
     default = resolve_config(env="MiniGrid-DoorKey-5x5-v0")
     assert (default.profile, default.ppo_semantics, default.policy_kwargs["beta"]) == ("kgrl", "sb3", "norm")
 
 
+@pytest.mark.parametrize("profile", ["paper", "authors"])
 @pytest.mark.parametrize("method", ["kgrl", "rl", "rl+bc"])
-def test_every_ppo_method_of_the_paper_profile_updates_as_torch_ac(method: str) -> None:
+def test_every_ppo_method_of_the_paper_and_authors_profiles_updates_as_torch_ac(method: str, profile: str) -> None:
     from kgrl.envs import make_env
 
     cfg = resolve_config(
         env="MiniGrid-Empty-5x5-v0",
-        overrides={"profile": "paper", "method": method, "knowledge": ["go_to_goal"], "n_envs": 2},
+        overrides={"profile": profile, "method": method, "knowledge": ["go_to_goal"], "n_envs": 2},
     )
     env = make_env(env_spec(cfg), n_envs=cfg.n_envs)
     model = build_model(cfg, env)
@@ -43,6 +51,36 @@ def test_every_ppo_method_of_the_paper_profile_updates_as_torch_ac(method: str) 
     assert (model.value_loss, model.init, model.bootstrap_truncated) == ("torch_ac", "rl_starter", False)
     assert model.normalize_advantage is False and not model.uses_sb3_train()
     assert model.policy.ortho_init is False
+    if method == "kgrl":  # the attention the profile names is the one the policy computes
+        attention = {"paper": ("dot", "one"), "authors": ("cosine", "norm")}[profile]
+        assert (model.policy.kgrl.keys.similarity, model.policy.kgrl.beta) == attention
+
+
+def test_the_authors_profile_gives_a2c_the_codes_attention_and_sb3s_update() -> None:
+    a2c = resolve_config(env="MiniGrid-Unlock-v0", algo="a2c", overrides={"profile": "authors"})
+    assert (a2c.ppo_semantics, a2c.policy_kwargs["similarity"], a2c.policy_kwargs["beta"]) == ("sb3", "cosine", "norm")
+
+
+def test_the_authors_profile_trains_sac_kgrl_on_fetch_as_the_authors_configs() -> None:
+    reach = resolve_config(env="FetchReach-v4", algo="sac", overrides={"profile": "authors"})
+    assert (reach.inner_sac, reach.handover, reach.attention_entropy, reach.entropy_of) == (False, 0.0, True, "mixture")
+    assert (reach.time_feature, reach.algo_kwargs["learning_starts"], reach.policy_kwargs["similarity"]) == (
+        True,
+        1000,
+        "dot",
+    )
+    pick = resolve_config(env="FetchPickAndPlace-v4", algo="sac", overrides={"profile": "authors"})
+    assert (pick.algo_kwargs["tau"], pick.algo_kwargs["learning_starts"], pick.time_feature) == (0.05, 100, True)
+    # The authors' inner key is one learned vector; the paper profile keeps the text's, a function of the state.
+    from kgrl.envs import make_env
+
+    env = make_env(env_spec(reach), n_envs=1)
+    model = build_model(reach, env)
+    env.close()
+    assert model.policy.actor.kgrl.inner_key == "constant"
+    assert (
+        "inner_key" not in resolve_config(env="FetchReach-v4", algo="sac", overrides={"profile": "paper"}).policy_kwargs
+    )
 
 
 def test_kgrl_train_profile_paper_writes_the_papers_sac_kgrl_on_fetch(tmp_path: Path) -> None:
@@ -91,8 +129,8 @@ def test_a_config_file_chooses_the_profile_and_a_bad_one_is_named(tmp_path: Path
     path = tmp_path / "c.yaml"
     path.write_text("profile: paper\n")
     assert resolve_config(env="MiniGrid-Unlock-v0", config_file=path).ppo_semantics == "torch_ac"
-    with pytest.raises(ConfigError, match="profile must be one of kgrl, paper"):
-        resolve_config(env="MiniGrid-Unlock-v0", overrides={"profile": "authors"})
+    with pytest.raises(ConfigError, match="profile must be one of kgrl, paper, authors, got 'code'"):
+        resolve_config(env="MiniGrid-Unlock-v0", overrides={"profile": "code"})
     with pytest.raises(ConfigError, match="ppo_semantics torch_ac is PPO's update; it needs algo ppo"):
         resolve_config(env="MiniGrid-Unlock-v0", algo="a2c", overrides={"ppo_semantics": "torch_ac"})
 
@@ -112,6 +150,10 @@ def test_reproduce_keeps_each_profiles_runs_and_records_apart(tmp_path: Path) ->
     assert paper[0].overrides["profile"] == "paper"
     assert kgrl[0].run_dir != paper[0].run_dir
     assert sweep_stem("table1", 1.0) == "table1_x1" and sweep_stem("table1", 1.0, "paper") == "table1_x1_paper"
+    authors = expand(exp, tmp_path, seeds=1, only="dk5-ppo", profile="authors")
+    assert authors[0].overrides["profile"] == "authors"
+    assert len({kgrl[0].run_dir, paper[0].run_dir, authors[0].run_dir}) == 3
+    assert sweep_stem("table1", 1.0, "authors") == "table1_x1_authors"
 
 
 def test_the_time_feature_on_a_flat_observation_and_an_env_without_a_time_limit() -> None:
@@ -129,3 +171,18 @@ def test_the_time_feature_on_a_flat_observation_and_an_env_without_a_time_limit(
     assert truncated and obs[-1] == 0.0 and env.observation_space.contains(obs)
     with pytest.raises(ValueError, match="needs an env with a time limit"):
         TimeFeature(gym.make("Pendulum-v1", max_episode_steps=None).unwrapped)
+
+
+@pytest.mark.parametrize("profile", ["paper", "authors"])
+def test_a_profiles_report_says_which_method_it_ran(profile: str, tmp_path: Path) -> None:
+    import json
+
+    from kgrl.experiments.config import PROFILES
+    from kgrl.reproduce.report import Sweep, header_md
+
+    record = tmp_path / "sweeps" / f"table1_x1_{profile}.json"
+    record.parent.mkdir()
+    data = {"experiment": "table1", "budget_scale": 1, "tasks": [], "title": "T", "profile": profile}
+    record.write_text(json.dumps(data))
+    header = "\n".join(header_md(Sweep(tmp_path, record)))
+    assert f"**Profile `{profile}`: {PROFILES[profile]} (`--profile {profile}`)" in header

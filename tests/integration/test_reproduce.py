@@ -3,6 +3,7 @@ failures, on a process pool and on a local Ray; and the evaluation during traini
 
 from __future__ import annotations
 
+import glob
 import json
 import shutil
 import signal
@@ -256,7 +257,10 @@ def test_sigterm_stops_a_sweep_with_a_checkpoint_in_its_running_cell(tmp_path: P
     ]
     proc = subprocess.Popen(command, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
-    while not list(tmp_path.glob(str((lean / "checkpoints" / "*" / "manifest.json").relative_to(tmp_path)))):
+    # glob.glob, as the held knowledge reads the pattern: its `*` skips the `.tmp-` folder that a checkpoint is
+    # written in before it is renamed into place (pathlib's glob would match it, and the SIGTERM would then
+    # reach the run while it writes its first checkpoint, whose frame the stop's checkpoint then shares).
+    while not glob.glob(str(lean / "checkpoints" / "*" / "manifest.json")):
         assert proc.poll() is None, proc.communicate()
         assert time.monotonic() < deadline, "the held cell wrote no checkpoint in 2 minutes"
         time.sleep(0.05)

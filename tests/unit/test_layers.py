@@ -14,11 +14,11 @@ import kgrl
 SRC = Path(kgrl.__file__).parent
 # Lowest first. A module may import its own layer and those below it.
 LAYERS: list[tuple[str, ...]] = [
-    ("kgrl.errors", "kgrl.version", "kgrl.machine", "kgrl.rng"),
+    ("kgrl.errors", "kgrl.version", "kgrl.machine", "kgrl.rng", "kgrl.budget"),
     ("kgrl.knowledge", "kgrl.nn", "kgrl.envs"),
     ("kgrl.policies",),
     ("kgrl.algos",),
-    ("kgrl.loading", "kgrl.evaluation", "kgrl.explain", "kgrl.callbacks", "kgrl.plots"),
+    ("kgrl.loading", "kgrl.evaluation", "kgrl.explain", "kgrl.callbacks", "kgrl.plots", "kgrl.progress"),
     ("kgrl.experiments",),
     ("kgrl.reproduce",),
     ("kgrl.cli",),

@@ -182,16 +182,21 @@ def algo_class_for(cfg: RunConfig) -> type[BaseAlgorithm]:
     return algos.ALGORITHMS[algo_name(cfg)]
 
 
+def check_algo_fits(cfg: RunConfig, action_space: gym.Space) -> None:
+    """Raise :class:`ConfigError` where the config's algorithm cannot act in ``action_space``."""
+    if cfg.algo == "sac" and not isinstance(action_space, gym.spaces.Box):
+        raise ConfigError(
+            f"SAC needs continuous (Box) actions but '{cfg.env}' has {action_space}; use --algo ppo or a2c"
+        )
+
+
 def build_model(cfg: RunConfig, env: Any, tensorboard_log: str | None = None) -> BaseAlgorithm:
     """An SB3 model for the config (PPO/A2C with the KGRL policy, or SAC with HER on dict envs, or one
     of the baselines' algorithms and policies)."""
     if cfg.method != "rl":
         resolve(cfg.knowledge)  # unknown names fail here, before any env work
     resolve_regulations(cfg.regulations)
-    if cfg.algo == "sac" and not isinstance(env.action_space, gym.spaces.Box):
-        raise ConfigError(
-            f"SAC needs continuous (Box) actions but '{cfg.env}' has {env.action_space}; use --algo ppo or a2c"
-        )
+    check_algo_fits(cfg, env.action_space)
     algo_kwargs = algo_kwargs_for(cfg, env)
     return algo_class_for(cfg)(
         policy_class_for(cfg, env.observation_space),

@@ -32,9 +32,11 @@ from __future__ import annotations
 import dataclasses
 import errno
 import hashlib
+import importlib.metadata
 import json
 import os
 import pickle
+import platform
 import shutil
 import time
 from pathlib import Path
@@ -51,7 +53,7 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from kgrl.envs.shm_vec_env import SharedMemoryVecEnv
-from kgrl.errors import CheckpointError, RunDirError
+from kgrl.errors import CheckpointError, CheckpointIncompatibleError, RunDirError
 from kgrl.experiments.run_dir import CHECKPOINTS, MODEL
 from kgrl.rng import rng_state
 
@@ -64,6 +66,21 @@ ENV_STATE = "env.pkl"
 LOG_STATE = "logger.json"
 _PREFIX = "ckpt-"
 _TMP_PREFIX = ".tmp-"
+_ASIDE_PREFIX = ".unreadable-"  # a damaged checkpoint, kept for inspection
+_INCOMPLETE_PREFIX = ".incomplete-"  # a folder without a valid manifest that a new checkpoint needed the name of
+# The packages whose classes a checkpoint's pickles (model.zip, env.pkl) name: recorded in the manifest, so
+# that a checkpoint that cannot be unpickled here says which versions differ.
+PACKAGES = (
+    "kgrl",
+    "stable-baselines3",
+    "torch",
+    "numpy",
+    "gymnasium",
+    "minigrid",
+    "gymnasium-robotics",
+    "mujoco",
+    "cloudpickle",
+)
 # The checkpoint's layout. Format 1 (no "checkpoint_format" in the manifest) pickled the replay buffer
 # and recorded no hash of env.pkl; it is refused rather than unpickled.
 CHECKPOINT_FORMAT = 2
@@ -124,6 +141,35 @@ def _dump(obj: Any, path: Path) -> None:
         pickle.dump(obj, f, protocol=pickle.HIGHEST_PROTOCOL)
         f.flush()
         os.fsync(f.fileno())
+
+
+def package_versions() -> dict[str, str]:
+    """The installed versions of :data:`PACKAGES` (those installed), and Python's."""
+    found = {"python": platform.python_version()}
+    for name in PACKAGES:
+        try:
+            found[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            continue
+    return found
+
+
+def differing_packages(manifest: dict[str, Any]) -> str:
+    """What differs between the packages that wrote a checkpoint and those here, with what to install; or
+    that the manifest does not say."""
+    written = manifest.get("packages")
+    if not isinstance(written, dict):
+        return "its manifest does not record the package versions that wrote it"
+    here = package_versions()
+    diff = {str(n)[:40]: str(v)[:40] for n, v in written.items() if here.get(n) != v}
+    if not diff:
+        return (
+            "it was written with the package versions installed here, so the code of a class it names changed "
+            "another way (an edited or moved env class): restore that code"
+        )
+    listed = ", ".join(f"{n} {v} (here {here.get(n, 'not installed')})" for n, v in diff.items())
+    pins = " ".join(f"{n}=={v}" for n, v in diff.items() if n != "python")
+    return f"it was written with {listed}" + (f": install those (pip install {pins})" if pins else "")
 
 
 def env_state_restorable(env: VecEnv) -> bool:
@@ -248,10 +294,12 @@ def write_checkpoint(
     tmp = root / f"{_TMP_PREFIX}{_PREFIX}{frames:012d}-{os.getpid()}"
     try:
         root.mkdir(parents=True, exist_ok=True)
+        _make_room(final)
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir()
         model.save(tmp / MODEL)
         files = [MODEL]
+        model_hash = _sha256(tmp / MODEL)
         if isinstance(model, OffPolicyAlgorithm) and model.replay_buffer is not None:
             try:
                 _write_buffer(model.replay_buffer, tmp / REPLAY_BUFFER, tmp / REPLAY_STATE)
@@ -286,8 +334,10 @@ def write_checkpoint(
             "log_rows": log_rows,
             "env_state": env_saved,
             "env_state_sha256": env_hash,
+            "model_sha256": model_hash,
             "checkpoint_format": CHECKPOINT_FORMAT,
             "kgrl_version": version,
+            "packages": package_versions(),
             "written": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
             "files": {name: (tmp / name).stat().st_size for name in files},
             **(extra or {}),
@@ -312,6 +362,45 @@ def write_checkpoint(
     return Checkpoint(final, frames, manifest)
 
 
+def _make_room(final: Path) -> None:
+    """Free the name of a checkpoint about to be written where a folder without a valid manifest is (a
+    write killed before its manifest, or damage): an empty one is removed, another moved aside (kept as
+    ``.incomplete-ckpt-...``), so that it never blocks the run."""
+    if not os.path.lexists(final):
+        return
+    try:
+        final.rmdir()  # only if empty (and not a link: rmdir refuses one)
+    except OSError:
+        os.replace(final, final.with_name(f"{_INCOMPLETE_PREFIX}{final.name}-{time.time_ns()}"))
+
+
+def incomplete_checkpoints(run_dir: Path) -> list[Path]:
+    """Checkpoint folders without a valid manifest: not resumed from (a resume says so)."""
+    root = Path(run_dir) / CHECKPOINTS
+    return sorted(p for p in root.glob(f"{_PREFIX}*") if _read_manifest(p) is None) if root.is_dir() else []
+
+
+def set_aside_checkpoints(run_dir: Path) -> list[Path]:
+    """Checkpoints set aside as damaged or incomplete, kept in ``checkpoints/`` for inspection."""
+    root = Path(run_dir) / CHECKPOINTS
+    if not root.is_dir():
+        return []
+    return sorted([*root.glob(f"{_ASIDE_PREFIX}*"), *root.glob(f"{_INCOMPLETE_PREFIX}*")])
+
+
+def clear_checkpoints(run_dir: Path) -> list[Path]:
+    """What ``--overwrite`` removes of the checkpoints: the complete ones and leftovers of interrupted writes.
+    Those set aside are kept (a resume under other package versions set them aside before this kgrl
+    told the two apart): returns them, for the caller to say so."""
+    root = Path(run_dir) / CHECKPOINTS
+    for path in [*root.glob(f"{_PREFIX}*"), *root.glob(f"{_TMP_PREFIX}*")] if root.is_dir() else []:
+        if path.is_symlink():
+            path.unlink()
+        else:
+            shutil.rmtree(path, ignore_errors=True)
+    return set_aside_checkpoints(run_dir)
+
+
 def _sha256(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:
@@ -332,7 +421,7 @@ def _read_manifest(path: Path) -> dict[str, Any] | None:
 def set_aside(ckpt: Checkpoint) -> Path:
     """Move an unreadable checkpoint out of the way (kept, for inspection, as ``.unreadable-ckpt-...``),
     so that it is neither resumed from nor counted among the kept ones, and its frame can be written again."""
-    target = ckpt.path.with_name(f".unreadable-{ckpt.path.name}-{int(time.time())}")
+    target = ckpt.path.with_name(f"{_ASIDE_PREFIX}{ckpt.path.name}-{int(time.time())}")
     os.replace(ckpt.path, target)
     return target
 
@@ -412,34 +501,67 @@ def check_format(ckpt: Checkpoint, run_dir: Path) -> None:
         )
 
 
-def load_env_state(ckpt: Checkpoint) -> Any:
-    """Unpickle the checkpoint's env, once its file is shown to be the one the checkpoint wrote: owned by
-    this user, with the SHA-256 its manifest recorded.
+def check_pickle(ckpt: Checkpoint, name: str, hash_key: str) -> Path:
+    """Show that a pickle of the checkpoint (``model.zip``, ``env.pkl``) is the file the checkpoint wrote,
+    before anything unpickles it: a plain file (not a link), owned, as the manifest and the checkpoint's
+    folder are, by the user resuming, with the SHA-256 the manifest recorded under ``hash_key``.
 
-    :raises CheckpointError: if it is missing, changed, someone else's, or does not unpickle.
+    A checkpoint written before its manifest recorded ``model_sha256`` has its ``model.zip`` owner-checked only.
+
+    :raises CheckpointError: if it is missing, a link, someone else's, or changed.
     """
-    path = ckpt.path / ENV_STATE
+    path = ckpt.path / name
     try:
-        owners = {p.name: p.stat().st_uid for p in (path, ckpt.path / MANIFEST)}
-        expected = ckpt.manifest.get("env_state_sha256")
+        if path.is_symlink():
+            raise CheckpointError(f"'{path}' is a symbolic link; kgrl unpickles only the files a checkpoint wrote")
+        owners = {p.name or str(p): p.stat().st_uid for p in (path, ckpt.path / MANIFEST, ckpt.path)}
         found = _sha256(path)
     except OSError as e:
-        raise CheckpointError(f"env state '{path}' is missing or unreadable ({type(e).__name__}: {e})") from e
-    others = {name: uid for name, uid in owners.items() if uid != os.getuid()}
+        if isinstance(e, CheckpointError):
+            raise
+        raise CheckpointError(f"'{path}' is missing or unreadable ({type(e).__name__}: {e})") from e
+    others = {n: uid for n, uid in owners.items() if uid != os.getuid()}
     if others:
         raise CheckpointError(
-            f"env state '{path}': {', '.join(f'{n} belongs to uid {u}' for n, u in others.items())}, not to you "
-            f"(uid {os.getuid()}); kgrl unpickles only env states its own user wrote"
+            f"'{path}': {', '.join(f'{n} belongs to uid {u}' for n, u in others.items())}, not to you "
+            f"(uid {os.getuid()}); kgrl unpickles only checkpoints its own user wrote"
         )
-    if not isinstance(expected, str) or found != expected:
+    expected = ckpt.manifest.get(hash_key)
+    if (expected is not None or name == ENV_STATE) and found != expected:
         raise CheckpointError(
-            f"env state '{path}' is not the file its checkpoint wrote (its SHA-256 differs from the manifest's); "
+            f"'{path}' is not the file its checkpoint wrote (its SHA-256 differs from the manifest's); "
             "it was changed or damaged, and is not unpickled"
         )
+    return path
+
+
+def check_model(ckpt: Checkpoint) -> Path:
+    """:func:`check_pickle` for the checkpoint's ``model.zip`` (SB3 cloudpickles some of a model's objects)."""
+    return check_pickle(ckpt, MODEL, "model_sha256")
+
+
+def incompatible(ckpt: Checkpoint, what: str, e: BaseException) -> CheckpointIncompatibleError:
+    """The error for a whole checkpoint that names a class that cannot be found here (ImportError,
+    AttributeError while unpickling): not damage, so it is left where it is."""
+    return CheckpointIncompatibleError(
+        f"the checkpoint at frame {ckpt.frames} is whole, but its {what} cannot be unpickled with the packages "
+        f"installed here ({type(e).__name__}: {' '.join(str(e).split())[:160]}); {differing_packages(ckpt.manifest)}"
+    )
+
+
+def load_env_state(ckpt: Checkpoint) -> Any:
+    """Unpickle the checkpoint's env, once :func:`check_pickle` shows its file is the one the checkpoint wrote.
+
+    :raises CheckpointIncompatibleError: if it names a class that cannot be found here (other package versions).
+    :raises CheckpointError: if it is missing, changed, someone else's, or does not unpickle.
+    """
+    path = check_pickle(ckpt, ENV_STATE, "env_state_sha256")
     try:
         with open(path, "rb") as f:
             return pickle.load(f)
-    except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ImportError, ValueError) as e:
+    except (ImportError, AttributeError) as e:  # ModuleNotFoundError is an ImportError
+        raise incompatible(ckpt, ENV_STATE, e) from e
+    except (OSError, pickle.UnpicklingError, EOFError, ValueError) as e:
         raise CheckpointError(f"env state '{path}' is corrupt ({type(e).__name__}: {e})") from e
 
 
@@ -471,7 +593,21 @@ def restore_buffer(model: OffPolicyAlgorithm, ckpt: Checkpoint, truncate_last_tr
         buffer.truncate_last_trajectory()
 
 
+def _check_position(buffer: ReplayBuffer, state: dict[str, Any]) -> None:
+    """Refuse a saved position the buffer cannot have: SB3 indexes its arrays with it at the next step."""
+    scalars = state["scalars"]
+    pos, full, upper = scalars.get("pos"), scalars.get("full"), state["filled"]
+    size = buffer.buffer_size
+    if scalars.get("buffer_size", size) != size:
+        raise ValueError(f"the saved buffer_size {str(scalars.get('buffer_size'))[:40]} is not the model's {size}")
+    if type(pos) is not int or not 0 <= pos < size or type(full) is not bool:
+        raise ValueError(f"the saved position pos={str(pos)[:40]} is not one of a buffer of size {size}")
+    if type(upper) is not int or upper != (size if full else pos):
+        raise ValueError(f"the saved fill {str(upper)[:40]} does not match pos={pos}, full={full}")
+
+
 def _fill(buffer: ReplayBuffer, state: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
+    _check_position(buffer, state)
     upper = int(state["filled"])
     for entry in state["entries"]:
         value = arrays[entry["array"]]

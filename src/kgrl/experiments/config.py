@@ -19,7 +19,12 @@ ALGOS = ("ppo", "a2c", "sac")
 METHODS = ("kgrl", "rl", "bc", "rl+bc", "a2t", "kogun")
 DISCRETE_ONLY_METHODS = ("a2t", "kogun")  # the authors' fusion baselines: PPO or A2C on discrete actions
 DEFAULT_ENV = "MiniGrid-DoorKey-5x5-v0"  # what `kgrl train` trains with no --env (its preset: PPO-KGRL, 3 rules)
-PROFILES = ("kgrl", "paper")  # paper: presets/paper.yml on top of the presets (docs/differences.md)
+# A profile other than kgrl's is presets/<name>.yml on top of the presets (docs/differences.md); by name, what it is.
+PROFILES = {
+    "kgrl": "kgrl's defaults",
+    "paper": "the paper's method as its text states it, with the authors' published settings",
+    "authors": "the paper's method as the authors' released code sets it",
+}
 PPO_SEMANTICS = ("sb3", "torch_ac")
 
 
@@ -32,7 +37,7 @@ class RunConfig:
     profile: str = dataclasses.field(
         default="kgrl",
         metadata={
-            "help": "kgrl (kgrl's defaults) or paper (the paper's method with the authors' published settings)",
+            "help": ", ".join(f"{name} ({what})" for name, what in PROFILES.items()),
             "choices": PROFILES,
         },
     )
@@ -327,15 +332,15 @@ def _preset_file(name: str) -> dict[str, Any]:
 
 def preset(algo: str, env_id: str, profile: str = "kgrl") -> dict[str, Any]:
     """The preset for ``algo`` on ``env_id``: ``default``, then matching glob patterns, then the env's own;
-    for the ``paper`` profile, ``presets/paper.yml``'s entries for the algo, looked up the same way, on top."""
+    for another profile, ``presets/<profile>.yml``'s entries for the algo, looked up the same way, on top."""
     if algo not in ALGOS:
         raise ConfigError(f"algo must be one of {', '.join(ALGOS)}, got '{algo}'")
     if profile not in PROFILES:
         raise ConfigError(f"profile must be one of {', '.join(PROFILES)}, got '{profile}'")
     merged = _lookup(_preset_file(f"{algo}.yml"), env_id)
-    if profile == "paper":
-        merged = _deep_merge(merged, _lookup(_preset_file("paper.yml").get(algo, {}), env_id))
-        merged["profile"] = "paper"
+    if profile != "kgrl":
+        merged = _deep_merge(merged, _lookup(_preset_file(f"{profile}.yml").get(algo, {}), env_id))
+        merged["profile"] = profile
     return merged
 
 

@@ -25,11 +25,12 @@ opens the file again.
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import json
 import os
 import shlex
-import shutil
+import stat
 import sys
 from collections.abc import Iterator
 from pathlib import Path
@@ -69,8 +70,12 @@ class RunDir:
 
     @classmethod
     def default(cls, cfg: RunConfig) -> RunDir:
-        """``runs/ENV_ALGO-METHOD_sSEED``: where ``kgrl train`` writes without ``--out``."""
-        return cls(Path("runs") / f"{cfg.env}_{cfg.algo}-{cfg.method}_s{cfg.seed}")
+        """Where ``kgrl train`` writes without ``--out``: ``runs/ENV_ALGO-METHOD_sSEED``, then ``_PROFILE`` for a
+        profile other than kgrl, ``_k-NAMES`` for a knowledge set other than the preset's and ``_r-NAMES`` for
+        regulations (``kgrl.experiments.run_name``), so that runs of different settings do not share a directory."""
+        from kgrl.experiments.run_name import default_suffix
+
+        return cls(Path("runs") / f"{cfg.env}_{cfg.algo}-{cfg.method}_s{cfg.seed}{default_suffix(cfg)}")
 
     def __fspath__(self) -> str:
         return str(self.path)
@@ -134,12 +139,29 @@ class RunDir:
     def lock_file(self) -> Path:
         return self.path / LOCK
 
-    def writing(self) -> contextlib.AbstractContextManager[None]:
+    @contextlib.contextmanager
+    def writing(self) -> Iterator[None]:
         """The run directory's lock, held while the block writes it (``with run.writing(): ...``).
 
         :raises RunDirInUseError: if another process writes it; the message names its pid and command.
+        :raises RunDirError: if the lock or an output in the directory is a symbolic link (see :meth:`check_links`).
         """
-        return exclusive(self.path, "run directory")
+        with exclusive(self.path, "run directory"):
+            self.check_links()
+            yield
+
+    def check_links(self) -> None:
+        """Raise :class:`RunDirError` if an entry of the directory, or of its ``checkpoints/``, is a symbolic link.
+
+        A writer would write through it, into whatever file it points to (a planted ``eval.json`` pointing at
+        a user's file). The directory's own path may be a link: the user chose it.
+        """
+        for folder in (self.path, self.checkpoints):
+            if not folder.is_dir() or folder.is_symlink():
+                continue
+            for entry in os.scandir(folder):
+                if entry.is_symlink():
+                    raise RunDirError(link_refusal(Path(entry.path)))
 
     # ----------------------------------------------------------------------------------- status
     def is_finished(self) -> bool:
@@ -202,13 +224,13 @@ class RunDir:
     def start(self, cfg: RunConfig) -> None:
         """Create the directory and write what a new run writes before it trains: its config and format."""
         self.path.mkdir(parents=True, exist_ok=True)
-        self.config.write_text(yaml.safe_dump(cfg.to_dict(), sort_keys=False))
+        write_whole(self.config, yaml.safe_dump(cfg.to_dict(), sort_keys=False))
         info = {"kgrl_version": __version__, "run_format": RUN_FORMAT}
-        (self.path / RUN_INFO).write_text(json.dumps(info, indent=2))
+        write_whole(self.path / RUN_INFO, json.dumps(info, indent=2))
 
     def clear(self) -> None:
-        """What ``--overwrite`` replaces: the earlier run's model, checkpoints and logs (evaluations stay)."""
-        shutil.rmtree(self.checkpoints, ignore_errors=True)
+        """What ``--overwrite`` replaces: the earlier run's model and logs (evaluations stay). Its checkpoints
+        are :mod:`kgrl.experiments.checkpoints`'s to clear (it keeps those it set aside)."""
         for path in (self.model, self.train_info, self.progress, self.learning_curve, self.evaluations):
             path.unlink(missing_ok=True)
         for events in self.path.glob("events.out.tfevents*"):
@@ -224,14 +246,12 @@ class RunDir:
 
     def finish(self, info: dict[str, Any]) -> None:
         """Write ``train.json`` whole (temporary file, renamed): the last step, which marks the run finished."""
-        tmp = self.train_info.with_name(TRAIN_INFO + ".tmp")
-        tmp.write_text(json.dumps(info, indent=2))
-        os.replace(tmp, self.train_info)
+        write_whole(self.train_info, json.dumps(info, indent=2))
 
     def write_eval(self, data: dict[str, Any], stem: str) -> Path:
         """Write an evaluation as ``stem.json``, replacing one of that name."""
         path = self.eval_file(stem)
-        path.write_text(json.dumps(data, indent=2))
+        write_whole(path, json.dumps(data, indent=2))
         return path
 
     def add_eval(self, data: dict[str, Any], stem: str) -> Path:
@@ -240,8 +260,10 @@ class RunDir:
         text = json.dumps(data, indent=2)
         for n in range(1, 10_000):
             path = self.eval_file(stem if n == 1 else f"{stem}-{n}")
+            if path.is_symlink():
+                raise RunDirError(link_refusal(path))
             if not path.exists():
-                path.write_text(text)
+                write_whole(path, text)
                 return path
             if path.read_text() == text:
                 return path
@@ -253,6 +275,39 @@ class RunDir:
             return json.loads(self.eval_file(stem).read_text())
         except (OSError, json.JSONDecodeError):
             return None
+
+
+def link_refusal(path: Path) -> str:
+    """The one line that refuses to write ``path``, a symbolic link."""
+    return (
+        f"'{path}' is a symbolic link; kgrl does not write through links (it would change the file the link "
+        "points to): remove the link, then run this again"
+    )
+
+
+def write_whole(path: Path, data: str | bytes) -> None:
+    """Write ``path`` whole, never through a link: a new temporary file beside it (``O_EXCL | O_NOFOLLOW``:
+    created here, not opened through a planted link), flushed to disk, then renamed into place, so that a
+    kill leaves the old file or the new one (the rule SQLite and Git follow).
+
+    :raises RunDirError: if ``path`` is a symbolic link.
+    """
+    if path.is_symlink():
+        raise RunDirError(link_refusal(path))
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with contextlib.suppress(FileNotFoundError):
+        os.unlink(tmp)  # a leftover of a killed writer with this pid; unlink removes a link, not its target
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data.encode() if isinstance(data, str) else data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
 
 
 # The locks this process holds, by directory: a sweep's task holds its run's lock and trains inside it.
@@ -281,8 +336,21 @@ def exclusive(path: Path, what: str) -> Iterator[None]:
         yield
         return
     path.mkdir(parents=True, exist_ok=True)
-    fd = os.open(path / LOCK, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+    lock = path / LOCK
     try:
+        # O_NOFOLLOW: a symlink planted as the lock would have its target truncated below.
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC | os.O_NOFOLLOW | os.O_NONBLOCK, 0o644)
+    except OSError as e:
+        if e.errno == errno.ELOOP:
+            raise RunDirError(link_refusal(lock)) from None
+        raise
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode) or info.st_nlink != 1:  # a hard link shares its inode's bytes
+            raise RunDirError(
+                f"'{lock}' is not a plain file of its own ({'a hard link' if info.st_nlink != 1 else 'not a file'}); "
+                "kgrl truncates its lock file: remove it, then run this again"
+            )
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
         holder = _holder(os.pread(fd, 4096, 0))

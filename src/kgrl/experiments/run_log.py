@@ -2,8 +2,10 @@
 
 SB3's CSV writer truncates its file when it opens it; a resumed run instead keeps the rows written up
 to its checkpoint and appends after them, so the file has no duplicated and no missing row. The
-TensorBoard writer of a resumed run purges the events logged after the checkpoint's step (the killed
-run's last rows, which the resumed run logs again).
+TensorBoard writer of a resumed run marks the events logged after the checkpoint's step as purged (the
+killed run's last rows, which the resumed run logs again): TensorBoard hides them, but they stay in the
+killed run's event file, so a tool that reads raw event files sees those steps twice. ``progress.csv``
+is the log without duplicates.
 """
 
 from __future__ import annotations

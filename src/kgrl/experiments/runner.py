@@ -23,10 +23,12 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
+from kgrl.budget import cap_episodes, cap_frames
 from kgrl.callbacks import AttentionLogger, EvalCurve, RunLogSchedule
 from kgrl.envs import make_env
 from kgrl.errors import (
     CheckpointError,
+    CheckpointIncompatibleError,
     ConfigError,
     KgrlError,
     ObservationSpaceError,
@@ -37,6 +39,7 @@ from kgrl.errors import (
 from kgrl.evaluation import EvalResult
 from kgrl.experiments.build import (
     CURVE_SEED_OFFSET,
+    algo_class_for,
     algo_kwargs_for,
     build_model,
     check_knowledge_fits,
@@ -49,6 +52,10 @@ from kgrl.experiments.checkpoints import (
     Checkpoint,
     RunCheckpoints,
     check_format,
+    check_model,
+    clear_checkpoints,
+    incompatible,
+    incomplete_checkpoints,
     latest_checkpoint,
     list_checkpoints,
     load_env_state,
@@ -56,6 +63,7 @@ from kgrl.experiments.checkpoints import (
     load_rng_state,
     restore_buffer,
     set_aside,
+    set_aside_checkpoints,
     write_checkpoint,
 )
 from kgrl.experiments.config import RunConfig
@@ -63,10 +71,32 @@ from kgrl.experiments.inspect import evaluate_model
 from kgrl.experiments.run_dir import FINAL_EVAL, RunDir, as_run_dir
 from kgrl.experiments.run_log import csv_rows, run_logger
 from kgrl.loading import load
+from kgrl.progress import FrameProgress, frames_per_step, frames_to_reach
 from kgrl.rng import set_rng_state
 from kgrl.version import __version__
 
 LOG_INTERVALS = {"ppo": 1, "a2c": 100}  # SB3's learn() defaults: rollouts between two log rows
+
+
+def planned_frames(cfg: RunConfig) -> int:
+    """The frame count a run of ``cfg`` ends at: its budget rounded up to whole rollouts (PPO, A2C) or
+    ``train_freq`` steps of every env (SAC), as SB3 trains them."""
+    if cfg.timesteps <= 0:
+        return 0
+    return frames_to_reach(cfg.timesteps, frames_per_step(algo_class_for(cfg), cfg.n_envs, cfg.algo_kwargs))
+
+
+def capped(cfg: RunConfig) -> RunConfig:
+    """``cfg`` under ``KGRL_MAX_FRAMES`` (:mod:`kgrl.budget`): its frames, evaluation episodes and SAC-BC
+    demonstration steps capped; ``cfg`` itself where nothing is capped."""
+    changes = {
+        "timesteps": cap_frames(cfg.timesteps),
+        "demo_steps": cap_frames(cfg.demo_steps),
+        "eval_episodes": cap_episodes(cfg.eval_episodes),
+        "eval_curve_episodes": cap_episodes(cfg.eval_curve_episodes),
+    }
+    changed = {k: v for k, v in changes.items() if getattr(cfg, k) != v}
+    return dataclasses.replace(cfg, **changed) if changed else cfg
 
 
 def train(
@@ -92,11 +122,12 @@ def train(
         every other parameter and the optimizer's state carry over. The frame count starts at 0.
     """
     run = as_run_dir(run_dir) if run_dir else RunDir.default(cfg)
+    cfg = capped(cfg)
     if init is not None and Path(init).resolve() == run.path.resolve():
         raise RunDirError(f"--init reads '{init}'; write the new run elsewhere (--out)")
     if run.path.is_dir():  # before building anything, for a quick answer; a writer at work is named first
         with run.writing():
-            _check_free(run, overwrite)
+            check_free(run, overwrite)
     set_threads(cfg.threads)
     env = make_env(env_spec(cfg), n_envs=cfg.n_envs, seed=cfg.seed, vec_env=cfg.vec_env)
     with contextlib.ExitStack() as lock:
@@ -104,18 +135,25 @@ def train(
             model = build_model(cfg, env) if init is None else init_model(cfg, RunDir(init), env)
             check_knowledge_fits(model, cfg)  # before anything is written
             lock.enter_context(run.writing())  # one writer from here to train.json
-            _check_free(run, overwrite)  # again: another process may have written it meanwhile
+            check_free(run, overwrite)  # again: another process may have written it meanwhile
         except Exception:
             env.close()
             raise
         if overwrite:
+            kept = clear_checkpoints(run.path)
             run.clear()
+            if kept:  # set aside, perhaps under other package versions: never deleted without the user
+                warnings.warn(
+                    f"--overwrite kept {len(kept)} checkpoint(s) set aside as unreadable in '{run.checkpoints}' "
+                    f"({kept[0].name}, ...); delete them yourself once you are sure they are not needed",
+                    stacklevel=2,
+                )
         run.start(cfg)
         model.set_logger(run_logger(run))
         return _learn_and_finish(cfg, run, model, env, progress_bar, callbacks, resumed_from=None)
 
 
-def _check_free(run: RunDir, overwrite: bool) -> None:
+def check_free(run: RunDir, overwrite: bool) -> None:
     """Raise :class:`RunDirError` if ``run`` holds a run that ``train`` would replace without ``overwrite``."""
     if overwrite:
         return
@@ -168,14 +206,18 @@ def resume(
 ) -> tuple[Path, EvalResult]:
     """Continue a run that was killed or interrupted from its last good checkpoint, to its frame count.
 
-    ``progress.csv`` and the TensorBoard events go on where the checkpoint left them (no duplicated and
-    no missing rows). A checkpoint that cannot be read is skipped for the one before it, with a warning.
+    ``progress.csv`` goes on where the checkpoint left it (no duplicated and no missing rows). TensorBoard
+    shows the same curve: the resumed writer purges the steps after the checkpoint, but the event files of
+    a killed run keep them on disk, so a tool that reads the raw events sees those steps twice.
+    A damaged checkpoint (changed, truncated, without a valid manifest) is set aside for the one before it,
+    with a warning. A whole checkpoint that names a class the packages here do not have (other versions)
+    stops the resume with one line naming the packages that differ, and every checkpoint stays in place.
     Where the env's state was saved (MiniGrid), the resumed run repeats what the uninterrupted run would
     have done; where it could not be (Fetch's MuJoCo envs rebuild themselves on unpickling), the envs
     start fresh episodes and HER's last, unfinished episode is cut.
     """
     run = as_run_dir(run_dir)
-    cfg = run.read_config()
+    cfg = capped(run.read_config())
     with run.writing():  # one writer from here to train.json
         return _resume_locked(run, cfg, progress_bar, callbacks)
 
@@ -186,9 +228,19 @@ def _resume_locked(
     if run.is_finished():
         raise RunDirError(f"run '{run}' has finished (model.zip and train.json are there): nothing to resume")
     found = list_checkpoints(run.path)
+    for path in incomplete_checkpoints(run.path):
+        warnings.warn(f"'{path}' has no valid manifest (a write that was killed, or damage): skipped", stacklevel=2)
     if not found:
+        aside = set_aside_checkpoints(run.path)
+        kept = (
+            f"; {len(aside)} checkpoint(s) set aside as unreadable are kept in '{run.checkpoints}' ({aside[-1].name}): "
+            "if they were set aside under other package versions, rename one back to ckpt-<frames> and resume"
+            if aside
+            else ""
+        )
         raise RunDirError(
-            f"run '{run}' has no complete checkpoint to resume from; start it again with `kgrl train --overwrite`"
+            f"run '{run}' has no complete checkpoint to resume from{kept}; or start it again with "
+            "`kgrl train --overwrite`"
         )
     set_threads(cfg.threads)
     errors = []
@@ -196,6 +248,10 @@ def _resume_locked(
         check_format(ckpt, run.path)  # an older format is refused, not set aside: its checkpoints stay as they are
         try:
             model, env = _restore(cfg, run, ckpt)
+        except CheckpointIncompatibleError as e:  # not damage: every checkpoint stays where it is
+            raise CheckpointIncompatibleError(
+                f"cannot resume '{run}': {e}; its checkpoints are left as they are: resume again once that is done"
+            ) from e
         except (CheckpointError, RunDirError) as e:
             errors.append(f"frame {ckpt.frames}: {e}")
             aside = set_aside(ckpt)  # kept, but out of the way of the checkpoints the resumed run writes
@@ -216,8 +272,13 @@ def _restore(cfg: RunConfig, run: RunDir, ckpt: Checkpoint) -> tuple[BaseAlgorit
         env = load_env_state(ckpt)
     else:
         env = make_env(env_spec(cfg), n_envs=cfg.n_envs, seed=cfg.seed, vec_env=cfg.vec_env)
-    # force_reset=False keeps the observation the run stopped at (SB3 would reset the env on load).
-    model = load(ckpt.model, cfg.algo, env=env, device=cfg.device, force_reset=not env_state, **demo_kwargs(cfg))
+    check_model(ckpt)  # SB3 cloudpickles some of the model: the same checks as env.pkl's, before it loads
+    try:
+        # force_reset=False keeps the observation the run stopped at (SB3 would reset the env on load).
+        model = load(ckpt.model, cfg.algo, env=env, device=cfg.device, force_reset=not env_state, **demo_kwargs(cfg))
+    except (ImportError, AttributeError) as e:  # a class its pickle names is not here: other package versions
+        _close_quietly(env)
+        raise incompatible(ckpt, ckpt.model.name, e) from e
     if ckpt.replay_buffer.is_file():
         restore_buffer(model, ckpt, truncate_last_trajectory=not env_state)  # type: ignore[arg-type]
     logger = run_logger(run, resume_rows=int(manifest.get("log_rows", 0)), resume_step=ckpt.frames)
@@ -269,6 +330,8 @@ def _learn_and_finish(
     checkpoints = RunCheckpoints(write, every_frames=cfg.checkpoint_freq, every_minutes=cfg.checkpoint_minutes)
     attention = AttentionLogger()  # rollout/weight/<name>; nothing to log for method rl
     learn_callbacks: list[BaseCallback] = [checkpoints, attention]
+    if resumed_from is not None:
+        learn_callbacks.append(_RunClock(seconds_before))
     learn_kwargs: dict[str, Any] = {}
     if isinstance(model, OnPolicyAlgorithm):
         # SB3 counts log intervals from each learn() call; a resumed run would log at other frames.
@@ -277,12 +340,13 @@ def _learn_and_finish(
         learn_kwargs["log_interval"] = None
     if cfg.eval_every:
         learn_callbacks.append(eval_curve(cfg, run, resumed_from.frames if resumed_from else None))
+    if progress_bar and planned_frames(cfg):
+        learn_callbacks.append(FrameProgress(planned_frames(cfg)))
     try:
         with _stop_on_signals(checkpoints):
             model.learn(
-                cfg.timesteps - (model.num_timesteps if resumed_from else 0),
+                max(cfg.timesteps - (model.num_timesteps if resumed_from else 0), 0),
                 callback=CallbackList([*learn_callbacks, *callbacks]),
-                progress_bar=progress_bar,
                 reset_num_timesteps=resumed_from is None,
                 **learn_kwargs,
             )
@@ -327,10 +391,28 @@ def _learn_and_finish(
     return run.path, result
 
 
+class _RunClock(BaseCallback):
+    """Count SB3's ``time/time_elapsed`` and ``time/fps`` from the run's start, not the resume's: the clock
+    starts ``seconds`` back, and the frames from 0."""
+
+    def __init__(self, seconds: float):
+        super().__init__()
+        self.seconds = seconds
+
+    def _on_training_start(self) -> None:
+        # SB3's learn() sets both just before this callback (BaseAlgorithm._setup_learn).
+        self.model.start_time -= int(self.seconds * 1e9)
+        self.model._num_timesteps_at_start = 0
+
+    def _on_step(self) -> bool:
+        return True
+
+
 def save_whole(model: BaseAlgorithm, path: Path) -> None:
     """``model.save(path)`` written to a temporary file and renamed: a kill leaves the old file or the new
     one, never half of one."""
     tmp = path.with_name(path.name + ".tmp.zip")  # SB3 adds .zip to a name without it
+    tmp.unlink(missing_ok=True)  # a link planted there goes (not its target): SB3 opens the name as it is
     model.save(tmp)
     os.replace(tmp, path)
 

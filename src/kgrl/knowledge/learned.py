@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -57,6 +58,8 @@ ARTIFACT_SUFFIX = ".kgrl"
 # a ``torch.save`` pickle, which :func:`convert_pickle_artifact` rewrites.
 ARTIFACT_FORMAT = 2
 _HEADER = "kgrl_artifact"  # the safetensors metadata entry that holds the JSON header
+# Keys pass through the attention's dot products and softmax (paper section 4): far larger numbers overflow.
+MAX_KEY = 1e4
 
 
 class InnerActor(nn.Module):
@@ -169,21 +172,47 @@ def save_artifact(artifact: dict[str, Any], path: str | Path) -> Path:
     header["sha256"] = _content_hash(header, tensors)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
+    tmp.unlink(missing_ok=True)  # a link planted there goes, not its target: save_file opens the name as it is
     save_file(tensors, str(tmp), metadata={_HEADER: json.dumps(header)})
     tmp.replace(path)
     return path
 
 
 def _refuse(path: Path, why: str) -> KnowledgeNotFoundError:
+    why = " ".join(why.split())  # one line, whatever the file or torch's message holds
     return KnowledgeNotFoundError(f"knowledge '{path}' is not a readable kgrl artifact ({why}); export it again")
 
 
-def is_pickle_artifact(path: str | Path) -> bool:
-    """Whether ``path`` starts as a ``torch.save`` file (a zip archive, or a bare pickle) does: the
-    format kgrl wrote before its artifacts held data only."""
+# safetensors refuses a header over 100 MB (its own bound); kgrl's headers are a few KB.
+_MAX_HEADER = 100_000_000
+
+
+def file_format(path: str | Path) -> str:
+    """What ``path`` is, by its content: ``"safetensors"`` (an 8-byte little-endian header length, then
+    a JSON object that fits in the file), ``"zip"`` (a zip's signature, as ``torch.save`` writes),
+    ``"pickle"`` (a pickle's protocol opcode, where neither fits) or ``"unknown"``.
+
+    One byte is not enough: a safetensors header's length is a multiple of 8, and its low byte is
+    ``0x80``, a pickle's first byte, once in 32.
+    """
     with open(path, "rb") as f:
-        head = f.read(4)
-    return head == b"PK\x03\x04" or head[:1] == b"\x80"
+        head = f.read(9)
+        size = os.fstat(f.fileno()).st_size
+    if len(head) == 9:
+        n = int.from_bytes(head[:8], "little")
+        if n <= min(_MAX_HEADER, size - 8) and head[8:9] == b"{":
+            return "safetensors"
+    if head[:4] == b"PK\x03\x04":
+        return "zip"
+    if head[:1] == b"\x80":
+        return "pickle"
+    return "unknown"
+
+
+def is_pickle_artifact(path: str | Path) -> bool:
+    """Whether ``path`` is a ``torch.save`` file (a zip archive, or a bare pickle): the format kgrl wrote
+    before its artifacts held data only."""
+    return file_format(path) in ("zip", "pickle")
 
 
 def load_artifact(path: str | Path) -> dict[str, Any]:
@@ -224,10 +253,17 @@ def load_artifact(path: str | Path) -> dict[str, Any]:
         )
     if header.get("sha256") != _content_hash(header, tensors):
         raise _refuse(path, "its content does not match the hash it records: it was changed or damaged")
+    # A NaN or infinite number would reach the policy's sampling as NaN probabilities, mid-training.
+    bad = [n for n, t in tensors.items() if t.is_floating_point() and not bool(th.isfinite(t).all())]
+    if bad:
+        raise _refuse(path, f"its tensor {bad[0]} holds NaN or infinite numbers")
+    huge = [n for n, t in tensors.items() if n.startswith("key.") and t.numel() and float(t.abs().max()) > MAX_KEY]
+    if huge:
+        raise _refuse(path, f"its knowledge key {huge[0]} holds numbers larger than {MAX_KEY:g}, which no agent learns")
     try:
         actor = _actor_from(header, tensors)
         keys = {str(n): tensors[f"key.{i}"] for i, n in enumerate(header["keys"])}
-    except (DescriptionError, KeyError, TypeError, ValueError, RuntimeError) as e:
+    except (DescriptionError, KeyError, TypeError, ValueError, RuntimeError, RecursionError) as e:
         raise _refuse(path, f"{type(e).__name__}: {str(e)[:200]}") from e
     return {
         "kgrl_artifact": ARTIFACT_FORMAT,
@@ -247,10 +283,16 @@ def _actor_from(header: dict[str, Any], tensors: dict[str, th.Tensor]) -> InnerA
     action_space = space_from_data(header["action_space"])
     arch = header["actor"]
     log_std_data = arch["log_std"]
-    with th.random.fork_rng(devices=[]):  # nothing here may change what a seeded run draws
+    # Built on the "meta" device, the layers allocate nothing whatever sizes the header declares; the file's
+    # own tensors then take their places, and a declared size that differs from its tensor's is refused by
+    # load_state_dict's shape check. So a file never makes its reader allocate more than its tensors.
+    with th.random.fork_rng(devices=[]), th.device("meta"):  # the fork: no change to what a seeded run draws
         log_std: nn.Module | nn.Parameter | None = None
         if log_std_data is not None and "parameter" in log_std_data:
-            log_std = nn.Parameter(th.zeros(*(int(n) for n in log_std_data["parameter"])))
+            shape = log_std_data["parameter"]
+            if not isinstance(shape, list) or not all(isinstance(n, int) and 0 < n <= 2**24 for n in shape):
+                raise DescriptionError(f"a log-std of shape {str(shape)[:60]} is not one kgrl writes")
+            log_std = nn.Parameter(th.zeros(*shape))
         elif log_std_data is not None:
             log_std = module_from_data(log_std_data["module"])
         actor = InnerActor(
@@ -264,6 +306,9 @@ def _actor_from(header: dict[str, Any], tensors: dict[str, th.Tensor]) -> InnerA
         )
     state = {k[len("actor.") :]: v for k, v in tensors.items() if k.startswith("actor.")}
     actor.load_state_dict(state, strict=True, assign=True)  # assign: the saved dtypes, as they are
+    left = [n for n, t in [*actor.named_parameters(), *actor.named_buffers()] if t.is_meta]
+    if left:
+        raise DescriptionError(f"the file holds no tensor for {', '.join(left[:3])}")
     actor.eval()
     for p in actor.parameters():
         p.requires_grad_(False)

@@ -66,9 +66,13 @@ def get_knowledge(spec: str | Knowledge) -> Knowledge:
     if spec.endswith(ARTIFACT_SUFFIX):  # an exported agent
         return artifact_knowledge(spec)
     if ":" not in spec:
-        known = ", ".join(registry.registered_names()) or "none"
+        import difflib
+
+        names = list(registry.registered_names())
+        close = difflib.get_close_matches(spec, names, n=1, cutoff=0.6)
+        hint = f" (did you mean {close[0]}?)" if close else ""
         raise KnowledgeNotFoundError(
-            f"unknown knowledge '{spec}'; registered: {known}. "
+            f"unknown knowledge '{spec}'{hint}; registered: {', '.join(names) or 'none'}. "
             "Register it with @kgrl.knowledge or give it as 'module:function'"
         )
     obj = import_spec(spec, "knowledge", KnowledgeNotFoundError)
@@ -112,6 +116,13 @@ def with_source_knowledge(specs: Sequence[str]) -> list[str]:
     The new agent's keys for those start from the ones the exported agent learned (:mod:`kgrl.knowledge.learned`),
     so the exported agent brings its knowledge set and how it attended to it: the paper's "inner knowledge
     policy and embeddings learned in Unlock" (section 5.1, Figure 5).
+
+    Names in the file are data: only a name that is registered in this process (built in, or registered by
+    code the user imported), or a combination of such names, is taken from it. Anything else, a
+    ``module:function`` or a path above all, would make reading a file someone sent run the code it names.
+
+    :raises KnowledgeNotFoundError: if the artifact names knowledge that is not registered here; the message
+        says how to give it on the command line instead, which is the user's choice to make.
     """
     given = set(specs)
     out: list[str] = []
@@ -119,8 +130,31 @@ def with_source_knowledge(specs: Sequence[str]) -> list[str]:
         if spec not in out:
             out.append(spec)
         if is_artifact_spec(spec):
-            out += [name for name in load_artifact(spec)["keys"] if name not in given and name not in out]
+            names = [name for name in load_artifact(spec)["keys"] if name not in given and name not in out]
+            foreign = [name for name in names if not is_registered_name(name)]
+            if foreign:
+                shown = ", ".join(repr(n[:80]) for n in foreign[:3]) + (", ..." if len(foreign) > 3 else "")
+                raise KnowledgeNotFoundError(
+                    f"knowledge '{spec}' names knowledge that is not registered here ({shown}); kgrl does not import "
+                    "names a file gives: if you trust that code, give it yourself in --knowledge beside the file, "
+                    "or register it with @kgrl.knowledge in a module you import"
+                )
+            out += names
     return out
+
+
+def is_registered_name(name: str) -> bool:
+    """Whether ``name`` resolves without importing or reading anything: registered in this process, or a
+    combination (``a+b``, ``a|b``) of registered names."""
+    if not isinstance(name, str):
+        return False
+    if registry.get(name) is not None:
+        return True
+    try:
+        split = _split_top(name)
+    except KnowledgeNotFoundError:
+        return False
+    return split is not None and all(split[1]) and all(is_registered_name(p) for p in split[1])
 
 
 def spec_names(specs: Iterable[str | Knowledge]) -> list[str]:

@@ -137,20 +137,36 @@ def module_from_data(data: Any, space: gym.Space | None = None) -> nn.Module:
             return _build(data, space)
         except DescriptionError:
             raise
-        except (KeyError, TypeError, ValueError, IndexError, AttributeError, RuntimeError) as e:
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError, RuntimeError, RecursionError) as e:
             raise DescriptionError(f"a layer's description does not build ({type(e).__name__}: {e})") from e
 
 
-def _int(value: Any) -> int:
+# Bounds on the sizes a description may declare, checked before anything is built: a file of a few KB
+# must not make its reader allocate gigabytes. A layer's parameters are checked against the stored
+# tensors (its module is built on torch's "meta" device, which allocates nothing, then given the file's
+# tensors); what has no tensor (a space, a convolution's padding) is bounded here.
+MAX_SIZE = 2**24  # any one declared size: a layer's width, a Discrete space's n
+MAX_SPACE_ELEMENTS = 2**22  # numbers in one space's bounds (a 2048x2048 image), Dict spaces summed
+MAX_CONV_SETTING = 64  # a convolution's kernel, stride, padding and dilation, in each dimension
+MAX_LIST = 1024  # layers in one Sequential, entries in one Dict, dimensions of one shape
+
+
+def _int(value: Any, low: int = -MAX_SIZE, high: int = MAX_SIZE) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
-        raise DescriptionError(f"expected an integer, got {value!r}")
+        raise DescriptionError(f"expected an integer, got {str(value)[:60]!r}")
+    if not low <= value <= high:
+        raise DescriptionError(f"{str(value)[:60]} is outside the sizes kgrl reads ({low} to {high})")
     return value
 
 
-def _ints(value: Any) -> tuple[int, ...]:
-    if not isinstance(value, list):
-        raise DescriptionError(f"expected a list of integers, got {value!r}")
-    return tuple(_int(v) for v in value)
+def _list(value: Any) -> list[Any]:
+    if not isinstance(value, list) or len(value) > MAX_LIST:
+        raise DescriptionError(f"expected a list of at most {MAX_LIST} entries, got {str(value)[:60]!r}")
+    return value
+
+
+def _ints(value: Any, low: int = -MAX_SIZE, high: int = MAX_SIZE) -> tuple[int, ...]:
+    return tuple(_int(v, low, high) for v in _list(value))
 
 
 def _bool(value: Any) -> bool:
@@ -164,9 +180,9 @@ def _build(data: Any, space: gym.Space | None) -> nn.Module:
         raise DescriptionError(f"a layer's description is a mapping with a type, got {str(data)[:80]!r}")
     kind = data["type"]
     if kind == "Sequential":
-        return nn.Sequential(*(_build(d, space) for d in data["layers"]))
+        return nn.Sequential(*(_build(d, space) for d in _list(data["layers"])))
     if kind == "ModuleDict":
-        pairs = data["modules"]
+        pairs = _list(data["modules"])
         sub = space.spaces if isinstance(space, gym.spaces.Dict) else {}
         return nn.ModuleDict({str(k): _build(d, sub.get(k)) for k, d in pairs})
     if kind in _EXTRACTORS:
@@ -177,24 +193,25 @@ def _build(data: Any, space: gym.Space | None) -> nn.Module:
         if not isinstance(given, dict) or sorted(given) != sorted(children):
             raise DescriptionError(f"a {kind} has the parts {list(children)}, got {given!r:.80}")
         extractor = cls.__new__(cls)
-        BaseFeaturesExtractor.__init__(extractor, space, _int(data["features_dim"]))
+        BaseFeaturesExtractor.__init__(extractor, space, _int(data["features_dim"], 1))
         for child in children:
             setattr(extractor, child, _build(given[child], space))
         return extractor
     if kind == "Linear":
-        return nn.Linear(_int(data["in_features"]), _int(data["out_features"]), bias=_bool(data["bias"]))
+        return nn.Linear(_int(data["in_features"], 1), _int(data["out_features"], 1), bias=_bool(data["bias"]))
     if kind == "Conv2d":
         padding = data["padding"]
+        conv = (1, MAX_CONV_SETTING)
         return nn.Conv2d(
-            _int(data["in_channels"]),
-            _int(data["out_channels"]),
-            _ints(data["kernel_size"]),
-            stride=_ints(data["stride"]),
-            padding=padding if isinstance(padding, str) else _ints(padding),
-            dilation=_ints(data["dilation"]),
-            groups=_int(data["groups"]),
+            _int(data["in_channels"], 1),
+            _int(data["out_channels"], 1),
+            _ints(data["kernel_size"], *conv),
+            stride=_ints(data["stride"], *conv),
+            padding=str(padding)[:10] if isinstance(padding, str) else _ints(padding, 0, MAX_CONV_SETTING),
+            dilation=_ints(data["dilation"], *conv),
+            groups=_int(data["groups"], 1),
             bias=_bool(data["bias"]),
-            padding_mode=str(data["padding_mode"]),
+            padding_mode=str(data["padding_mode"])[:10],
         )
     if kind == "Flatten":
         return nn.Flatten(_int(data["start_dim"]), _int(data["end_dim"]))
@@ -230,7 +247,25 @@ def _array_from_data(data: dict[str, Any], shape: tuple[int, ...], dtype: np.dty
 
     if "fill" in data:
         return np.full(shape, num(data["fill"]), dtype=dtype)
-    return np.asarray([num(v) for v in data["values"]], dtype=dtype).reshape(shape)
+    values = data["values"]
+    if not isinstance(values, list) or len(values) != math.prod(shape):
+        raise DescriptionError(f"a Box of shape {shape} needs {math.prod(shape)} bounds, got {str(values)[:60]!r}")
+    return np.asarray([num(v) for v in values], dtype=dtype).reshape(shape)
+
+
+def _elements(data: Any) -> int:
+    """How many numbers the space ``data`` describes holds in its bounds (checked before any is built)."""
+    kind = data["type"]
+    if kind == "Box":
+        return math.prod(_ints(data["shape"], 0))
+    if kind == "MultiDiscrete":
+        return len(_list(data["nvec"]))
+    if kind == "MultiBinary":
+        n = data["n"]
+        return math.prod(_ints(n, 0)) if isinstance(n, list) else _int(n, 0)
+    if kind == "Dict":
+        return sum(_elements(s) for _, s in _list(data["spaces"]))
+    return 1
 
 
 def space_to_data(space: gym.Space) -> dict[str, Any]:
@@ -267,6 +302,11 @@ def space_from_data(data: Any) -> gym.Space:
     """
     try:
         kind = data["type"]
+        elements = _elements(data)
+        if elements > MAX_SPACE_ELEMENTS:
+            raise DescriptionError(
+                f"a {str(kind)[:20]} space of {elements} numbers is larger than kgrl reads ({MAX_SPACE_ELEMENTS})"
+            )
         if kind == "Box":
             shape, dtype = _ints(data["shape"]), np.dtype(data["dtype"])
             if dtype.kind not in "biuf":
@@ -274,21 +314,25 @@ def space_from_data(data: Any) -> gym.Space:
             low, high = _array_from_data(data["low"], shape, dtype), _array_from_data(data["high"], shape, dtype)
             return gym.spaces.Box(low, high, shape, dtype)
         if kind == "Discrete":
-            return gym.spaces.Discrete(_int(data["n"]), start=_int(data["start"]))
+            return gym.spaces.Discrete(_int(data["n"], 1), start=_int(data["start"]))
         if kind == "MultiDiscrete":
             dtype = np.dtype(data["dtype"])
+            if dtype.kind not in "iu":
+                raise DescriptionError(f"a MultiDiscrete of dtype {dtype} is not a space kgrl writes")
             return gym.spaces.MultiDiscrete(
-                np.asarray(data["nvec"], dtype=dtype), dtype=dtype, start=np.asarray(data["start"], dtype=dtype)
+                np.asarray(_ints(data["nvec"], 1), dtype=dtype),
+                dtype=dtype,
+                start=np.asarray(_ints(data["start"]), dtype=dtype),
             )
         if kind == "MultiBinary":
             n = data["n"]
-            return gym.spaces.MultiBinary(_int(n) if not isinstance(n, list) else list(_ints(n)))
+            return gym.spaces.MultiBinary(_int(n, 1) if not isinstance(n, list) else list(_ints(n, 1)))
         if kind == "Dict":
             # An OrderedDict keeps the saved order (Gymnasium sorts the keys of a plain dict).
-            return gym.spaces.Dict(OrderedDict((str(k), space_from_data(s)) for k, s in data["spaces"]))
+            return gym.spaces.Dict(OrderedDict((str(k), space_from_data(s)) for k, s in _list(data["spaces"])))
     except DescriptionError:
         raise
-    except (KeyError, TypeError, ValueError, IndexError) as e:
+    except (KeyError, TypeError, ValueError, IndexError, OverflowError, RecursionError) as e:
         raise DescriptionError(f"a space's description does not build ({type(e).__name__}: {e})") from e
     raise DescriptionError(f"unknown space type {str(kind)[:60]!r}")
 

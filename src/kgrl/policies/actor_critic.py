@@ -41,6 +41,8 @@ class KGRLActorCriticPolicy(KnowledgeSetMixin, ActorCriticPolicy):
     :param beta: ``"one"`` (paper) or ``"norm"`` (``|u| |k_g|``, KIAN) for mask knowledge.
     :param key_query_arch: hidden sizes of separate query / inner-key MLPs reading the features;
         None (default) puts single linear heads on the actor's latent code.
+    :param inner_key: ``"state"`` (the paper's text) or ``"constant"`` (one learned vector; see
+        :class:`~kgrl.policies.core.KGRLHead`).
     :param regulations: regulations applied to the final mixture (names, ``module:function`` or
         :class:`~kgrl.knowledge.regulations.Regulation`): forbidden actions get probability 0 in training,
         evaluation and greedy acting alike. Discrete actions only. Saved models record the names only.
@@ -49,7 +51,9 @@ class KGRLActorCriticPolicy(KnowledgeSetMixin, ActorCriticPolicy):
         are tanh-squashed (``squash_output`` is set).
     """
 
-    kgrl_options = ("knowledge", "d_k", "similarity", "temperature", "beta", "key_query_arch", "regulations")
+    kgrl_options = (
+        *("knowledge", "d_k", "similarity", "temperature", "beta", "key_query_arch", "inner_key", "regulations"),
+    )
 
     def __init__(
         self,
@@ -63,6 +67,7 @@ class KGRLActorCriticPolicy(KnowledgeSetMixin, ActorCriticPolicy):
         temperature: float = 1.0,
         beta: str = "one",
         key_query_arch: Sequence[int] | None = None,
+        inner_key: str = "state",
         regulations: Sequence[str | Regulation] = (),
         **kwargs: Any,
     ):
@@ -77,6 +82,7 @@ class KGRLActorCriticPolicy(KnowledgeSetMixin, ActorCriticPolicy):
             temperature=temperature,
             beta=beta,
             key_query_arch=key_query_arch,
+            inner_key=inner_key,
             regulations=list(regulations),
         )
         # SB3's ActorCriticPolicy accepts squash_output only with gSDE, so it is set after building

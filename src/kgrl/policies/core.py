@@ -35,6 +35,20 @@ from kgrl.nn.distributions import (
 )
 
 BETAS = ("one", "norm")
+INNER_KEYS = ("state", "constant")
+
+
+class ConstantKey(nn.Module):
+    """An inner key that is one learned vector, the same in every state: the authors' SAC-KGRL
+    (openai-robotics-kgrl/stable-baselines3/stable_baselines3/sac/actors.py, ``nn.Embedding(1, kg_emb_dim)``),
+    initialised as that embedding is, from a standard normal."""
+
+    def __init__(self, d_k: int):
+        super().__init__()
+        self.key = nn.Parameter(th.randn(d_k))
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        return self.key.expand(x.shape[0], -1)
 
 
 def rebuild_optimizer(old: th.optim.Optimizer, params: list[nn.Parameter], optimizer_class: type, kwargs: dict):
@@ -105,6 +119,8 @@ class KGRLHead(nn.Module):
         paper) or ``beta = |u| |k_g|`` (``"norm"``, the later KIAN version); read by the discrete head,
         recorded by both (a policy saves the options it was given).
     :param key_query_arch: hidden sizes of separate query and inner-key MLPs (ReLU), or None.
+    :param inner_key: ``"state"`` (the paper's text, section 4.1: the inner key is a function of the state,
+        as the query) or ``"constant"`` (one learned vector, as the authors' SAC-KGRL code).
     :param observation_space: the policy's; knowledge made for another (an exported agent) is refused.
     :param regulations: regulations (names, ``module:function`` or :class:`Regulation`) applied to the
         final mixture: their forbidden actions get probability 0 (discrete actions only).
@@ -129,6 +145,7 @@ class KGRLHead(nn.Module):
         temperature: float = 1.0,
         beta: str = "one",
         key_query_arch: Sequence[int] | None = None,
+        inner_key: str = "state",
         observation_space: gym.Space | None = None,
         regulations: Sequence[str | Regulation] = (),
     ):
@@ -141,6 +158,8 @@ class KGRLHead(nn.Module):
         self.observation_space = observation_space
         if beta not in BETAS:
             raise ValueError(f"beta must be one of {BETAS}, got {beta!r}")
+        if inner_key not in INNER_KEYS:
+            raise ValueError(f"inner_key must be one of {INNER_KEYS}, got {inner_key!r}")
         self.action_space = action_space
         self.n_actions, self.action_dim = action_size(action_space)
         if self.discrete != (self.n_actions is not None):
@@ -151,7 +170,10 @@ class KGRLHead(nn.Module):
         in_dim = features_dim if self.reads_features else latent_dim
         arch = list(key_query_arch or [])
         self.query_net = nn.Sequential(*create_mlp(in_dim, d_k, arch, nn.ReLU))
-        self.inner_key_net = nn.Sequential(*create_mlp(in_dim, d_k, arch, nn.ReLU))
+        self.inner_key = inner_key
+        self.inner_key_net: nn.Module = (
+            ConstantKey(d_k) if inner_key == "constant" else nn.Sequential(*create_mlp(in_dim, d_k, arch, nn.ReLU))
+        )
         self.knowledge: list[Knowledge] = []
         # The components that may not act in any pass, by name (so that the set can change): set_inner.
         self._left_out: frozenset[str] = frozenset()
@@ -182,6 +204,7 @@ class KGRLHead(nn.Module):
             temperature=self.keys.temperature,
             beta=self.beta,
             key_query_arch=None if self.key_query_arch is None else list(self.key_query_arch),
+            inner_key=self.inner_key,
             regulations=self.regulation_names,
         )
         return config if options is None else {name: config[name] for name in options}
@@ -533,7 +556,9 @@ class KnowledgeSetMixin:
     """
 
     kgrl: KGRLHead
-    kgrl_options: ClassVar[tuple[str, ...]] = ("knowledge", "d_k", "similarity", "temperature", "key_query_arch")
+    kgrl_options: ClassVar[tuple[str, ...]] = (
+        *("knowledge", "d_k", "similarity", "temperature", "key_query_arch", "inner_key"),
+    )
 
     def _attention_input(self, obs: PyTorchObs) -> th.Tensor:
         raise NotImplementedError

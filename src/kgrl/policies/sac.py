@@ -67,6 +67,8 @@ class KGRLActor(Actor):
     :param temperature: softmax temperature of the attention.
     :param key_query_arch: hidden sizes of the query and inner-key MLPs reading the features (A.2.4);
         None puts single linear heads on the inner actor's last hidden layer instead.
+    :param inner_key: ``"state"`` (the paper's text) or ``"constant"`` (the authors' code; see
+        :class:`~kgrl.policies.core.KGRLHead`).
     :param attention_entropy: with ``entropy_of="mixture"``, whether SAC's entropy term trains the attention
         too (True: the paper's method, the mixture's log-density differentiated through everything); False
         leaves the attention to Q alone (:meth:`KGRLSquashedMixtureDistribution.log_prob_of_sample`).
@@ -107,6 +109,7 @@ class KGRLActor(Actor):
         similarity: str = "dot",
         temperature: float = 1.0,
         key_query_arch: Sequence[int] | None = DEFAULT_KEY_QUERY_ARCH,
+        inner_key: str = "state",
         attention_entropy: bool = True,
         entropy_of: str = "mixture",
         target_entropy: float | str = "auto",
@@ -145,6 +148,7 @@ class KGRLActor(Actor):
             similarity=similarity,
             temperature=temperature,
             key_query_arch=key_query_arch,
+            inner_key=inner_key,
             observation_space=observation_space,
         )
         self.action_dist = KGRLSquashedMixtureDistribution(self.kgrl.action_dim)  # type: ignore[assignment]
@@ -282,6 +286,7 @@ class KGRLSACPolicy(KnowledgeSetMixin, SACPolicy):
     :param key_query_arch: hidden sizes of the query and inner-key MLPs, which read the features and
         share no layer with the inner actor (A.2.4: ``[32]`` for Reach, ``[64, 64]`` for
         PickAndPlace); None puts linear heads on the inner actor's last hidden layer.
+    :param inner_key: ``"state"`` (the paper's text) or ``"constant"`` (the authors' code).
     :param attention_entropy: True (the paper's method): SAC's entropy term trains the attention with the
         rest; False: the attention is trained by Q alone (see :class:`KGRLActor`).
     :param entropy_of: ``"mixture"`` (the paper's method) or ``"inner"``: whose entropy SAC's temperature
@@ -307,6 +312,7 @@ class KGRLSACPolicy(KnowledgeSetMixin, SACPolicy):
         similarity: str = "dot",
         temperature: float = 1.0,
         key_query_arch: Sequence[int] | None = DEFAULT_KEY_QUERY_ARCH,
+        inner_key: str = "state",
         attention_entropy: bool = True,
         entropy_of: str = "mixture",
         target_entropy: float | str = "auto",
@@ -325,7 +331,12 @@ class KGRLSACPolicy(KnowledgeSetMixin, SACPolicy):
             features_extractor_class = CombinedExtractor if dict_obs else FlattenExtractor
         # Read by make_actor, which SACPolicy.__init__ calls through _build.
         self._kgrl_kwargs = kgrl_kwargs(
-            knowledge, d_k=d_k, similarity=similarity, temperature=temperature, key_query_arch=key_query_arch
+            knowledge,
+            d_k=d_k,
+            similarity=similarity,
+            temperature=temperature,
+            key_query_arch=key_query_arch,
+            inner_key=inner_key,
         )
         self.attention_entropy = attention_entropy
         self.entropy_of = check_entropy_of(entropy_of)

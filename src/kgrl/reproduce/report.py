@@ -43,7 +43,14 @@ def read_eval(run_dir: Path, key: str) -> dict[str, Any] | None:
 
 
 def metric_of(result: dict[str, Any], metric: str) -> float:
-    return float(result["success_rate"] if metric == "success" else result["mean_return"])
+    if metric != "success":
+        return float(result["mean_return"])
+    if result.get("success_rate") is None:  # the env defines no success (kgrl.evaluation): nothing to report
+        raise ConfigError(
+            f"the experiment reports the success rate, but {result.get('env') or 'its env'} defines no success; "
+            "give the experiment file metric: return"
+        )
+    return float(result["success_rate"])
 
 
 def bootstrap_band(values: np.ndarray, level: float = 0.95) -> tuple[np.ndarray, np.ndarray] | None:
@@ -79,6 +86,7 @@ class Sweep:
         self.name: str = data["experiment"]
         self.scale: float = float(data["budget_scale"])
         self.profile: str = data.get("profile", "kgrl")  # records written before profiles are kgrl's
+        self.max_frames: int | None = data.get("max_frames")  # KGRL_MAX_FRAMES's cap, None for none
         self.metric: str = data.get("metric", "return")
         self.threshold: float = float(data.get("threshold", 0.9))
         self.tasks = data["tasks"]
@@ -88,7 +96,7 @@ class Sweep:
     def stem(self) -> str:
         from kgrl.reproduce.sweep import sweep_stem
 
-        return sweep_stem(self.name, self.scale, self.profile)
+        return sweep_stem(self.name, self.scale, self.profile, self.max_frames)
 
     def run_dir(self, task: dict[str, Any]) -> Path:
         return self.root / task["run_dir"]
@@ -163,7 +171,7 @@ def table_entry(sweep: Sweep, ref: str, value: str) -> tuple[str, int]:
         lowest_agent = min(float(np.mean(res["returns"])) for res in results)
         text = f"{_fmt(float(np.mean(returns)))} ({_fmt(float(np.min(returns)))} / {_fmt(lowest_agent)})"
         return text, len(results)
-    return _fmt(statistics.fmean(r["success_rate"] for r in results)), len(results)
+    return _fmt(statistics.fmean(metric_of(r, "success") for r in results)), len(results)
 
 
 def tables_md(sweep: Sweep) -> list[str]:
@@ -384,26 +392,59 @@ def missing_cells(sweep: Sweep) -> list[str]:
     return [c.id for c in load_experiment(sweep.name).cells if c.id not in have]
 
 
+# The paper gives per-env training budgets for its two Fetch tasks only (appendix A.2.5: "The training
+# timesteps for Reach and Pick-And-Place are 20K and 1M respectively"); for MiniGrid it gives none, so those
+# budgets are kgrl's presets (or an experiment file's), and a report must not call them the paper's.
+PAPER_BUDGETS = {"FetchReach": 20_000, "FetchPickAndPlace": 1_000_000}
+
+
+def budgets_text(sweep: Sweep) -> str:
+    """The training budgets of a sweep's cells, per env, labelled as the paper's or kgrl's choice."""
+    from kgrl.reproduce.spec import scale_frames, short_env
+
+    per_env: dict[str, set[int]] = defaultdict(set)
+    for t in sweep.tasks:
+        frames = int(t.get("overrides", {}).get("timesteps") or 0)  # 0: BC trains nothing
+        if t.get("env") and frames:
+            per_env[short_env(t["env"])].add(frames)
+    times = "" if sweep.scale == 1 else f"{sweep.scale:g} times "
+    by_whose: dict[str, list[str]] = defaultdict(list)
+    for env, budgets in per_env.items():
+        paper = PAPER_BUDGETS.get(env)
+        papers = paper is not None and all(b == scale_frames(paper, sweep.scale) for b in budgets)
+        whose = "the paper's (its appendix A.2.5)" if papers else "kgrl's preset budgets (the paper gives none)"
+        by_whose[f"{times}{whose}"].append(f"{env} {' or '.join(f'{b:,}' for b in sorted(budgets))}")
+    return "; ".join(f"{', '.join(envs)} frames, {whose}" for whose, envs in by_whose.items())
+
+
 def header_md(sweep: Sweep) -> list[str]:
     d = sweep.data
     done = sum(sweep.finished(t) for t in sweep.tasks)
     seeds = sorted({t["seed"] for t in sweep.tasks})
     lines = [f"# {d['title']}" + (f" (profile {sweep.profile})" if sweep.profile != "kgrl" else ""), ""]
     if sweep.profile != "kgrl":
+        from kgrl.experiments.config import PROFILES
+
         lines += [
-            f"**Profile `{sweep.profile}`: the paper's method with the authors' settings (`--profile "
+            f"**Profile `{sweep.profile}`: {PROFILES.get(sweep.profile, 'not kgrl')} (`--profile "
             f"{sweep.profile}`), not kgrl's defaults; the differences are in docs/differences.md.**",
             "",
         ]
     if sweep.scale != 1:
         lines += [
-            f"**Budget scale {sweep.scale:g}: every training budget is {sweep.scale:g} times the paper's "
-            "protocol (and cells marked `scaled` use smaller networks), so these are NOT the paper's numbers.**",
+            f"**Budget scale {sweep.scale:g}: every training budget is {sweep.scale:g} times the experiment's "
+            "(and cells marked `scaled` use smaller networks), so these are NOT the paper's protocol.**",
+            "",
+        ]
+    if sweep.max_frames is not None:
+        lines += [
+            f"**KGRL_MAX_FRAMES={sweep.max_frames}: every training was cut to at most {sweep.max_frames} frames, "
+            "its evaluations to a few episodes and the sweep to one seed, so these are NOT the paper's numbers.**",
             "",
         ]
     lines += [
         f"- Experiment: `{sweep.name}` ({d.get('source', '')}), {len(sweep.tasks)} tasks, {done} finished; "
-        f"seeds {', '.join(map(str, seeds))}.",
+        f"seeds {', '.join(map(str, seeds))}" + (f"; budgets: {b}." if (b := budgets_text(sweep)) else "."),
         "- Made by:",
     ]
     for c in d.get("commands", []):

@@ -44,6 +44,7 @@ from typing import Any
 
 import yaml
 
+from kgrl.budget import cap_episodes, cap_frames, cap_seeds, max_frames
 from kgrl.errors import ConfigError
 
 EXPERIMENTS = ("fig3", "table1", "fig5", "fig6", "fig7", "table2", "table3")
@@ -259,31 +260,44 @@ def matches(cell: Cell, pattern: str) -> bool:
 
 def cell_training(exp: Experiment, cell: Cell, budget_scale: float, profile: str = "kgrl") -> dict[str, Any]:
     """Everything that defines a cell's training (its run directory's hash is over this)."""
-    from kgrl.experiments.config import preset
+    from kgrl.experiments.config import RunConfig, preset
 
     algo = cell.algo or default_algo(cell.env)
     overrides: dict[str, Any] = {**cell.config, **(cell.scaled if budget_scale < 1 else {})}
     if profile != "kgrl":  # kgrl's own cells keep the run directories (and hashes) they had without profiles
         overrides["profile"] = profile
-    given = cell.timesteps or {**preset(algo, cell.env, profile), **overrides}.get("timesteps")
+    settings = {**preset(algo, cell.env, profile), **overrides}
+    given = cell.timesteps or settings.get("timesteps")
     timesteps = 0 if cell.method == "bc" else int(given or 0)
-    timesteps = scale_frames(timesteps, budget_scale) if timesteps else 0
+    timesteps = cell_frames(timesteps, budget_scale) if timesteps else 0
     overrides.update(method=cell.method, timesteps=timesteps)
     if cell.knowledge is not None:
         overrides["knowledge"] = list(cell.knowledge)
     if exp.eval_points and timesteps:
         overrides["eval_every"] = max(1, math.ceil(timesteps / exp.eval_points))
-        overrides["eval_curve_episodes"] = exp.eval_curve_episodes
+        overrides["eval_curve_episodes"] = cap_episodes(exp.eval_curve_episodes)
+    if max_frames() is not None:  # the rest of the cap here too, so that a worker has nothing left to cap
+        for key, cap in (("eval_episodes", cap_episodes), ("demo_steps", cap_frames)):
+            overrides[key] = cap(int(settings.get(key, getattr(RunConfig, key))))
     return {
         "env": cell.env,
         "algo": algo,
         "overrides": overrides,
-        "snapshots": [scale_frames(f, budget_scale) for f in cell.snapshots],
+        "snapshots": [cell_frames(f, budget_scale) for f in cell.snapshots],
     }
 
 
+def cell_frames(frames: int, budget_scale: float) -> int:
+    """A cell's frame count (its budget or a snapshot's) at ``budget_scale``, under ``KGRL_MAX_FRAMES``."""
+    return cap_frames(scale_frames(frames, budget_scale))
+
+
 def _scaled_eval(e: EvalSpec, budget_scale: float) -> dict[str, Any]:
-    return {**dataclasses.asdict(e), "snapshot": scale_frames(e.snapshot, budget_scale) if e.snapshot else None}
+    return {
+        **dataclasses.asdict(e),
+        "snapshot": cell_frames(e.snapshot, budget_scale) if e.snapshot else None,
+        "episodes": cap_episodes(e.episodes) if e.episodes else None,
+    }
 
 
 def _hash(data: Any) -> str:
@@ -305,6 +319,7 @@ def expand(
     n_seeds = exp.seeds if seeds is None else seeds
     if n_seeds <= 0:
         raise ConfigError(f"--seeds must be > 0, got {n_seeds}")
+    n_seeds = cap_seeds(n_seeds)
     chosen = [c for c in exp.cells if only is None or matches(c, only)]
     if not chosen:
         raise ConfigError(

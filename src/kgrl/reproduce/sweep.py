@@ -28,6 +28,7 @@ from typing import Any
 
 from stable_baselines3.common.callbacks import BaseCallback
 
+from kgrl.budget import max_frames
 from kgrl.errors import ConfigError, TrainingInterrupted
 from kgrl.experiments.run_dir import RunDir
 from kgrl.reproduce.spec import REF, Task
@@ -212,6 +213,54 @@ def frames_so_far(run_dir: str | Path) -> int:
         return int(float(value)) if value else 0
     except (OSError, ValueError, IndexError):
         return 0
+
+
+# Frames/s of one cell on one core, to plan with where no run of the sweep has finished yet: round figures
+# of the order docs/results/performance/throughput.md records, not a measurement of this machine.
+ROUGH_FPS = {"ppo": 2000.0, "a2c": 2000.0, "sac": 50.0}
+
+
+@dataclasses.dataclass
+class Estimate:
+    """What a sweep has left to train and about how long it takes."""
+
+    tasks: int  # tasks not complete
+    frames: int  # frames they have left
+    seconds: float
+    rates: dict[str, tuple[float, str]]  # algo -> (frames/s per worker, "measured" or "rough")
+
+    def summary(self, workers: int) -> str:
+        from kgrl.progress import duration
+
+        said = {"measured": "as the finished runs here trained", "rough": "a rough planning rate"}
+        rates = "; ".join(
+            f"{algo.upper()} at {rate:,.0f} frames/s per worker, {said[how]}"
+            for algo, (rate, how) in sorted(self.rates.items())
+        )
+        return (
+            f"to train: {self.frames:,} frames in {self.tasks} tasks, about {duration(self.seconds)} on {workers} "
+            f"workers ({rates or 'nothing left'})"
+        )
+
+
+def estimate(tasks: list[Task], workers: int) -> Estimate:
+    """The frames the tasks not complete have left, and the time they take on ``workers`` workers at the
+    frames/s of the sweep's finished runs of the same algorithm (``train.json``: this machine's, measured),
+    else at :data:`ROUGH_FPS`. A rough figure: cells differ in speed, and a pool is not always full."""
+    measured: dict[str, list[float]] = {}
+    pending: list[tuple[str, int]] = []
+    for t in dedupe(tasks):
+        fps = RunDir(t.run_dir).read_train_info().get("fps")
+        if isinstance(fps, (int, float)) and fps > 0 and t.overrides.get("timesteps"):
+            measured.setdefault(t.algo, []).append(float(fps))
+        if not is_complete(t):
+            pending.append((t.algo, max(int(t.overrides.get("timesteps", 0)) - frames_so_far(t.run_dir), 0)))
+    rates = {}
+    for algo in {a for a, _ in pending}:
+        found = sorted(measured.get(algo, []))
+        rates[algo] = (found[len(found) // 2], "measured") if found else (ROUGH_FPS.get(algo, 1000.0), "rough")
+    seconds = sum(frames / rates[algo][0] for algo, frames in pending) / max(1, min(workers, len(pending)))
+    return Estimate(len(pending), sum(f for _, f in pending), seconds, rates)
 
 
 # ------------------------------------------------------------------------------------------- backends
@@ -458,9 +507,11 @@ def command_line() -> str:
     return shlex.join(["kgrl", *sys.argv[1:]])
 
 
-def sweep_stem(experiment: str, budget_scale: float, profile: str = "kgrl") -> str:
-    """A sweep record's and its report's name: ``<experiment>_x<scale>``, and ``_paper`` for that profile."""
-    return f"{experiment}_x{budget_scale:g}" + ("" if profile == "kgrl" else f"_{profile}")
+def sweep_stem(experiment: str, budget_scale: float, profile: str = "kgrl", max_frames: int | None = None) -> str:
+    """A sweep record's and its report's name: ``<experiment>_x<scale>``, and ``_paper`` for that profile, and
+    ``_max<N>`` under ``KGRL_MAX_FRAMES=N`` (a capped sweep's record stays apart from the full one's)."""
+    stem = f"{experiment}_x{budget_scale:g}" + ("" if profile == "kgrl" else f"_{profile}")
+    return stem + ("" if max_frames is None else f"_max{max_frames}")
 
 
 def record_sweep(
@@ -479,7 +530,8 @@ def record_sweep(
     updates the tasks of a sweep whose command is recorded already."""
     from kgrl.machine import machine_info
 
-    path = out / SWEEPS / f"{sweep_stem(experiment.name, budget_scale, profile)}.json"
+    cap = max_frames()
+    path = out / SWEEPS / f"{sweep_stem(experiment.name, budget_scale, profile, cap)}.json"
     old = json.loads(path.read_text()) if path.is_file() else {}
     status = {o.task.run_dir: o for o in outcomes}
     rows = {(r["cell_id"], r["seed"]): r for r in old.get("tasks", [])}
@@ -502,6 +554,7 @@ def record_sweep(
         "report": experiment.report,
         "budget_scale": budget_scale,
         "profile": profile,
+        "max_frames": cap,
         "seeds": max(seeds, old.get("seeds", 0)),
         "commands": [*old.get("commands", []), *([{"command": command, "machine": machine_info()}] if command else [])],
         "tasks": sorted(rows.values(), key=lambda r: (order.get(r["cell_id"], len(order)), r["seed"])),
