@@ -139,7 +139,7 @@ def _add_config_flags(p: argparse.ArgumentParser, names: Sequence[str]) -> None:
     import dataclasses
     import typing
 
-    from kgrl.experiments.config import RunConfig
+    from kgrl.experiments.config import RunConfig, flag
 
     hints = typing.get_type_hints(RunConfig)
     fields = {f.name: f for f in dataclasses.fields(RunConfig)}
@@ -160,7 +160,7 @@ def _add_config_flags(p: argparse.ArgumentParser, names: Sequence[str]) -> None:
             kwargs["type"] = str if hint == (str | None) else hint
         if "choices" in f.metadata:
             kwargs["choices"] = f.metadata["choices"]
-        p.add_argument("--" + name.replace("_", "-"), dest=name, **kwargs)
+        p.add_argument(flag(name), dest=name, **kwargs)
 
 
 def _add_train(sub: argparse._SubParsersAction) -> None:
@@ -405,13 +405,14 @@ def cmd_train(args: argparse.Namespace) -> int:
     from kgrl.envs import check_env_id, make_env
     from kgrl.envs.factory import VEC_ENVS, resolve_vec_env
     from kgrl.experiments.build import check_algo_fits, env_spec, uses_inner_sac
-    from kgrl.experiments.config import DEFAULT_ENV, method_label, resolve_config
+    from kgrl.experiments.config import DEFAULT_ENV, flag, resolve_config
+    from kgrl.experiments.methods import method_of
     from kgrl.experiments.run_dir import RunDir
     from kgrl.experiments.runner import capped, check_free, planned_frames, resume, train
     from kgrl.knowledge.resolve import resolve
 
     if args.resume is not None:
-        given = [f"--{n.replace('_', '-')}" for n in TRAIN_FLAGS if getattr(args, n) is not None]
+        given = [flag(n) for n in TRAIN_FLAGS if getattr(args, n) is not None]
         given += [
             flag
             for flag, value in (("--out", args.out), ("--config", args.config), ("--init", args.init))
@@ -436,6 +437,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         config_file=args.config,
         overrides=overrides,
         base=base,
+        flags=[name for name in TRAIN_FLAGS if getattr(args, name) is not None],  # errors name them as typed
     )
     cfg = capped(cfg)  # KGRL_MAX_FRAMES, said aloud before the "training" line gives the frames
     check_env_id(cfg.env)
@@ -451,7 +453,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         finally:
             env.close()
     kg = ", ".join(cfg.knowledge) if cfg.knowledge else "none"
-    if cfg.method == "bc":
+    method = method_of(cfg)
+    if not method.trains:
         print(f"BC on {cfg.env}: the knowledge combined ({'+'.join(cfg.knowledge)}) acts alone; nothing is trained")
     else:
         extra = " + inner_sac (--profile paper for the paper's method)" if uses_inner_sac(cfg) else ""
@@ -459,7 +462,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         frames = planned_frames(cfg)
         rounded = f"{cfg.timesteps:,} rounded up to whole rollouts; " if frames != cfg.timesteps else ""
         print(
-            f"training {method_label(cfg)}{extra} on {cfg.env} for {frames:,} frames ({rounded}"
+            f"training {method.label(cfg.algo)}{extra} on {cfg.env} for {frames:,} frames ({rounded}"
             f"seed {cfg.seed}, {cfg.n_envs} envs in {VEC_ENVS[resolve_vec_env(cfg.vec_env, cfg.n_envs)].__name__}, "
             f"knowledge: {kg})"
         )
@@ -472,6 +475,7 @@ def _print_finish(run_dir: Any, result: Any) -> None:
     """The run's result, the files it wrote and the commands to run next."""
     import shlex
 
+    from kgrl.experiments.methods import method_of
     from kgrl.experiments.run_dir import RunDir
 
     run = RunDir(run_dir)
@@ -489,7 +493,7 @@ def _print_finish(run_dir: Any, result: Any) -> None:
         print(f"{'wrote' if i == 0 else '':<5} {path}    # {what}")
     where = shlex.quote(str(run_dir))
     print(f"next: kgrl eval {where}    # evaluate again; --env or --knowledge to change them")
-    if run.read_config().method == "kgrl":
+    if method_of(run.read_config()).attends:  # explain shows the attention's weights
         print(f"      kgrl explain {where}    # which knowledge the agent follows over one episode")
 
 

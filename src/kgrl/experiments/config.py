@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+from collections.abc import Callable, Collection, Mapping
 from fnmatch import fnmatch
 from importlib import resources
 from pathlib import Path
@@ -11,13 +12,14 @@ from typing import Any
 
 import yaml
 
+from kgrl.algos import SB3_ALGORITHMS
 from kgrl.algos.base import DEFAULT_BC_COEF
+from kgrl.envs import EnvSpec
 from kgrl.errors import ConfigError
+from kgrl.experiments.methods import METHODS, find_method, method_of, methods_help
 from kgrl.policies.sac import ENTROPY_OF
 
-ALGOS = ("ppo", "a2c", "sac")
-METHODS = ("kgrl", "rl", "bc", "rl+bc", "a2t", "kogun")
-DISCRETE_ONLY_METHODS = ("a2t", "kogun")  # the authors' fusion baselines: PPO or A2C on discrete actions
+ALGOS = tuple(SB3_ALGORITHMS)
 DEFAULT_ENV = "MiniGrid-DoorKey-5x5-v0"  # what `kgrl train` trains with no --env (its preset: PPO-KGRL, 3 rules)
 # A profile other than kgrl's is presets/<name>.yml on top of the presets (docs/differences.md); by name, what it is.
 PROFILES = {
@@ -44,9 +46,8 @@ class RunConfig:
     method: str = dataclasses.field(
         default="kgrl",
         metadata={
-            "help": "kgrl (attend over the knowledge), rl, bc (the knowledge alone), rl+bc (RL with behaviour "
-            "cloning), a2t or kogun (the authors' fusion baselines)",
-            "choices": METHODS,
+            "help": methods_help(),
+            "choices": METHODS,  # the table itself: a method added to it is a choice too
         },
     )
     knowledge: list[str] = dataclasses.field(
@@ -219,79 +220,98 @@ class RunConfig:
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
+    def env_spec(self, env_id: str | None = None) -> EnvSpec:
+        """The env the run trains on (or ``env_id`` with the run's env settings)."""
+        return EnvSpec(
+            env_id or self.env, view_size=self.view_size, goal_scale=self.goal_scale, time_feature=self.time_feature
+        )
+
     @classmethod
-    def from_dict(cls, data: dict[str, Any], where: str = "config") -> RunConfig:
+    def from_dict(
+        cls, data: dict[str, Any], where: str = "config", named: Mapping[str, str] | None = None
+    ) -> RunConfig:
+        """The config of ``data``, validated (``where`` and ``named`` as :meth:`validate`'s)."""
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
             raise ConfigError(f"{where}: unknown key(s) {', '.join(unknown)}; known keys: {', '.join(sorted(known))}")
         cfg = cls(**copy.deepcopy(data))
-        cfg.validate(where)
+        cfg.validate(where, named)
         return cfg
 
-    def validate(self, where: str = "config") -> None:
+    def validate(self, where: str = "config", named: Mapping[str, str] | None = None) -> None:
+        """Raise :class:`ConfigError` for a setting out of range or one that does not fit the others. A
+        message names a setting as ``named`` has it (``{"method": "--method"}`` where the user typed the
+        flag), else as the key in ``where`` (the config file, or the preset)."""
+        said = settings_said(where, named)
         if self.algo not in ALGOS:
-            raise ConfigError(f"{where}: algo must be one of {', '.join(ALGOS)}, got '{self.algo}'")
+            raise ConfigError(f"{said('algo')} must be one of {', '.join(ALGOS)}, got '{self.algo}'")
         if self.profile not in PROFILES:
-            raise ConfigError(f"{where}: profile must be one of {', '.join(PROFILES)}, got '{self.profile}'")
+            raise ConfigError(f"{said('profile')} must be one of {', '.join(PROFILES)}, got '{self.profile}'")
         if self.ppo_semantics not in PPO_SEMANTICS:
             raise ConfigError(
-                f"{where}: ppo_semantics must be one of {', '.join(PPO_SEMANTICS)}, got '{self.ppo_semantics}'"
+                f"{said('ppo_semantics')} must be one of {', '.join(PPO_SEMANTICS)}, got '{self.ppo_semantics}'"
             )
         if self.ppo_semantics != "sb3" and self.algo != "ppo":
-            raise ConfigError(f"{where}: ppo_semantics {self.ppo_semantics} is PPO's update; it needs algo ppo")
-        if self.method not in METHODS:
-            raise ConfigError(f"{where}: method must be one of {', '.join(METHODS)}, got '{self.method}'")
+            raise ConfigError(
+                f"{said('ppo_semantics')} {self.ppo_semantics} is PPO's update; it needs algo ppo (--algo ppo)"
+            )
+        method = find_method(self.method)
+        if method is None:
+            raise ConfigError(f"{said('method')} must be one of {', '.join(METHODS)}, got '{self.method}'")
         positive = (
             *("n_envs", "eval_episodes", "eval_curve_episodes", "keep_checkpoints", "demo_steps", "demo_batch_size"),
-        )
-        for name in positive + (() if self.method == "bc" else ("timesteps",)):  # bc trains nothing
+        )  # and timesteps, for a method that trains (Method.validate)
+        for name in positive:
             if int(getattr(self, name)) <= 0:
-                raise ConfigError(f"{where}: {name} must be > 0, got {getattr(self, name)}")
-        if self.method in ("bc", "rl+bc", *DISCRETE_ONLY_METHODS) and not self.knowledge:
-            raise ConfigError(f"{where}: method {self.method} needs knowledge; give --knowledge NAME,...")
+                raise ConfigError(f"{said(name)} must be > 0, got {getattr(self, name)}")
         if self.bc_coef < 0:
-            raise ConfigError(f"{where}: bc_coef must be >= 0, got {self.bc_coef}")
-        if self.method in DISCRETE_ONLY_METHODS and self.algo == "sac":
-            raise ConfigError(
-                f"{where}: method {self.method} is built on PPO or A2C (discrete actions, as the authors' code); "
-                "use --algo ppo or a2c"
-            )
+            raise ConfigError(f"{said('bc_coef')} must be >= 0, got {self.bc_coef}")
         if self.eval_every < 0:
-            raise ConfigError(f"{where}: eval_every must be >= 0 got {self.eval_every}")
-        if self.checkpoint_freq < 0 or self.checkpoint_minutes < 0:
-            raise ConfigError(f"{where}: checkpoint_freq and checkpoint_minutes must be >= 0")
+            raise ConfigError(f"{said('eval_every')} must be >= 0, got {self.eval_every}")
+        for name in ("checkpoint_freq", "checkpoint_minutes"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{said(name)} must be >= 0, got {getattr(self, name)}")
         if self.inner_sac and self.algo != "sac":
-            raise ConfigError(f"{where}: inner_sac trains SAC-KGRL's inner policy; it needs algo sac, not {self.algo}")
-        for name in ("compile", "train_threads"):
-            if getattr(self, name) and not (self.algo == "ppo" and self.method == "kgrl"):
-                raise ConfigError(
-                    f"{where}: {name} is an option of PPO-KGRL's algorithm (kgrl.algos.KGRLPPO); it needs algo ppo "
-                    f"and method kgrl, not {self.algo} {self.method}"
-                )
+            raise ConfigError(f"{said('inner_sac')} trains SAC-KGRL's inner policy; it needs algo sac, not {self.algo}")
         if self.train_threads < 0:
-            raise ConfigError(f"{where}: train_threads must be >= 0, got {self.train_threads}")
+            raise ConfigError(f"{said('train_threads')} must be >= 0, got {self.train_threads}")
         if self.entropy_of not in ENTROPY_OF:
-            raise ConfigError(f"{where}: entropy_of must be one of {', '.join(ENTROPY_OF)}, got '{self.entropy_of}'")
+            raise ConfigError(f"{said('entropy_of')} must be one of {', '.join(ENTROPY_OF)}, got '{self.entropy_of}'")
         if not 0.0 <= self.handover < 0.5:
-            raise ConfigError(f"{where}: handover is a fraction of episodes in [0, 0.5), got {self.handover}")
+            raise ConfigError(f"{said('handover')} is a fraction of episodes in [0, 0.5), got {self.handover}")
         if not isinstance(self.knowledge, list):
-            raise ConfigError(f"{where}: knowledge must be a list of names, got {self.knowledge!r}")
+            raise ConfigError(f"{said('knowledge')} must be a list of names, got {self.knowledge!r}")
         if not isinstance(self.regulations, list):
-            raise ConfigError(f"{where}: regulations must be a list of names, got {self.regulations!r}")
-        if self.regulations and (self.method != "kgrl" or self.algo == "sac"):
-            raise ConfigError(
-                f"{where}: regulations act on the KGRL policy's discrete actions; they need method kgrl and algo ppo "
-                f"or a2c, not {self.algo} {self.method}"
-            )
+            raise ConfigError(f"{said('regulations')} must be a list of names, got {self.regulations!r}")
+        method.validate(self, said)
+
+
+def flag(name: str) -> str:
+    """The command-line flag of setting ``name`` (``kgrl train --NAME``)."""
+    return "--" + name.replace("_", "-")
+
+
+def settings_said(where: str, named: Mapping[str, str] | None = None) -> Callable[[str], str]:
+    """How an error message opens on setting ``name``: as ``named`` names it, else ``WHERE: name``."""
+    named = named or {}
+    return lambda name: named.get(name, f"{where}: {name}")
+
+
+def settings_named(
+    file_keys: Collection[str], config_file: Any, overrides: Collection[str], flags: Collection[str]
+) -> dict[str, str]:
+    """How messages name each setting by where its value came from: ``FILE: name`` for a key of the config
+    file, ``name`` for an override given in code, ``--name`` for a flag the user typed (later wins)."""
+    named = {k: f"{config_file}: {k}" for k in file_keys}
+    named.update({k: k for k in overrides})
+    named.update({k: flag(k) for k in flags})
+    return named
 
 
 def method_label(cfg: RunConfig) -> str:
     """The method as the paper names it: PPO, PPO-KGRL, PPO-BC, SAC-BC, BC, PPO-A2T, ..."""
-    if cfg.method == "bc":
-        return "BC"
-    suffix = {"rl": "", "rl+bc": "-BC"}.get(cfg.method, f"-{cfg.method.upper()}")
-    return cfg.algo.upper() + suffix.replace("-KOGUN", "-KoGuN")
+    return method_of(cfg).label(cfg.algo)
 
 
 def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
@@ -350,11 +370,17 @@ def resolve_config(
     config_file: str | Path | None = None,
     overrides: dict[str, Any] | None = None,
     base: dict[str, Any] | None = None,
+    flags: Collection[str] = (),
 ) -> RunConfig:
     """Preset (by algo and env) <- ``base`` (another run's settings) <- config file <- overrides (flags);
-    later wins."""
-    file_data = _deep_merge(base or {}, read_yaml(config_file) if config_file else {})
+    later wins. ``flags``: the settings the user typed as command-line flags (``algo`` for ``--algo``, ...),
+    so that an error about one names the flag."""
+    from_file = read_yaml(config_file) if config_file else {}
+    file_data = _deep_merge(base or {}, from_file)
     overrides = {k: v for k, v in (overrides or {}).items() if v is not None}
+    where = str(config_file or "preset")
+    named = settings_named(from_file, config_file, overrides, flags)
+    said = settings_said(where, named)
     env_id = env or overrides.get("env") or file_data.get("env") or RunConfig.env
     algo_name = algo or overrides.get("algo") or file_data.get("algo") or RunConfig.algo
     profile = overrides.get("profile") or file_data.get("profile") or RunConfig.profile
@@ -364,31 +390,37 @@ def resolve_config(
             f"the run to start from was trained under profile {base.get('profile', RunConfig.profile)}, not "
             f"{profile}; start a new run for profile {profile}, or keep the run's profile"
         )
+    if algo_name not in ALGOS:
+        raise ConfigError(f"{said('algo')} must be one of {', '.join(ALGOS)}, got '{algo_name}'")
+    if profile not in PROFILES:
+        raise ConfigError(f"{said('profile')} must be one of {', '.join(PROFILES)}, got '{profile}'")
     merged = _deep_merge(preset(algo_name, env_id, profile), file_data)
     merged = _deep_merge(merged, overrides)
     merged["env"], merged["algo"] = env_id, algo_name
-    if merged.get("method") == "rl":
+    method = find_method(merged.get("method"))  # None for a name the table lacks: validation says so below
+    if method is not None and not method.uses_knowledge:
         merged["knowledge"] = []
     if merged.get("with_source_knowledge") and merged.get("knowledge"):
         from kgrl.knowledge.resolve import with_source_knowledge
 
         merged["knowledge"] = with_source_knowledge(merged["knowledge"])
-    if merged.get("method") != "kgrl" or not merged.get("knowledge"):
+    if method is None or not method.inner_sac or not merged.get("knowledge"):
         # SAC-KGRL's own, where it attends over knowledge: without any, the mixture is the inner policy alone,
         # which SAC's own actor step already trains.
         merged["inner_sac"] = False
     if not merged.get("inner_sac"):
         # inner_sac's own settings: one given explicitly is refused, the preset's is turned off.
+        owners = ", ".join(f"method {m.name}" for m in METHODS.values() if m.inner_sac)
         for key, off, what in (
             ("handover", 0.0, "measures and trains the inner policy apart"),
             ("shared_temperature", False, "gives SAC the inner step's temperature"),
         ):
             if (key in overrides or key in file_data) and merged.get(key):
                 raise ConfigError(
-                    f"{key} {merged[key]} {what}: it needs inner_sac "
-                    "(method kgrl, algo sac, at least one knowledge, --inner-sac)"
+                    f"{said(key)} {merged[key]} {what}: it needs inner_sac "
+                    f"({owners}, algo sac, at least one knowledge, --inner-sac)"
                 )
             merged[key] = off
-    if merged.get("method") == "bc":
+    if method is not None and not method.trains:
         merged["timesteps"] = 0  # the knowledge acts; nothing is trained
-    return RunConfig.from_dict(merged, where=str(config_file or "preset"))
+    return RunConfig.from_dict(merged, where=where, named=named)

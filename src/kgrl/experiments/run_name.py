@@ -12,6 +12,7 @@ import re
 from pathlib import Path
 
 from kgrl.experiments.config import RunConfig, preset
+from kgrl.experiments.methods import method_of
 from kgrl.knowledge.learned import ARTIFACT_SUFFIX
 
 NAME_PART_MAX = 40  # characters of a knowledge or regulation set in a default run directory's name
@@ -35,7 +36,8 @@ def default_suffix(cfg: RunConfig) -> str:
     ``_PROFILE`` (not kgrl), ``_k-NAMES`` (knowledge other than the preset's; method rl has none) and
     ``_r-NAMES`` (regulations). The default run, the preset's knowledge under profile kgrl, adds nothing."""
     suffix = "" if cfg.profile == "kgrl" else f"_{cfg.profile}"
-    if cfg.method != "rl" and list(cfg.knowledge) != list(preset(cfg.algo, cfg.env, cfg.profile).get("knowledge", [])):
+    preset_knowledge = list(preset(cfg.algo, cfg.env, cfg.profile).get("knowledge", []))
+    if method_of(cfg).uses_knowledge and list(cfg.knowledge) != preset_knowledge:
         suffix += f"_k-{names_part(list(cfg.knowledge))}"
     if cfg.regulations:
         suffix += f"_r-{names_part(list(cfg.regulations))}"

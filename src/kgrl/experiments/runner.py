@@ -43,9 +43,9 @@ from kgrl.experiments.build import (
     algo_kwargs_for,
     build_model,
     check_knowledge_fits,
-    demo_kwargs,
     env_spec,
     eval_deterministic,
+    resume_kwargs,
     set_threads,
 )
 from kgrl.experiments.checkpoints import (
@@ -68,6 +68,7 @@ from kgrl.experiments.checkpoints import (
 )
 from kgrl.experiments.config import RunConfig
 from kgrl.experiments.inspect import evaluate_model
+from kgrl.experiments.methods import method_of
 from kgrl.experiments.run_dir import FINAL_EVAL, RunDir, as_run_dir
 from kgrl.experiments.run_log import csv_rows, run_logger
 from kgrl.loading import load
@@ -172,7 +173,7 @@ def check_free(run: RunDir, overwrite: bool) -> None:
 def init_model(cfg: RunConfig, init: RunDir, env: Any) -> BaseAlgorithm:
     """The agent of run ``init``, with ``cfg``'s knowledge set and seed, to train on ``env`` (``--init``)."""
     init_cfg = init.read_config()
-    if init_cfg.algo != cfg.algo or init_cfg.method != cfg.method:
+    if init_cfg.algo != cfg.algo or method_of(init_cfg) is not method_of(cfg):
         raise ConfigError(
             f"--init {init} is a {init_cfg.algo}-{init_cfg.method} run; this run is {cfg.algo}-{cfg.method}: "
             "give the same --algo and --method"
@@ -185,7 +186,8 @@ def init_model(cfg: RunConfig, init: RunDir, env: Any) -> BaseAlgorithm:
             f"--init {init}: the network is the init run's, so policy_kwargs cannot change ({', '.join(changed)}); "
             "leave them as they were, or train a new agent"
         )
-    knowledge = cfg.knowledge if cfg.method == "kgrl" else None
+    # Only a policy that attends over its knowledge by name takes another set; the others keep their own.
+    knowledge = cfg.knowledge if method_of(cfg).attends else None
     algo_kwargs = algo_kwargs_for(cfg, env)
     try:
         # The new run's training settings (learning rate, rollout length, ...) replace the saved ones.
@@ -275,7 +277,7 @@ def _restore(cfg: RunConfig, run: RunDir, ckpt: Checkpoint) -> tuple[BaseAlgorit
     check_model(ckpt)  # SB3 cloudpickles some of the model: the same checks as env.pkl's, before it loads
     try:
         # force_reset=False keeps the observation the run stopped at (SB3 would reset the env on load).
-        model = load(ckpt.model, cfg.algo, env=env, device=cfg.device, force_reset=not env_state, **demo_kwargs(cfg))
+        model = load(ckpt.model, cfg.algo, env=env, device=cfg.device, force_reset=not env_state, **resume_kwargs(cfg))
     except (ImportError, AttributeError) as e:  # a class its pickle names is not here: other package versions
         _close_quietly(env)
         raise incompatible(ckpt, ckpt.model.name, e) from e

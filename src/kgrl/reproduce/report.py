@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from kgrl.errors import ConfigError
+from kgrl.experiments.methods import find_method
 from kgrl.experiments.run_dir import FINAL_EVAL, RunDir
 from kgrl.reproduce.sweep import SWEEPS, UNFINISHED, sweep_eval_stem
 
@@ -200,6 +201,12 @@ def tables_md(sweep: Sweep) -> list[str]:
     return lines
 
 
+def trains(method: Any) -> bool:
+    """Whether a run of ``method`` trains (a method the table lacks counts as one that does)."""
+    spec = find_method(method)
+    return spec is None or spec.trains
+
+
 def frames_to_threshold_md(sweep: Sweep) -> list[str]:
     from kgrl.reproduce.spec import EXPERIMENTS
 
@@ -236,7 +243,7 @@ def frames_to_threshold_md(sweep: Sweep) -> list[str]:
                 final = read_eval(sweep.run_dir(t), "final")
                 if final is not None:
                     finals.append(metric_of(final, sweep.metric))
-                if t["overrides"].get("method") == "bc" or not curve:
+                if not trains(t["overrides"].get("method")) or not curve:
                     hit = None if final is None or finals[-1] < sweep.threshold else 0
                 # A run still training has its first crossing if it made one; if not, it is undecided, not
                 # "never" (a later evaluation may reach the threshold).

@@ -40,12 +40,15 @@ import re
 from fnmatch import fnmatch
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import yaml
 
 from kgrl.budget import cap_episodes, cap_frames, cap_seeds, max_frames
 from kgrl.errors import ConfigError
+
+if TYPE_CHECKING:
+    from kgrl.experiments.methods import Method
 
 EXPERIMENTS = ("fig3", "table1", "fig5", "fig6", "fig7", "table2", "table3")
 METRICS = ("return", "success")
@@ -186,6 +189,7 @@ def _check(exp: Experiment) -> None:
     if exp.metric not in METRICS:
         raise ConfigError(f"{exp.source}: metric must be one of {', '.join(METRICS)}, got '{exp.metric}'")
     for c in exp.cells:
+        cell_method(c, exp.source)
         for dep in c.deps:
             if dep not in ids:
                 raise ConfigError(f"{exp.source}: cell {c.id} reads knowledge '{REF}{dep}', but no cell has id '{dep}'")
@@ -238,11 +242,20 @@ def short_env(env: str) -> str:
     return re.sub(r"-v\d+$", "", env.removeprefix("MiniGrid-"))
 
 
-def default_label(cell: Cell) -> str:
-    from kgrl.experiments.config import RunConfig, method_label
+def cell_method(cell: Cell, where: str = "") -> Method:
+    """The spec of ``cell``'s method, from the method table."""
+    from kgrl.experiments.methods import METHODS, find_method
 
-    algo = cell.algo or default_algo(cell.env)
-    return method_label(RunConfig(env=cell.env, algo=algo, method=cell.method, knowledge=["x"]))
+    method = find_method(cell.method)
+    if method is None:
+        raise ConfigError(
+            f"{where or 'experiment'}: cell {cell.id}: method must be one of {', '.join(METHODS)}, got '{cell.method}'"
+        )
+    return method
+
+
+def default_label(cell: Cell) -> str:
+    return cell_method(cell).label(cell.algo or default_algo(cell.env))
 
 
 def scale_frames(frames: int, budget_scale: float) -> int:
@@ -268,7 +281,7 @@ def cell_training(exp: Experiment, cell: Cell, budget_scale: float, profile: str
         overrides["profile"] = profile
     settings = {**preset(algo, cell.env, profile), **overrides}
     given = cell.timesteps or settings.get("timesteps")
-    timesteps = 0 if cell.method == "bc" else int(given or 0)
+    timesteps = int(given or 0) if cell_method(cell, exp.source).trains else 0
     timesteps = cell_frames(timesteps, budget_scale) if timesteps else 0
     overrides.update(method=cell.method, timesteps=timesteps)
     if cell.knowledge is not None:
