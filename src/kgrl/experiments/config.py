@@ -259,10 +259,9 @@ class RunConfig:
         method = find_method(self.method)
         if method is None:
             raise ConfigError(f"{said('method')} must be one of {', '.join(METHODS)}, got '{self.method}'")
-        positive = (
-            *("n_envs", "eval_episodes", "eval_curve_episodes", "keep_checkpoints", "demo_steps", "demo_batch_size"),
-        )  # and timesteps, for a method that trains (Method.validate)
-        for name in positive:
+        # timesteps too, where the method trains: Method.validate checks it.
+        positive = ("n_envs", "eval_episodes", "eval_curve_episodes", "keep_checkpoints")
+        for name in (*positive, "demo_steps", "demo_batch_size"):
             if int(getattr(self, name)) <= 0:
                 raise ConfigError(f"{said(name)} must be > 0, got {getattr(self, name)}")
         if self.bc_coef < 0:
@@ -273,7 +272,9 @@ class RunConfig:
             if getattr(self, name) < 0:
                 raise ConfigError(f"{said(name)} must be >= 0, got {getattr(self, name)}")
         if self.inner_sac and self.algo != "sac":
-            raise ConfigError(f"{said('inner_sac')} trains SAC-KGRL's inner policy; it needs algo sac, not {self.algo}")
+            raise ConfigError(
+                f"{said('inner_sac')} trains SAC-KGRL's inner policy; it needs algo sac (--algo sac), not {self.algo}"
+            )
         if self.train_threads < 0:
             raise ConfigError(f"{said('train_threads')} must be >= 0, got {self.train_threads}")
         if self.entropy_of not in ENTROPY_OF:

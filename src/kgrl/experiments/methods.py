@@ -161,7 +161,7 @@ class Method:
 
     # --- building -------------------------------------------------------------------------------------------
     def algorithm(self, cfg: Any) -> type[BaseAlgorithm]:
-        """The algorithm class ``cfg`` trains with (a key of :data:`kgrl.algos.ALGORITHMS`' values)."""
+        """The algorithm class ``cfg`` trains with (one of the classes in :data:`kgrl.algos.ALGORITHMS`)."""
         self.check_algo(cfg.algo)
         cls = self.algorithms[cfg.algo]
         if cls is PPO and cfg.ppo_semantics != "sb3":
