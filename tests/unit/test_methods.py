@@ -117,6 +117,14 @@ def test_errors_name_the_flag_typed_or_the_file_key(tmp_path):
         resolve_config(env=DOORKEY, overrides={"eval_every": -1}, flags=["eval_every"])
 
 
+def test_kgrl_train_names_the_flags_typed(capsys):
+    assert main(["train", "--method", "a2t", "--algo", "sac"]) == 2
+    err = capsys.readouterr().err
+    assert "kgrl train: error: --method a2t is built on PPO or A2C" in err and "use --algo ppo or a2c" in err
+    assert main(["train", "--method", "bc", "--knowledge", "none"]) == 2
+    assert "error: --method bc needs knowledge; give --knowledge NAME" in capsys.readouterr().err
+
+
 def test_a_discrete_only_method_refuses_continuous_actions():
     cfg = resolve_config(env=DOORKEY, overrides={"method": "kogun"})
     box = gym.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
