@@ -79,7 +79,7 @@ def batch_variants(head: DiscreteKGRLHead, obs: th.Tensor) -> dict[str, Callable
     b = obs.shape[0]
     latent, inner = th.randn(b, 64), th.randn(b, 7)
     with th.no_grad():
-        klp = head._discrete_probs(obs, head.attention(latent)[1])  # knowledge outputs, given
+        klp = head.discrete_probs(obs, head.attention(latent)[1])  # knowledge outputs, given
     dist = KGRLCategoricalDistribution(7)
     fns: dict[str, Callable[[], Any]] = {k.name: (lambda k=k: k(obs, 7)) for k in RULES}
     fns["3 rules"] = lambda: [k(obs, 7) for k in RULES]

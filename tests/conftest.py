@@ -106,15 +106,14 @@ def placed():
 
 @pytest.fixture(autouse=True)
 def _restore_registries():
-    """Each test leaves the knowledge and Gymnasium registries as it found them (as Gymnasium's own
-    registration tests do): what it registers is gone afterwards, what it replaced is back."""
-    from kgrl.knowledge import registry, regulations
+    """Each test leaves the knowledge registry (regulations included) and Gymnasium's as it found them (as
+    Gymnasium's own registration tests do): what it registers is gone afterwards, what it replaced is back."""
+    from kgrl.knowledge import registry
 
-    knowledge, rules = registry.snapshot(), regulations.snapshot()
+    knowledge = registry.snapshot()
     envs = dict(gym.registry)
     yield
     registry.restore(knowledge)
-    regulations.restore(rules)
     for env_id in set(gym.registry) - set(envs):
         del gym.registry[env_id]
     gym.registry.update(envs)

@@ -11,6 +11,7 @@ import numpy as np
 from stable_baselines3.common.buffers import DictRolloutBuffer, RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
 from kgrl.policies import AttentionPolicy, KnowledgeSetMixin
 
@@ -56,7 +57,9 @@ class AttentionLogger(BaseCallback):
         return True
 
     def _on_rollout_end(self) -> None:
-        buffer = getattr(self.model, "rollout_buffer", None)
+        if not isinstance(self.model, OnPolicyAlgorithm):
+            return
+        buffer = self.model.rollout_buffer
         if isinstance(buffer, DictRolloutBuffer):
             self._record({k: _flat(v) for k, v in buffer.observations.items()})
         elif isinstance(buffer, RolloutBuffer):

@@ -14,8 +14,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from minigrid.minigrid_env import MiniGridEnv
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from kgrl.errors import ConfigError
 from kgrl.policies import AttentionPolicy, KnowledgeSetMixin
@@ -55,11 +56,11 @@ class AttentionTrace:
 
 
 def _minigrid_state(env: Any) -> tuple[Any, int] | None:
-    """What MiniGrid events are read from: what the agent carries and how many doors are open."""
-    grid = getattr(env, "grid", None)
-    if grid is None or not hasattr(env, "carrying"):
+    """What MiniGrid events are read from: what the agent carries and how many doors are open (None for an
+    env that is not MiniGrid's)."""
+    if not isinstance(env, MiniGridEnv):
         return None
-    opened = sum(1 for cell in grid.grid if cell is not None and cell.type == "door" and cell.is_open)
+    opened = sum(1 for cell in env.grid.grid if cell is not None and cell.type == "door" and cell.is_open)
     return env.carrying, opened
 
 
@@ -94,8 +95,12 @@ def attention_trace(
     policy = model.policy
     if not isinstance(policy, AttentionPolicy):
         raise ConfigError("this model has no knowledge attention to explain (it was trained with method 'rl')")
+    # The first env itself, for its events and frames: a DummyVecEnv steps its envs in this process.
+    first_env = env.envs[0] if isinstance(env, DummyVecEnv) else None
+    if frames and first_env is None:
+        raise ConfigError(f"recording frames needs the envs in this process (a DummyVecEnv), not {type(env).__name__}")
+    first = None if first_env is None else first_env.unwrapped
     obs = env.reset()
-    first = env.envs[0].unwrapped if hasattr(env, "envs") else None
     trace = AttentionTrace(weights={}, actions=[], rewards=[])
     for t in range(max_steps):
         for name, w in policy.knowledge_weights(obs).items():
@@ -104,7 +109,7 @@ def attention_trace(
             _, changed = policy.regulation_effect(obs)
             trace.regulated.extend((t, name) for name, c in changed.items() if c[0])
         if frames:
-            trace.frames.append(np.asarray(env.envs[0].render()))  # type: ignore[attr-defined]
+            trace.frames.append(np.asarray(first_env.render()))  # type: ignore[union-attr]
         before = _minigrid_state(first)
         action, _ = model.predict(obs, deterministic=deterministic)
         obs, reward, done, _ = env.step(action)

@@ -167,7 +167,7 @@ def load(
             policy.kgrl.knowledge = sorted(policy.kgrl.knowledge, key=lambda k: position[k.name])  # the set's order
         if knowledge is not None:
             policy.set_knowledge(knowledge)
-        missing = [k.name for k in policy_knowledge(policy) if k.description == "(unbound)"]
+        missing = [k.name for k in policy_knowledge(policy) if not k.bound]
         if missing and not allow_unbound:
             raise KnowledgeNotFoundError(
                 f"model '{path}' uses knowledge {', '.join(missing)} that cannot be found; register or install "

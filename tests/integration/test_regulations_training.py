@@ -15,8 +15,7 @@ from kgrl.cli import main
 from kgrl.envs import make_env
 from kgrl.errors import RegulationNotFoundError
 from kgrl.knowledge import get_knowledge
-from kgrl.knowledge.base import speaks
-from kgrl.knowledge.regulations import unregister_regulation
+from kgrl.knowledge.registry import unregister
 from kgrl.nn.extractors import MiniGridCNN
 from kgrl.policies import KGRLActorCriticPolicy
 from tests.user_knowledge import no_lava_ahead
@@ -75,7 +74,7 @@ def test_a_user_regulation_keeps_every_episode_out_of_lava_and_is_rebound_by_nam
 
     path = tmp_path / "ruled.zip"
     ruled.save(path)
-    unregister_regulation(RULE)
+    unregister(RULE)
     with pytest.raises(RegulationNotFoundError, match=f"regulation '{RULE}' that cannot be found"):
         kgrl.load(path)
     kgrl.regulation(RULE, n_actions=7)(no_lava_ahead)
@@ -93,7 +92,7 @@ def test_abstaining_knowledge_trains_with_cached_outputs_and_save_load_keeps_it(
     model = KGRLPPO(KGRLActorCriticPolicy, env, n_steps=32, batch_size=64, policy_kwargs=kwargs, seed=0)
     model.learn(256)
     obs = env.reset()
-    says = speaks(get_knowledge("get_key_abstain"), get_knowledge("get_key_abstain")(th.as_tensor(obs), 7))
+    says = get_knowledge("get_key_abstain")(th.as_tensor(obs), 7).speaking()
     before = model.policy.knowledge_weights(obs)
     assert (before["get_key_abstain"][~says.numpy()] == 0).all()
     model.save(tmp_path / "abstain.zip")

@@ -13,7 +13,6 @@ from torch.nn import functional as F
 import kgrl
 from kgrl.errors import KnowledgeOutputError
 from kgrl.knowledge import Knowledge, get_knowledge
-from kgrl.knowledge.base import speaks
 from kgrl.knowledge.registry import isolated
 from kgrl.nn.distributions import gaussian_log_prob
 from kgrl.policies import ContinuousKGRLHead, DiscreteKGRLHead, make_head
@@ -109,9 +108,9 @@ def test_the_builtins_abstaining_variants_say_the_same_and_abstain_where_the_pap
     for name in ("get_key", "open_door", "go_to_goal"):
         paper, abstaining = get_knowledge(name), get_knowledge(name + "_abstain")
         assert not paper.abstain and abstaining.abstain
-        th.testing.assert_close(abstaining(obs, 7), paper(obs, 7))
-        assert speaks(paper, paper(empty, 7)).all() and not speaks(abstaining, abstaining(empty, 7)).any()
-    assert speaks(get_knowledge("get_key_abstain"), get_knowledge("get_key_abstain")(obs, 7)).all()
+        th.testing.assert_close(abstaining(obs, 7).values, paper(obs, 7).values)
+        assert paper(empty, 7).speaking().all() and not abstaining(empty, 7).speaking().any()
+    assert get_knowledge("get_key_abstain")(obs, 7).speaking().all()
 
 
 def test_probs_and_gaussian_kinds_mark_abstention_as_documented():
@@ -121,7 +120,7 @@ def test_probs_and_gaussian_kinds_mark_abstention_as_documented():
         def zero_probs(obs):
             return th.tensor([[0.0, 0.0], [0.5, 0.5]])
 
-        assert speaks(zero_probs, zero_probs(th.zeros(2, 1), 2)).tolist() == [False, True]
+        assert zero_probs(th.zeros(2, 1), 2).speaking().tolist() == [False, True]
         paper = kgrl.knowledge("zero_probs_paper", kind="probs", n_actions=2)(zero_probs.fn)
         with pytest.raises(KnowledgeOutputError, match="summing to 0"):
             paper(th.zeros(2, 1), 2)
@@ -130,7 +129,7 @@ def test_probs_and_gaussian_kinds_mark_abstention_as_documented():
             return th.zeros(2, 1), th.zeros(2, 1), th.tensor([True, False])
 
         g = kgrl.knowledge("g_abstain", kind="gaussian", action_dim=1, abstain=True)(triple)
-        assert speaks(g, g(th.zeros(2, 3), 1)).tolist() == [True, False]
+        assert g(th.zeros(2, 3), 1).speaking().tolist() == [True, False]
         with pytest.raises(KnowledgeOutputError, match="abstain=True"):
             kgrl.knowledge("g_paper", kind="gaussian", action_dim=1)(triple)(th.zeros(2, 3), 1)
         bad = kgrl.knowledge("g_bad", kind="gaussian", action_dim=1, abstain=True)(
@@ -201,9 +200,9 @@ def test_fetch_abstaining_rules_speak_where_the_papers_would_act():
     o = th.cat([grip, grip + rel, rel, th.zeros(2, 16)], dim=1)
     obs = {"observation": o, "desired_goal": th.ones(2, 3), "achieved_goal": th.zeros(2, 3)}
     to_goal, to_object = get_knowledge("move_to_goal_abstain"), get_knowledge("move_to_object_abstain")
-    assert to_goal(obs, 4)[2].tolist() == [True, False]
-    assert to_object(obs, 4)[2].tolist() == [False, True]
-    th.testing.assert_close(to_goal(obs, 4)[0], get_knowledge("move_to_goal")(obs, 4)[0])
+    assert to_goal(obs, 4).speaks.tolist() == [True, False]
+    assert to_object(obs, 4).speaks.tolist() == [False, True]
+    th.testing.assert_close(to_goal(obs, 4).mean, get_knowledge("move_to_goal")(obs, 4).mean)
 
 
 def test_a_policys_knowledge_weights_show_an_abstaining_knowledge_at_zero():

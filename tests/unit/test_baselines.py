@@ -19,7 +19,7 @@ from kgrl.envs import make_env
 from kgrl.errors import ConfigError
 from kgrl.experiments.build import build_model, env_spec
 from kgrl.experiments.config import resolve_config
-from kgrl.knowledge.base import Knowledge, as_policy
+from kgrl.knowledge.base import Knowledge
 from kgrl.knowledge.resolve import as_one, combine
 from kgrl.policies.fusion import A2TPolicy, KoGuNPolicy
 
@@ -65,7 +65,7 @@ def test_ppo_bc_loss_equals_a_hand_computation_on_a_batch():
         probs = model.policy.get_distribution(obs).distribution.probs
         loss = float(model.bc_loss(obs, probs))
         # By hand: the rules' masks, the first that suggests anything, as a uniform choice among its actions.
-        masks = [kgrl.get_knowledge(n)(obs, 7).numpy() for n in ("get_key", "open_door", "go_to_goal")]
+        masks = [kgrl.get_knowledge(n)(obs, 7).values.numpy() for n in ("get_key", "open_door", "go_to_goal")]
     p = probs.numpy().astype(np.float64)
     total = 0.0
     suggesting = 0
@@ -133,7 +133,7 @@ def test_bc_trains_nothing_and_acts_as_the_combined_knowledge():
     combined = combine("get_key", "open_door", "go_to_goal")
     assert model.policy.combined is combined
     obs = _obs_batch(model)
-    probs, suggests = as_policy(combined, combined(obs, 7))
+    probs, suggests = combined(obs, 7).as_policy()
     assert suggests.any()
     greedy, _ = model.policy.predict(obs.numpy(), deterministic=True)
     assert th.equal(th.as_tensor(greedy), probs.argmax(dim=-1))  # the first suggested action
@@ -258,7 +258,7 @@ def test_a2t_mixes_logits_and_kogun_feeds_the_actor_only():
         np.testing.assert_allclose(sum(weights.values()), 1.0, rtol=1e-5)
         features, latent = kgrl.policies.core.actor_latent(policy, obs)
         w = th.softmax(policy.attention_net(features), dim=-1)
-        masks = th.stack([kgrl.get_knowledge(n)(obs, 7) for n in ("get_key", "open_door", "go_to_goal")], dim=1)
+        masks = th.stack([kgrl.get_knowledge(n)(obs, 7).values for n in ("get_key", "open_door", "go_to_goal")], dim=1)
         logits = w[:, :1] * policy.action_net(latent) + (w[:, 1:, None] * masks).sum(dim=1)
         th.testing.assert_close(policy.get_distribution(obs).distribution.probs, th.softmax(logits, dim=-1))
     _, kogun = _minigrid("kogun")

@@ -110,7 +110,7 @@ def test_permuting_the_knowledge_set_keeps_the_probabilities(similarity, beta):
 def test_beta_norm_scales_masks_by_the_norms():
     latent, _logits = th.randn(8, 6), th.randn(8, A)
     head = make_head(knowledge=[KNOWLEDGE[0]], beta="norm")
-    lp = head._discrete_probs(latent, head.query_net(latent))
+    lp = head.discrete_probs(latent, head.query_net(latent))
     beta = head.query_net(latent).norm(dim=-1) * head.keys.matrix(["a"]).norm(dim=-1)
     expected = th.softmax(beta[:, None] * th.tensor([1.0, 0, 0, 0, 0]), -1)
     assert th.allclose(lp[:, 0], expected, atol=1e-5)

@@ -60,7 +60,7 @@ def test_rules_match_the_reference(view, dtype):
             "go_to_goal": reference_mask(obs[:, 0] == GOAL, None),
         }
         for name, mask in expected.items():
-            out = get_knowledge(name)(obs, 7)
+            out = get_knowledge(name)(obs, 7).values
             assert out.dtype == th.float32
             assert th.equal(out, mask), name
 
@@ -147,7 +147,7 @@ def test_stacked_softmax_matches_one_per_knowledge(beta):
     ks = [Knowledge(f"m{i}", lambda obs, m=m: m, kind="mask") for i, m in enumerate(masks)]
     head = _head(ks, beta)
     query = th.randn(2, 2)
-    got = head._discrete_probs(th.zeros(2, 4), query)
+    got = head.discrete_probs(th.zeros(2, 4), query)
     scale = [1.0, 1.0]
     if beta == "norm":
         norms = query.norm(dim=-1, keepdim=True) * head.keys.matrix(head.names).norm(dim=-1)
@@ -159,7 +159,7 @@ def test_stacked_softmax_matches_one_per_knowledge(beta):
 def test_mixed_kinds_still_work():
     probs = Knowledge("p", lambda obs: th.tensor([[0.2, 0.3, 0.5]] * obs.shape[0]), kind="probs")
     mask = Knowledge("m", lambda obs: th.tensor([[True, False, False]] * obs.shape[0]), kind="mask")
-    out = _head([probs, mask])._discrete_probs(th.zeros(2, 4), th.randn(2, 2))
+    out = _head([probs, mask]).discrete_probs(th.zeros(2, 4), th.randn(2, 2))
     assert out.shape == (2, 2, 3)
     assert th.allclose(out[:, 0], th.tensor([0.2, 0.3, 0.5]))
     assert th.allclose(out[:, 1], F.softmax(th.tensor([1.0, 0.0, 0.0]), dim=-1))

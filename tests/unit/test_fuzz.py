@@ -16,8 +16,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from kgrl.errors import KnowledgeOutputError
-from kgrl.knowledge import Knowledge
+from kgrl.errors import KnowledgeOutputError, RegulationError
+from kgrl.knowledge import AllowedOutput, DiscreteOutput, GaussianOutput, Knowledge, Regulation
 from kgrl.knowledge.base import validate_output
 from kgrl.knowledge.minigrid import get_key, go_to_goal, open_door
 from kgrl.nn.distributions import KGRLCategoricalDistribution, KGRLSquashedMixtureDistribution
@@ -107,7 +107,7 @@ def test_kgrl_head_on_random_minigrid_views(images, beta, temperature):
         d = head.distribution(obs, latent, th.randn(obs.shape[0], 7))
     th.testing.assert_close(d.probs.sum(-1), th.ones(obs.shape[0]), rtol=0, atol=1e-5)
     assert bool((d.probs >= 0).all()) and bool(th.isfinite(d.log_probs).all())
-    for masks in (get_key(obs, 7), open_door(obs, 7), go_to_goal(obs, 7)):
+    for masks in (get_key(obs, 7).values, open_door(obs, 7).values, go_to_goal(obs, 7).values):
         assert masks.dtype == th.float32 and set(masks.unique().tolist()) <= {0.0, 1.0}
 
 
@@ -128,18 +128,28 @@ outputs = st.one_of(
 
 
 @FUZZ
-@given(outputs, st.sampled_from(["mask", "probs", "gaussian"]))
+@given(outputs, st.sampled_from(["mask", "probs", "gaussian", "regulation"]))
 def test_any_knowledge_output_is_valid_or_a_knowledge_output_error(out, kind):
-    k = Knowledge("fuzzed", lambda obs: out, kind=kind)
+    if kind == "regulation":
+        k: Knowledge = Regulation("fuzzed", lambda obs: out)
+    else:
+        k = Knowledge("fuzzed", lambda obs: out, kind=kind)
     try:
         checked = validate_output(k, out, 4, 3)
-    except KnowledgeOutputError as e:
-        assert "knowledge 'fuzzed'" in str(e)
+    except (KnowledgeOutputError, RegulationError) as e:
+        assert isinstance(e, RegulationError if kind == "regulation" else KnowledgeOutputError)
+        assert f"{'regulation' if kind == 'regulation' else 'knowledge'} 'fuzzed'" in str(e)
         return
     if kind == "gaussian":
-        mean, log_std = checked
+        assert isinstance(checked, GaussianOutput)
+        mean, log_std = checked.mean, checked.log_std
         assert mean.shape == (4, 3) and bool(th.isfinite(mean).all()) and bool(th.isfinite(log_std).all())
+    elif kind == "regulation":
+        assert isinstance(checked, AllowedOutput)
+        assert checked.allowed.shape == (4, 3) and checked.allowed.dtype == th.bool
     else:
+        assert isinstance(checked, DiscreteOutput)
+        checked = checked.values
         assert checked.shape == (4, 3) and th.is_floating_point(checked)
         assert bool(th.isfinite(checked).all()) and bool((checked >= 0).all())
         if kind == "mask":

@@ -13,7 +13,16 @@ import torch as th
 
 import kgrl
 from kgrl.errors import KnowledgeNotFoundError, KnowledgeOutputError, KnowledgeSpaceError
-from kgrl.knowledge import Knowledge, combine, get_knowledge, resolve, unbound
+from kgrl.knowledge import (
+    GaussianOutput,
+    Knowledge,
+    MaskOutput,
+    ProbsOutput,
+    combine,
+    get_knowledge,
+    resolve,
+    unbound,
+)
 
 OBS = th.zeros(4, 3)
 
@@ -47,11 +56,12 @@ def test_invalid_outputs_raise_an_error_naming_the_knowledge(value, kind, messag
 
 
 def test_valid_outputs_pass_and_masks_become_float():
-    assert returning(th.ones(4, 3) / 3)(OBS, 3).shape == (4, 3)
+    probs = returning(th.ones(4, 3) / 3)(OBS, 3)
+    assert isinstance(probs, ProbsOutput) and probs.values.shape == (4, 3)
     mask = returning(th.tensor([[True, False, False]] * 4), "mask")(OBS, 3)
-    assert mask.dtype == th.float32 and mask[0].tolist() == [1, 0, 0]
-    _mean, log_std = returning((th.zeros(4, 3), th.tensor(-1.0)), "gaussian")(OBS, 3)
-    assert log_std.shape == ()
+    assert isinstance(mask, MaskOutput) and mask.values.dtype == th.float32 and mask.values[0].tolist() == [1, 0, 0]
+    gaussian = returning((th.zeros(4, 3), th.tensor(-1.0)), "gaussian")(OBS, 3)
+    assert isinstance(gaussian, GaussianOutput) and gaussian.log_std.shape == () and gaussian.speaks is None
 
 
 def test_action_space_checks():
@@ -137,13 +147,13 @@ def test_unbound_knowledge_raises_when_called():
 def test_combine_first_and_union():
     a = returning(th.tensor([[1.0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0]]), "mask", "ka")
     b = returning(th.tensor([[0.0, 1, 0], [0, 1, 1], [0, 0, 0], [0, 0, 1]]), "mask", "kb")
-    first = combine(a, b)(OBS, 3)
+    first = combine(a, b)(OBS, 3).values
     assert first.tolist() == [[1, 0, 0], [0, 1, 1], [0, 0, 0], [0, 0, 1]]
     union = combine(a, b, mode="union", name="ab")
     assert union.name == "ab"
-    assert union(OBS, 3).tolist() == [[1, 1, 0], [0, 1, 1], [0, 0, 0], [0, 0, 1]]
+    assert union(OBS, 3).values.tolist() == [[1, 1, 0], [0, 1, 1], [0, 0, 0], [0, 0, 1]]
     p = returning(th.tensor([[0.2, 0.3, 0.5]] * 4), "probs", "kp")
-    mixed = combine(a, p)(OBS, 3)  # masks become probabilities; first suggestion wins
+    mixed = combine(a, p)(OBS, 3).values  # masks become probabilities; first suggestion wins
     assert th.allclose(mixed[0], th.tensor([1.0, 0, 0])) and th.allclose(mixed[1], th.tensor([0.2, 0.3, 0.5]))
     with pytest.raises(ValueError, match="masks only"):
         combine(a, p, mode="union")
@@ -166,10 +176,10 @@ def test_combined_knowledge_is_registered_and_its_default_name_resolves():
     assert "get_key+open_door+go_to_goal" not in [k.name for k in kgrl.list_knowledge()]  # not registered
     parsed = get_knowledge("get_key+open_door+go_to_goal")
     assert parsed.name == "get_key+open_door+go_to_goal" and parsed.kind == "mask"
-    assert th.equal(parsed(obs, 7), combine(*rules)(obs, 7))
+    assert th.equal(parsed(obs, 7).values, combine(*rules)(obs, 7).values)
     either = get_knowledge("get_key|go_to_goal")
-    expected = th.maximum(get_knowledge("get_key")(obs, 7), get_knowledge("go_to_goal")(obs, 7))
-    assert th.equal(either(obs, 7), expected)
+    expected = th.maximum(get_knowledge("get_key")(obs, 7).values, get_knowledge("go_to_goal")(obs, 7).values)
+    assert th.equal(either(obs, 7).values, expected)
     with pytest.raises(KnowledgeNotFoundError, match=r"combination of get_key, nope, but unknown knowledge 'nope'"):
         get_knowledge("get_key+nope")
 
@@ -192,11 +202,11 @@ def test_a_group_runs_once_per_batch_for_all_its_members():
     obs = th.tensor([[0.0, 0.0, 0.1, 0.0], [0.0, 0.0, -0.2, 0.0]])
     outs = evaluate_knowledge([away, towards], obs, 2)
     assert len(calls) == 1  # one call for both members
-    assert outs[1].tolist() == [[0.0, 1.0], [1.0, 0.0]] and outs[0].tolist() == [[1.0, 0.0], [0.0, 1.0]]
-    assert th.equal(towards(obs, 2), outs[1]) and len(calls) == 2  # alone, a member runs the group itself
+    assert outs[1].values.tolist() == [[0.0, 1.0], [1.0, 0.0]] and outs[0].values.tolist() == [[1.0, 0.0], [0.0, 1.0]]
+    assert th.equal(towards(obs, 2).values, outs[1].values) and len(calls) == 2  # alone, a member runs the group itself
     # Nothing is kept between calls: a changed batch gets fresh outputs.
     obs[0, 2] = -1.0
-    assert evaluate_knowledge([towards], obs, 2)[0].tolist() == [[1.0, 0.0], [1.0, 0.0]]
+    assert evaluate_knowledge([towards], obs, 2)[0].values.tolist() == [[1.0, 0.0], [1.0, 0.0]]
     # Each member's output is validated as any knowledge's, and a group must give one per member.
     bad, _ = kgrl.knowledge_group("bad_group", lambda o: th.full((2, o.shape[0], 2), 0.5), ["b1", "b2"], kind="mask")
     with pytest.raises(KnowledgeOutputError, match=r"knowledge 'b1' returned a mask value 0\.5"):
@@ -219,7 +229,7 @@ def test_nested_combinations_keep_their_meaning_by_name():
     registry.unregister(nested.name)
     registry.unregister("test_na|test_nb")
     again = get_knowledge(nested.name)  # as a fresh process would build it from the name
-    assert th.equal(again(OBS, 3), nested(OBS, 3)) and again(OBS, 3)[0].tolist() == [1.0, 0.0, 0.0]
+    assert th.equal(again(OBS, 3).values, nested(OBS, 3).values) and again(OBS, 3).values[0].tolist() == [1.0, 0, 0]
     assert combine("test_na", "test_nc") is combine("test_na", "test_nc")  # recipes compare by names
     with pytest.raises(KnowledgeNotFoundError, match=r"mixes '\+' and '\|' at one level"):
         get_knowledge("test_na|test_nb+test_nc")
@@ -305,7 +315,8 @@ def test_the_pendulum_controller_swings_up_and_holds_and_names_a_wrong_observati
     obs, _ = env.reset(seed=0)
     total = np.zeros(4)
     for _ in range(200):
-        mean, log_std = k(th.as_tensor(obs))
+        out = k(th.as_tensor(obs))
+        mean, log_std = out.mean, out.log_std
         obs, reward, *_ = env.step(mean.numpy())
         total += reward
     env.close()
@@ -325,7 +336,8 @@ def test_the_lunar_lander_controller_lands_and_names_a_wrong_observation():
     obs, _ = env.reset(seed=0)
     total, done = np.zeros(4), np.zeros(4, dtype=bool)
     while not done.all():
-        mean, log_std = k(th.as_tensor(obs))
+        out = k(th.as_tensor(obs))
+        mean, log_std = out.mean, out.log_std
         obs, reward, terminated, truncated, _ = env.step(mean.numpy())
         total += np.where(done, 0.0, reward)
         done |= terminated | truncated

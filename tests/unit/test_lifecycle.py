@@ -47,7 +47,7 @@ def test_an_exported_agent_gives_its_own_inner_action_probabilities_exactly(sour
     with th.no_grad():
         latent_pi, _ = model.policy._pi_inputs(obs)
         inner = F.softmax(model.policy.action_net(latent_pi), dim=-1)
-    assert th.equal(k(obs, 7), inner)  # bit for bit: the same layers on the same input
+    assert th.equal(k(obs, 7).values, inner)  # bit for bit: the same layers on the same input
 
 
 def _doorkey_obs() -> np.ndarray:
@@ -115,7 +115,8 @@ def test_a_continuous_artifact_gives_the_inner_gaussian(tmp_path):
     path = save_artifact(export_agent(model, "reach"), tmp_path / "reach.kgrl")
     k = artifact_knowledge(str(path))
     obs, _ = model.policy.obs_to_tensor(model.get_env().reset())
-    mean, log_std = k(obs, 4)
+    out = k(obs, 4)
+    mean, log_std = out.mean, out.log_std
     with th.no_grad():
         inner_mean, inner_log_std = model.actor.inner_params(obs)
     th.testing.assert_close(log_std, inner_log_std, rtol=0, atol=0)
@@ -168,7 +169,7 @@ def test_without_the_inner_policy_the_weights_renormalise_over_the_knowledge(sou
     for name in ABC:
         np.testing.assert_allclose(without[name], with_inner[name] / (1 - with_inner["inner"]), rtol=1e-5)
     t, _ = model.policy.obs_to_tensor(obs)
-    rules = th.stack([kgrl.get_knowledge(n)(t, 7) for n in ABC], dim=1)
+    rules = th.stack([kgrl.get_knowledge(n)(t, 7).values for n in ABC], dim=1)
     beta = "norm"  # the preset's: pi_g = softmax(|u||k_g| * mask)
     assert model.policy.kgrl.beta == beta
     with th.no_grad():
@@ -228,7 +229,7 @@ def test_adding_or_removing_knowledge_changes_only_the_components_named(source):
         with th.no_grad():
             _, kq = model.policy._pi_inputs(obs)
             _, query = head.attention(kq)
-            return dict(zip(head.names, head._discrete_probs(obs, query).unbind(1)))
+            return dict(zip(head.names, head.discrete_probs(obs, query).unbind(1)))
 
     before = components()
     model.policy.set_knowledge(["go_to_goal", "get_key"])  # open_door removed, the others reordered

@@ -72,7 +72,7 @@ def test_rule_on_real_state(placed, rule, objects, agent, agent_dir, expected):
     assert collected.dtype == th.uint8 and collected.shape == (1, 3, 7, 7)
     k = get_knowledge(rule)
     for obs in (collected, from_buffer):
-        mask = k(obs, 7)
+        mask = k(obs, 7).values
         assert set(th.nonzero(mask[0]).flatten().tolist()) == expected
 
 
@@ -81,16 +81,16 @@ def test_carried_key_is_not_a_target(placed):
     env_id = placed(objects=[("door", (4, 4), "locked")], carrying="key")
     obs, _ = pipeline_observations(env_id)
     assert obs[0, 0, 3, 6] == 5  # the key is drawn where the agent stands
-    assert get_knowledge("get_key")(obs, 7).sum() == 0
-    assert set(th.nonzero(get_knowledge("open_door")(obs, 7)[0]).flatten().tolist()) == {FORWARD}
+    assert get_knowledge("get_key")(obs, 7).values.sum() == 0
+    assert set(th.nonzero(get_knowledge("open_door")(obs, 7).values[0]).flatten().tolist()) == {FORWARD}
 
 
 def test_rules_are_batched_over_many_envs():
     venv = make_env("MiniGrid-DoorKey-8x8-v0", n_envs=16, seed=3)
     obs = th.as_tensor(venv.reset())
-    masks = get_knowledge("get_key")(obs, 7)
+    masks = get_knowledge("get_key")(obs, 7).values
     for i in range(16):  # a batch of one gives the same row as the batch of 16
-        assert th.equal(get_knowledge("get_key")(obs[i : i + 1], 7)[0], masks[i])
+        assert th.equal(get_knowledge("get_key")(obs[i : i + 1], 7).values[0], masks[i])
     venv.close()
 
 
@@ -99,7 +99,7 @@ def test_view_size_option_changes_the_layout_the_rules_read(placed):
     five = make_env(EnvSpec(env_id, view_size=5), n_envs=1, seed=0)
     obs = th.as_tensor(five.reset())
     assert obs.shape == (1, 3, 5, 5)
-    assert set(th.nonzero(get_knowledge("get_key")(obs, 7)[0]).flatten().tolist()) == {PICKUP}
+    assert set(th.nonzero(get_knowledge("get_key")(obs, 7).values[0]).flatten().tolist()) == {PICKUP}
     five.close()
 
 
@@ -116,8 +116,8 @@ def test_combined_rules_on_doorkey():
     venv = make_env(cfg.env, n_envs=8, seed=1)
     model = build_model(cfg, venv)
     obs, _ = model.policy.obs_to_tensor(venv.reset())
-    both = combine(*cfg.knowledge)(obs, 7)
-    first = get_knowledge("get_key")(obs, 7)
+    both = combine(*cfg.knowledge)(obs, 7).values
+    first = get_knowledge("get_key")(obs, 7).values
     has_key_hint = first.sum(-1) > 0
     assert th.equal(both[has_key_hint], first[has_key_hint])
     venv.close()
@@ -127,10 +127,10 @@ def test_masks_follow_in_place_changes(placed):
     env_id = placed(objects=[("key", (4, 6), None)])
     obs, _ = pipeline_observations(env_id)
     k = get_knowledge("get_key")
-    assert k(obs, 7)[0, PICKUP] == 1
+    assert k(obs, 7).values[0, PICKUP] == 1
     obs[0, 0, 3, 5] = 1  # erase the key in place: nothing answers for the old image
-    assert k(obs, 7).sum() == 0
-    assert get_knowledge("go_to_goal")(obs.clone(), 7).sum() == 0
+    assert k(obs, 7).values.sum() == 0
+    assert get_knowledge("go_to_goal")(obs.clone(), 7).values.sum() == 0
     with th.inference_mode():  # inference tensors (no version counter) work the same
         fresh = th.as_tensor(pipeline_observations(env_id)[0])
-        assert k(fresh, 7)[0, PICKUP] == 1
+        assert k(fresh, 7).values[0, PICKUP] == 1

@@ -31,21 +31,21 @@ from stable_baselines3.common.buffers import DictRolloutBuffer, RolloutBuffer
 
 from kgrl.algos.base import KGRLAlgorithm
 from kgrl.algos.ppo_update import PPOUpdate
-from kgrl.policies.core import KGRLHead, KnowledgeSetMixin
+from kgrl.policies.core import GaussianComponents, HeadOutputs, KGRLHead, KnowledgeSetMixin
 
 CHUNK = 4096  # states per knowledge call when the buffer computes its outputs
 
 
-def _rows(outputs: Any, index: th.Tensor) -> Any:
-    if isinstance(outputs, tuple):
-        return tuple(o[index] for o in outputs)
+def _rows(outputs: HeadOutputs, index: th.Tensor) -> HeadOutputs:
+    if isinstance(outputs, GaussianComponents):
+        return outputs.rows(index)
     return outputs[index]
 
 
-def _cat(parts: list[Any]) -> Any:
-    if isinstance(parts[0], tuple):
-        return tuple(th.cat([p[i] for p in parts]) for i in range(len(parts[0])))
-    return th.cat(parts)
+def _cat(parts: list[HeadOutputs]) -> HeadOutputs:
+    if isinstance(parts[0], GaussianComponents):
+        return GaussianComponents.cat(parts)  # type: ignore[arg-type]
+    return th.cat(parts)  # type: ignore[arg-type]
 
 
 class _KnowledgeOnce:

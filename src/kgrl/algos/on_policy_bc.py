@@ -35,7 +35,7 @@ from torch.nn import functional as F
 from kgrl.algos.base import DEFAULT_BC_COEF, KGRLAlgorithm, KnowledgeCloning
 from kgrl.algos.ppo_update import PPOUpdate, entropy_loss
 from kgrl.errors import ConfigError
-from kgrl.knowledge.base import Knowledge, as_policy
+from kgrl.knowledge.base import DiscreteOutput, Knowledge
 from kgrl.knowledge.resolve import as_one, spec_names
 from kgrl.policies.core import actor_critic_latents
 
@@ -99,7 +99,9 @@ class OnPolicyBCMixin(KnowledgeCloning):
 
     def bc_target(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
         """``pi_KG(s)`` and where it suggests anything, for a batch of observations."""
-        return as_policy(self._bc, self._bc(obs, int(self.action_space.n)))  # type: ignore[attr-defined]
+        out = self._bc(obs, int(self.action_space.n))  # type: ignore[attr-defined]
+        assert isinstance(out, DiscreteOutput)
+        return out.as_policy()
 
     def bc_loss(self, obs: PyTorchObs, policy_probs: th.Tensor) -> th.Tensor:
         """The mean over the batch of ``KL(pi || pi_KG)``, before ``c_BC``."""

@@ -26,7 +26,7 @@ from kgrl.knowledge.base import Knowledge, evaluate_knowledge, space_shapes
 from kgrl.knowledge.regulations import allowed_actions, resolve_regulations
 from kgrl.knowledge.resolve import resolve
 from kgrl.nn.extractors import MiniGridCNN
-from kgrl.policies import policy_knowledge
+from kgrl.policies import policy_knowledge, policy_regulations
 from kgrl.policies.actor_critic import KGRLActorCriticPolicy
 from kgrl.policies.core import action_size
 from kgrl.policies.fusion import A2TPolicy, KoGuNPolicy
@@ -222,7 +222,7 @@ def check_knowledge_fits(model: BaseAlgorithm, cfg: RunConfig) -> None:
     own, so the training env's episodes are untouched); raise :class:`ObservationSpaceError` if they cannot
     read it."""
     knowledge = model_knowledge(model)
-    regulations = getattr(getattr(model.policy, "kgrl", None), "regulations", [])
+    regulations = policy_regulations(model.policy)
     if not knowledge and not regulations:
         return
     n_actions, action_dim = action_size(model.action_space)

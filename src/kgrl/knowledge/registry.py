@@ -1,4 +1,8 @@
-"""The knowledge registry: knowledge by name, for specs, saved models and ``kgrl knowledge list``.
+"""The knowledge registry: knowledge and regulations by name, for specs, saved models and ``kgrl knowledge list``.
+
+A regulation is knowledge of kind ``"regulation"`` (:class:`~kgrl.knowledge.base.Regulation`): it is
+registered here too, by the same decorator (:func:`regulation` is :func:`knowledge` with that kind), so
+that one name stands for one thing whichever flag it is given to.
 
 A name registered here resolves to its :class:`~kgrl.knowledge.base.Knowledge` in this process; a saved
 model records names only, so the module that registers a user's knowledge must be imported before the
@@ -14,15 +18,16 @@ import functools
 from collections.abc import Callable, Iterator, Mapping, Sequence
 
 from kgrl.errors import KnowledgeNotFoundError
-from kgrl.knowledge.base import Knowledge, KnowledgeGroup, KnowledgeOutput, Obs
+from kgrl.knowledge.base import REGULATION, Knowledge, KnowledgeGroup, Obs, RawOutput, Regulation
 
 _REGISTRY: dict[str, Knowledge] = {}
 
 
 def register(k: Knowledge, *, overwrite: bool = False) -> Knowledge:
-    """Add ``k`` to the registry under ``k.name``."""
+    """Add ``k`` (knowledge or a regulation) to the registry under ``k.name``."""
     if k.name in _REGISTRY and not overwrite and _REGISTRY[k.name] is not k:
-        raise ValueError(f"knowledge '{k.name}' is already registered; pass overwrite=True to replace it")
+        what = k.errors.what
+        raise ValueError(f"{what} '{k.name}' is already registered; pass overwrite=True to replace it")
     _REGISTRY[k.name] = k
     return k
 
@@ -36,9 +41,11 @@ def knowledge(
     description: str | None = None,
     registered: bool = True,
     abstain: bool = False,
-) -> Callable[[Callable[[Obs], KnowledgeOutput]], Knowledge]:
+) -> Callable[[Callable[[Obs], RawOutput]], Knowledge]:
     """Decorator turning a batched function into a :class:`Knowledge` (registered by default).
 
+    :param kind: ``"mask"``, ``"probs"``, ``"gaussian"``, or ``"regulation"`` for a :class:`Regulation`
+        (as :func:`regulation` makes one).
     :param abstain: the function may say "no opinion" in a state: a row of zeros for ``"mask"`` and
         ``"probs"``, a third output ``speaks`` for ``"gaussian"`` (:mod:`kgrl.knowledge.base`). The policy
         then gives it weight 0 there. False (the default) keeps the paper's semantics.
@@ -52,24 +59,48 @@ def knowledge(
             return mask
     """
 
-    def wrap(fn: Callable[[Obs], KnowledgeOutput]) -> Knowledge:
+    def wrap(fn: Callable[[Obs], RawOutput]) -> Knowledge:
         doc = (fn.__doc__ or "").strip().splitlines()
-        k = Knowledge(
+        options = dict(
             name=name or fn.__name__,
             fn=fn,
-            kind=kind,
             n_actions=n_actions,
-            action_dim=action_dim,
             description=description if description is not None else (doc[0] if doc else ""),
-            abstain=abstain,
         )
+        if kind == REGULATION:
+            k: Knowledge = Regulation(**options)  # type: ignore[arg-type]
+        else:
+            k = Knowledge(**options, kind=kind, action_dim=action_dim, abstain=abstain)  # type: ignore[arg-type]
         return register(k) if registered else k
 
     return wrap
 
 
+def regulation(
+    name: str | None = None,
+    *,
+    n_actions: int | None = None,
+    description: str | None = None,
+    registered: bool = True,
+) -> Callable[[Callable[[Obs], RawOutput]], Regulation]:
+    """Decorator turning a batched function into a :class:`Regulation` (registered by default):
+    :func:`knowledge` with ``kind="regulation"``.
+
+    Example::
+
+        @kgrl.regulation("no_lava_ahead", n_actions=7)
+        def no_lava_ahead(obs):
+            allowed = torch.ones(obs.shape[0], 7, dtype=torch.bool, device=obs.device)
+            allowed[:, 2] = obs[:, 0, 3, 5] != 9  # no forward step into lava
+            return allowed
+    """
+    return knowledge(  # type: ignore[return-value]
+        name, kind=REGULATION, n_actions=n_actions, description=description, registered=registered
+    )
+
+
 def unregister(name: str) -> Knowledge:
-    """Remove the knowledge registered as ``name`` and return it."""
+    """Remove the knowledge (or regulation) registered as ``name`` and return it."""
     try:
         return _REGISTRY.pop(name)
     except KeyError:
@@ -77,19 +108,24 @@ def unregister(name: str) -> Knowledge:
 
 
 def get(name: str) -> Knowledge | None:
-    """The knowledge registered as ``name``, or None (a spec that is not a plain name is resolved by
-    :func:`kgrl.knowledge.resolve.get_knowledge`)."""
+    """The knowledge (or regulation) registered as ``name``, or None (a spec that is not a plain name is
+    resolved by :func:`kgrl.knowledge.resolve.get_knowledge`)."""
     return _REGISTRY.get(name)
 
 
-def registered_names() -> list[str]:
-    """The registered names, sorted."""
-    return sorted(_REGISTRY)
+def registered_names(regulations: bool = False) -> list[str]:
+    """The registered knowledge's names (the regulations' with ``regulations=True``), sorted."""
+    return sorted(n for n, k in _REGISTRY.items() if k.is_regulation == regulations)
 
 
 def list_knowledge() -> list[Knowledge]:
-    """Registered knowledge, sorted by name."""
-    return [_REGISTRY[n] for n in sorted(_REGISTRY)]
+    """Registered knowledge (not the regulations), sorted by name."""
+    return [_REGISTRY[n] for n in registered_names()]
+
+
+def list_regulations() -> list[Knowledge]:
+    """Registered regulations, sorted by name."""
+    return [_REGISTRY[n] for n in registered_names(regulations=True)]
 
 
 def snapshot() -> dict[str, Knowledge]:
@@ -114,13 +150,13 @@ def isolated() -> Iterator[None]:
         restore(snap)
 
 
-def _member_output(group: KnowledgeGroup, index: int, obs: Obs) -> KnowledgeOutput:
+def _member_output(group: KnowledgeGroup, index: int, obs: Obs) -> RawOutput:
     return group.outputs(obs)[index]
 
 
 def knowledge_group(
     name: str,
-    fn: Callable[[Obs], Sequence[KnowledgeOutput]],
+    fn: Callable[[Obs], Sequence[RawOutput]],
     members: Sequence[str | tuple[str, str]],
     *,
     kind: str = "probs",

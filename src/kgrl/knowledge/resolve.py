@@ -1,12 +1,13 @@
 """Knowledge specs: what a name given on the command line, in a config or in a saved model stands for.
 
-A spec is one of
+Knowledge and regulations (knowledge of kind ``"regulation"``, :class:`~kgrl.knowledge.base.Regulation`)
+resolve the same way, each refusing a name that stands for the other. A spec is one of
 
 - a registered name (:mod:`kgrl.knowledge.registry`): ``get_key``;
 - ``module:attribute``, a :class:`~kgrl.knowledge.base.Knowledge` or a plain function importable from
   ``module``: ``my_rules:always_forward``;
-- the path of an exported agent, ending in ``.kgrl`` (:mod:`kgrl.knowledge.learned`);
-- a combination of specs, ``a+b`` (per state, the first that suggests anything; summed means for
+- knowledge only: the path of an exported agent, ending in ``.kgrl`` (:mod:`kgrl.knowledge.learned`);
+- knowledge only: a combination of specs, ``a+b`` (per state, the first that suggests anything; summed means for
   continuous knowledge) or ``a|b`` (the union of masks), bracketed where parts are combinations
   themselves: ``(a|b)+c`` (:func:`combine`, the paper's KG1+KG2+KG3 of appendix A.1.4).
 
@@ -28,16 +29,26 @@ from typing import Any
 
 import torch as th
 
-from kgrl.errors import ConfigError, KnowledgeNotFoundError, KnowledgeSpaceError
+from kgrl.errors import (
+    ConfigError,
+    KgrlError,
+    KnowledgeNotFoundError,
+    KnowledgeSpaceError,
+    RegulationError,
+    RegulationNotFoundError,
+)
 from kgrl.knowledge import registry
 from kgrl.knowledge.base import (
+    REGULATION,
     Knowledge,
-    KnowledgeOutput,
     Obs,
-    as_probs,
-    evaluate_knowledge,
-    has_suggestion,
+    ProbsOutput,
+    RawOutput,
+    Regulation,
+    evaluate_discrete,
+    evaluate_gaussian,
     import_spec,
+    unbound,
 )
 from kgrl.knowledge.learned import ARTIFACT_SUFFIX, artifact_knowledge, is_artifact_spec, load_artifact
 
@@ -50,62 +61,133 @@ def get_knowledge(spec: str | Knowledge) -> Knowledge:
     A plain function's kind is read from its ``kgrl_kind`` attribute (default ``"probs"``), whether it may
     abstain from ``kgrl_abstain`` (default False).
     """
+    return _get(spec, regulation=False)
+
+
+def get_regulation(spec: str | Regulation) -> Regulation:
+    """A registered name or ``module:attribute`` (a :class:`Regulation` or a plain function) as a
+    :class:`Regulation`, named by the spec so that a saved model can import it again."""
+    found = _get(spec, regulation=True)
+    assert isinstance(found, Regulation)
+    return found
+
+
+def _get(spec: str | Knowledge, regulation: bool) -> Knowledge:
+    """What ``spec`` stands for, as knowledge or (``regulation``) as a regulation."""
+    what = "regulation" if regulation else "knowledge"
     if isinstance(spec, Knowledge):
-        return spec
-    if not isinstance(spec, str):
-        raise TypeError(f"knowledge must be given as a name or a Knowledge, got {type(spec).__name__}")
+        found = spec
+    elif isinstance(spec, str):
+        found = _find(spec, regulation)
+    else:
+        given = "a regulation" if regulation else "knowledge"
+        raise TypeError(
+            f"{given} must be given as a name or a {'Regulation' if regulation else 'Knowledge'}, "
+            f"got {type(spec).__name__}"
+        )
+    if found.is_regulation != regulation:
+        other = "a regulation" if found.is_regulation else f"knowledge (kind {found.kind!r})"
+        flag = "--regulations (regulations=...)" if found.is_regulation else "--knowledge (knowledge=...)"
+        article = "a regulation" if regulation else "knowledge"
+        raise _not_found(regulation)(f"{what} '{found.name}' is {other}, not {article}; give it with {flag}")
+    return found
+
+
+def _not_found(regulation: bool) -> type[KgrlError]:
+    return RegulationNotFoundError if regulation else KnowledgeNotFoundError
+
+
+def _find(spec: str, regulation: bool) -> Knowledge:
+    """The registered knowledge or regulation ``spec`` names, a combination or an exported agent (knowledge
+    only), or what ``module:attribute`` imports."""
     registered = registry.get(spec)
     if registered is not None:
         return registered
-    # An exported agent's file is read as a file even where its path has a '+' or '|' in it (a run
-    # directory named after a combination, as `kgrl reproduce` names them).
-    is_file = spec.endswith(ARTIFACT_SUFFIX) and Path(spec).is_file()
-    combined = _parse_combined(spec) if ("+" in spec or "|" in spec) and not is_file else None
-    if combined is not None:
-        return combined
-    if spec.endswith(ARTIFACT_SUFFIX):  # an exported agent
-        return artifact_knowledge(spec)
+    if not regulation:
+        # An exported agent's file is read as a file even where its path has a '+' or '|' in it (a run
+        # directory named after a combination, as `kgrl reproduce` names them).
+        is_file = spec.endswith(ARTIFACT_SUFFIX) and Path(spec).is_file()
+        combined = _parse_combined(spec) if ("+" in spec or "|" in spec) and not is_file else None
+        if combined is not None:
+            return combined
+        if spec.endswith(ARTIFACT_SUFFIX):  # an exported agent
+            return artifact_knowledge(spec)
+    not_found = _not_found(regulation)
+    what = "regulation" if regulation else "knowledge"
     if ":" not in spec:
         import difflib
 
-        names = list(registry.registered_names())
+        names = registry.registered_names(regulations=regulation)
         close = difflib.get_close_matches(spec, names, n=1, cutoff=0.6)
         hint = f" (did you mean {close[0]}?)" if close else ""
-        raise KnowledgeNotFoundError(
-            f"unknown knowledge '{spec}'{hint}; registered: {', '.join(names) or 'none'}. "
-            "Register it with @kgrl.knowledge or give it as 'module:function'"
+        decorator = "@kgrl.regulation (import the module that defines it first)" if regulation else "@kgrl.knowledge"
+        raise not_found(
+            f"unknown {what} '{spec}'{hint}; registered: {', '.join(names) or 'none'}. "
+            f"Register it with {decorator} or give it as 'module:function'"
         )
-    obj = import_spec(spec, "knowledge", KnowledgeNotFoundError)
+    obj = import_spec(spec, what, not_found)
     if isinstance(obj, Knowledge):
         return dataclasses.replace(obj, name=spec)
     if callable(obj):
         doc = (getattr(obj, "__doc__", None) or "").strip().splitlines()
+        common: dict[str, Any] = dict(
+            name=spec, fn=obj, n_actions=getattr(obj, "kgrl_n_actions", None), description=doc[0] if doc else ""
+        )
+        if regulation or getattr(obj, "kgrl_kind", None) == REGULATION:
+            return Regulation(**common)
         return Knowledge(
-            name=spec,
-            fn=obj,
+            **common,
             kind=getattr(obj, "kgrl_kind", "probs"),
-            n_actions=getattr(obj, "kgrl_n_actions", None),
             action_dim=getattr(obj, "kgrl_action_dim", None),
-            description=doc[0] if doc else "",
             abstain=bool(getattr(obj, "kgrl_abstain", False)),
         )
-    raise KnowledgeNotFoundError(f"knowledge '{spec}' is a {type(obj).__name__}, not a Knowledge or a function")
+    kinds = "a Regulation or a function" if regulation else "a Knowledge or a function"
+    raise not_found(f"{what} '{spec}' is a {type(obj).__name__}, not {kinds}")
+
+
+def bind(name: str, *, regulation: bool = False) -> Knowledge:
+    """What a saved model's name stands for here, or an unbound placeholder (``bound`` False) if it cannot be
+    found: :func:`kgrl.load` then says which are missing."""
+    try:
+        return _get(name, regulation)
+    except _not_found(regulation) as e:
+        return unbound(name, str(e), regulation=regulation)
+
+
+def bind_regulation(name: str) -> Knowledge:
+    """:func:`bind` for a regulation (what a pickled :class:`Regulation` unpickles through)."""
+    return bind(name, regulation=True)
 
 
 def _reduce_knowledge(k: Knowledge) -> tuple[Any, tuple[str]]:
     return get_knowledge, (k.name,)
 
 
+def _reduce_regulation(r: Regulation) -> tuple[Any, tuple[str]]:
+    return bind_regulation, (r.name,)
+
+
 copyreg.pickle(Knowledge, _reduce_knowledge)
+copyreg.pickle(Regulation, _reduce_regulation)
 
 
 def resolve(specs: Iterable[str | Knowledge]) -> list[Knowledge]:
-    """Resolve several specs; names must be unique."""
-    out = [get_knowledge(s) for s in specs]
+    """Resolve several knowledge specs; names must be unique."""
+    return _resolve_all(specs, regulation=False)
+
+
+def resolve_regulations(specs: Iterable[str | Regulation]) -> list[Regulation]:
+    """Resolve several regulation specs; names must be unique."""
+    return _resolve_all(specs, regulation=True)  # type: ignore[return-value]
+
+
+def _resolve_all(specs: Iterable[str | Knowledge], regulation: bool) -> list[Knowledge]:
+    out = [_get(s, regulation) for s in specs]
     names = [k.name for k in out]
     dupes = sorted({n for n in names if names.count(n) > 1})
     if dupes:
-        raise KnowledgeSpaceError(f"knowledge given twice: {', '.join(dupes)}; each name may appear once")
+        what, error = ("regulation", RegulationError) if regulation else ("knowledge", KnowledgeSpaceError)
+        raise error(f"{what} given twice: {', '.join(dupes)}; each name may appear once")
     return out
 
 
@@ -229,10 +311,10 @@ def _combined(ks: list[Knowledge], name: str | None, mode: str | None) -> Knowle
     }
     if continuous:
 
-        def summed(obs: Obs) -> KnowledgeOutput:
-            outs = evaluate_knowledge(ks, obs)
-            mean = th.stack([o[0] for o in outs]).sum(dim=0)
-            return mean, outs[0][1].expand_as(mean)
+        def summed(obs: Obs) -> RawOutput:
+            outs = evaluate_gaussian(ks, obs)
+            mean = th.stack([o.mean for o in outs]).sum(dim=0)
+            return mean, outs[0].log_std.expand_as(mean)
 
         return Knowledge(
             cname, summed, "gaussian", action_dim=ks[0].action_dim, description=f"combined: {cname}", **inherited
@@ -241,19 +323,19 @@ def _combined(ks: list[Knowledge], name: str | None, mode: str | None) -> Knowle
     if mode == "union":
 
         def union(obs: Obs) -> th.Tensor:
-            return th.stack(evaluate_knowledge(ks, obs)).amax(dim=0)
+            return th.stack([o.values for o in evaluate_discrete(ks, obs)]).amax(dim=0)
 
         return Knowledge(cname, union, "mask", n_actions=n_actions, description=f"union of {cname}", **inherited)
     out_kind = "mask" if kinds == {"mask"} else "probs"
 
     def first(obs: Obs) -> th.Tensor:
-        outs = evaluate_knowledge(ks, obs)  # a group among the parts runs once
+        parts = evaluate_discrete(ks, obs)  # a group among the parts runs once
         if out_kind == "probs":
-            outs = [as_probs(k.kind, o) for k, o in zip(ks, outs)]
-        result = outs[-1]
+            parts = [ProbsOutput(p.as_probs()) for p in parts]
+        result = parts[-1].values
         # Walk from the lowest priority up so the first suggesting part wins.
-        for k, o in zip(ks[-2::-1], outs[-2::-1]):
-            result = th.where(has_suggestion(k.kind if out_kind == "mask" else "probs", o)[:, None], o, result)
+        for p in parts[-2::-1]:
+            result = th.where(p.suggests()[:, None], p.values, result)
         return result
 
     return Knowledge(

@@ -2,12 +2,13 @@
 
 from typing import Any
 
-from kgrl.knowledge.base import Knowledge
+from kgrl.knowledge.base import Knowledge, Regulation
 from kgrl.policies.actor_critic import KGRLActorCriticPolicy
 from kgrl.policies.core import (
     AttentionPolicy,
     ContinuousKGRLHead,
     DiscreteKGRLHead,
+    HeadOptions,
     KGRLHead,
     KnowledgeSetMixin,
     make_head,
@@ -26,11 +27,17 @@ def policy_knowledge(policy: Any) -> list[Knowledge]:
     return []
 
 
+def policy_regulations(policy: Any) -> list[Regulation]:
+    """The regulations a policy holds: a KGRL policy's head's; none for any other policy."""
+    return list(policy.kgrl.regulations) if isinstance(policy, KnowledgeSetMixin) else []
+
+
 __all__ = [
     "A2TPolicy",
     "AttentionPolicy",
     "ContinuousKGRLHead",
     "DiscreteKGRLHead",
+    "HeadOptions",
     "KGRLActorCriticPolicy",
     "KGRLHead",
     "KnowledgePolicy",
@@ -38,4 +45,5 @@ __all__ = [
     "KoGuNPolicy",
     "make_head",
     "policy_knowledge",
+    "policy_regulations",
 ]

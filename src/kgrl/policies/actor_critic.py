@@ -16,16 +16,15 @@ import torch as th
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 
-from kgrl.knowledge.base import Knowledge
-from kgrl.knowledge.regulations import Regulation
+from kgrl.knowledge.base import Knowledge, Regulation
 from kgrl.nn.distributions import KGRLCategoricalDistribution, KGRLSquashedMixtureDistribution
 from kgrl.policies.core import (
+    HeadOptions,
     KGRLHead,
     KnowledgeSetMixin,
     action_size,
     actor_critic_latents,
     actor_latent,
-    kgrl_kwargs,
     make_head,
 )
 
@@ -35,25 +34,17 @@ class KGRLActorCriticPolicy(KnowledgeSetMixin, ActorCriticPolicy):
 
     :param knowledge: external knowledge: registered names, ``module:function`` specs or
         :class:`~kgrl.knowledge.Knowledge` objects. Saved models record the names only.
-    :param d_k: key dimension (paper: 8 for MiniGrid, 4 for Fetch).
-    :param similarity: ``"dot"`` (paper, eq. 1) or ``"cosine"``.
-    :param temperature: softmax temperature of the attention.
-    :param beta: ``"one"`` (paper) or ``"norm"`` (``|u| |k_g|``, KIAN) for mask knowledge.
-    :param key_query_arch: hidden sizes of separate query / inner-key MLPs reading the features;
-        None (default) puts single linear heads on the actor's latent code.
-    :param inner_key: ``"state"`` (the paper's text) or ``"constant"`` (one learned vector; see
-        :class:`~kgrl.policies.core.KGRLHead`).
     :param regulations: regulations applied to the final mixture (names, ``module:function`` or
-        :class:`~kgrl.knowledge.regulations.Regulation`): forbidden actions get probability 0 in training,
+        :class:`~kgrl.knowledge.Regulation`): forbidden actions get probability 0 in training,
         evaluation and greedy acting alike. Discrete actions only. Saved models record the names only.
-    :param kwargs: everything else goes to SB3's ``ActorCriticPolicy``. For ``Box`` actions the
-        inner policy's log-std is SB3's state-independent ``log_std`` (``log_std_init``), and actions
-        are tanh-squashed (``squash_output`` is set).
+    :param kwargs: the head's options by keyword (:class:`~kgrl.policies.core.HeadOptions`: ``d_k``,
+        ``similarity``, ``temperature``, ``beta``, ``key_query_arch``, ``inner_key``); everything else goes
+        to SB3's ``ActorCriticPolicy``. For ``Box`` actions the inner policy's log-std is SB3's
+        state-independent ``log_std`` (``log_std_init``), and actions are tanh-squashed (``squash_output``
+        is set).
     """
 
-    kgrl_options = (
-        *("knowledge", "d_k", "similarity", "temperature", "beta", "key_query_arch", "inner_key", "regulations"),
-    )
+    kgrl_options = ("knowledge", *HeadOptions.names(), "regulations")
 
     def __init__(
         self,
@@ -62,29 +53,15 @@ class KGRLActorCriticPolicy(KnowledgeSetMixin, ActorCriticPolicy):
         lr_schedule: Schedule,
         *args: Any,
         knowledge: Sequence[str | Knowledge] = (),
-        d_k: int = 8,
-        similarity: str = "dot",
-        temperature: float = 1.0,
-        beta: str = "one",
-        key_query_arch: Sequence[int] | None = None,
-        inner_key: str = "state",
         regulations: Sequence[str | Regulation] = (),
         **kwargs: Any,
     ):
         action_size(action_space)  # fail early on unsupported spaces
         if kwargs.get("use_sde"):
             raise ValueError("KGRLActorCriticPolicy does not support gSDE (use_sde=True)")
-        # Read by _build, which ActorCriticPolicy.__init__ calls.
-        self._kgrl_kwargs = kgrl_kwargs(
-            knowledge,
-            d_k=d_k,
-            similarity=similarity,
-            temperature=temperature,
-            beta=beta,
-            key_query_arch=key_query_arch,
-            inner_key=inner_key,
-            regulations=list(regulations),
-        )
+        # Read by _build, which ActorCriticPolicy.__init__ calls (lists copied: the caller's stay as they were).
+        self._head_options = HeadOptions.take(kwargs)
+        self._knowledge, self._regulations = list(knowledge), list(regulations)
         # SB3's ActorCriticPolicy accepts squash_output only with gSDE, so it is set after building
         # (a saved model records None here).
         kwargs.pop("squash_output", None)
@@ -97,14 +74,14 @@ class KGRLActorCriticPolicy(KnowledgeSetMixin, ActorCriticPolicy):
     # -- building -----------------------------------------------------------------------------------
     def _build(self, lr_schedule: Schedule) -> None:
         super()._build(lr_schedule)
-        kw = dict(self._kgrl_kwargs)
         self.kgrl: KGRLHead = make_head(
-            kw.pop("knowledge"),
+            self._knowledge,
             self.action_space,
             latent_dim=self.mlp_extractor.latent_dim_pi,
             features_dim=self.features_dim,
             observation_space=self.observation_space,
-            **kw,
+            regulations=self._regulations,
+            options=self._head_options,
         )
         if self.discrete:
             self.action_dist = KGRLCategoricalDistribution(self.kgrl.n_actions)

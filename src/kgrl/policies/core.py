@@ -1,19 +1,20 @@
 """The part of the KGRL actor that every policy shares: query, inner key, knowledge keys, knowledge.
 
 A head (:func:`make_head`: :class:`DiscreteKGRLHead` or :class:`ContinuousKGRLHead`, which share
-:class:`KGRLHead`) turns a batch of observations plus the actor's latent code into the mixture
-distribution of :mod:`kgrl.nn.distributions`. Policies for SB3's algorithms own one and call it
-wherever SB3 would build its action distribution. :class:`KnowledgeSetMixin` is the knowledge-set
-API every such policy offers (``knowledge_names``, ``set_knowledge``, ``knowledge_weights`` and the
-options saved with the model), written once, as sb3-contrib keeps the parts its maskable policies
-share in ``common/maskable/``.
+:class:`KGRLHead` and take their options as one :class:`HeadOptions`) turns a batch of observations plus
+the actor's latent code into the mixture distribution of :mod:`kgrl.nn.distributions`. Policies for SB3's
+algorithms own one and call it wherever SB3 would build its action distribution.
+:class:`KnowledgeSetMixin` is the knowledge-set API every such policy offers (``knowledge_names``,
+``set_knowledge``, ``knowledge_weights`` and the options saved with the model), written once, as
+sb3-contrib keeps the parts its maskable policies share in ``common/maskable/``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 from collections.abc import Collection, Sequence
-from typing import Any, ClassVar, Protocol, runtime_checkable
+from typing import Any, ClassVar, Protocol, Union, runtime_checkable
 
 import gymnasium as gym
 import numpy as np
@@ -24,9 +25,9 @@ from stable_baselines3.common.type_aliases import PyTorchObs
 from torch import nn
 from torch.nn import functional as F
 
-from kgrl.knowledge.base import Knowledge, Obs, evaluate_knowledge, evaluate_stacked, speaks
-from kgrl.knowledge.regulations import Regulation, allowed_actions, resolve_regulations
-from kgrl.knowledge.resolve import resolve
+from kgrl.knowledge.base import Knowledge, Obs, Regulation, evaluate_gaussian, evaluate_stacked
+from kgrl.knowledge.regulations import allowed_actions
+from kgrl.knowledge.resolve import resolve, resolve_regulations
 from kgrl.nn.attention import KnowledgeKeys, mask_scores, restrict_log_weights
 from kgrl.nn.distributions import (
     KGRLCategoricalDistribution,
@@ -36,6 +37,93 @@ from kgrl.nn.distributions import (
 
 BETAS = ("one", "norm")
 INNER_KEYS = ("state", "constant")
+
+
+@dataclasses.dataclass(frozen=True)
+class HeadOptions:
+    """The KGRL head's options, one set for every policy: a policy takes them by keyword beside SB3's
+    (:meth:`take`), hands them to its head and saves them with the model (:meth:`saved`).
+
+    :param d_k: key dimension (paper: 8 for MiniGrid, 4 for Fetch).
+    :param similarity: ``"dot"`` (paper, eq. 1) or ``"cosine"``.
+    :param temperature: softmax temperature of the attention.
+    :param beta: for mask knowledge, ``pi_g = softmax(beta * mask)`` with ``beta = 1`` (``"one"``,
+        paper) or ``beta = |u| |k_g|`` (``"norm"``, the later KIAN version); read by the discrete head.
+    :param key_query_arch: hidden sizes of separate query and inner-key MLPs (ReLU) reading the features
+        (Fetch, A.2.4), or None: single linear heads on the actor's latent code (MiniGrid, A.1.3).
+    :param inner_key: ``"state"`` (the paper's text, section 4.1: the inner key is a function of the state,
+        as the query) or ``"constant"`` (one learned vector, as the authors' SAC-KGRL code).
+    """
+
+    d_k: int = 8
+    similarity: str = "dot"
+    temperature: float = 1.0
+    beta: str = "one"
+    key_query_arch: tuple[int, ...] | None = None
+    inner_key: str = "state"
+
+    def __post_init__(self) -> None:
+        if self.beta not in BETAS:
+            raise ValueError(f"beta must be one of {BETAS}, got {self.beta!r}")
+        if self.inner_key not in INNER_KEYS:
+            raise ValueError(f"inner_key must be one of {INNER_KEYS}, got {self.inner_key!r}")
+        if self.key_query_arch is not None:  # a config's list: kept as a tuple, so the options stay frozen
+            object.__setattr__(self, "key_query_arch", tuple(self.key_query_arch))
+
+    @classmethod
+    def names(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in dataclasses.fields(cls))
+
+    @classmethod
+    def take(
+        cls, kwargs: dict[str, Any], defaults: HeadOptions | None = None, names: Sequence[str] = ()
+    ) -> HeadOptions:
+        """The options found in a policy's keyword arguments, removed from ``kwargs`` (the rest is SB3's).
+
+        :param defaults: the policy's defaults for those not given (None: this class's).
+        :param names: the options the policy takes (default: all).
+        """
+        given = {n: kwargs.pop(n) for n in (names or cls.names()) if n in kwargs}
+        return dataclasses.replace(defaults or cls(), **given)
+
+    def saved(self, names: Sequence[str] = ()) -> dict[str, Any]:
+        """The options by name, as a saved model records them (``key_query_arch`` a list)."""
+        out = {n: getattr(self, n) for n in (names or self.names())}
+        if out.get("key_query_arch") is not None:
+            out["key_query_arch"] = list(out["key_query_arch"])
+        return out
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class GaussianComponents:
+    """The continuous head's knowledge components on a batch, in pre-tanh space
+    (:meth:`ContinuousKGRLHead.knowledge_outputs`).
+
+    :param means: ``(B, n, D)``.
+    :param log_stds: ``(B, n, D)``.
+    :param speaks: ``(B, n)`` bool, where each knowledge has an opinion; None where no knowledge may abstain.
+    """
+
+    means: th.Tensor
+    log_stds: th.Tensor
+    speaks: th.Tensor | None = None
+
+    def rows(self, index: th.Tensor) -> GaussianComponents:
+        """The components of the states ``index`` of the batch."""
+        return GaussianComponents(
+            self.means[index], self.log_stds[index], None if self.speaks is None else self.speaks[index]
+        )
+
+    @staticmethod
+    def cat(parts: Sequence[GaussianComponents]) -> GaussianComponents:
+        """Batches of components, one after the other."""
+        speaks = None if parts[0].speaks is None else th.cat([p.speaks for p in parts])  # type: ignore[misc]
+        return GaussianComponents(th.cat([p.means for p in parts]), th.cat([p.log_stds for p in parts]), speaks)
+
+
+# What a head's knowledge says for a batch (:meth:`KGRLHead.knowledge_outputs`): the discrete head's stacked
+# suggestions ``(B, n, A)``, or the continuous head's components.
+HeadOutputs = Union[th.Tensor, GaussianComponents]
 
 
 class ConstantKey(nn.Module):
@@ -112,15 +200,7 @@ class KGRLHead(nn.Module):
         ``key_query_arch`` is None (MiniGrid, A.1.3: they share the actor's hidden layer).
     :param features_dim: size of the features; read by separate query / key MLPs when
         ``key_query_arch`` is a list of hidden sizes (Fetch, A.2.4).
-    :param d_k: key dimension.
-    :param similarity: ``"dot"`` (paper) or ``"cosine"``.
-    :param temperature: softmax temperature of the attention.
-    :param beta: for mask knowledge, ``pi_g = softmax(beta * mask)`` with ``beta = 1`` (``"one"``,
-        paper) or ``beta = |u| |k_g|`` (``"norm"``, the later KIAN version); read by the discrete head,
-        recorded by both (a policy saves the options it was given).
-    :param key_query_arch: hidden sizes of separate query and inner-key MLPs (ReLU), or None.
-    :param inner_key: ``"state"`` (the paper's text, section 4.1: the inner key is a function of the state,
-        as the query) or ``"constant"`` (one learned vector, as the authors' SAC-KGRL code).
+    :param options: the head's :class:`HeadOptions`; or give them by keyword (``d_k=4, beta="norm"``).
     :param observation_space: the policy's; knowledge made for another (an exported agent) is refused.
     :param regulations: regulations (names, ``module:function`` or :class:`Regulation`) applied to the
         final mixture: their forbidden actions get probability 0 (discrete actions only).
@@ -140,48 +220,54 @@ class KGRLHead(nn.Module):
         *,
         latent_dim: int,
         features_dim: int,
-        d_k: int,
-        similarity: str = "dot",
-        temperature: float = 1.0,
-        beta: str = "one",
-        key_query_arch: Sequence[int] | None = None,
-        inner_key: str = "state",
         observation_space: gym.Space | None = None,
         regulations: Sequence[str | Regulation] = (),
+        options: HeadOptions | None = None,
+        **option_values: Any,
     ):
         if type(self) is KGRLHead:
             raise TypeError(
                 "KGRLHead is the part the discrete and the continuous head share; build a head with "
                 "make_head(knowledge, action_space, ...), or DiscreteKGRLHead / ContinuousKGRLHead"
             )
+        if options is not None and option_values:
+            raise TypeError(
+                f"give the head's options as options=HeadOptions(...) or by keyword, not both "
+                f"(got options and {', '.join(option_values)})"
+            )
+        options = options if options is not None else HeadOptions(**option_values)
         super().__init__()
+        self.options = options
         self.observation_space = observation_space
-        if beta not in BETAS:
-            raise ValueError(f"beta must be one of {BETAS}, got {beta!r}")
-        if inner_key not in INNER_KEYS:
-            raise ValueError(f"inner_key must be one of {INNER_KEYS}, got {inner_key!r}")
         self.action_space = action_space
         self.n_actions, self.action_dim = action_size(action_space)
         if self.discrete != (self.n_actions is not None):
             raise TypeError(f"{type(self).__name__} does not act in {action_space}; build the head with make_head")
-        self.beta = beta
-        self.key_query_arch = None if key_query_arch is None else list(key_query_arch)
-        self.reads_features = key_query_arch is not None
+        self.reads_features = options.key_query_arch is not None
         in_dim = features_dim if self.reads_features else latent_dim
-        arch = list(key_query_arch or [])
-        self.query_net = nn.Sequential(*create_mlp(in_dim, d_k, arch, nn.ReLU))
-        self.inner_key = inner_key
+        arch = list(options.key_query_arch or [])
+        self.query_net = nn.Sequential(*create_mlp(in_dim, options.d_k, arch, nn.ReLU))
         self.inner_key_net: nn.Module = (
-            ConstantKey(d_k) if inner_key == "constant" else nn.Sequential(*create_mlp(in_dim, d_k, arch, nn.ReLU))
+            ConstantKey(options.d_k)
+            if options.inner_key == "constant"
+            else nn.Sequential(*create_mlp(in_dim, options.d_k, arch, nn.ReLU))
         )
         self.knowledge: list[Knowledge] = []
         # The components that may not act in any pass, by name (so that the set can change): set_inner.
         self._left_out: frozenset[str] = frozenset()
-        self._cached: tuple[Obs, Any] | None = None
-        self.keys = KnowledgeKeys([], d_k, similarity, temperature)
+        self._cached: tuple[Obs, HeadOutputs | None] | None = None
+        self.keys = KnowledgeKeys([], options.d_k, options.similarity, options.temperature)
         self.set_knowledge(knowledge, warn_new=False)
         self.regulations: list[Regulation] = []
         self.set_regulations(regulations)
+
+    @property
+    def beta(self) -> str:
+        return self.options.beta
+
+    @property
+    def inner_key(self) -> str:
+        return self.options.inner_key
 
     @property
     def names(self) -> list[str]:
@@ -193,20 +279,15 @@ class KGRLHead(nn.Module):
         return ["inner", *self.names]
 
     def config(self, options: Sequence[str] | None = None) -> dict[str, Any]:
-        """The head's constructor options, knowledge by name: what a saved policy records.
+        """The head's constructor options, knowledge and regulations by name: what a saved policy records.
 
         :param options: only these (a policy's constructor takes a subset: SAC's has no ``beta``).
         """
-        config = dict(
-            knowledge=self.names,
-            d_k=self.keys.d_k,
-            similarity=self.keys.similarity,
-            temperature=self.keys.temperature,
-            beta=self.beta,
-            key_query_arch=None if self.key_query_arch is None else list(self.key_query_arch),
-            inner_key=self.inner_key,
-            regulations=self.regulation_names,
-        )
+        config = {
+            "knowledge": self.names,
+            **self.options.saved(),
+            "regulations": self.regulation_names,
+        }
         return config if options is None else {name: config[name] for name in options}
 
     def set_knowledge(self, knowledge: Sequence[str | Knowledge], warn_new: bool = True) -> tuple[list, list]:
@@ -254,7 +335,7 @@ class KGRLHead(nn.Module):
         """Replace the regulations (no parameter depends on them: the optimizer stays)."""
         rs = resolve_regulations(regulations)
         for r in rs:
-            r.check_action_space(self.n_actions)
+            r.check_action_space(self.n_actions, self.action_dim)
         self.regulations = rs
 
     def allowed(self, obs: Obs) -> th.Tensor | None:
@@ -267,12 +348,12 @@ class KGRLHead(nn.Module):
         """Whether some knowledge may abstain (declared with ``abstain=True``)."""
         return any(k.abstain for k in self.knowledge)
 
-    def speaking(self, outputs: Any) -> th.Tensor:
+    def speaking(self, outputs: HeadOutputs) -> th.Tensor:
         """Which components have an opinion in each state, ``(B, 1 + n)`` bool, inner first (always True), from
         :meth:`knowledge_outputs`."""
         raise NotImplementedError
 
-    def _with_abstention(self, outputs: Any, rows: th.Tensor | None) -> th.Tensor | None:
+    def _with_abstention(self, outputs: HeadOutputs, rows: th.Tensor | None) -> th.Tensor | None:
         """``rows`` (the components that may act per state, or None) with the abstaining knowledge left out;
         a state where that would leave nothing to act keeps ``rows``."""
         if not self.abstains:
@@ -350,12 +431,12 @@ class KGRLHead(nn.Module):
         return {name: w[:, j] for j, name in enumerate(self.components)}
 
     # -- knowledge outputs ----------------------------------------------------------------------------
-    def knowledge_outputs(self, obs: Obs, dtype: th.dtype = th.float32) -> Any:
+    def knowledge_outputs(self, obs: Obs, dtype: th.dtype = th.float32) -> HeadOutputs:
         """What the knowledge says for a batch, before any learned parameter is read (each knowledge, or
         group of rules, called once)."""
         raise NotImplementedError
 
-    def cache_outputs(self, obs: Obs | None, outputs: Any = None) -> None:
+    def cache_outputs(self, obs: Obs | None, outputs: HeadOutputs | None = None) -> None:
         """Use ``outputs`` (:meth:`knowledge_outputs` of ``obs``, computed earlier) instead of calling the
         knowledge again, for this very ``obs`` object only (checked by identity, so no other batch can read
         them); ``None`` forgets them.
@@ -367,8 +448,8 @@ class KGRLHead(nn.Module):
         """
         self._cached = None if obs is None else (obs, outputs)
 
-    def _outputs(self, obs: Obs, dtype: th.dtype) -> Any:
-        if self._cached is not None and self._cached[0] is obs:
+    def _outputs(self, obs: Obs, dtype: th.dtype) -> HeadOutputs:
+        if self._cached is not None and self._cached[0] is obs and self._cached[1] is not None:
             return self._cached[1]
         return self.knowledge_outputs(obs, dtype)
 
@@ -401,12 +482,18 @@ class DiscreteKGRLHead(KGRLHead):
         """The outputs stacked ``(B, n, A)``: masks as given, probabilities as given."""
         return evaluate_stacked(self.knowledge, obs, self.n_actions, dtype)
 
-    def speaking(self, outputs: th.Tensor) -> th.Tensor:
+    def _stacked(self, obs: Obs, dtype: th.dtype) -> th.Tensor:
+        stacked = self._outputs(obs, dtype)
+        assert isinstance(stacked, th.Tensor)
+        return stacked
+
+    def speaking(self, outputs: HeadOutputs) -> th.Tensor:
+        assert isinstance(outputs, th.Tensor)
         says = (outputs != 0).any(dim=-1)  # (B, n)
         abstain = th.tensor([k.abstain for k in self.knowledge], dtype=th.bool, device=outputs.device)
         return th.cat([says.new_ones(says.shape[0], 1), says | ~abstain], dim=1)
 
-    def _discrete_probs(
+    def discrete_probs(
         self, obs: Obs, query: th.Tensor, keys: th.Tensor | None = None, stacked: th.Tensor | None = None
     ) -> th.Tensor:
         """``(B, n, A)`` probabilities of each knowledge, each knowledge called once for the batch.
@@ -421,7 +508,7 @@ class DiscreteKGRLHead(KGRLHead):
         if self.beta == "norm":
             keys = self.keys.matrix(self.names) if keys is None else keys
             beta = query.norm(dim=-1, keepdim=True) * keys.norm(dim=-1)  # (B, n)
-        stacked = self._outputs(obs, query.dtype) if stacked is None else stacked
+        stacked = self._stacked(obs, query.dtype) if stacked is None else stacked
         if all(k.kind == "probs" for k in self.knowledge):
             return stacked
         # Masks become softmax(beta * mask); probability outputs pass through as they are.
@@ -442,11 +529,11 @@ class DiscreteKGRLHead(KGRLHead):
     ) -> KGRLCategoricalDistribution:
         stacked = None
         if self.abstains:  # the knowledge is called first: its outputs say who abstains
-            stacked = self._outputs(obs, inner.dtype)
+            stacked = self._stacked(obs, inner.dtype)
             may_act = self._with_abstention(stacked, may_act)
         scores, query, keys = self._attend(kq_input, may_act)
         d = dist if isinstance(dist, KGRLCategoricalDistribution) else KGRLCategoricalDistribution(self.n_actions)
-        probs = self._discrete_probs(obs, query, keys, stacked)
+        probs = self.discrete_probs(obs, query, keys, stacked)
         return d.proba_distribution(inner, scores, probs, allowed=self.allowed(obs))
 
 
@@ -464,34 +551,37 @@ class ContinuousKGRLHead(KGRLHead):
         self.register_buffer("_low", low, persistent=False)
         self.register_buffer("_span", high - low, persistent=False)
 
-    def knowledge_outputs(self, obs: Obs, dtype: th.dtype = th.float32) -> tuple[th.Tensor, ...]:
+    def knowledge_outputs(self, obs: Obs, dtype: th.dtype = th.float32) -> GaussianComponents:
         """The components' pre-tanh means and log-stds, each ``(B, n, D)``; with knowledge that may abstain,
         also where each speaks, ``(B, n)`` bool."""
         means, log_stds, says = [], [], []
         abstains = self.abstains
-        for k, out in zip(self.knowledge, evaluate_knowledge(self.knowledge, obs, self.action_dim)):
-            mean, log_std = out[0], out[1]
-            scaled = 2.0 * (mean.to(dtype) - self._low) / self._span - 1.0
+        for out in evaluate_gaussian(self.knowledge, obs, self.action_dim):
+            scaled = 2.0 * (out.mean.to(dtype) - self._low) / self._span - 1.0
             means.append(knowledge_pre_tanh_mean(scaled))
-            log_stds.append(log_std.to(dtype).expand_as(mean))
+            log_stds.append(out.log_std.to(dtype).expand_as(out.mean))
             if abstains:
-                says.append(speaks(k, out))
-        if abstains:
-            return th.stack(means, dim=1), th.stack(log_stds, dim=1), th.stack(says, dim=1)
-        return th.stack(means, dim=1), th.stack(log_stds, dim=1)
+                says.append(out.speaking())
+        return GaussianComponents(
+            th.stack(means, dim=1), th.stack(log_stds, dim=1), th.stack(says, dim=1) if abstains else None
+        )
 
-    def speaking(self, outputs: tuple[th.Tensor, ...]) -> th.Tensor:
-        says = outputs[2]
+    def speaking(self, outputs: HeadOutputs) -> th.Tensor:
+        assert isinstance(outputs, GaussianComponents)
+        says = outputs.speaks
+        if says is None:  # no knowledge may abstain
+            says = th.ones(outputs.means.shape[:2], dtype=th.bool, device=outputs.means.device)
         return th.cat([says.new_ones(says.shape[0], 1), says], dim=1)
 
-    def _gaussians(self, obs: Obs, like: th.Tensor) -> tuple[th.Tensor, ...]:
-        """Knowledge components in pre-tanh space: means and log-stds ``(B, n, D)`` (and, with knowledge that
-        may abstain, where each speaks: :meth:`knowledge_outputs`)."""
+    def _gaussians(self, obs: Obs, like: th.Tensor) -> GaussianComponents:
+        """Knowledge components in pre-tanh space (:meth:`knowledge_outputs`)."""
         batch = like.shape[0]
         if not self.knowledge:
             empty = like.new_zeros(batch, 0, self.action_dim)
-            return empty, empty
-        return self._outputs(obs, like.dtype)
+            return GaussianComponents(empty, empty)
+        outputs = self._outputs(obs, like.dtype)
+        assert isinstance(outputs, GaussianComponents)
+        return outputs
 
     def distribution(
         self,
@@ -505,7 +595,7 @@ class ContinuousKGRLHead(KGRLHead):
         if inner_log_std is None:
             raise ValueError("the continuous head needs the inner policy's log-std (inner_log_std)")
         outputs = self._gaussians(obs, inner)
-        k_means, k_log_stds = outputs[0], outputs[1]
+        k_means, k_log_stds = outputs.means, outputs.log_stds
         if self.abstains:
             may_act = self._with_abstention(outputs, may_act)
         scores, _, _ = self._attend(kq_input, may_act)
@@ -529,13 +619,6 @@ def make_head(knowledge: Sequence[str | Knowledge], action_space: gym.Space, **o
     return head_class(knowledge, action_space, **options)
 
 
-def kgrl_kwargs(knowledge: Sequence[str | Knowledge], **options: Any) -> dict[str, Any]:
-    """A policy's KGRL options as :func:`make_head` takes them (lists copied, so that the caller's stay
-    as they were)."""
-    arch = options.get("key_query_arch")
-    return {"knowledge": list(knowledge), **options, "key_query_arch": None if arch is None else list(arch)}
-
-
 @runtime_checkable
 class AttentionPolicy(Protocol):
     """A policy whose weights over the inner policy and its knowledge can be read (KGRL's attention, A2T's):
@@ -550,15 +633,14 @@ class KnowledgeSetMixin:
     A policy mixing it in provides ``kgrl`` (its head), ``_attention_input(obs)`` (what the query and
     inner-key heads read for a batch of tensor observations) and ``_kgrl_optimizer_owner()`` (the module
     whose ``optimizer`` covers the head: the policy for PPO/A2C, the actor for SAC), and lists in
-    ``kgrl_options`` which of the head's options its constructor takes. A policy whose acting restricts
+    ``kgrl_options`` which of the head's options (:class:`HeadOptions`, ``knowledge``, ``regulations``) its
+    constructor takes. A policy whose acting restricts
     the components further than the head's mask (SAC's handover) says how in ``_acting_mask(batch)``.
     ``isinstance(policy, KnowledgeSetMixin)`` is the test for a KGRL policy.
     """
 
     kgrl: KGRLHead
-    kgrl_options: ClassVar[tuple[str, ...]] = (
-        *("knowledge", "d_k", "similarity", "temperature", "key_query_arch", "inner_key"),
-    )
+    kgrl_options: ClassVar[tuple[str, ...]] = ("knowledge", *HeadOptions.names())
 
     def _attention_input(self, obs: PyTorchObs) -> th.Tensor:
         raise NotImplementedError
@@ -640,7 +722,7 @@ class KnowledgeSetMixin:
             greedy = mixture.argmax(dim=-1, keepdim=True)
             removed, changed = {}, {}
             for r in self.kgrl.regulations:
-                allowed = r(obs, self.kgrl.n_actions)  # type: ignore[arg-type]
+                allowed = r(obs, self.kgrl.n_actions).allowed  # type: ignore[arg-type]
                 removed[r.name] = (mixture * ~allowed).sum(dim=-1).cpu().numpy()
                 changed[r.name] = (~allowed.gather(1, greedy).squeeze(1)).cpu().numpy()
             return removed, changed

@@ -15,6 +15,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from kgrl.errors import ConfigError
 from kgrl.knowledge.learned import ARTIFACT_FORMAT, InnerActor
 from kgrl.policies.core import KnowledgeSetMixin
+from kgrl.policies.sac import KGRLSACPolicy
 
 
 def inner_actor_of(model: BaseAlgorithm) -> InnerActor:
@@ -26,7 +27,7 @@ def inner_actor_of(model: BaseAlgorithm) -> InnerActor:
     policy = model.policy
     if not isinstance(policy, KnowledgeSetMixin):
         raise ConfigError("only a KGRL agent can be exported (this one was trained with method 'rl')")
-    if hasattr(policy, "actor"):  # SAC: SB3's actor layers are the inner policy
+    if isinstance(policy, KGRLSACPolicy):  # SB3's actor layers are the inner policy
         actor = policy.actor
         parts: tuple[Any, ...] = (actor.features_extractor, actor.latent_pi, actor.mu, actor.log_std)
         normalize = actor.normalize_images
@@ -51,7 +52,9 @@ def export_agent(model: BaseAlgorithm, name: str, source: dict[str, Any] | None 
         the export time.
     """
     actor = inner_actor_of(model)
-    keys = model.policy.kgrl.keys
+    policy = model.policy
+    assert isinstance(policy, KnowledgeSetMixin)  # inner_actor_of refused any other
+    keys = policy.kgrl.keys
     return {
         "kgrl_artifact": ARTIFACT_FORMAT,
         "name": name,

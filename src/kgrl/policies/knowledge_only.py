@@ -17,7 +17,7 @@ import torch as th
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import PyTorchObs
 
-from kgrl.knowledge.base import Knowledge, as_policy
+from kgrl.knowledge.base import DiscreteOutput, GaussianOutput, Knowledge
 from kgrl.knowledge.resolve import as_one, resolve
 from kgrl.policies.core import action_size
 
@@ -42,6 +42,7 @@ class KnowledgePolicy(BasePolicy):
     ):
         super().__init__(observation_space, action_space)
         self.n_actions, self.action_dim = action_size(action_space)
+        self.knowledge: list[Knowledge] = []
         self.set_knowledge(knowledge)
 
     @property
@@ -55,7 +56,7 @@ class KnowledgePolicy(BasePolicy):
         one.check_action_space(self.n_actions, self.action_dim)
         for k in ks:
             k.check_observation_space(self.observation_space)
-        old, new = [k.name for k in getattr(self, "knowledge", [])], [k.name for k in ks]
+        old, new = self.knowledge_names, [k.name for k in ks]
         added = [n for n in new if n not in old]
         removed = [n for n in old if n not in new]
         self.knowledge, self.combined = ks, one
@@ -70,10 +71,12 @@ class KnowledgePolicy(BasePolicy):
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         """Actions in the env's units (SB3's ``predict`` clips Box actions to the bounds)."""
         if self.n_actions is not None:
-            probs, _ = as_policy(self.combined, self.combined(observation, self.n_actions))
+            suggestion = self.combined(observation, self.n_actions)
+            assert isinstance(suggestion, DiscreteOutput)
+            probs, _ = suggestion.as_policy()
             return probs.argmax(dim=-1) if deterministic else th.multinomial(probs, 1).squeeze(-1)
-        out = self.combined(observation, self.action_dim)  # an abstaining Gaussian adds where it speaks
-        mean, log_std = out[0], out[1]
+        out = self.combined(observation, self.action_dim)  # an abstaining Gaussian acts where it abstains too
+        assert isinstance(out, GaussianOutput)
         if deterministic:
-            return mean
-        return mean + th.randn_like(mean) * log_std.exp().expand_as(mean)
+            return out.mean
+        return out.mean + th.randn_like(out.mean) * out.log_std.exp().expand_as(out.mean)

@@ -30,9 +30,13 @@ from torch import nn
 from kgrl.errors import ConfigError, RegulationError
 from kgrl.knowledge.base import Knowledge
 from kgrl.nn.distributions import KGRLSquashedMixtureDistribution
-from kgrl.policies.core import ContinuousKGRLHead, KGRLHead, KnowledgeSetMixin, kgrl_kwargs
+from kgrl.policies.core import ContinuousKGRLHead, HeadOptions, KGRLHead, KnowledgeSetMixin
 
 DEFAULT_KEY_QUERY_ARCH = (32,)  # A.2.4, Reach: one hidden layer of 32 units
+# SAC-KGRL's head: the paper's Fetch settings (A.2.4: d_k 4, separate query / key MLPs). beta reads masks,
+# which continuous knowledge has none of: SAC's policies do not take it.
+SAC_HEAD_OPTIONS = HeadOptions(d_k=4, key_query_arch=DEFAULT_KEY_QUERY_ARCH)
+SAC_KGRL_OPTIONS = ("knowledge", *(name for name in HeadOptions.names() if name != "beta"))
 # Whose entropy SAC's temperature is tuned against and its soft value rewards (see KGRLActor):
 # the whole mixture's (the paper's method), or the inner policy's alone.
 ENTROPY_OF = ("mixture", "inner")
@@ -62,13 +66,7 @@ class KGRLActor(Actor):
     :param features_extractor: network turning observations into features.
     :param features_dim: size of the features.
     :param knowledge: external knowledge (names, ``module:function`` or :class:`Knowledge`).
-    :param d_k: key dimension (paper: 4 for Fetch).
-    :param similarity: ``"dot"`` (paper, eq. 1) or ``"cosine"``.
-    :param temperature: softmax temperature of the attention.
-    :param key_query_arch: hidden sizes of the query and inner-key MLPs reading the features (A.2.4);
-        None puts single linear heads on the inner actor's last hidden layer instead.
-    :param inner_key: ``"state"`` (the paper's text) or ``"constant"`` (the authors' code; see
-        :class:`~kgrl.policies.core.KGRLHead`).
+    :param head_options: the head's options (:class:`~kgrl.policies.core.HeadOptions`; ``beta`` unused).
     :param attention_entropy: with ``entropy_of="mixture"``, whether SAC's entropy term trains the attention
         too (True: the paper's method, the mixture's log-density differentiated through everything); False
         leaves the attention to Q alone (:meth:`KGRLSquashedMixtureDistribution.log_prob_of_sample`).
@@ -105,11 +103,7 @@ class KGRLActor(Actor):
         features_extractor: nn.Module,
         features_dim: int,
         knowledge: Sequence[str | Knowledge] = (),
-        d_k: int = 4,
-        similarity: str = "dot",
-        temperature: float = 1.0,
-        key_query_arch: Sequence[int] | None = DEFAULT_KEY_QUERY_ARCH,
-        inner_key: str = "state",
+        head_options: HeadOptions = SAC_HEAD_OPTIONS,
         attention_entropy: bool = True,
         entropy_of: str = "mixture",
         target_entropy: float | str = "auto",
@@ -144,12 +138,8 @@ class KGRLActor(Actor):
             action_space,
             latent_dim=latent_dim,
             features_dim=features_dim,
-            d_k=d_k,
-            similarity=similarity,
-            temperature=temperature,
-            key_query_arch=key_query_arch,
-            inner_key=inner_key,
             observation_space=observation_space,
+            options=head_options,
         )
         self.action_dist = KGRLSquashedMixtureDistribution(self.kgrl.action_dim)  # type: ignore[assignment]
         self.attention_entropy = attention_entropy
@@ -164,7 +154,8 @@ class KGRLActor(Actor):
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
         data.update(
-            self.kgrl.config(KGRLSACPolicy.kgrl_options),
+            knowledge=self.kgrl.names,
+            head_options=self.kgrl.options,
             attention_entropy=self.attention_entropy,
             entropy_of=self.entropy_of,
             target_entropy=self.target_entropy,
@@ -280,13 +271,11 @@ class KGRLSACPolicy(KnowledgeSetMixin, SACPolicy):
     :param lr_schedule: learning-rate schedule.
     :param knowledge: external knowledge: registered names, ``module:function`` specs or
         :class:`~kgrl.knowledge.Knowledge` objects. Saved models record the names only.
-    :param d_k: key dimension (paper: 4 for Fetch).
-    :param similarity: ``"dot"`` (paper, eq. 1) or ``"cosine"``.
-    :param temperature: softmax temperature of the attention.
-    :param key_query_arch: hidden sizes of the query and inner-key MLPs, which read the features and
-        share no layer with the inner actor (A.2.4: ``[32]`` for Reach, ``[64, 64]`` for
-        PickAndPlace); None puts linear heads on the inner actor's last hidden layer.
-    :param inner_key: ``"state"`` (the paper's text) or ``"constant"`` (the authors' code).
+    :param d_k: and the head's other options by keyword (:class:`~kgrl.policies.core.HeadOptions` but
+        ``beta``), with SAC's defaults (``SAC_HEAD_OPTIONS``): ``d_k`` 4 (Fetch), and ``key_query_arch``
+        ``[32]``, the hidden sizes of the query and inner-key MLPs, which read the features and share no
+        layer with the inner actor (A.2.4: ``[32]`` for Reach, ``[64, 64]`` for PickAndPlace); None puts
+        linear heads on the inner actor's last hidden layer.
     :param attention_entropy: True (the paper's method): SAC's entropy term trains the attention with the
         rest; False: the attention is trained by Q alone (see :class:`KGRLActor`).
     :param entropy_of: ``"mixture"`` (the paper's method) or ``"inner"``: whose entropy SAC's temperature
@@ -300,6 +289,7 @@ class KGRLSACPolicy(KnowledgeSetMixin, SACPolicy):
     """
 
     actor: KGRLActor
+    kgrl_options = SAC_KGRL_OPTIONS
 
     def __init__(
         self,
@@ -308,11 +298,6 @@ class KGRLSACPolicy(KnowledgeSetMixin, SACPolicy):
         lr_schedule: Schedule,
         *args: Any,
         knowledge: Sequence[str | Knowledge] = (),
-        d_k: int = 4,
-        similarity: str = "dot",
-        temperature: float = 1.0,
-        key_query_arch: Sequence[int] | None = DEFAULT_KEY_QUERY_ARCH,
-        inner_key: str = "state",
         attention_entropy: bool = True,
         entropy_of: str = "mixture",
         target_entropy: float | str = "auto",
@@ -330,14 +315,8 @@ class KGRLSACPolicy(KnowledgeSetMixin, SACPolicy):
             dict_obs = isinstance(observation_space, gym.spaces.Dict)
             features_extractor_class = CombinedExtractor if dict_obs else FlattenExtractor
         # Read by make_actor, which SACPolicy.__init__ calls through _build.
-        self._kgrl_kwargs = kgrl_kwargs(
-            knowledge,
-            d_k=d_k,
-            similarity=similarity,
-            temperature=temperature,
-            key_query_arch=key_query_arch,
-            inner_key=inner_key,
-        )
+        self._knowledge = list(knowledge)
+        self._head_options = HeadOptions.take(kwargs, SAC_HEAD_OPTIONS, SAC_KGRL_OPTIONS[1:])
         self.attention_entropy = attention_entropy
         self.entropy_of = check_entropy_of(entropy_of)
         self.target_entropy = target_entropy
@@ -354,7 +333,8 @@ class KGRLSACPolicy(KnowledgeSetMixin, SACPolicy):
         actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
         return KGRLActor(
             **actor_kwargs,
-            **self._kgrl_kwargs,
+            knowledge=self._knowledge,
+            head_options=self._head_options,
             attention_entropy=self.attention_entropy,
             entropy_of=self.entropy_of,
             target_entropy=self.target_entropy,
