@@ -264,3 +264,25 @@ def test_optimizer_state_follows_its_keys_through_save_and_load(tmp_path):
         state, state2 = model.policy.optimizer.state.get(p), loaded.policy.optimizer.state.get(q)
         if state is not None:
             assert th.equal(state["exp_avg"], state2["exp_avg"]), name
+
+
+def test_every_kgrl_policy_takes_its_head_options_as_one_head_options():
+    from stable_baselines3 import SAC
+
+    from kgrl.policies import HeadOptions
+    from kgrl.policies.sac import SAC_HEAD_OPTIONS, KGRLSACPolicy
+
+    ppo = PPO(KGRLActorCriticPolicy, make_env(ENV, n_envs=1, seed=0), policy_kwargs={"knowledge": ABC, "d_k": 4})
+    assert ppo.policy.kgrl.options == HeadOptions(d_k=4)  # the rest at the dataclass's defaults
+    params = ppo.policy._get_constructor_parameters()
+    assert {n: params[n] for n in HeadOptions.names()} == HeadOptions(d_k=4).saved()
+    given = {"d_k": 2, "similarity": "cosine", "temperature": 0.5, "key_query_arch": [8], "inner_key": "constant"}
+    sac = SAC(KGRLSACPolicy, "Pendulum-v1", policy_kwargs={"knowledge": ["pendulum_swing_up"], **given})
+    assert sac.policy.kgrl.options == HeadOptions(**given) and sac.policy.kgrl.options.key_query_arch == (8,)
+    assert SAC(KGRLSACPolicy, "Pendulum-v1").policy.kgrl.options == SAC_HEAD_OPTIONS
+    saved = sac.policy._get_constructor_parameters()
+    assert "beta" not in saved and saved["key_query_arch"] == [8]  # SAC's heads read no masks
+    with pytest.raises(TypeError, match="beta"):
+        SAC(KGRLSACPolicy, "Pendulum-v1", policy_kwargs={"beta": "norm"})
+    with pytest.raises(ValueError, match="beta must be one of"):
+        PPO(KGRLActorCriticPolicy, make_env(ENV, n_envs=1, seed=0), policy_kwargs={"beta": "two"})

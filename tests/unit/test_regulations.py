@@ -12,7 +12,7 @@ from torch.nn import functional as F
 import kgrl
 from kgrl.errors import ConfigError, RegulationError, RegulationNotFoundError
 from kgrl.experiments.config import resolve_config
-from kgrl.knowledge import Knowledge, get_regulation
+from kgrl.knowledge import Knowledge, get_regulation, list_regulations, register, unbound
 from kgrl.knowledge.regulations import Regulation, allowed_actions
 from kgrl.policies import DiscreteKGRLHead, make_head
 
@@ -146,3 +146,54 @@ def test_no_regulation_leaves_the_mixture_untouched():
     w = F.softmax(head.attention(latent)[0], dim=-1)
     comps = th.stack([F.softmax(logits, dim=-1), F.softmax(th.tensor([1.0, 0, 0, 0]), 0).expand(4, -1)], dim=1)
     th.testing.assert_close(dist.probs, (w.unsqueeze(-1) * comps).sum(dim=1))
+
+
+def test_a_regulation_is_knowledge_of_its_own_kind_in_the_one_registry():
+    from kgrl.errors import KnowledgeNotFoundError
+    from kgrl.knowledge import registry
+
+    @kgrl.regulation("never_toggle_test", n_actions=7)
+    def never_toggle(obs):
+        allowed = th.ones(obs.shape[0], 7, dtype=th.bool)
+        allowed[:, 5] = False
+        return allowed
+
+    assert isinstance(never_toggle, Knowledge) and never_toggle.kind == "regulation"
+    assert registry.get("never_toggle_test") is never_toggle
+    assert never_toggle in list_regulations() and never_toggle not in kgrl.list_knowledge()
+    # One name stands for one thing: given to the other flag it is refused, naming the flag to use.
+    with pytest.raises(KnowledgeNotFoundError, match=r"'never_toggle_test' is a regulation, not knowledge.*--regul"):
+        kgrl.get_knowledge("never_toggle_test")
+    with pytest.raises(RegulationNotFoundError, match=r"'get_key' is knowledge \(kind 'mask'\), not a regulation"):
+        get_regulation("get_key")
+    with pytest.raises(ValueError, match="already registered"):
+        kgrl.knowledge("never_toggle_test", kind="mask")(lambda obs: obs)
+    with pytest.raises(ValueError, match="kind must be one of"):
+        Knowledge("odd", lambda obs: obs, kind="regulation")
+
+
+def test_a_saved_regulation_binds_by_name_or_to_an_unbound_placeholder():
+    import pickle
+
+    from kgrl.knowledge.regulations import bind_regulation
+
+    rule = _fixed("test_pickled_rule", [1, 1, 0, 1])
+    register(rule)
+    assert pickle.loads(pickle.dumps(rule)) is rule  # pickled as its name, bound again by it
+    gone = bind_regulation("test_no_such_rule")
+    assert isinstance(gone, Regulation) and not gone.bound and rule.bound
+    with pytest.raises(RegulationNotFoundError, match="'test_no_such_rule' of this model is not available"):
+        gone(th.zeros(2, 1), A)
+    assert not unbound("x", "gone").bound  # knowledge marks itself the same way
+
+
+def test_the_mask_and_the_regulation_share_one_zero_one_check():
+    halves = th.full((2, A), 0.5)
+    with pytest.raises(RegulationError, match=r"regulation 'halves' returned a value 0\.5 outside \{0, 1\}"):
+        Regulation("halves", lambda o: halves)(th.zeros(2, 1), A)
+    from kgrl.errors import KnowledgeOutputError
+
+    with pytest.raises(KnowledgeOutputError, match=r"knowledge 'halves' returned a mask value 0\.5 outside \{0, 1\}"):
+        Knowledge("halves", lambda o: halves, kind="mask")(th.zeros(2, 1), A)
+    allowed = Regulation("ints", lambda o: th.tensor([[1, 0, 1, 1]] * 2))(th.zeros(2, 1), A).allowed
+    assert allowed.dtype == th.bool and allowed.tolist() == [[True, False, True, True]] * 2
