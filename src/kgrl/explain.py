@@ -109,7 +109,8 @@ def attention_trace(
             _, changed = policy.regulation_effect(obs)
             trace.regulated.extend((t, name) for name, c in changed.items() if c[0])
         if frames:
-            trace.frames.append(np.asarray(first_env.render()))  # type: ignore[union-attr]
+            assert first_env is not None  # checked above
+            trace.frames.append(np.asarray(first_env.render()))
         before = _minigrid_state(first)
         action, _ = model.predict(obs, deterministic=deterministic)
         obs, reward, done, _ = env.step(action)

@@ -303,3 +303,17 @@ def test_train_threads_hold_for_the_updates_only(monkeypatch) -> None:
     assert seen == [2, 2] and th.get_num_threads() == before
     with pytest.raises(ConfigError, match="train_threads is an option of PPO-KGRL's algorithm"):
         resolve_config("MiniGrid-DoorKey-5x5-v0", "ppo", overrides={"method": "rl", "train_threads": 2})
+
+
+def test_gaussian_components_split_by_rows_and_join_again_as_they_were():
+    from kgrl.policies.core import GaussianComponents
+
+    means, log_stds, speaks = th.randn(5, 2, 3), th.randn(5, 2, 3), th.rand(5, 2) > 0.5
+    whole = GaussianComponents(means, log_stds, speaks)
+    index = th.tensor([4, 0, 2])
+    part = whole.rows(index)
+    assert th.equal(part.means, means[index]) and th.equal(part.log_stds, log_stds[index])
+    assert th.equal(part.speaks, speaks[index])
+    joined = GaussianComponents.cat([whole.rows(th.arange(0, 2)), whole.rows(th.arange(2, 5))])
+    assert th.equal(joined.means, means) and th.equal(joined.log_stds, log_stds) and th.equal(joined.speaks, speaks)
+    assert GaussianComponents.cat([GaussianComponents(means, log_stds)]).speaks is None

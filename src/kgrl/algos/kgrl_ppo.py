@@ -43,9 +43,8 @@ def _rows(outputs: HeadOutputs, index: th.Tensor) -> HeadOutputs:
 
 
 def _cat(parts: list[HeadOutputs]) -> HeadOutputs:
-    if isinstance(parts[0], GaussianComponents):
-        return GaussianComponents.cat(parts)  # type: ignore[arg-type]
-    return th.cat(parts)  # type: ignore[arg-type]
+    components = [p for p in parts if isinstance(p, GaussianComponents)]
+    return GaussianComponents.cat(components) if components else th.cat([p for p in parts if isinstance(p, th.Tensor)])
 
 
 class _KnowledgeOnce:

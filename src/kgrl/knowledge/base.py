@@ -377,7 +377,7 @@ class Regulation(Knowledge):
 
     kind: str = REGULATION
 
-    def __call__(self, obs: Obs, size: int | None = None) -> AllowedOutput:  # type: ignore[override]
+    def __call__(self, obs: Obs, size: int | None = None) -> AllowedOutput:
         """The allowed actions for a batch, checked; ``size`` is the number of actions."""
         out = super().__call__(obs, size)
         assert isinstance(out, AllowedOutput)
@@ -557,15 +557,17 @@ def evaluate_knowledge(knowledge: Sequence[Knowledge], obs: Obs, size: int | Non
 def evaluate_discrete(knowledge: Sequence[Knowledge], obs: Obs, size: int | None = None) -> list[DiscreteOutput]:
     """:func:`evaluate_knowledge` for knowledge of the discrete kinds."""
     outs = evaluate_knowledge(knowledge, obs, size)
-    assert all(isinstance(o, DiscreteOutput) for o in outs)
-    return outs  # type: ignore[return-value]
+    discrete = [o for o in outs if isinstance(o, DiscreteOutput)]
+    assert len(discrete) == len(outs), "evaluate_discrete is for knowledge of the discrete kinds"
+    return discrete
 
 
 def evaluate_gaussian(knowledge: Sequence[Knowledge], obs: Obs, size: int | None = None) -> list[GaussianOutput]:
     """:func:`evaluate_knowledge` for knowledge of kind ``"gaussian"``."""
     outs = evaluate_knowledge(knowledge, obs, size)
-    assert all(isinstance(o, GaussianOutput) for o in outs)
-    return outs  # type: ignore[return-value]
+    gaussian = [o for o in outs if isinstance(o, GaussianOutput)]
+    assert len(gaussian) == len(outs), "evaluate_gaussian is for knowledge of kind 'gaussian'"
+    return gaussian
 
 
 def evaluate_stacked(knowledge: Sequence[Knowledge], obs: Obs, size: int, dtype: th.dtype) -> th.Tensor:

@@ -61,16 +61,12 @@ def knowledge(
 
     def wrap(fn: Callable[[Obs], RawOutput]) -> Knowledge:
         doc = (fn.__doc__ or "").strip().splitlines()
-        options = dict(
-            name=name or fn.__name__,
-            fn=fn,
-            n_actions=n_actions,
-            description=description if description is not None else (doc[0] if doc else ""),
-        )
+        named, described = name or fn.__name__, description if description is not None else (doc[0] if doc else "")
+        k: Knowledge
         if kind == REGULATION:
-            k: Knowledge = Regulation(**options)  # type: ignore[arg-type]
+            k = Regulation(named, fn, n_actions=n_actions, description=described)
         else:
-            k = Knowledge(**options, kind=kind, action_dim=action_dim, abstain=abstain)  # type: ignore[arg-type]
+            k = Knowledge(named, fn, kind, n_actions, action_dim, described, abstain=abstain)
         return register(k) if registered else k
 
     return wrap
@@ -94,9 +90,14 @@ def regulation(
             allowed[:, 2] = obs[:, 0, 3, 5] != 9  # no forward step into lava
             return allowed
     """
-    return knowledge(  # type: ignore[return-value]
-        name, kind=REGULATION, n_actions=n_actions, description=description, registered=registered
-    )
+    declare = knowledge(name, kind=REGULATION, n_actions=n_actions, description=description, registered=registered)
+
+    def wrap(fn: Callable[[Obs], RawOutput]) -> Regulation:
+        r = declare(fn)
+        assert isinstance(r, Regulation)
+        return r
+
+    return wrap
 
 
 def unregister(name: str) -> Knowledge:

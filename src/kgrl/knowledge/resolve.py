@@ -178,7 +178,7 @@ def resolve(specs: Iterable[str | Knowledge]) -> list[Knowledge]:
 
 def resolve_regulations(specs: Iterable[str | Regulation]) -> list[Regulation]:
     """Resolve several regulation specs; names must be unique."""
-    return _resolve_all(specs, regulation=True)  # type: ignore[return-value]
+    return [r for r in _resolve_all(specs, regulation=True) if isinstance(r, Regulation)]  # all are: checked
 
 
 def _resolve_all(specs: Iterable[str | Knowledge], regulation: bool) -> list[Knowledge]:

@@ -117,8 +117,10 @@ class GaussianComponents:
     @staticmethod
     def cat(parts: Sequence[GaussianComponents]) -> GaussianComponents:
         """Batches of components, one after the other."""
-        speaks = None if parts[0].speaks is None else th.cat([p.speaks for p in parts])  # type: ignore[misc]
-        return GaussianComponents(th.cat([p.means for p in parts]), th.cat([p.log_stds for p in parts]), speaks)
+        speaks = [p.speaks for p in parts if p.speaks is not None]
+        return GaussianComponents(
+            th.cat([p.means for p in parts]), th.cat([p.log_stds for p in parts]), th.cat(speaks) if speaks else None
+        )
 
 
 # What a head's knowledge says for a batch (:meth:`KGRLHead.knowledge_outputs`): the discrete head's stacked
