@@ -63,7 +63,8 @@ def grasp(env: Any, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
 def test_move_to_goal_in_reach_points_at_the_goal_and_reaches_it(seed: int):
     env = make_single_env(REACH)
     obs, _ = env.reset(seed=seed)
-    mean, log_std = move_to_goal(batch(obs))
+    out = move_to_goal(batch(obs))
+    mean, log_std = out.mean, out.log_std
     o = obs["observation"]
     np.testing.assert_allclose(mean[0, :3].numpy(), obs["desired_goal"] - o[:3], atol=1e-6)
     assert cosine(mean[0, :3].numpy(), obs["desired_goal"] - o[:3]) > 0.999
@@ -72,7 +73,7 @@ def test_move_to_goal_in_reach_points_at_the_goal_and_reaches_it(seed: int):
     # Following the rule's mean in the simulator gets the gripper to the goal within the episode.
     success = False
     for _ in range(50):
-        action = move_to_goal(batch(obs))[0][0].clamp(-1, 1).numpy()
+        action = move_to_goal(batch(obs)).mean[0].clamp(-1, 1).numpy()
         obs, _, terminated, truncated, info = env.step(action)
         success = bool(info["is_success"])
         if terminated or truncated:
@@ -88,8 +89,7 @@ def test_pick_and_place_rules_away_from_the_object(seed: int):
     o = obs["observation"]
     to_object = o[3:6] - o[0:3]
     assert np.linalg.norm(to_object) >= EPSILON  # the object starts on the table, out of hand
-    obj_mean, _ = move_to_object(batch(obs))
-    goal_mean, _ = move_to_goal(batch(obs))
+    obj_mean, goal_mean = move_to_object(batch(obs)).mean, move_to_goal(batch(obs)).mean
     assert cosine(obj_mean[0, :3].numpy(), to_object) > 0.999
     np.testing.assert_allclose(obj_mean[0, :3].numpy(), to_object, atol=1e-5)
     assert float(obj_mean[0, FINGER]) == 1.0  # open to take the object
@@ -108,8 +108,7 @@ def test_pick_and_place_rules_with_the_object_grasped(seed: int):
     o = obs["observation"]
     assert o[5] > z0 + 0.01, "the scripted grasp should have lifted the object"
     assert np.linalg.norm(o[6:9]) < EPSILON
-    goal_mean, _ = move_to_goal(batch(obs))
-    obj_mean, _ = move_to_object(batch(obs))
+    goal_mean, obj_mean = move_to_goal(batch(obs)).mean, move_to_object(batch(obs)).mean
     assert cosine(goal_mean[0, :3].numpy(), obs["desired_goal"] - o[0:3]) > 0.999
     assert float(goal_mean[0, FINGER]) == -1.0  # keep the object held
     np.testing.assert_allclose(obj_mean[0, :3].numpy(), 0.0)  # KG2 waits with the object in hand
@@ -145,7 +144,7 @@ def test_modified_reach_has_pick_and_place_layout_with_reachs_gripper():
         p, *_ = plain.step(action)
         m, *_ = modified.step(action)
     # KG1 moves the same way in both (the object counts as in hand in modified Reach).
-    th.testing.assert_close(move_to_goal(batch(m))[0][0, :3], move_to_goal(batch(p))[0][0, :3])
+    th.testing.assert_close(move_to_goal(batch(m)).mean[0, :3], move_to_goal(batch(p)).mean[0, :3])
 
 
 def _goal_offsets(scale: float, n: int = 60) -> np.ndarray:
