@@ -117,10 +117,10 @@ def test_the_time_feature_counts_down_and_the_rules_read_past_it() -> None:
         obs, *_ = env.step(np.zeros((1, 4)))
     assert obs["observation"][0, -1] == pytest.approx(1 - 5 / 50)
     rule = get_knowledge("move_to_goal")
-    with_time = rule({k: th.as_tensor(v) for k, v in obs.items()})[0]
+    with_time = rule({k: th.as_tensor(v) for k, v in obs.items()}).mean
     without = rule(
         {**{k: th.as_tensor(v) for k, v in obs.items()}, "observation": th.as_tensor(obs["observation"][:, :10])}
-    )[0]
+    ).mean
     assert th.equal(with_time, without)
     env.close()
 
