@@ -60,7 +60,7 @@ def test_rules_match_the_reference(view, dtype):
             "go_to_goal": reference_mask(obs[:, 0] == GOAL, None),
         }
         for name, mask in expected.items():
-            out = get_knowledge(name)(obs, 7)
+            out = get_knowledge(name)(obs, 7).values
             assert out.dtype == th.float32
             assert th.equal(out, mask), name
 
@@ -147,7 +147,7 @@ def test_stacked_softmax_matches_one_per_knowledge(beta):
     ks = [Knowledge(f"m{i}", lambda obs, m=m: m, kind="mask") for i, m in enumerate(masks)]
     head = _head(ks, beta)
     query = th.randn(2, 2)
-    got = head._discrete_probs(th.zeros(2, 4), query)
+    got = head.discrete_probs(th.zeros(2, 4), query)
     scale = [1.0, 1.0]
     if beta == "norm":
         norms = query.norm(dim=-1, keepdim=True) * head.keys.matrix(head.names).norm(dim=-1)
@@ -159,7 +159,7 @@ def test_stacked_softmax_matches_one_per_knowledge(beta):
 def test_mixed_kinds_still_work():
     probs = Knowledge("p", lambda obs: th.tensor([[0.2, 0.3, 0.5]] * obs.shape[0]), kind="probs")
     mask = Knowledge("m", lambda obs: th.tensor([[True, False, False]] * obs.shape[0]), kind="mask")
-    out = _head([probs, mask])._discrete_probs(th.zeros(2, 4), th.randn(2, 2))
+    out = _head([probs, mask]).discrete_probs(th.zeros(2, 4), th.randn(2, 2))
     assert out.shape == (2, 2, 3)
     assert th.allclose(out[:, 0], th.tensor([0.2, 0.3, 0.5]))
     assert th.allclose(out[:, 1], F.softmax(th.tensor([1.0, 0.0, 0.0]), dim=-1))
@@ -303,3 +303,17 @@ def test_train_threads_hold_for_the_updates_only(monkeypatch) -> None:
     assert seen == [2, 2] and th.get_num_threads() == before
     with pytest.raises(ConfigError, match="train_threads is an option of PPO-KGRL's algorithm"):
         resolve_config("MiniGrid-DoorKey-5x5-v0", "ppo", overrides={"method": "rl", "train_threads": 2})
+
+
+def test_gaussian_components_split_by_rows_and_join_again_as_they_were():
+    from kgrl.policies.core import GaussianComponents
+
+    means, log_stds, speaks = th.randn(5, 2, 3), th.randn(5, 2, 3), th.rand(5, 2) > 0.5
+    whole = GaussianComponents(means, log_stds, speaks)
+    index = th.tensor([4, 0, 2])
+    part = whole.rows(index)
+    assert th.equal(part.means, means[index]) and th.equal(part.log_stds, log_stds[index])
+    assert th.equal(part.speaks, speaks[index])
+    joined = GaussianComponents.cat([whole.rows(th.arange(0, 2)), whole.rows(th.arange(2, 5))])
+    assert th.equal(joined.means, means) and th.equal(joined.log_stds, log_stds) and th.equal(joined.speaks, speaks)
+    assert GaussianComponents.cat([GaussianComponents(means, log_stds)]).speaks is None
