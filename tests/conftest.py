@@ -31,7 +31,13 @@ _HERE = Path(__file__).parent
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Mark each test with its folder's layer; a test outside the layer folders is refused by name."""
+    """Mark each test with its folder's layer (a test outside the layer folders is refused by name), then
+    put the slow ones first.
+
+    pytest-xdist's default scheduling hands the tests out in this order, one to whichever worker is free.
+    With the longest first, the short ones fill the gaps at the end; in collection order a page of the docs
+    or a learning test started last would run alone on one core while the others wait.
+    """
     for item in items:
         if any(item.get_closest_marker(layer) for layer in LAYERS):
             continue  # a test that names its layer (a learning test in a unit file)
@@ -39,6 +45,14 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         if len(parts) < 2 or parts[0] not in LAYERS:
             raise pytest.UsageError(f"{item.nodeid}: a test belongs in tests/unit, tests/integration or tests/learning")
         item.add_marker(parts[0])
+    items.sort(key=_slowness)  # stable: within a rank, collection order
+
+
+def _slowness(item: pytest.Item) -> int:
+    """0 for the slowest kinds (a docs page run in order, a learning test), 1 for the other expensive ones."""
+    if item.get_closest_marker("learning") or item.nodeid.startswith("tests/integration/test_docs_run.py::test_page"):
+        return 0
+    return 1 if item.get_closest_marker("expensive") else 2
 
 
 class PlacedEnv(MiniGridEnv):
