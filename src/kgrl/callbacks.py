@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any
 
@@ -12,6 +11,7 @@ from stable_baselines3.common.buffers import DictRolloutBuffer, RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
+from kgrl.atomic import write_whole
 from kgrl.policies import AttentionPolicy, KnowledgeSetMixin
 
 
@@ -128,9 +128,7 @@ class EvalCurve(BaseCallback):
             self._evaluate()
             return
         kept = [line for line in read_curve(self.path) if line["frames"] <= self.resumed_at]
-        tmp = self.path.with_name(self.path.name + ".tmp")
-        tmp.write_text("".join(json.dumps(p) + "\n" for p in kept))
-        os.replace(tmp, self.path)
+        write_whole(self.path, "".join(json.dumps(p) + "\n" for p in kept))
         self._last_frames = kept[-1]["frames"] if kept else -1
 
     def _on_step(self) -> bool:

@@ -14,7 +14,7 @@ import kgrl
 SRC = Path(kgrl.__file__).parent
 # Lowest first. A module may import its own layer and those below it.
 LAYERS: list[tuple[str, ...]] = [
-    ("kgrl.errors", "kgrl.version", "kgrl.machine", "kgrl.rng", "kgrl.budget"),
+    ("kgrl.errors", "kgrl.version", "kgrl.machine", "kgrl.rng", "kgrl.budget", "kgrl.atomic"),
     ("kgrl.knowledge", "kgrl.nn", "kgrl.envs"),
     ("kgrl.policies",),
     ("kgrl.algos",),

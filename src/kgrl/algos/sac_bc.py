@@ -23,7 +23,6 @@ loss, as sb3-contrib writes its algorithms; SB3 itself is unmodified.
 
 from __future__ import annotations
 
-import os
 import warnings
 import zipfile
 from collections.abc import Callable, Sequence
@@ -41,6 +40,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
 from kgrl.algos.base import DEFAULT_BC_COEF, KGRLAlgorithm, KnowledgeCloning
+from kgrl.atomic import write_whole
 from kgrl.errors import ConfigError, RunDirError
 from kgrl.knowledge.base import Knowledge
 from kgrl.knowledge.resolve import as_one, spec_names
@@ -126,9 +126,7 @@ def save_demos(buffer: ReplayBuffer, path: Path, meta: dict[str, Any]) -> None:
             arrays[prefix] = value
     arrays["_meta"] = np.array([repr(sorted({**meta, "format": DEMO_FORMAT}.items()))])
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f"{path.name}.tmp{os.getpid()}.npz")
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)
+    write_whole(path, lambda f: np.savez(f, **arrays))
 
 
 def load_demos(buffer: ReplayBuffer, path: Path, meta: dict[str, Any]) -> ReplayBuffer:

@@ -38,6 +38,7 @@ from typing import Any
 
 import yaml
 
+from kgrl.atomic import link_refusal, write_whole
 from kgrl.errors import ConfigError, RunDirError, RunDirInUseError
 from kgrl.evaluation import EvalResult
 from kgrl.experiments.config import RunConfig
@@ -275,39 +276,6 @@ class RunDir:
             return json.loads(self.eval_file(stem).read_text())
         except (OSError, json.JSONDecodeError):
             return None
-
-
-def link_refusal(path: Path) -> str:
-    """The one line that refuses to write ``path``, a symbolic link."""
-    return (
-        f"'{path}' is a symbolic link; kgrl does not write through links (it would change the file the link "
-        "points to): remove the link, then run this again"
-    )
-
-
-def write_whole(path: Path, data: str | bytes) -> None:
-    """Write ``path`` whole, never through a link: a new temporary file beside it (``O_EXCL | O_NOFOLLOW``:
-    created here, not opened through a planted link), flushed to disk, then renamed into place, so that a
-    kill leaves the old file or the new one (the rule SQLite and Git follow).
-
-    :raises RunDirError: if ``path`` is a symbolic link.
-    """
-    if path.is_symlink():
-        raise RunDirError(link_refusal(path))
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with contextlib.suppress(FileNotFoundError):
-        os.unlink(tmp)  # a leftover of a killed writer with this pid; unlink removes a link, not its target
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data.encode() if isinstance(data, str) else data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
 
 
 # The locks this process holds, by directory: a sweep's task holds its run's lock and trains inside it.

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import os
 import signal
 import sys
 import threading
@@ -23,6 +22,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
+from kgrl.atomic import write_whole
 from kgrl.budget import cap_episodes, cap_frames
 from kgrl.callbacks import AttentionLogger, EvalCurve, RunLogSchedule
 from kgrl.envs import make_env
@@ -409,12 +409,9 @@ class _RunClock(BaseCallback):
 
 
 def save_whole(model: BaseAlgorithm, path: Path) -> None:
-    """``model.save(path)`` written to a temporary file and renamed: a kill leaves the old file or the new
-    one, never half of one."""
-    tmp = path.with_name(path.name + ".tmp.zip")  # SB3 adds .zip to a name without it
-    tmp.unlink(missing_ok=True)  # a link planted there goes (not its target): SB3 opens the name as it is
-    model.save(tmp)
-    os.replace(tmp, path)
+    """``model.save(path)`` written whole (:func:`kgrl.atomic.write_whole`): a kill leaves the old file or the
+    new one, never half of one; a link at ``path`` is refused, not written through."""
+    write_whole(path, model.save)  # SB3's save takes an open binary file as well as a path
 
 
 def _close_quietly(env: Any) -> None:
