@@ -13,11 +13,11 @@ import contextlib
 import os
 from collections.abc import Callable
 from pathlib import Path
-from typing import BinaryIO
+from typing import BinaryIO, TypeAlias
 
 from kgrl.errors import RunDirError
 
-Content = str | bytes | Callable[[BinaryIO], object]
+Content: TypeAlias = "str | bytes | Callable[[BinaryIO], object]"  # what to write, or a function that writes it
 
 
 def link_refusal(path: Path) -> str:

@@ -52,9 +52,10 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
+from kgrl.atomic import fsync_dir, write_new
 from kgrl.envs.shm_vec_env import SharedMemoryVecEnv
 from kgrl.errors import CheckpointError, CheckpointIncompatibleError, RunDirError
-from kgrl.experiments.run_dir import CHECKPOINTS, MODEL
+from kgrl.experiments.run_dir import MODEL, RunDir, as_run_dir
 from kgrl.rng import rng_state
 
 MANIFEST = "manifest.json"
@@ -128,21 +129,6 @@ class Checkpoint:
 # --------------------------------------------------------------------------------------------------
 # Writing
 # --------------------------------------------------------------------------------------------------
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _dump(obj: Any, path: Path) -> None:
-    with open(path, "wb") as f:
-        pickle.dump(obj, f, protocol=pickle.HIGHEST_PROTOCOL)
-        f.flush()
-        os.fsync(f.fileno())
-
-
 def package_versions() -> dict[str, str]:
     """The installed versions of :data:`PACKAGES` (those installed), and Python's."""
     found = {"python": platform.python_version()}
@@ -182,49 +168,48 @@ def env_state_restorable(env: VecEnv) -> bool:
     return not any(isinstance(e.unwrapped, EzPickle) for e in env.envs)
 
 
-def _plain(value: Any) -> Any:
-    """A logged value as JSON; a numpy scalar keeps its dtype (the CSV writes a float32 otherwise)."""
-    if isinstance(value, th.Tensor) and value.ndim == 0:
-        value = value.cpu().numpy()[()]
-    if isinstance(value, np.generic):
-        return {"numpy": value.dtype.str, "value": value.item()}
-    return value
-
-
-def _unplain(value: Any) -> Any:
-    if isinstance(value, dict) and set(value) == {"numpy", "value"}:
-        return np.dtype(value["numpy"]).type(value["value"])
-    return value
-
-
 _SCALARS = (bool, int, float, str, type(None))
 
 
-def _json_value(value: Any) -> Any:
-    """An info dict's value as JSON (HER keeps infos only with ``copy_info_dict``); numpy tagged with its dtype."""
+def _to_json(value: Any) -> Any:
+    """A value as JSON that reads back as it was (:func:`_from_json`): numpy arrays and scalars tagged with
+    their dtype, dicts and lists tagged so that a tag cannot be mistaken for a dict of the data.
+
+    For the values logged but not yet written (a numpy scalar keeps its dtype: the CSV writes a float32
+    otherwise) and the info dicts HER keeps with ``copy_info_dict``.
+
+    :raises TypeError: for a value of another type (an object JSON cannot hold without pickling).
+    """
+    if isinstance(value, th.Tensor) and value.ndim == 0:
+        value = value.cpu().numpy()[()]
     if isinstance(value, np.ndarray):
         return {"ndarray": value.dtype.str, "shape": list(value.shape), "values": value.reshape(-1).tolist()}
     if isinstance(value, np.generic):
         return {"numpy": value.dtype.str, "value": value.item()}
     if isinstance(value, dict):
-        return {"dict": [[str(k), _json_value(v)] for k, v in value.items()]}
+        return {"dict": [[str(k), _to_json(v)] for k, v in value.items()]}
     if isinstance(value, (list, tuple)):
-        return {"list": [_json_value(v) for v in value]}
-    if type(value) in _SCALARS:
+        return {"list": [_to_json(v) for v in value]}
+    if type(value) in _SCALARS:  # exactly: an enum of ints would come back as a plain int
         return value
-    raise TypeError(f"an info value of type {type(value).__name__}")
+    raise TypeError(f"a value of type {type(value).__name__}")
 
 
-def _from_json_value(value: Any) -> Any:
+def _from_json(value: Any) -> Any:
+    """The value :func:`_to_json` wrote. A list or a dict without a tag is itself, as an earlier kgrl wrote
+    a logged list or dict (it tagged numpy scalars only)."""
     if not isinstance(value, dict):
         return value
-    if "ndarray" in value:
-        return np.asarray(value["values"], dtype=np.dtype(value["ndarray"])).reshape(value["shape"])
-    if "numpy" in value:
+    keys = set(value)
+    if keys == {"numpy", "value"}:
         return np.dtype(value["numpy"]).type(value["value"])
-    if "dict" in value:
-        return {k: _from_json_value(v) for k, v in value["dict"]}
-    return [_from_json_value(v) for v in value["list"]]
+    if keys == {"ndarray", "shape", "values"}:
+        return np.asarray(value["values"], dtype=np.dtype(value["ndarray"])).reshape(value["shape"])
+    if keys == {"dict"}:
+        return {k: _from_json(v) for k, v in value["dict"]}
+    if keys == {"list"}:
+        return [_from_json(v) for v in value["list"]]
+    return value
 
 
 def _write_buffer(buffer: ReplayBuffer, arrays_path: Path, state_path: Path) -> None:
@@ -246,7 +231,7 @@ def _write_buffer(buffer: ReplayBuffer, arrays_path: Path, state_path: Path) -> 
     for attr, value in vars(buffer).items():
         if isinstance(value, np.ndarray) and value.dtype == object:
             if attr == "infos" and isinstance(buffer, HerReplayBuffer) and buffer.copy_info_dict:
-                infos = [[_json_value(i) for i in row] for row in value[:upper]]
+                infos = [[_to_json(i) for i in row] for row in value[:upper]]
             continue  # without copy_info_dict, HER's infos are empty dicts, as the loaded buffer's
         if isinstance(value, np.ndarray):
             add(attr, None, value)
@@ -256,20 +241,14 @@ def _write_buffer(buffer: ReplayBuffer, arrays_path: Path, state_path: Path) -> 
         elif type(value) in _SCALARS:  # exactly: an enum of ints is a setting of the model's, not state
             scalars[attr] = value
     state = {"class": type(buffer).__name__, "entries": entries, "scalars": scalars, "filled": upper, "infos": infos}
-    with open(arrays_path, "wb") as f:
-        np.savez(f, **arrays)
-        f.flush()
-        os.fsync(f.fileno())
-    with open(state_path, "w") as f:
-        json.dump(state, f)
-        f.flush()
-        os.fsync(f.fileno())
+    write_new(arrays_path, lambda f: np.savez(f, **arrays))
+    write_new(state_path, json.dumps(state))
 
 
 def write_checkpoint(
     model: BaseAlgorithm,
     env: VecEnv,
-    run_dir: Path,
+    run_dir: str | Path | RunDir,
     *,
     log_rows: int,
     keep: int,
@@ -285,7 +264,7 @@ def write_checkpoint(
     :param extra: more entries for the manifest.
     :raises CheckpointError: if it cannot be written (a full disk, say); earlier checkpoints stay.
     """
-    root = run_dir / CHECKPOINTS
+    root = as_run_dir(run_dir).checkpoints
     frames = int(model.num_timesteps)
     final = root / f"{_PREFIX}{frames:012d}"
     existing = _read_manifest(final)
@@ -293,73 +272,115 @@ def write_checkpoint(
         return Checkpoint(final, frames, existing)
     tmp = root / f"{_TMP_PREFIX}{_PREFIX}{frames:012d}-{os.getpid()}"
     try:
-        root.mkdir(parents=True, exist_ok=True)
-        _make_room(final)
-        shutil.rmtree(tmp, ignore_errors=True)
-        tmp.mkdir()
-        model.save(tmp / MODEL)
-        files = [MODEL]
-        model_hash = _sha256(tmp / MODEL)
-        if isinstance(model, OffPolicyAlgorithm) and model.replay_buffer is not None:
-            try:
-                _write_buffer(model.replay_buffer, tmp / REPLAY_BUFFER, tmp / REPLAY_STATE)
-            except TypeError as e:  # an info dict HER keeps (copy_info_dict) holding an object
-                raise CheckpointError(
-                    f"the replay buffer's infos hold {e}, which a checkpoint cannot save without pickling; "
-                    "set replay_buffer_kwargs.copy_info_dict: false"
-                ) from e
-            files += [REPLAY_BUFFER, REPLAY_STATE]
-        th.save(rng_state(model), tmp / RNG)
-        files.append(RNG)
-        env_saved = env_state_restorable(env)
-        env_hash = None
-        if env_saved:
-            try:
-                _dump(env, tmp / ENV_STATE)
-                files.append(ENV_STATE)
-                env_hash = _sha256(tmp / ENV_STATE)
-            except (pickle.PicklingError, TypeError, AttributeError):  # an env holding a lock, a socket, ...
-                (tmp / ENV_STATE).unlink(missing_ok=True)
-                env_saved = False  # resumes with fresh episodes, as for Fetch
-        logger = model.logger
-        pending = {
-            "name_to_value": {k: _plain(v) for k, v in logger.name_to_value.items()},
-            "name_to_count": dict(logger.name_to_count),
-            "name_to_excluded": {k: list(v) if v is not None else None for k, v in logger.name_to_excluded.items()},
-        }
-        (tmp / LOG_STATE).write_text(json.dumps(pending))
-        files.append(LOG_STATE)
-        manifest = {
-            "frames": frames,
-            "log_rows": log_rows,
-            "env_state": env_saved,
-            "env_state_sha256": env_hash,
-            "model_sha256": model_hash,
-            "checkpoint_format": CHECKPOINT_FORMAT,
-            "kgrl_version": version,
-            "packages": package_versions(),
-            "written": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-            "files": {name: (tmp / name).stat().st_size for name in files},
-            **(extra or {}),
-        }
-        with open(tmp / MANIFEST, "w") as f:  # last: a checkpoint without it is incomplete
-            json.dump(manifest, f, indent=2)
-            f.flush()
-            os.fsync(f.fileno())
-        _fsync_dir(tmp)
-        os.replace(tmp, final)
-        _fsync_dir(root)
+        _make_folder(root, tmp, final)
+        written = _write_state(model, env, tmp)
+        manifest = _manifest(frames, log_rows, version, written, tmp, extra)
+        write_new(tmp / MANIFEST, json.dumps(manifest, indent=2))  # last: a checkpoint without it is incomplete
+        _move_into_place(tmp, final)
     except OSError as e:
         shutil.rmtree(tmp, ignore_errors=True)
-        what = "no space left on the device" if e.errno == errno.ENOSPC else f"{type(e).__name__}: {e}"
-        last = latest_checkpoint(run_dir)
-        since = f"the last good checkpoint is at frame {last.frames}" if last else "there is no earlier checkpoint"
-        raise CheckpointError(
-            f"could not write the checkpoint at frame {frames} to '{root}' ({what}); {since}: free some space and "
-            f"resume with `kgrl train --resume {run_dir}`"
-        ) from e
+        raise _write_failed(e, frames, run_dir) from e
     prune(run_dir, keep)
     return Checkpoint(final, frames, manifest)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Written:
+    """What :func:`_write_state` wrote, for the manifest."""
+
+    files: list[str]
+    model_sha256: str
+    env_state_sha256: str | None  # None: the env could not be saved (its run resumes with fresh episodes)
+
+
+def _make_folder(root: Path, tmp: Path, final: Path) -> None:
+    """An empty temporary folder to write the checkpoint into, with the final name free."""
+    root.mkdir(parents=True, exist_ok=True)
+    _make_room(final)
+    shutil.rmtree(tmp, ignore_errors=True)  # a leftover of a killed writer with this pid
+    tmp.mkdir()
+
+
+def _write_state(model: BaseAlgorithm, env: VecEnv, folder: Path) -> _Written:
+    """Everything of the checkpoint but its manifest, into ``folder``: the model, its replay buffer, the
+    random states, the env (where it can be pickled whole) and the log values not yet written."""
+    write_new(folder / MODEL, model.save)  # SB3's save takes an open binary file as well as a path
+    files = [MODEL]
+    model_hash = _sha256(folder / MODEL)
+    if isinstance(model, OffPolicyAlgorithm) and model.replay_buffer is not None:
+        try:
+            _write_buffer(model.replay_buffer, folder / REPLAY_BUFFER, folder / REPLAY_STATE)
+        except TypeError as e:  # an info dict HER keeps (copy_info_dict) holding an object
+            raise CheckpointError(
+                f"the replay buffer's infos hold {e}, which a checkpoint cannot save without pickling; "
+                "set replay_buffer_kwargs.copy_info_dict: false"
+            ) from e
+        files += [REPLAY_BUFFER, REPLAY_STATE]
+    write_new(folder / RNG, lambda f: th.save(rng_state(model), f))
+    files.append(RNG)
+    env_hash = _write_env(env, folder / ENV_STATE)
+    if env_hash is not None:
+        files.append(ENV_STATE)
+    write_new(folder / LOG_STATE, json.dumps(_log_state(model)))
+    files.append(LOG_STATE)
+    return _Written(files, model_hash, env_hash)
+
+
+def _write_env(env: VecEnv, path: Path) -> str | None:
+    """Pickle ``env`` to ``path`` where that keeps its envs' states: the SHA-256 of the file, else None."""
+    if not env_state_restorable(env):
+        return None
+    try:
+        write_new(path, lambda f: pickle.dump(env, f, protocol=pickle.HIGHEST_PROTOCOL))
+    except (pickle.PicklingError, TypeError, AttributeError):  # an env holding a lock, a socket, ...
+        path.unlink(missing_ok=True)
+        return None  # resumes with fresh episodes, as for Fetch
+    return _sha256(path)
+
+
+def _log_state(model: BaseAlgorithm) -> dict[str, Any]:
+    """The values logged but not yet written: they go into the next row of ``progress.csv``."""
+    logger = model.logger
+    return {
+        "name_to_value": {k: _to_json(v) for k, v in logger.name_to_value.items()},
+        "name_to_count": dict(logger.name_to_count),
+        "name_to_excluded": {k: list(v) if v is not None else None for k, v in logger.name_to_excluded.items()},
+    }
+
+
+def _manifest(
+    frames: int, log_rows: int, version: str, written: _Written, folder: Path, extra: dict[str, Any] | None
+) -> dict[str, Any]:
+    return {
+        "frames": frames,
+        "log_rows": log_rows,
+        "env_state": written.env_state_sha256 is not None,
+        "env_state_sha256": written.env_state_sha256,
+        "model_sha256": written.model_sha256,
+        "checkpoint_format": CHECKPOINT_FORMAT,
+        "kgrl_version": version,
+        "packages": package_versions(),
+        "written": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "files": {name: (folder / name).stat().st_size for name in written.files},
+        **(extra or {}),
+    }
+
+
+def _move_into_place(tmp: Path, final: Path) -> None:
+    """Rename the complete folder ``tmp`` to ``final``, its files and the rename flushed to disk first."""
+    fsync_dir(tmp)
+    os.replace(tmp, final)
+    fsync_dir(final.parent)
+
+
+def _write_failed(e: OSError, frames: int, run_dir: str | Path | RunDir) -> CheckpointError:
+    what = "no space left on the device" if e.errno == errno.ENOSPC else f"{type(e).__name__}: {e}"
+    last = latest_checkpoint(run_dir)
+    since = f"the last good checkpoint is at frame {last.frames}" if last else "there is no earlier checkpoint"
+    return CheckpointError(
+        f"could not write the checkpoint at frame {frames} to '{as_run_dir(run_dir).checkpoints}' ({what}); {since}: "
+        f"free some space and resume with `kgrl train --resume {run_dir}`"
+    )
 
 
 def _make_room(final: Path) -> None:
@@ -374,25 +395,25 @@ def _make_room(final: Path) -> None:
         os.replace(final, final.with_name(f"{_INCOMPLETE_PREFIX}{final.name}-{time.time_ns()}"))
 
 
-def incomplete_checkpoints(run_dir: Path) -> list[Path]:
+def incomplete_checkpoints(run_dir: str | Path | RunDir) -> list[Path]:
     """Checkpoint folders without a valid manifest: not resumed from (a resume says so)."""
-    root = Path(run_dir) / CHECKPOINTS
+    root = as_run_dir(run_dir).checkpoints
     return sorted(p for p in root.glob(f"{_PREFIX}*") if _read_manifest(p) is None) if root.is_dir() else []
 
 
-def set_aside_checkpoints(run_dir: Path) -> list[Path]:
+def set_aside_checkpoints(run_dir: str | Path | RunDir) -> list[Path]:
     """Checkpoints set aside as damaged or incomplete, kept in ``checkpoints/`` for inspection."""
-    root = Path(run_dir) / CHECKPOINTS
+    root = as_run_dir(run_dir).checkpoints
     if not root.is_dir():
         return []
     return sorted([*root.glob(f"{_ASIDE_PREFIX}*"), *root.glob(f"{_INCOMPLETE_PREFIX}*")])
 
 
-def clear_checkpoints(run_dir: Path) -> list[Path]:
+def clear_checkpoints(run_dir: str | Path | RunDir) -> list[Path]:
     """What ``--overwrite`` removes of the checkpoints: the complete ones and leftovers of interrupted writes.
     Those set aside are kept (a resume under other package versions set them aside before this kgrl
     told the two apart): returns them, for the caller to say so."""
-    root = Path(run_dir) / CHECKPOINTS
+    root = as_run_dir(run_dir).checkpoints
     for path in [*root.glob(f"{_PREFIX}*"), *root.glob(f"{_TMP_PREFIX}*")] if root.is_dir() else []:
         if path.is_symlink():
             path.unlink()
@@ -426,10 +447,10 @@ def set_aside(ckpt: Checkpoint) -> Path:
     return target
 
 
-def prune(run_dir: Path, keep: int) -> None:
+def prune(run_dir: str | Path | RunDir, keep: int) -> None:
     """Remove all but the newest ``keep`` complete checkpoints, and leftovers of interrupted writes
     (other than one being written by a live process)."""
-    root = run_dir / CHECKPOINTS
+    root = as_run_dir(run_dir).checkpoints
     if not root.is_dir():
         return
     for old in list_checkpoints(run_dir)[:-keep] if keep > 0 else []:
@@ -454,9 +475,9 @@ def _alive(pid: int) -> bool:
 # --------------------------------------------------------------------------------------------------
 # Reading
 # --------------------------------------------------------------------------------------------------
-def list_checkpoints(run_dir: Path) -> list[Checkpoint]:
+def list_checkpoints(run_dir: str | Path | RunDir) -> list[Checkpoint]:
     """Complete checkpoints (those with a readable manifest), oldest first."""
-    root = Path(run_dir) / CHECKPOINTS
+    root = as_run_dir(run_dir).checkpoints
     out = []
     for path in root.glob(f"{_PREFIX}*") if root.is_dir() else []:
         manifest = _read_manifest(path)
@@ -465,7 +486,7 @@ def list_checkpoints(run_dir: Path) -> list[Checkpoint]:
     return sorted(out, key=lambda c: c.frames)
 
 
-def latest_checkpoint(run_dir: Path) -> Checkpoint | None:
+def latest_checkpoint(run_dir: str | Path | RunDir) -> Checkpoint | None:
     found = list_checkpoints(run_dir)
     return found[-1] if found else None
 
@@ -481,7 +502,7 @@ def load_log_state(path: Path) -> dict[str, Any]:
     try:
         state = json.loads(path.read_text())
         return {
-            "name_to_value": {k: _unplain(v) for k, v in state["name_to_value"].items()},
+            "name_to_value": {k: _from_json(v) for k, v in state["name_to_value"].items()},
             "name_to_count": dict(state["name_to_count"]),
             "name_to_excluded": {k: tuple(v) if v is not None else None for k, v in state["name_to_excluded"].items()},
         }
@@ -489,7 +510,7 @@ def load_log_state(path: Path) -> dict[str, Any]:
         raise CheckpointError(f"log state '{path}' is missing or corrupt ({type(e).__name__}: {e})") from e
 
 
-def check_format(ckpt: Checkpoint, run_dir: Path) -> None:
+def check_format(ckpt: Checkpoint, run_dir: str | Path | RunDir) -> None:
     """Raise :class:`~kgrl.errors.RunDirError` for a checkpoint of the older format, whose replay buffer is a
     pickle: it is refused, not unpickled, and left where it is."""
     if ckpt.format != CHECKPOINT_FORMAT:
@@ -629,7 +650,7 @@ def _fill(buffer: ReplayBuffer, state: dict[str, Any], arrays: dict[str, np.ndar
         setattr(buffer, attr, value)
     if state.get("infos") is not None:
         for i, row in enumerate(state["infos"]):
-            buffer.infos[i] = [_from_json_value(v) for v in row]  # type: ignore[attr-defined]
+            buffer.infos[i] = [_from_json(v) for v in row]  # type: ignore[attr-defined]
 
 
 class RunCheckpoints(BaseCallback):
