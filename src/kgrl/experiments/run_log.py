@@ -17,6 +17,7 @@ from typing import Any
 
 from stable_baselines3.common.logger import CSVOutputFormat, Logger, TensorBoardOutputFormat
 
+from kgrl.atomic import write_whole
 from kgrl.errors import CheckpointError
 from kgrl.experiments.run_dir import RunDir
 
@@ -34,15 +35,8 @@ class CountingCSVOutputFormat(CSVOutputFormat):
             super().__init__(filename)
             self.rows = 0
             return
-        keys, kept = _read_rows(Path(filename), rows)
-        tmp = f"{filename}.resume-tmp"
-        with open(tmp, "w", newline="") as f:
-            if keys:
-                f.write(",".join(keys) + "\n")
-                f.writelines(kept)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, filename)
+        keys, kept = read_rows(Path(filename), rows)
+        write_whole(Path(filename), (",".join(keys) + "\n" + "".join(kept)) if keys else "")
         self.file = open(filename, "r+")  # noqa: SIM115 (SB3's writer keeps its file open)
         self.file.seek(0, os.SEEK_END)
         self.keys = keys
@@ -55,7 +49,10 @@ class CountingCSVOutputFormat(CSVOutputFormat):
         self.rows += 1
 
 
-def _read_rows(path: Path, rows: int) -> tuple[list[str], list[str]]:
+FRAMES = "time/total_timesteps"  # SB3's column of the frame count (OffPolicyAlgorithm/OnPolicyAlgorithm.dump_logs)
+
+
+def read_rows(path: Path, rows: int) -> tuple[list[str], list[str]]:
     """The header keys and the first ``rows`` data lines (as written) of a CSV log."""
     if not path.is_file():
         if rows == 0:
@@ -72,6 +69,24 @@ def _read_rows(path: Path, rows: int) -> tuple[list[str], list[str]]:
             f"'{path}' has {len(data)} rows, but the checkpoint says {rows} were logged; restore the file"
         )
     return keys, data
+
+
+def frames_logged(path: Path) -> int:
+    """The newest frame count in a CSV log (0 before its first row, or where it cannot be read).
+
+    Reads the header and the file's last 4 KiB only: a sweep asks this of every running cell every
+    few seconds, and a long run's log is large.
+    """
+    try:
+        with path.open("rb") as f:
+            header = f.readline().decode().strip().split(",")
+            f.seek(0, os.SEEK_END)
+            f.seek(max(0, f.tell() - 4096))
+            last = f.read().decode(errors="replace").strip().splitlines()[-1].split(",")
+        value = last[header.index(FRAMES)]
+        return int(float(value)) if value else 0
+    except (OSError, ValueError, IndexError):
+        return 0
 
 
 class PurgingTensorBoardOutputFormat(TensorBoardOutputFormat):

@@ -13,6 +13,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import contextlib
 import dataclasses
+import enum
 import json
 import multiprocessing
 import os
@@ -22,12 +23,13 @@ import sys
 import threading
 import time
 import traceback
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
 from stable_baselines3.common.callbacks import BaseCallback
 
+from kgrl.atomic import write_whole
 from kgrl.budget import max_frames
 from kgrl.errors import ConfigError, TrainingInterrupted
 from kgrl.experiments.run_dir import RunDir
@@ -52,10 +54,8 @@ class Snapshots(BaseCallback):
         while self.frames and self.num_timesteps >= self.frames[0]:
             path = self.run_dir.snapshot(self.frames.pop(0))
             if not path.is_file():  # a resumed run keeps what the stopped one saved
-                from kgrl.experiments.runner import save_whole
-
                 path.parent.mkdir(parents=True, exist_ok=True)
-                save_whole(self.model, path)
+                write_whole(path, self.model.save)  # SB3's save takes an open binary file as well as a path
         return True
 
 
@@ -84,26 +84,54 @@ def _knowledge(task: Task) -> list[str] | None:
     return out
 
 
-def run_task(task: Task) -> dict[str, Any]:
+class Status(str, enum.Enum):
+    """How a sweep's task ended: what its outcome, its worker's result and the sweep's record say."""
+
+    DONE = "done"
+    SKIPPED = "skipped"  # finished before this sweep
+    FAILED = "failed"
+    BLOCKED = "blocked"  # a cell it reads as knowledge failed, or is not in the sweep
+    INTERRUPTED = "interrupted"  # Ctrl-C or SIGTERM: its checkpoint is written; the sweep starts no other cell
+    NOT_RUN = "not run"  # in a record only: the sweep was stopped before it (Ctrl-C)
+
+    def __str__(self) -> str:  # the value in messages, as in the record's JSON
+        return self.value
+
+
+UNFINISHED = (Status.FAILED, Status.BLOCKED, Status.INTERRUPTED)  # what a sweep and its report name as not done
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskResult:
+    """What a worker returns for its task (plain data: it crosses process boundaries)."""
+
+    status: Status
+    seconds: float = 0.0
+    frames: int = 0  # trained by this call
+    error: str = ""
+    traceback: str = ""
+
+
+def run_task(task: Task) -> TaskResult:
     """Train, export and evaluate one task (in a worker). Never raises: a failure is returned."""
     from kgrl.envs.factory import set_cpus_per_run
     from kgrl.experiments.runner import stop_held
 
     if stop_held():  # the sweep was stopped while this worker waited for its task
-        return {"status": "interrupted", "error": f"{stop_held()} before it started", "seconds": 0.0}
+        return TaskResult(Status.INTERRUPTED, error=f"{stop_held()} before it started")
     set_cpus_per_run(1)  # a cell has one core (the pool runs one cell per core; Ray gives each one CPU)
     start = time.perf_counter()
     try:
         frames = _run(task)
     except BaseException as e:  # a worker reports every failure, Ctrl-C included
         stopped = isinstance(e, (KeyboardInterrupt, TrainingInterrupted))
-        return {
-            "status": "interrupted" if stopped else "failed",
-            "error": f"{type(e).__name__}: {e}",
-            "traceback": traceback.format_exc(),
-            "seconds": time.perf_counter() - start,
-        }
-    return {"status": "done", "frames": frames, "seconds": time.perf_counter() - start}
+        return TaskResult(
+            Status.INTERRUPTED if stopped else Status.FAILED,
+            seconds=time.perf_counter() - start,
+            error=f"{type(e).__name__}: {e}",
+            traceback=traceback.format_exc(),
+        )
+    return TaskResult(Status.DONE, seconds=time.perf_counter() - start, frames=frames)
 
 
 # RunConfig keys that do not change what a run trains: where and how often it is saved, how it is run
@@ -202,17 +230,9 @@ def _run_locked(task: Task, run: RunDir) -> int:
 
 def frames_so_far(run_dir: str | Path) -> int:
     """The newest frame count in a run's ``progress.csv`` (0 before its first row)."""
-    path = RunDir(run_dir).progress
-    try:
-        with path.open("rb") as f:
-            header = f.readline().decode().strip().split(",")
-            f.seek(0, os.SEEK_END)
-            f.seek(max(0, f.tell() - 4096))
-            last = f.read().decode(errors="replace").strip().splitlines()[-1].split(",")
-        value = last[header.index("time/total_timesteps")]
-        return int(float(value)) if value else 0
-    except (OSError, ValueError, IndexError):
-        return 0
+    from kgrl.experiments.run_log import frames_logged
+
+    return frames_logged(RunDir(run_dir).progress)
 
 
 # Frames/s of one cell on one core, to plan with where no run of the sweep has finished yet: round figures
@@ -286,7 +306,7 @@ class PoolBackend:
     def submit(self, task: Task) -> Any:
         return self._pool.submit(run_task, task)
 
-    def wait(self, handles: list[Any], timeout: float) -> list[tuple[Any, dict[str, Any] | None]]:
+    def wait(self, handles: list[Any], timeout: float) -> list[tuple[Any, TaskResult | None]]:
         """The finished handles with their results; None where the worker process died."""
         done, _ = cf.wait(handles, timeout=timeout, return_when=cf.FIRST_COMPLETED)
         out = []
@@ -337,7 +357,7 @@ class RayBackend:
     def submit(self, task: Task) -> Any:
         return self._remote.remote(task)
 
-    def wait(self, handles: list[Any], timeout: float) -> list[tuple[Any, dict[str, Any] | None]]:
+    def wait(self, handles: list[Any], timeout: float) -> list[tuple[Any, TaskResult | None]]:
         done, _ = self.ray.wait(handles, num_returns=1, timeout=timeout)
         out = []
         for h in done:
@@ -357,15 +377,12 @@ class RayBackend:
 # ---------------------------------------------------------------------------------------------- sweep
 
 
-UNFINISHED = ("failed", "blocked", "interrupted")  # the outcomes a sweep and its report name as not done
-
-
 @dataclasses.dataclass
 class Outcome:
+    """How a task ended in this sweep."""
+
     task: Task
-    # done | skipped (finished before) | failed | blocked (a cell it reads failed) | interrupted (Ctrl-C or
-    # SIGTERM: its checkpoint is written; the sweep starts no other cell)
-    status: str
+    status: Status
     seconds: float = 0.0
     frames: int = 0
     error: str = ""
@@ -396,10 +413,27 @@ def run_sweep(
     """Run every task not complete yet, ``workers`` at a time, in dependency order. ``on_outcome`` gets the
     outcomes so far once the finished tasks are known and again as each task ends, so that what has run is
     on disk even if the sweep is killed without a chance to clean up."""
-    from tqdm.auto import tqdm
-
     tasks = dedupe(tasks)
-    outcomes: dict[str, Outcome] = {}
+    settled, pending = settle(tasks)
+    sweep = _Sweep(len(tasks), settled, pending, progress, log, on_outcome)
+    try:
+        sweep.announce_settled()
+        if pending:
+            backend: PoolBackend | RayBackend = RayBackend(ray_address, workers) if use_ray else PoolBackend(workers)
+            try:
+                with _sigterm_stops(sweep, backend):
+                    sweep.run(backend)
+            finally:
+                backend.shutdown()
+    finally:
+        sweep.bar.close()
+    return [sweep.outcomes[t.run_dir] for t in tasks if t.run_dir in sweep.outcomes]
+
+
+def settle(tasks: list[Task]) -> tuple[dict[str, Outcome], list[Task]]:
+    """The outcomes known before anything runs (finished before, or trained with another configuration
+    than this kgrl gives: failed), by run directory; and the tasks left to run."""
+    settled: dict[str, Outcome] = {}
     pending = []
     for t in tasks:
         try:
@@ -407,99 +441,140 @@ def run_sweep(
         except Exception as e:  # an unreadable config.yaml is this cell's failure, not the sweep's
             change = f"its run's config.yaml cannot be read ({type(e).__name__}: {e})"
         if change:
-            outcomes[t.run_dir] = Outcome(t, "failed", error=change)
+            settled[t.run_dir] = Outcome(t, Status.FAILED, error=change)
         elif is_complete(t):
-            outcomes[t.run_dir] = Outcome(t, "skipped")
+            settled[t.run_dir] = Outcome(t, Status.SKIPPED)
         else:
             pending.append(t)
-    bar = tqdm(total=len(tasks), initial=len(outcomes), desc="cells", unit="cell", disable=not progress, smoothing=0)
-    say = log or bar.write
-    tell = on_outcome or (lambda _: None)
-    tell(list(outcomes.values()))
-    for o in outcomes.values():
-        if o.status == "skipped":
-            say(f"finished already: {o.task.name} ({o.task.run_dir})")
-        else:
-            say(f"FAILED: {o.task.name}: {o.error}")
-    if not pending:
-        bar.close()
-        return [outcomes[t.run_dir] for t in tasks]
-    backend: PoolBackend | RayBackend = RayBackend(ray_address, workers) if use_ray else PoolBackend(workers)
-    running: dict[Any, Task] = {}
-    attempts: dict[str, int] = {}
-    base_frames: dict[str, int] = {}
-    trained = 0
-    start = time.perf_counter()
+    return settled, pending
 
-    def finish(o: Outcome) -> None:
-        outcomes[o.task.run_dir] = o
-        tell(list(outcomes.values()))
-        bar.update(1)
-        if o.status == "done":
-            say(f"done: {o.task.name} in {o.seconds:.0f} s ({o.task.run_dir})")
-        else:
-            say(f"{o.status.upper()}: {o.task.name}: {o.error}")
 
-    stopping = False  # a cell was interrupted: let the running ones end, start no other
+class _Sweep:
+    """One :func:`run_sweep` under way: the outcomes so far, the tasks waiting and running, and the progress bar."""
+
+    def __init__(
+        self,
+        total: int,
+        settled: dict[str, Outcome],
+        pending: list[Task],
+        progress: bool,
+        log: Callable[[str], None] | None,
+        on_outcome: Callable[[list[Outcome]], None] | None,
+    ):
+        from tqdm.auto import tqdm
+
+        self.outcomes = dict(settled)
+        self.pending = list(pending)
+        self.running: dict[Any, Task] = {}  # backend handle -> its task
+        self.attempts: dict[str, int] = {}  # run directory -> workers that died running it
+        self.frames_before: dict[str, int] = {}  # run directory -> its frames when this sweep started it
+        self.trained = 0  # frames of the tasks done in this sweep
+        self.stopping = False  # a cell was interrupted, or SIGTERM came: let the running ones end, start no other
+        self.bar = tqdm(total=total, initial=len(settled), desc="cells", unit="cell", disable=not progress, smoothing=0)
+        self.say = log or self.bar.write
+        self.tell = on_outcome or (lambda _: None)
+
+    def announce_settled(self) -> None:
+        self.tell(list(self.outcomes.values()))
+        for o in self.outcomes.values():
+            if o.status == Status.SKIPPED:
+                self.say(f"finished already: {o.task.name} ({o.task.run_dir})")
+            else:
+                self.say(f"FAILED: {o.task.name}: {o.error}")
+
+    def run(self, backend: PoolBackend | RayBackend) -> None:
+        """Start what is ready, collect what ended, until nothing runs and nothing (more) is to start."""
+        start = time.perf_counter()
+        while self.running or (self.pending and not self.stopping):
+            if not self.stopping:
+                self.start_ready(backend)
+            if not self.running:  # what is left waits for a cell that is not in this sweep
+                for t in self.pending:
+                    self.finish(Outcome(t, Status.BLOCKED, error="a cell whose agent it reads is not in this sweep"))
+                return
+            for handle, result in backend.wait(list(self.running), timeout=2.0):
+                self.collect(self.running.pop(handle), result)
+            self.show_rate(time.perf_counter() - start)
+
+    def start_ready(self, backend: PoolBackend | RayBackend) -> None:
+        """Submit each waiting task whose cells it reads are done, while a worker is free; block those
+        whose cells it reads failed."""
+        for t in list(self.pending):
+            deps = [self.outcomes.get(d) for d in t.deps.values()]
+            if any(o is not None and o.status in (Status.FAILED, Status.BLOCKED) for o in deps):
+                self.pending.remove(t)
+                self.finish(Outcome(t, Status.BLOCKED, error="a cell whose agent it reads as knowledge failed"))
+            elif all(o is not None for o in deps) and len(self.running) < backend.workers:
+                self.pending.remove(t)
+                self.running[backend.submit(t)] = t
+                self.frames_before.setdefault(t.run_dir, frames_so_far(t.run_dir))
+
+    def collect(self, task: Task, result: TaskResult | None) -> None:
+        """A task that ended: its outcome; a task whose worker died (None) runs again, once."""
+        if result is None:  # the worker process died (killed, out of memory)
+            self.attempts[task.run_dir] = self.attempts.get(task.run_dir, 0) + 1
+            if self.attempts[task.run_dir] < 2:
+                self.say(f"worker died while running {task.name}; starting it again from its last checkpoint")
+                self.pending.insert(0, task)
+            else:
+                self.finish(
+                    Outcome(task, Status.FAILED, error="its worker process died twice (killed, or out of memory?)")
+                )
+            return
+        if result.status == Status.DONE:
+            self.trained += result.frames
+        elif result.status == Status.INTERRUPTED and not self.stopping:
+            self.stopping = True
+            self.say("a cell was interrupted: waiting for the running cells to stop; no other cell starts")
+        self.finish(Outcome(task, result.status, seconds=result.seconds, frames=result.frames, error=result.error))
+
+    def finish(self, o: Outcome) -> None:
+        self.outcomes[o.task.run_dir] = o
+        self.tell(list(self.outcomes.values()))
+        self.bar.update(1)
+        if o.status == Status.DONE:
+            self.say(f"done: {o.task.name} in {o.seconds:.0f} s ({o.task.run_dir})")
+        else:
+            self.say(f"{o.status.value.upper()}: {o.task.name}: {o.error}")
+
+    def show_rate(self, seconds: float) -> None:
+        """The frames/s of this sweep so far (those of the running cells read from their logs) on the bar."""
+        running = self.running.values()
+        now = sum(max(0, frames_so_far(t.run_dir) - self.frames_before.get(t.run_dir, 0)) for t in running)
+        fps = (self.trained + now) / max(seconds, 1e-9)
+        self.bar.set_postfix_str(
+            f"running {len(self.running)}, left {len(self.pending)}, {fps:,.0f} frames/s", refresh=True
+        )
+
+
+@contextlib.contextmanager
+def _sigterm_stops(sweep: _Sweep, backend: PoolBackend | RayBackend) -> Iterator[None]:
+    """The first SIGTERM (``kill``, a job scheduler's time limit) is passed on to the workers, each of which
+    writes its cell's checkpoint and stops (:func:`kgrl.experiments.runner.defer_stop_signals` and the
+    runner's own handler), and the sweep starts no other cell; a second SIGTERM stops the sweep now.
+    Ray's workers are not this process's: there the first SIGTERM stops as Ctrl-C does. Ctrl-C needs no
+    handler here: the terminal sends it to the workers too.
+
+    Beside the runner's handler, not the same one: a runner's second signal must stop its training now
+    even inside a sweep's worker, whose handler before the runner's holds signals; the sweep's second
+    SIGTERM goes back to the handler it found.
+    """
+    if threading.current_thread() is not threading.main_thread():  # where signal handlers can be set
+        yield
+        return
 
     def on_sigterm(signum: int, frame: Any) -> None:
-        nonlocal stopping
-        signal.signal(signal.SIGTERM, previous_sigterm)  # a second SIGTERM stops now
+        signal.signal(signal.SIGTERM, previous)  # a second SIGTERM stops now
         if not backend.forward(signal.SIGTERM):
             raise KeyboardInterrupt  # as Ctrl-C: the cells in flight keep their last checkpoints
-        stopping = True
-        say("SIGTERM: each running cell writes a checkpoint at its next rollout start and stops; no other starts")
+        sweep.stopping = True
+        sweep.say("SIGTERM: each running cell writes a checkpoint at its next rollout start and stops; no other starts")
 
-    main_thread = threading.current_thread() is threading.main_thread()  # where handlers can be set
-    previous_sigterm = signal.signal(signal.SIGTERM, on_sigterm) if main_thread else None
+    previous = signal.signal(signal.SIGTERM, on_sigterm)
     try:
-        while running or (pending and not stopping):
-            for t in [] if stopping else list(pending):
-                deps = [outcomes.get(d) for d in t.deps.values()]
-                if any(o is not None and o.status in ("failed", "blocked") for o in deps):
-                    pending.remove(t)
-                    finish(Outcome(t, "blocked", error="a cell whose agent it reads as knowledge failed"))
-                elif all(o is not None for o in deps) and len(running) < backend.workers:
-                    pending.remove(t)
-                    running[backend.submit(t)] = t
-                    base_frames.setdefault(t.run_dir, frames_so_far(t.run_dir))
-            if not running:  # what is left waits for a cell that is not in this sweep
-                for t in pending:
-                    finish(Outcome(t, "blocked", error="a cell whose agent it reads is not in this sweep"))
-                break
-            for handle, result in backend.wait(list(running), timeout=2.0):
-                t = running.pop(handle)
-                if result is None:  # the worker process died (killed, out of memory)
-                    attempts[t.run_dir] = attempts.get(t.run_dir, 0) + 1
-                    if attempts[t.run_dir] < 2:
-                        say(f"worker died while running {t.name}; starting it again from its last checkpoint")
-                        pending.insert(0, t)
-                    else:
-                        finish(Outcome(t, "failed", error="its worker process died twice (killed, or out of memory?)"))
-                    continue
-                if result["status"] == "done":
-                    trained += result["frames"]
-                elif result["status"] == "interrupted" and not stopping:
-                    stopping = True
-                    say("a cell was interrupted: waiting for the running cells to stop; no other cell starts")
-                finish(
-                    Outcome(
-                        t,
-                        result["status"],
-                        seconds=result["seconds"],
-                        frames=result.get("frames", 0),
-                        error=result.get("error", ""),
-                    )
-                )
-            now = sum(max(0, frames_so_far(t.run_dir) - base_frames.get(t.run_dir, 0)) for t in running.values())
-            fps = (trained + now) / max(time.perf_counter() - start, 1e-9)
-            bar.set_postfix_str(f"running {len(running)}, left {len(pending)}, {fps:,.0f} frames/s", refresh=True)
+        yield
     finally:
-        if main_thread:
-            signal.signal(signal.SIGTERM, previous_sigterm)
-        backend.shutdown()
-        bar.close()
-    return [outcomes[t.run_dir] for t in tasks if t.run_dir in outcomes]
+        signal.signal(signal.SIGTERM, previous)
 
 
 def command_line() -> str:
@@ -540,7 +615,7 @@ def record_sweep(
         rows[(t.cell_id, t.seed)] = {
             **dataclasses.asdict(t),
             "run_dir": os.path.relpath(t.run_dir, out),
-            "status": o.status if o else ("done" if is_complete(t) else "not run"),  # o: None after Ctrl-C
+            "status": o.status if o else (Status.DONE if is_complete(t) else Status.NOT_RUN),  # o: None after Ctrl-C
             "error": o.error if o else "",
         }
     order = {c.id: i for i, c in enumerate(experiment.cells)}  # the report follows the file's order
@@ -560,7 +635,5 @@ def record_sweep(
         "tasks": sorted(rows.values(), key=lambda r: (order.get(r["cell_id"], len(order)), r["seed"])),
     }
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=str))
-    os.replace(tmp, path)
+    write_whole(path, json.dumps(data, indent=2, default=str))
     return path
