@@ -27,10 +27,12 @@ nav:
   - Abstention and regulations: abstention-and-regulations.md
   - Safety: safety.md
   - Reproducing the paper: reproducing.md
+  - The paper's experiments, reproduced: results/reproduction.md
   - Differences from the paper: differences.md
   - Performance: performance.md
   - Results: results/README.md
   - The paper's claims, checked: results/CLAIMS.md
+  - The claims in detail: results/claims_details.md
   - CLI reference: cli.md
   - API reference: api.md
   - Changelog: changelog.md

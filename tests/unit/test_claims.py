@@ -1,8 +1,9 @@
-"""docs/results/CLAIMS.md quotes only numbers its linked reports hold.
+"""docs/results/CLAIMS.md and its details page quote only numbers their linked reports hold.
 
-The page has a table, one row a claim, whose last cell links the claim's details section (``[n](#cn)``), and
-one details section a claim (``### n. Title {#cn}``). A row's reports are the files its details section links.
-The rules (the page's footer says the same):
+CLAIMS.md has a table, one row a claim, whose last cell links the claim's details section on
+claims_details.md (``[n](claims_details.md#cn)``); that page has one details section a claim
+(``### n. Title {#cn}``). A row's reports are the files its details section links.
+The rules (the details page's footer says the same):
 
 - every row has a details section and every details section a row; each links at least one report, and
   every linked file exists;
@@ -30,6 +31,7 @@ import pytest
 
 RESULTS = Path(__file__).resolve().parents[2] / "docs" / "results"
 CLAIMS = RESULTS / "CLAIMS.md"
+DETAILS = RESULTS / "claims_details.md"
 
 # A number not glued to a word (KG1, 8x8, v0, 50k, A.2.5 are not numbers here); an x right after it makes it
 # a ratio or a scale (2.3x, 0.1x).
@@ -52,16 +54,20 @@ class Claim:
     links: list[str] = field(default_factory=list)
 
 
-def parse(text: str) -> dict[int, Claim]:
+def parse(text: str, details: str | None = None) -> dict[int, Claim]:
+    """The claims of a table page ``text`` whose details are on the same page, or on ``details`` (the text of
+    ``DETAILS``, which the rows then link)."""
+    target = "#c{n}" if details is None else DETAILS.name + "#c{n}"
     claims: dict[int, Claim] = {}
     current: Claim | None = None
-    for line in text.splitlines():
+    for line in (text + "\n" + (details or "")).splitlines():
         row = re.match(r"^\| (\d+) \|(.*)\|\s*$", line)
         head = re.match(r"^### (\d+)\. .*\{#c(\d+)\}\s*$", line)
         if row:
             n = int(row.group(1))
             cells = [c.strip() for c in row.group(2).split("|")]
-            assert cells[-1] == f"[{n}](#c{n})", f"row {n}'s last cell must link its details: [{n}](#c{n})"
+            link = f"[{n}]({target.format(n=n)})"
+            assert cells[-1] == link, f"row {n}'s last cell must link its details: {link}"
             claims.setdefault(n, Claim(n)).cells = cells[:-1]
         elif head:
             n = int(head.group(1))
@@ -196,21 +202,26 @@ def _paper() -> list[str] | None:
 # ----------------------------------------------------------------------------------------------- the page
 
 
+def _real(details: str | None = None) -> dict[int, Claim]:
+    return parse(CLAIMS.read_text(), DETAILS.read_text() if details is None else details)
+
+
+
 def test_every_claim_has_a_row_details_and_existing_reports() -> None:
-    claims = parse(CLAIMS.read_text())
+    claims = _real()
     assert len(claims) >= 20
     assert all(c.cells and c.details and c.links for c in claims.values())
 
 
 def test_every_number_on_the_claims_page_is_in_its_rows_reports() -> None:
-    assert problems(parse(CLAIMS.read_text()), RESULTS, None) == []
+    assert problems(_real(), RESULTS, None) == []
 
 
 def test_the_papers_numbers_and_quotes_are_on_the_lines_the_page_names() -> None:
     paper = _paper()
     if paper is None:
         pytest.skip("KGRL_PAPER_TEXT does not name the paper's text (it is not in the repository)")
-    assert problems(parse(CLAIMS.read_text()), RESULTS, paper) == []
+    assert problems(_real(), RESULTS, paper) == []
 
 
 def test_every_row_has_an_authors_column() -> None:
@@ -297,7 +308,7 @@ def test_the_papers_quotes_and_numbers_are_checked_on_their_line(tmp_path: Path)
 
 
 def test_a_misquote_on_the_real_page_fails() -> None:
-    page = CLAIMS.read_text()
+    page = DETAILS.read_text()
     assert "(final 0.85 against 0.96)" in page  # DoorKey-5x5's PPO-KGRL against PPO, claims 2 and 4
-    found = problems(parse(page.replace("(final 0.85 against 0.96)", "(final 0.87 against 0.96)")), RESULTS, None)
+    found = problems(_real(page.replace("(final 0.85 against 0.96)", "(final 0.87 against 0.96)")), RESULTS, None)
     assert found == ["claim 2: 0.87 is in none of its reports"]
