@@ -141,7 +141,9 @@ def knowledge_group(
             near = obs[:, 0] < 0.5
             return th.stack([near, ~near]).float()  # (2, B, A): one mask per member
 
-        left, right = kgrl.knowledge_group("sides", both, ["go_left", "go_right"], kind="mask", n_actions=2)
+        left, right = kgrl.knowledge_group(
+            "sides", both, ["go_left", "go_right"], kind="mask", n_actions=2
+        )
 
     :param members: names, or ``(name, description)`` pairs, in the order ``fn`` returns them.
     :param abstain: the members may say "no opinion" in a state (see :func:`knowledge`).
