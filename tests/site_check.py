@@ -46,6 +46,17 @@ CHROMIUM_OWN_HOSTS = {
     "accounts.google.com",
     "optimizationguide-pa.googleapis.com",
 }
+# The pages a person looks at after a change to the site's layout: prose, math, wide tables, a reference.
+SCREENSHOTS = (
+    "index.html",
+    "concepts.html",
+    "reproducing.html",
+    "results/reproduction.html",
+    "results/CLAIMS.html",
+    "performance.html",
+    "results/index.html",
+    "cli.html",
+)
 CHROMIUM_FLAGS = [
     "--headless",
     "--no-sandbox",  # as root (CI, containers) Chromium refuses to start with its sandbox
@@ -354,7 +365,7 @@ def main(argv: list[str] | None = None) -> int:
                     problems += [f"width: {result['url']}: {o}" for o in result.get("overflow", [])]
                 if args.screenshots:
                     args.screenshots.mkdir(parents=True, exist_ok=True)
-                    for name in ("index.html", "concepts.html", "performance.html", "results/index.html", "cli.html"):
+                    for name in SCREENSHOTS:
                         png = args.screenshots / (name.replace("/", "_").removesuffix(".html") + ".png")
                         print("screenshot", screenshot(observer, site / name, png))
                 problems += [f"network: {r}" for r in observer.off_machine()]

@@ -24,21 +24,9 @@ pytestmark = [
 ]
 needs_chromium = pytest.mark.skipif(site_check.chromium() is None, reason="needs Chromium (apt-get install chromium)")
 
-# Pages past the limits at this commit, on pages other branches are rewriting (the docs pages' owners
-# shorten them and their code lines); each entry is to go once its page is fixed.
-LONG_KNOWN = {"reproducing.html", "results/CLAIMS.html", "safety.html"}
-WIDE_KNOWN = {
-    "getting-started.html",
-    "writing-knowledge.html",
-    "reuse.html",
-    "continuous-control.html",
-    "baselines.html",
-    "abstention-and-regulations.html",
-    "reproducing.html",
-    "results/CLAIMS.html",
-    "api.html",  # a docstring's example (kgrl.knowledge_group), in src/
-}
 REFERENCE_PAGES = {"cli.html", "api.html", "changelog.html"}  # generated, or a record (the changelog)
+# The results' pages written for users; every other page under results/ is a record of runs, which may be long.
+RESULTS_FOR_USERS = {"results/index.html", "results/CLAIMS.html"}
 WORD_LIMIT = 1500
 
 
@@ -67,13 +55,13 @@ def test_site_opens_from_disk_and_loads_nothing_remote(site: Path) -> None:
     assert (site / "javascripts" / "mathjax" / "tex-svg-full.js").stat().st_size > 1_000_000
     concepts = (site / "concepts.html").read_text()
     assert 'class="arithmatex"' in concepts and "javascripts/mathjax/tex-svg-full.js" in concepts
-    # No page over 1,500 words, but the references and the results' records (the results index is a page).
+    # No page over 1,500 words, but the references and the results' records.
     long = {
         page: words
         for page, words in site_check.word_counts(site).items()
         if words > WORD_LIMIT
-        and page not in REFERENCE_PAGES | LONG_KNOWN
-        and (not page.startswith("results/") or page == "results/index.html")
+        and page not in REFERENCE_PAGES
+        and (not page.startswith("results/") or page in RESULTS_FOR_USERS)
     }
     assert long == {}
 
@@ -108,12 +96,7 @@ def test_site_in_chromium_from_disk_offline(site: Path, tmp_path: Path) -> None:
     assert site_check.raw_tex(dom) == []
     assert observer.off_machine() == []
     # At a 1280-pixel window no code block, table or formula scrolls sideways.
-    wide = {}
-    for r in pages:
-        page = Path(r["url"].removeprefix("file://")).resolve().relative_to(site.resolve()).as_posix()
-        if r["overflow"] and page not in WIDE_KNOWN:
-            wide[page] = r["overflow"]
-    assert wide == {}
+    assert {r["url"]: r["overflow"] for r in pages if r["overflow"]} == {}
 
 
 @needs_chromium
@@ -124,3 +107,25 @@ def test_the_network_observer_sees_a_request(tmp_path: Path) -> None:
     with site_check.observed_network() as observer:
         site_check.run_chromium(observer, page.as_uri(), "--dump-dom")
     assert any("cdn.jsdelivr.net" in r for r in observer.off_machine())
+
+
+@needs_chromium
+def test_the_width_check_sees_a_wide_code_block_and_table(tmp_path: Path) -> None:
+    """The driver reports a code line and a table wider than the window, and passes a narrow page."""
+    wide = tmp_path / "wide.html"
+    cells = "".join(f"<td>column_{i}_with_a_long_unbroken_name</td>" for i in range(12))
+    # Styled as Material styles them: each scrolls inside its own box, so only the box is wider than it shows.
+    wide.write_text(
+        '<div class="md-content"><pre><code style="display:block;overflow:auto">'
+        + "x = 1  # "
+        + "a long comment " * 40
+        + "</code></pre>"
+        f'<div class="md-typeset__scrollwrap" style="overflow-x:auto"><table><tr>{cells}</tr></table></div></div>'
+    )
+    narrow = tmp_path / "narrow.html"
+    narrow.write_text('<div class="md-content"><pre><code>x = 1</code></pre></div>')
+    with site_check.observed_network() as observer:
+        results = site_check.check_pages(observer, [wide.as_uri(), narrow.as_uri()], tmp_path)
+    assert [r["page"] for r in results] == [True, True]
+    assert [o.split(":")[0] for o in results[0]["overflow"]] == ["code", "table"]
+    assert results[1]["overflow"] == []

@@ -206,7 +206,6 @@ def _real(details: str | None = None) -> dict[int, Claim]:
     return parse(CLAIMS.read_text(), DETAILS.read_text() if details is None else details)
 
 
-
 def test_every_claim_has_a_row_details_and_existing_reports() -> None:
     claims = _real()
     assert len(claims) >= 20
