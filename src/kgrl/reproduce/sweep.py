@@ -287,7 +287,12 @@ def estimate(tasks: list[Task], workers: int) -> Estimate:
 
 
 class PoolBackend:
-    """A local process pool: one fresh process per task (a worker holds nothing from an earlier cell)."""
+    """A local process pool: one fresh process per task (a worker holds nothing from an earlier cell).
+
+    Under ``KGRL_MAX_FRAMES`` a worker runs task after task instead: a capped cell is a check that the
+    sweep runs, not a result, and starting a process (torch, SB3 and the envs imported anew) costs more
+    than training the capped cell.
+    """
 
     def __init__(self, workers: int):
         self.workers = workers
@@ -299,7 +304,7 @@ class PoolBackend:
         return cf.ProcessPoolExecutor(
             max_workers=self.workers,
             mp_context=multiprocessing.get_context("spawn"),
-            max_tasks_per_child=1,
+            max_tasks_per_child=None if max_frames() is not None else 1,
             initializer=defer_stop_signals,  # an idle worker that gets SIGTERM must not die: the pool would break
         )
 
