@@ -132,6 +132,12 @@ class InnerPolicySAC(KGRLAlgorithm, SAC):
             self._episode_counted = np.zeros(self.n_envs, dtype=bool)
         self._sync_handover()
 
+    @property
+    def handover_returns(self) -> dict[str, list[float]]:
+        """The greedy returns that decide the handover, a copy: the last ``handover_window`` measured episodes
+        of each kind (``"inner"``: the inner policy alone, ``"knowledge"``: the mixture), oldest first."""
+        return {kind: list(returns) for kind, returns in self._handover_returns.items()}
+
     def _sync_handover(self) -> None:
         """The actor acts without the inner policy while the handover is closed."""
         self.actor.leave_out_when_acting(() if self.handover_open else ("inner",))  # type: ignore[attr-defined]

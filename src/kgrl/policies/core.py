@@ -406,6 +406,11 @@ class DiscreteKGRLHead(KGRLHead):
         abstain = th.tensor([k.abstain for k in self.knowledge], dtype=th.bool, device=outputs.device)
         return th.cat([says.new_ones(says.shape[0], 1), says | ~abstain], dim=1)
 
+    def knowledge_probs(self, obs: Obs, query: th.Tensor) -> th.Tensor:
+        """``(B, n, A)``: the action probabilities of each knowledge for ``obs``, as :meth:`distribution` mixes
+        them (masks softened by the attention's ``beta``), given the attention's ``query`` for the batch."""
+        return self._discrete_probs(obs, query)
+
     def _discrete_probs(
         self, obs: Obs, query: th.Tensor, keys: th.Tensor | None = None, stacked: th.Tensor | None = None
     ) -> th.Tensor:
