@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import functools
 import json
 import os
 import sys
@@ -39,6 +40,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
 import kgrl
+from benchmarks.harness import Cell, alias_main, command, provenance, run_cells, write_json, write_text
 from kgrl.budget import cap_frames
 from kgrl.callbacks import AttentionLogger
 from kgrl.experiments.build import EVAL_SEED_OFFSET, algo_kwargs_for, build_model, env_spec, policy_kwargs_for
@@ -234,17 +236,28 @@ def _cell_path(out: Path, part: str, env_id: str, label: str, seed: int) -> Path
     return out / "cells" / part / f"{slug}_s{seed}.json"
 
 
-def cmd_run(args: argparse.Namespace) -> int:
-    out = Path(args.out)
-    th.set_num_threads(1)
-    try:
-        import sb3_contrib  # noqa: F401
+def _made(part: str, env_id: str, label: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
+    cell = run_cell(part, env_id, label, seed, args.frames, args.eval_episodes)
+    cell["command"] = command()
+    deaths = (
+        f"lava deaths {cell['train_lava_deaths']} in {cell['train_episodes']} training episodes, "
+        f"{cell['final']['lava_deaths']} in evaluation; "
+        if part == "lava"
+        else f"{cell['train_episodes']} training episodes; "
+    )
+    print(
+        f"{part} {env_id} {label} s{seed}: {deaths}frames to 0.9 {cell['frames_to_0.9']}; "
+        f"final {cell['final']['mean']:.3f} ({cell['seconds']} s)",
+        flush=True,
+    )
+    return cell
 
-        has_maskable = True
-    except ImportError:
-        has_maskable = False
-        print("sb3-contrib is not installed: the MaskablePPO cells are skipped (pip install 'kgrl[contrib]')")
+
+def cells(args: argparse.Namespace, has_maskable: bool) -> list[Cell]:
+    """Every (part, env, method, seed) cell the options select, as the harness runs them."""
+    out = Path(args.out)
     envs = set(args.envs.split(",")) if args.envs else None
+    found = []
     for part in args.parts.split(","):
         for env_id in (e for e in ENVS[part] if envs is None or e in envs):
             for label, spec in METHODS[part].items():
@@ -253,24 +266,24 @@ def cmd_run(args: argparse.Namespace) -> int:
                 if args.methods and not any(m in label for m in args.methods.split(",")):
                     continue
                 for seed in range(args.seeds):
-                    path = _cell_path(out, part, env_id, label, seed)
-                    if path.is_file():
-                        continue
-                    cell = run_cell(part, env_id, label, seed, args.frames, args.eval_episodes)
-                    cell["command"] = " ".join(["python -m benchmarks.abstain_regulations", *sys.argv[1:]])
-                    path.parent.mkdir(parents=True, exist_ok=True)
-                    path.write_text(json.dumps(cell))
-                    deaths = (
-                        f"lava deaths {cell['train_lava_deaths']} in {cell['train_episodes']} training episodes, "
-                        f"{cell['final']['lava_deaths']} in evaluation; "
-                        if part == "lava"
-                        else f"{cell['train_episodes']} training episodes; "
+                    make = functools.partial(_made, part, env_id, label, seed, args)
+                    found.append(
+                        Cell(f"{part} {env_id} {label} s{seed}", _cell_path(out, part, env_id, label, seed), make)
                     )
-                    print(
-                        f"{part} {env_id} {label} s{seed}: {deaths}frames to 0.9 {cell['frames_to_0.9']}; "
-                        f"final {cell['final']['mean']:.3f} ({cell['seconds']} s)",
-                        flush=True,
-                    )
+    return found
+
+
+def run(args: argparse.Namespace) -> int:
+    args.frames = cap_frames(args.frames)
+    th.set_num_threads(1)
+    try:
+        import sb3_contrib  # noqa: F401
+
+        has_maskable = True
+    except ImportError:
+        has_maskable = False
+        print("sb3-contrib is not installed: the MaskablePPO cells are skipped (pip install 'kgrl[contrib]')")
+    run_cells(cells(args, has_maskable))
     return 0
 
 
@@ -401,28 +414,25 @@ def plot(cells: list[dict[str, Any]], path: Path) -> Path:
     return path
 
 
-def cmd_report(args: argparse.Namespace) -> int:
+def report(args: argparse.Namespace) -> int:
     out = Path(args.out)
     cells = [json.loads(p.read_text()) for p in sorted((out / "cells").rglob("*.json"))]
     if not cells:
-        print(f"no cells under {out / 'cells'}: run `python -m benchmarks.abstain_regulations run --out {out}` first")
+        print(f"no cells under {out / 'cells'}: run `python -m benchmarks abstain_regulations run --out {out}` first")
         return 1
     rows = _summary(cells)
-    commands = sorted({c.get("command", "python -m benchmarks.abstain_regulations run") for c in cells})
+    commands = sorted({c.get("command", "python -m benchmarks abstain_regulations run") for c in cells})
     # cells written before they recorded their machine say so rather than borrow this one's
     machines = sorted({f"{c.get('machine', 'machine not recorded')} ({c.get('date', 'undated')})" for c in cells})
     seconds = sum(c["seconds"] for c in cells)
-    (out / "abstain_regulations.md").write_text(markdown(rows, commands, machines, seconds))
-    (out / "abstain_regulations.json").write_text(json.dumps({"rows": rows}, indent=1))
+    write_text(out / "abstain_regulations.md", markdown(rows, commands, machines, seconds))
+    write_json(out / "abstain_regulations.json", {"rows": rows, "report": provenance()})
     plot(cells, out / "abstain_regulations.png")
     print((out / "abstain_regulations.md").read_text())
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.abstain_regulations", description=__doc__.split("\n")[0])
-    sub = p.add_subparsers(dest="cmd", required=True)
-    r = sub.add_parser("run", help="train the cells")
+def add_run_arguments(r: argparse.ArgumentParser) -> None:
     r.add_argument("--parts", default="lava,doorkey,pickandplace")
     r.add_argument("--envs", default=None, help="only these env ids (comma-separated)")
     r.add_argument("--methods", default=None, help="only the methods whose label contains one of these")
@@ -430,13 +440,11 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--frames", type=int, default=50_000, help="frames of every cell (KGRL_MAX_FRAMES caps it)")
     r.add_argument("--eval-episodes", type=int, default=50)
     r.add_argument("--out", default=OUT, help=f"where the cells and the report go (default {OUT})")
-    rep = sub.add_parser("report", help="write the report from the cells")
+
+
+def add_report_arguments(rep: argparse.ArgumentParser) -> None:
     rep.add_argument("--out", default=OUT, help=f"the cells' directory (default {OUT})")
-    args = p.parse_args(argv)
-    if args.cmd == "run":
-        args.frames = cap_frames(args.frames)
-    return cmd_run(args) if args.cmd == "run" else cmd_report(args)
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(alias_main("abstain_regulations"))

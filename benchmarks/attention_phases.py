@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from benchmarks.harness import alias_main, command, write_json, write_text
 from kgrl.machine import cpu_model
 
 PHASES = ("to the key", "to the door", "to the goal")
@@ -136,39 +137,60 @@ def plot(results: dict[str, dict[str, Any]], path: Path) -> Path:
     return path
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="python -m benchmarks.attention_phases",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "runs",
         nargs="+",
         metavar="RUN[,RUN...][=LABEL]",
         help="run directories with an attention.json; runs joined by commas are pooled into one entry",
     )
+    _add_output(p)
+    p.add_argument("--made-by", default="", help="how the runs were trained, for the record (one line)")
+
+
+def _add_output(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="bench-results", help="where the JSON, Markdown and PNG go")
     p.add_argument("--stem", default="attention_phases", help="the output files' name (default attention_phases)")
-    p.add_argument("--made-by", default="", help="how the runs were trained, for the record (one line)")
-    args = p.parse_args(argv)
+
+
+def add_report_arguments(p: argparse.ArgumentParser) -> None:
+    _add_output(p)
+
+
+def run(args: argparse.Namespace) -> int:
     results = {}
     for spec in args.runs:
         joined, _, label = spec.partition("=")
         runs = joined.split(",")
         paths = [Path(run) / "attention.json" for run in runs]
-        for run, path in zip(runs, paths):
+        for run_, path in zip(runs, paths):
             if not path.is_file():
-                p.error(f"{path} does not exist; write it with `kgrl explain {run} --episodes 30 --no-animation`")
+                raise SystemExit(
+                    f"{path} does not exist; write it with `kgrl explain {run_} --episodes 30 --no-animation`"
+                )
         results[label or Path(runs[0]).name] = summarise(paths)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    command = "python -m benchmarks.attention_phases " + " ".join(f"'{r}'" for r in args.runs)
-    meta = {"machine": cpu_model(), "date": time.strftime("%Y-%m-%d"), "runs": args.runs, "made_by": args.made_by}
-    (out / f"{args.stem}.json").write_text(json.dumps({"meta": meta, "results": results}, indent=2))
-    plot(results, out / f"{args.stem}.png")
+    meta = {
+        "machine": cpu_model(),
+        "date": time.strftime("%Y-%m-%d"),
+        "runs": args.runs,
+        "made_by": args.made_by,
+        "command": command(),
+    }
+    write_json(Path(args.out) / f"{args.stem}.json", {"meta": meta, "results": results})
+    return report(args)
+
+
+def report(args: argparse.Namespace) -> int:
+    """The Markdown and the plot of ``OUT/STEM.json``, which ``run`` wrote."""
+    out, stem = Path(args.out), args.stem
+    source = out / f"{stem}.json"
+    if not source.is_file():
+        raise SystemExit(f"{source} does not exist; `python -m benchmarks attention_phases run ...` writes it")
+    data = json.loads(source.read_text())
+    meta, results = data["meta"], data["results"]
+    plot(results, out / f"{stem}.png")
     lines = ["# Whom the agent follows, by phase of the episode", "", f"{meta['machine']}, {meta['date']}."]
-    lines += ([f"Runs: {args.made_by}"] if args.made_by else []) + [f"Then: `{command}`.", ""]
+    lines += ([f"Runs: {meta['made_by']}"] if meta.get("made_by") else []) + [f"Then: `{meta['command']}`.", ""]
     for label, r in results.items():
         names = r["components"]
         lines += [
@@ -198,11 +220,11 @@ def main(argv: list[str] | None = None) -> int:
             cells = [f"{row['mean_weight'][n]:.2f} ({row['leads'][n]})" for n in names]
             lines.append(f"| {row['phase']} | {row['episodes']} | " + " | ".join(cells) + " |")
         lines.append("")
-    lines += [f"![weights by phase]({args.stem}.png)", ""]
-    (out / f"{args.stem}.md").write_text("\n".join(lines))
+    lines += [f"![weights by phase]({stem}.png)", ""]
+    write_text(out / f"{stem}.md", "\n".join(lines))
     print("\n".join(lines))
     return 0
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(alias_main("attention_phases"))

@@ -21,7 +21,7 @@ what :data:`CHANGES` lists:
   copy of their ``minigrid-kgrl`` folder in a temporary folder; their checkout is only read.
 
 Nothing else of theirs changes: their model, torch-ac's PPO, their train.py's loop and defaults run as
-they are. ``python -m benchmarks.authors_adapter train --authors-code PATH --snapshots DIR -- ARGS`` runs
+they are. ``python -m benchmarks authors_adapter run --authors-code PATH --snapshots DIR -- ARGS`` runs
 their ``scripts/train.py ARGS`` that way (what ``benchmarks.authors_code learn`` calls, one process a seed),
 and saves the model after the updates it is asked to keep, for evaluation after training.
 """
@@ -46,6 +46,8 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium
+
+from benchmarks.harness import alias_main
 
 AUTHORS_REPO = "https://github.com/Pascalson/KGRL"
 AUTHORS_COMMIT = "34820ab"  # the commit this adapter was written against ("first commit of code for minigrid-kgrl")
@@ -425,16 +427,16 @@ def run_train_script(
             sys.argv = argv
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.authors_adapter", description=__doc__.split("\n")[0])
-    sub = p.add_subparsers(dest="command", required=True)
-    t = sub.add_parser("train", help="run their scripts/train.py through the adapter")
+def add_run_arguments(t: argparse.ArgumentParser) -> None:
+    """``run`` (once ``train``): their scripts/train.py through the adapter."""
     t.add_argument("--authors-code", required=True, help=f"a checkout of {AUTHORS_REPO}")
     t.add_argument("--snapshots", type=Path, default=None, help="save the model's weights here (model_u<N>.pt)")
     t.add_argument("--keep", default="", help="the update counts N to save, comma-separated (0: as built)")
     t.add_argument("--threads", type=int, default=1, help="torch intra-op threads (0: torch's default)")
     t.add_argument("train_args", nargs=argparse.REMAINDER, help="-- then their train.py's arguments")
-    args = p.parse_args(argv)
+
+
+def run(args: argparse.Namespace) -> int:
     rest = args.train_args[1:] if args.train_args[:1] == ["--"] else args.train_args
     keep = {int(x) for x in args.keep.split(",") if x.strip()}
     try:
@@ -446,4 +448,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(alias_main("authors_adapter"))

@@ -1,6 +1,6 @@
 """The authors' code beside kgrl's: their KIAN trained by their train.py, scored as kgrl scores its runs.
 
-``learn`` trains the authors' released ``minigrid-kgrl`` (a checkout, ``--authors-code PATH``; see
+``run`` (once ``learn``) trains the authors' released ``minigrid-kgrl`` (a checkout, ``--authors-code PATH``; see
 :mod:`benchmarks.authors_adapter` for what runs it under today's Gymnasium and MiniGrid) with their
 ``scripts/train.py``, one process a seed, and evaluates it with the protocol of kgrl's Figure 3 runs
 (``kgrl reproduce fig3``): an evaluation at frame 0 and every ``ceil(frames / 20)`` frames, 10 sampled-action
@@ -18,8 +18,10 @@ whose training finished but not its evaluation is evaluated; any other is traine
 ``evaluations.jsonl`` and ``eval.json``) and writes a markdown comparison: per seed, the frames to the
 threshold and the final return of both implementations, and whether the two distributions overlap.
 
-    python -m benchmarks.authors_code learn --authors-code ../KGRL --env MiniGrid-DoorKey-5x5-v0 --seeds 5
-    python -m benchmarks.authors_code report --authors runs/authors_code --kgrl RUN_DIR_OR_CELL_DIR ...
+    python -m benchmarks authors_code run --authors-code ../KGRL --env MiniGrid-DoorKey-5x5-v0 --seeds 5
+    python -m benchmarks authors_code report --authors bench-results/authors_code --kgrl RUN_DIR_OR_CELL_DIR ...
+
+(``run`` was called ``learn``; ``python -m benchmarks.authors_code learn ...`` still runs.)
 """
 
 from __future__ import annotations
@@ -38,9 +40,12 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks import authors_adapter as adapter
+from benchmarks.harness import command
+from benchmarks.harness import main as harness_main
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_ENVS = ("MiniGrid-DoorKey-5x5-v0", "MiniGrid-Unlock-v0")
+OUT = "bench-results/authors_code"
 RECORD = "record.json"
 TRAINED = "trained.json"
 STORAGE = "storage"  # their train.py's $RL_STORAGE
@@ -139,14 +144,14 @@ def write_json(path: Path, data: dict[str, Any]) -> None:
 
 
 def train_seed(args: argparse.Namespace, settings: dict[str, Any], where: Path, keep: set[int]) -> dict[str, Any]:
-    """Their train.py for one seed, in a process of its own (the adapter's ``train``)."""
+    """Their train.py for one seed, in a process of its own (``python -m benchmarks authors_adapter run``)."""
     for sub in (STORAGE, SNAPSHOTS):  # an interrupted training's leftovers: it starts again
         if (where / sub).is_symlink():
             raise SystemExit(f"error: '{where / sub}' is a link; remove it (nothing is written through a link)")
         shutil.rmtree(where / sub, ignore_errors=True)
     their_args = ["--algo", "ppo", "--model", settings["model"], "--env", settings["env"]]
     their_args += ["--seed", str(settings["seed"]), "--frames", str(settings["frames"]), "--save-interval", "0"]
-    cmd = [sys.executable, "-m", "benchmarks.authors_adapter", "train", "--authors-code", str(args.authors_code)]
+    cmd = [sys.executable, "-m", "benchmarks", "authors_adapter", "run", "--authors-code", str(args.authors_code)]
     cmd += ["--snapshots", str(where / SNAPSHOTS), "--keep", ",".join(map(str, sorted(keep)))]
     cmd += ["--threads", str(settings["threads"]), "--", *their_args]
     log = where / "train.log"
@@ -245,7 +250,7 @@ def learn_seed(args: argparse.Namespace, folder: Path, env_id: str, seed: int) -
                 "commit": adapter.commit_of(args.authors_code),
                 "changes": list(adapter.CHANGES),
             },
-            "command": shlex.join([Path(sys.executable).name, "-m", "benchmarks.authors_code", *sys.argv[1:]]),
+            "command": command(),
             "train_command": trained["command"],
             "machine": machine_info(),
         }
@@ -464,30 +469,29 @@ def report_md(result: dict[str, Any], threshold: float, command: str) -> str:
     return "\n".join(lines)
 
 
-def report(args: argparse.Namespace) -> None:
+def compare_report(args: argparse.Namespace) -> None:
     rows = authors_runs(Path(args.authors))
     if not rows:
-        raise SystemExit(f"error: no record of `learn` under '{args.authors}'; run `learn --out {args.authors}` first")
+        raise SystemExit(
+            f"error: no record of `learn` under '{args.authors}'; "
+            f"run `python -m benchmarks authors_code run --out {args.authors}` first"
+        )
     rows += kgrl_runs(args.kgrl, args.threshold)
     result = compare(rows, args.threshold)
-    command = shlex.join(["python", "-m", "benchmarks.authors_code", *sys.argv[1:]])
     out = Path(args.out) if args.out else Path(args.authors) / "comparison.md"
     out.parent.mkdir(parents=True, exist_ok=True)
-    text = report_md(result, args.threshold, command)
+    text = report_md(result, args.threshold, command())
     out.write_text(text + "\n")
     for entry in result.values():
         for side in entry["sides"].values():
             side.pop("rows")
-    write_json(out.with_suffix(".json"), {"command": command, "threshold": args.threshold, "envs": result})
+    write_json(out.with_suffix(".json"), {"command": command(), "threshold": args.threshold, "envs": result})
     print(text)
     print(f"\nwrote {out} and {out.with_suffix('.json')}")
 
 
-def main(argv: list[str] | None = None) -> int:
+def add_run_arguments(lp: argparse.ArgumentParser) -> None:
     defaults = protocol_defaults()
-    p = argparse.ArgumentParser(prog="python -m benchmarks.authors_code", description=__doc__.split("\n")[0])
-    sub = p.add_subparsers(dest="command", required=True)
-    lp = sub.add_parser("learn", help="train their KIAN with their train.py and evaluate it, per seed")
     lp.add_argument("--authors-code", required=True, help=f"a checkout of {adapter.AUTHORS_REPO}")
     lp.add_argument("--env", nargs="+", default=list(DEFAULT_ENVS), help="MiniGrid env ids")
     lp.add_argument("--seeds", type=int, default=5, help="seeds per env, from --first-seed (default 5)")
@@ -505,23 +509,40 @@ def main(argv: list[str] | None = None) -> int:
         key = flag[2:].replace("-", "_")
         lp.add_argument(flag, type=kind, default=defaults[key], help=f"{what} (default %(default)s, as kgrl's fig3)")
     lp.add_argument("--threads", type=int, default=1, help="torch threads of their training (default 1)")
-    lp.add_argument("--out", default="runs/authors_code", help="where the seeds' folders go (default %(default)s)")
-    lp.set_defaults(func=learn, deterministic=defaults["deterministic"])
-    rp = sub.add_parser("report", help="compare learn's records with kgrl's run directories")
-    rp.add_argument("--authors", default="runs/authors_code", help="learn's --out (default %(default)s)")
+    lp.add_argument("--out", default=OUT, help="where the seeds' folders go (default %(default)s)")
+    lp.set_defaults(deterministic=defaults["deterministic"])
+
+
+def add_report_arguments(rp: argparse.ArgumentParser) -> None:
+    rp.add_argument("--authors", default=OUT, help="run's --out (default %(default)s)")
     rp.add_argument("--kgrl", nargs="*", default=[], help="kgrl run directories, or folders of them (s0, s1, ...)")
-    rp.add_argument("--threshold", type=float, default=defaults["threshold"], help="(default %(default)s)")
+    rp.add_argument("--threshold", type=float, default=protocol_defaults()["threshold"], help="(default %(default)s)")
     rp.add_argument(
         "--out", default=None, help="the markdown report (default AUTHORS/comparison.md; a .json beside it)"
     )
-    rp.set_defaults(func=report)
-    args = p.parse_args(argv)
+
+
+def run(args: argparse.Namespace) -> int:
+    """``learn``: train and score every seed."""
+    return _reporting_errors(learn, args)
+
+
+def report(args: argparse.Namespace) -> int:
+    return _reporting_errors(compare_report, args)
+
+
+def _reporting_errors(step: Any, args: argparse.Namespace) -> int:
     try:
-        args.func(args)
+        step(args)
     except adapter.AuthorsCodeError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m benchmarks authors_code ARGV`` (``learn`` is ``run``), for callers in Python."""
+    return harness_main(["authors_code", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":

@@ -1,8 +1,8 @@
 """The paper's baselines beside KGRL (issue 11): BC, RL, RL+BC, KGRL, and the authors' A2T and KoGuN.
 
-``python -m benchmarks.baselines run [--envs ...] [--methods ...] [--seeds N] [--out DIR]`` trains every
+``python -m benchmarks baselines run [--envs ...] [--methods ...] [--seeds N] [--out DIR]`` trains every
 (env, method, seed) cell with ``kgrl train``'s runner on the presets' budgets (runs already finished are
-skipped, so an interrupted sweep goes on where it stopped); ``python -m benchmarks.baselines report
+skipped, so an interrupted sweep goes on where it stopped); ``python -m benchmarks baselines report
 [--out DIR]`` reads them back and writes ``baselines.md``, ``baselines.json`` and ``baselines.png``.
 
 What the table reports, per cell over its seeds:
@@ -23,9 +23,11 @@ import os
 import statistics
 import sys
 import time
+from functools import partial
 from pathlib import Path
 from typing import Any
 
+from benchmarks.harness import Cell, alias_main, provenance, run_cells, write_json, write_text
 from kgrl.callbacks import read_curve  # what kgrl train's --eval-every writes
 from kgrl.experiments.run_dir import RunDir
 
@@ -66,33 +68,33 @@ def _slug(label: str) -> str:
     return label.lower().replace("+", "_").replace(" ", "_").replace("(", "").replace(")", "").replace("'", "")
 
 
-def cmd_run(args: argparse.Namespace) -> int:
+def _train(env: str, label: str, seed: int, run_dir: Path, args: argparse.Namespace) -> None:
     from kgrl.experiments.config import resolve_config
     from kgrl.experiments.runner import train
 
+    algo = "sac" if _family(env) == "fetch" else "ppo"
+    curve = {"eval_every": args.eval_every, "eval_curve_episodes": args.eval_episodes} if args.eval_every else {}
+    overrides = {**METHODS[label], "seed": seed, "threads": 1, "timesteps": args.timesteps, **curve}
+    cfg = resolve_config(env=env, algo=algo, overrides=overrides)
+    start = time.perf_counter()
+    _, result = train(cfg, run_dir, progress_bar=False, overwrite=True)
+    print(f"  {cfg.timesteps} frames in {time.perf_counter() - start:.0f} s; {result.summary()}", flush=True)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Every (env, method, seed) cell: a ``kgrl train`` run directory, skipped once it is finished."""
     out = Path(args.out)
-    cells = [
-        (env, label, seed)
+    run_cells(
+        Cell(
+            f"{env} {label} seed {seed}",
+            out / env / f"{_slug(label)}_s{seed}",
+            partial(_train, env, label, seed, out / env / f"{_slug(label)}_s{seed}", args),
+            done=lambda run_dir: RunDir(run_dir).is_finished(),
+        )
         for env in args.envs
         for label in (args.methods or DEFAULT_METHODS[_family(env)])
         for seed in range(args.seeds)
-    ]
-    for i, (env, label, seed) in enumerate(cells, 1):
-        algo = "sac" if _family(env) == "fetch" else "ppo"
-        run_dir = out / env / f"{_slug(label)}_s{seed}"
-        if RunDir(run_dir).is_finished():
-            print(f"[{i}/{len(cells)}] {env} {label} seed {seed}: finished already", flush=True)
-            continue
-        curve = {"eval_every": args.eval_every, "eval_curve_episodes": args.eval_episodes} if args.eval_every else {}
-        overrides = {**METHODS[label], "seed": seed, "threads": 1, "timesteps": args.timesteps, **curve}
-        cfg = resolve_config(env=env, algo=algo, overrides=overrides)
-        start = time.perf_counter()
-        _, result = train(cfg, run_dir, progress_bar=False, overwrite=True)
-        print(
-            f"[{i}/{len(cells)}] {env} {label} seed {seed}: {cfg.timesteps} frames in "
-            f"{time.perf_counter() - start:.0f} s; {result.summary()}",
-            flush=True,
-        )
+    )
     return 0
 
 
@@ -249,7 +251,7 @@ def plot(rows: list[dict[str, Any]], path: Path) -> Path:
     return path
 
 
-def cmd_report(args: argparse.Namespace) -> int:
+def report(args: argparse.Namespace) -> int:
     rows = [row for out in args.out for row in read_cells(Path(out))]
     out = Path(args.out[0])
     if not rows:
@@ -257,22 +259,16 @@ def cmd_report(args: argparse.Namespace) -> int:
         return 1
     table = summarise(rows)
     dest = Path(args.dest or out)
-    dest.mkdir(parents=True, exist_ok=True)
-    command = "python -m benchmarks.baselines run && python -m benchmarks.baselines report"
-    (dest / "baselines.json").write_text(json.dumps({"table": table, "runs": rows}, indent=2))
-    (dest / "baselines.md").write_text(markdown(table, command))
+    command = "python -m benchmarks baselines run && python -m benchmarks baselines report"
+    write_json(dest / "baselines.json", {"table": table, "runs": rows, "report": provenance()})
+    write_text(dest / "baselines.md", markdown(table, command))
     plot(rows, dest / "baselines.png")
     print(markdown(table, command))
     print(f"wrote {dest / 'baselines.md'}, {dest / 'baselines.json'}, {dest / 'baselines.png'}")
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="python -m benchmarks.baselines", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    sub = p.add_subparsers(dest="command", required=True)
-    r = sub.add_parser("run", help="train every (env, method, seed) cell")
+def add_run_arguments(r: argparse.ArgumentParser) -> None:
     r.add_argument("--envs", nargs="+", default=[*MINIGRID, *FETCH])
     r.add_argument(
         "--methods",
@@ -297,14 +293,12 @@ def main(argv: list[str] | None = None) -> int:
         "then reads instead of the training curve",
     )
     r.add_argument("--eval-episodes", type=int, default=20, help="episodes per periodic evaluation")
-    r.set_defaults(func=cmd_run)
-    rep = sub.add_parser("report", help="table, JSON and plot of the finished runs")
+
+
+def add_report_arguments(rep: argparse.ArgumentParser) -> None:
     rep.add_argument("--out", nargs="+", default=["bench-results/baselines"], help="run directories' roots")
     rep.add_argument("--dest", default=None, help="where the report goes (default: --out)")
-    rep.set_defaults(func=cmd_report)
-    args = p.parse_args(argv)
-    return int(args.func(args))
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(alias_main("baselines"))

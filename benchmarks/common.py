@@ -1,9 +1,11 @@
-"""Helpers shared by the benchmarks: machine description, JSON output, tables, model building."""
+"""Helpers shared by the benchmarks: their common options, JSON output, tables, model building.
+
+What runs them (the listing, ``run`` / ``report``, cells, the command recorded) is :mod:`benchmarks.harness`."""
 
 from __future__ import annotations
 
+import argparse
 import datetime as _dt
-import json
 import statistics
 from collections.abc import Sequence
 from pathlib import Path
@@ -12,20 +14,29 @@ from typing import Any
 import numpy as np
 import torch as th
 
+from benchmarks.harness import RESULTS_DIR, command, write_json
 from kgrl.machine import machine_info
 
-RESULTS_DIR = Path("bench-results")
 DOORKEY_8 = "MiniGrid-DoorKey-8x8-v0"
 
 
+def add_output_arguments(p: argparse.ArgumentParser, threads: int = 1) -> None:
+    """``--threads`` and ``--results-dir``, the options of the benchmarks that write :func:`write_result`."""
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=threads,
+        help=f"torch intra-op threads (default {threads}: the models are tiny and every op of a small batch pays "
+        "for thread hand-offs; 0 keeps torch's default)",
+    )
+    p.add_argument("--results-dir", default=str(RESULTS_DIR), help="where the JSON results go (default %(default)s)")
+
+
 def write_result(name: str, data: dict[str, Any], out_dir: Path | str = RESULTS_DIR) -> Path:
-    """Write ``data`` (with the machine info) to ``out_dir/<name>-<timestamp>.json``; return the path."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    """Write ``data`` (with the command and the machine) to ``out_dir/<name>-<timestamp>.json``; return the path."""
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    path = out_dir / f"{name}-{stamp}.json"
-    path.write_text(json.dumps({"benchmark": name, "machine": machine_info(), **data}, indent=2))
-    return path
+    path = Path(out_dir) / f"{name}-{stamp}.json"
+    return write_json(path, {"benchmark": name, "command": command(), "machine": machine_info(), **data})
 
 
 def median(xs: Sequence[float]) -> float:

@@ -14,7 +14,7 @@ those episodes. ``--config`` takes a run config file (as ``kgrl train --config``
 
 Usage::
 
-    python benchmarks/fetch_reach.py --seeds 3 --steps 20000
+    python -m benchmarks fetch_reach run --seeds 3 --steps 20000
 
 Writes ``bench-results/fetch_reach.json`` and a plot beside it (``.png``), and prints a table.
 """
@@ -32,6 +32,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
+from benchmarks.harness import alias_main, command, fail, write_json
 from kgrl.budget import cap_frames
 from kgrl.envs import make_env
 from kgrl.evaluation import evaluate
@@ -187,7 +188,7 @@ def steps_to_target(curve: list[dict[str, Any]], target: float = 0.9) -> tuple[i
     return (hits[0] if hits else None), stable
 
 
-def report(records: list[dict[str, Any]], meta: dict[str, Any], out: Path) -> None:
+def write_report(records: list[dict[str, Any]], meta: dict[str, Any], out: Path) -> None:
     """Summarise by variant, write the JSON and the plot, print a table."""
     summary = {}
     for variant in dict.fromkeys(r["method"] for r in records):
@@ -202,9 +203,8 @@ def report(records: list[dict[str, Any]], meta: dict[str, Any], out: Path) -> No
             "success_rate_min": float(np.min([r["success_rate"] for r in rows])),
             "steps_per_second_mean": float(np.mean([r["steps_per_second"] for r in rows])),
         }
-    out.parent.mkdir(parents=True, exist_ok=True)
     payload = {"env": ENV_ID, **meta, "paper_target": "SAC-KGRL success >= 0.9 within 20k steps"}
-    out.write_text(json.dumps({**payload, "summary": summary, "runs": records}, indent=2))
+    write_json(out, {**payload, "summary": summary, "runs": records, "command": command()})
     steps = sorted({r["steps"] for r in records})
     print(f"\n{ENV_ID}, {'/'.join(map(str, steps))} steps, {meta.get('episodes', '?')} greedy eval episodes per run")
     print(f"{'variant':<16} {'seeds':>5} {'success (mean)':>15} {'success (min)':>14} {'steps/s':>9}")
@@ -224,8 +224,7 @@ def report(records: list[dict[str, Any]], meta: dict[str, Any], out: Path) -> No
         print(f"written {plot}")
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def add_run_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seeds", type=int, default=1, help="number of seeds (0, 1, ...)")
     parser.add_argument("--first-seed", type=int, default=0, help="first seed")
     parser.add_argument("--steps", type=int, default=20_000, help="training steps per run (KGRL_MAX_FRAMES caps it)")
@@ -247,23 +246,18 @@ def main(argv: list[str] | None = None) -> int:
         nargs="+",
         default=None,
         metavar="JSON",
-        help="train nothing: combine the runs of earlier result files into --out (table and plot)",
+        help="train nothing: combine the runs of earlier result files into --out (table and plot), as report does",
     )
-    args = parser.parse_args(argv)
+
+
+def run(args: argparse.Namespace) -> int:
     args.steps = cap_frames(args.steps)
     if args.merge:
-        files = [json.loads(Path(f).read_text()) for f in args.merge]
-        records = [r for f in files for r in f["runs"]]
-        runs = [(r["method"], r["seed"], r["steps"]) for r in records]
-        if len(set(runs)) < len(runs):
-            parser.error("the files hold the same run (variant, seed, steps) more than once")
-        meta = {"date": " / ".join(dict.fromkeys(f["date"] for f in files)), "episodes": files[0]["episodes"]}
-        report(records, {**meta, "merged_from": args.merge}, Path(args.out))
-        return 0
+        return merge(args.merge, Path(args.out))
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     unknown = sorted(set(methods) - set(METHODS))
     if unknown:
-        parser.error(f"unknown method(s) {', '.join(unknown)}; choose from {', '.join(METHODS)}")
+        fail(f"unknown method(s) {', '.join(unknown)}; choose from {', '.join(METHODS)}")
     th.set_num_threads(args.threads)
 
     records = []
@@ -281,9 +275,30 @@ def main(argv: list[str] | None = None) -> int:
         "config": args.config,
         "torch_threads": args.threads,
     }
-    report(records, meta, Path(args.out))
+    write_report(records, meta, Path(args.out))
     return 0
 
 
+def merge(paths: list[str], out: Path) -> int:
+    """Train nothing: the table and plot of the runs in earlier result files, written to ``out``."""
+    files = [json.loads(Path(f).read_text()) for f in paths]
+    records = [r for f in files for r in f["runs"]]
+    runs = [(r["method"], r["seed"], r["steps"]) for r in records]
+    if len(set(runs)) < len(runs):
+        fail("the files hold the same run (variant, seed, steps) more than once")
+    meta = {"date": " / ".join(dict.fromkeys(f["date"] for f in files)), "episodes": files[0]["episodes"]}
+    write_report(records, {**meta, "merged_from": paths}, out)
+    return 0
+
+
+def add_report_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("results", nargs="+", metavar="JSON", help="result files of run (their runs are combined)")
+    p.add_argument("--out", default="bench-results/fetch_reach.json", help="JSON output path (default %(default)s)")
+
+
+def report(args: argparse.Namespace) -> int:
+    return merge(args.results, Path(args.out))
+
+
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(alias_main("fetch_reach"))

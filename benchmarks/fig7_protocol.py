@@ -1,6 +1,6 @@
 """Figure 7's protocol: the share of Reach's goals already reached when an episode starts, by goal range.
 
-``python -m benchmarks.fig7_protocol [--resets 1000] [--out docs/results]`` resets FetchReach-v4 at each goal
+``python -m benchmarks fig7_protocol run [--resets 1000] [--out docs/results]`` resets FetchReach-v4 at each goal
 range (``goal_scale``, 0.1 to 1 times the original) and counts the episodes whose goal lies within Reach's
 success threshold of the gripper at reset, so that doing nothing succeeds. It writes
 ``OUT/fig7_protocol_reset.json`` and ``.md``. The training runs that go with it are the experiment
@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.harness import alias_main, command, write_json, write_text
 from kgrl.envs import EnvSpec, make_single_env
 from kgrl.machine import cpu_model
 
@@ -40,20 +41,30 @@ def reset_share(scale: float, resets: int, seed: int = 0) -> dict[str, float]:
     }
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.fig7_protocol", description=__doc__)
+def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--resets", type=int, default=1000, help="episodes reset at each goal range")
+    add_report_arguments(p)
+
+
+def add_report_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="bench-results", help="where the JSON and Markdown go")
-    args = p.parse_args(argv)
+
+
+def run(args: argparse.Namespace) -> int:
     rows = [reset_share(s, args.resets) for s in SCALES]
-    meta = {
-        "command": f"python -m benchmarks.fig7_protocol --resets {args.resets}",
-        "machine": cpu_model(),
-        "date": time.strftime("%Y-%m-%d"),
-    }
+    meta = {"command": command(), "machine": cpu_model(), "date": time.strftime("%Y-%m-%d")}
+    write_json(Path(args.out) / "fig7_protocol_reset.json", {"meta": meta, "rows": rows})
+    return report(args)
+
+
+def report(args: argparse.Namespace) -> int:
+    """``OUT/fig7_protocol_reset.md`` from the JSON ``run`` wrote there."""
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "fig7_protocol_reset.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
+    source = out / "fig7_protocol_reset.json"
+    if not source.is_file():
+        raise SystemExit(f"{source} does not exist; `python -m benchmarks fig7_protocol run` writes it")
+    data = json.loads(source.read_text())
+    meta, rows = data["meta"], data["rows"]
     lines = [
         "# Reach: goals already reached at reset, by goal range",
         "",
@@ -68,10 +79,10 @@ def main(argv: list[str] | None = None) -> int:
         f"| {r['goal_scale']:g}x | {r['reached_at_reset']:.2f} | {r['mean_distance']:.3f} | {r['max_distance']:.3f} |"
         for r in rows
     ]
-    (out / "fig7_protocol_reset.md").write_text("\n".join(lines) + "\n")
+    write_text(out / "fig7_protocol_reset.md", "\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(alias_main("fig7_protocol"))

@@ -5,8 +5,10 @@ hashes what the run wrote: every tensor of ``model.zip``, the whole ``eval.json`
 non-timing columns of ``progress.csv``. A refactor that keeps behaviour keeps every hash. Hashes are
 comparable only on one machine: torch's kernels round differently on other CPUs.
 
-    python -m benchmarks.fingerprint --out before.json          # on the old commit
-    python -m benchmarks.fingerprint --out after.json --compare before.json
+    python -m benchmarks fingerprint run --out before.json          # on the old commit
+    python -m benchmarks fingerprint run --out after.json --compare before.json
+
+(``python -m benchmarks.fingerprint --out ... --compare ...`` is the same command.)
 """
 
 from __future__ import annotations
@@ -19,6 +21,8 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
+
+from benchmarks.harness import alias_main
 
 MINIGRID = ["--env", "MiniGrid-DoorKey-5x5-v0", "--timesteps", "4096", "--eval-episodes", "5"]
 REACH = ["--env", "FetchReach-v4", "--timesteps", "1300", "--eval-episodes", "2"]
@@ -62,13 +66,14 @@ def _digest(run_dir: Path) -> dict[str, str]:
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.fingerprint", description=__doc__.splitlines()[0])
+def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="JSON file of the hashes")
     p.add_argument("--compare", default=None, help="an earlier --out: report each case that differs")
     p.add_argument("--only", default=None, help="only the cases whose name contains this")
     p.add_argument("--keep", default=None, help="keep the run directories here (default: a temporary directory)")
-    args = p.parse_args(argv)
+
+
+def run(args: argparse.Namespace) -> int:
     cases = {k: v for k, v in CASES.items() if not args.only or args.only in k}
     result: dict[str, dict[str, str]] = {}
     with tempfile.TemporaryDirectory() as tmp_dir:
@@ -92,4 +97,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(alias_main("fingerprint"))

@@ -21,7 +21,16 @@ from typing import Any
 import gymnasium as gym
 import torch as th
 
-from benchmarks.common import DOORKEY_8, build, collect_observations, median, print_table, set_threads, write_result
+from benchmarks.common import (
+    DOORKEY_8,
+    add_output_arguments,
+    build,
+    collect_observations,
+    median,
+    print_table,
+    set_threads,
+    write_result,
+)
 from kgrl.knowledge.base import Knowledge
 from kgrl.knowledge.minigrid import get_key, go_to_goal, open_door
 from kgrl.nn.distributions import KGRLCategoricalDistribution
@@ -30,7 +39,8 @@ from kgrl.policies.core import DiscreteKGRLHead
 RULES = (get_key, open_door, go_to_goal)
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
+def add_run_arguments(p: argparse.ArgumentParser) -> None:
+    add_output_arguments(p)
     p.add_argument("--batches", type=int, nargs="+", default=[16, 256, 4096], help="batch sizes")
     p.add_argument("--n-knowledge", type=int, nargs="+", default=[1, 3, 10, 30], help="knowledge counts")
     p.add_argument("--forward-batch", type=int, default=256, help="batch of the forward-pass comparison")
@@ -79,7 +89,7 @@ def batch_variants(head: DiscreteKGRLHead, obs: th.Tensor) -> dict[str, Callable
     b = obs.shape[0]
     latent, inner = th.randn(b, 64), th.randn(b, 7)
     with th.no_grad():
-        klp = head._discrete_probs(obs, head.attention(latent)[1])  # knowledge outputs, given
+        klp = head.knowledge_probs(obs, head.attention(latent)[1])  # knowledge outputs, given
     dist = KGRLCategoricalDistribution(7)
     fns: dict[str, Callable[[], Any]] = {k.name: (lambda k=k: k(obs, 7)) for k in RULES}
     fns["3 rules"] = lambda: [k(obs, 7) for k in RULES]
@@ -159,7 +169,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         [[n, v] for n, v in fwd.items()],
     )
     print_table("Forward-pass overhead", ["ratio / extra", "value"], [[n, v] for n, v in overhead.items()])
-    settings = {k_: v for k_, v in vars(args).items() if k_ not in ("func", "command", "results_dir")}
+    settings = {k_: v for k_, v in vars(args).items() if k_ not in ("func", "action", "results_dir")}
     data = {
         "settings": settings,
         "per_batch": [dict(zip(("batch", "what", "us_per_call", "ns_per_sample"), r)) for r in rows],

@@ -7,7 +7,7 @@ training steps, times the training steps alone, and projects the wall-clock time
 
 Usage::
 
-    python benchmarks/pickandplace_throughput.py --train-steps 300
+    python -m benchmarks pickandplace_throughput run --train-steps 300
 
 Writes ``bench-results/pickandplace_throughput.json``.
 """
@@ -15,13 +15,12 @@ Writes ``bench-results/pickandplace_throughput.json``.
 from __future__ import annotations
 
 import argparse
-import json
 import time
-from pathlib import Path
 
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
+from benchmarks.harness import alias_main, provenance, write_json
 from kgrl.experiments import runner
 from kgrl.experiments.config import resolve_config
 
@@ -49,8 +48,7 @@ class StepClock(BaseCallback):
         return True
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def add_run_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--train-steps", type=int, default=300, help="steps after learning_starts")
     parser.add_argument("--learning-starts", type=int, default=None, help="override the preset's")
     parser.add_argument("--eval-episodes", type=int, default=10, help="evaluation episodes at the end")
@@ -70,7 +68,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--run-dir", default="bench-results/pickandplace_run", help="run directory")
     parser.add_argument("--out", default="bench-results/pickandplace_throughput.json", help="JSON output")
-    args = parser.parse_args(argv)
+
+
+def run(args: argparse.Namespace) -> int:
     th.set_num_threads(args.threads)
 
     overrides = {"eval_episodes": args.eval_episodes, "inner_sac": args.inner_sac}
@@ -108,9 +108,7 @@ def main(argv: list[str] | None = None) -> int:
         "run_dir": str(run_dir),
         "eval_success_rate": result.success_rate,
     }
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(record, indent=2))
+    out = write_json(args.out, {**record, "run": provenance()})
     print(
         f"{ENV_ID} SAC-KGRL{' + inner_sac' if cfg.inner_sac else ''} {record['net_arch']} "
         f"batch {record['batch_size']}: "
@@ -121,4 +119,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(alias_main("pickandplace_throughput"))

@@ -1,6 +1,6 @@
 """Does SAC-KGRL keep the knowledge that works? The attention on a solving rule through training (issue 14).
 
-``python -m benchmarks.sac_attention [--variants ...] [--seeds 3] [--steps 10000]`` trains SAC-KGRL on
+``python -m benchmarks sac_attention run [--variants ...] [--seeds 3] [--steps 10000]`` trains SAC-KGRL on
 MountainCarContinuous-v0 with one user-written Gaussian rule, ``push_with_velocity`` (mean +0.9 when the
 velocity is >= 0, else -0.9; log-std -1: it alone scores about 91, the task counts as solved at 90),
 next to plain SAC, and every ``--every`` steps records, over a fixed batch of states (the first 256
@@ -26,8 +26,9 @@ Variants (``--variants``):
 - ``sac``: plain SAC, no knowledge.
 
 Hyperparameters as issue 14 sets them: gamma 0.99, tau 0.01, lr 7.3e-4, batch 256, 1000 random steps
-first, nets 256x2, the key/query MLPs of the SAC preset (32). Writes ``OUT/sac_attention.json`` and
-``OUT/sac_attention.png``.
+first, nets 256x2, the key/query MLPs of the SAC preset (32). Each (variant, seed) is a cell,
+``OUT/cells/<variant>_s<seed>.json``, skipped once written; ``report`` (run ends with it) writes
+``OUT/sac_attention.json`` and ``OUT/sac_attention.png`` from them.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ import argparse
 import json
 import sys
 import time
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +46,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
 import kgrl
+from benchmarks.harness import Cell, alias_main, command, read_cells, run_cells, write_json
 from kgrl.budget import cap_frames
 from kgrl.envs import make_env
 from kgrl.evaluation import evaluate
@@ -53,6 +56,7 @@ from kgrl.machine import cpu_model
 from kgrl.policies import AttentionPolicy
 
 ENV_ID = "MountainCarContinuous-v0"
+OUT = "bench-results/sac_attention"
 RULE = "push_with_velocity"
 
 
@@ -213,48 +217,62 @@ def summary(records: list[dict[str, Any]], target: float = 90.0) -> list[dict[st
     return rows
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="python -m benchmarks.sac_attention",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--steps", type=int, default=10_000, help="training steps per run (KGRL_MAX_FRAMES caps it)")
     p.add_argument("--every", type=int, default=500)
     p.add_argument("--episodes", type=int, default=5)
-    p.add_argument("--out", default="bench-results/sac_attention")
-    args = p.parse_args(argv)
+    p.add_argument("--out", default=OUT, help="where the cells and the report go (default %(default)s)")
+
+
+def add_report_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS), help="in the report")
+    p.add_argument("--out", default=OUT, help="the cells' folder, where the report goes (default %(default)s)")
+
+
+def _made(variant: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
+    record = run_one(variant, seed, args.steps, args.every, args.episodes)
+    last = record["curve"][-1]
+    print(
+        f"{variant} seed {seed}: return {last['return']:.1f}, weight {last.get('weight')}, {record['seconds']:.0f} s",
+        flush=True,
+    )
+    return record
+
+
+def run(args: argparse.Namespace) -> int:
     args.steps = cap_frames(args.steps)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    log = out / "runs.jsonl"
-    done = (
-        {(r["variant"], r["seed"]) for r in map(json.loads, log.read_text().splitlines())} if log.is_file() else set()
+    run_cells(
+        Cell(f"{variant} seed {seed}", out / "cells" / f"{variant}_s{seed}.json", partial(_made, variant, seed, args))
+        for variant in args.variants
+        for seed in range(args.seeds)
+        if (variant, seed) not in {(r["variant"], r["seed"]) for r in _legacy(out)}
     )
-    for variant in args.variants:
-        for seed in range(args.seeds):
-            if (variant, seed) in done:
-                continue
-            record = run_one(variant, seed, args.steps, args.every, args.episodes)
-            with log.open("a") as f:
-                f.write(json.dumps(record) + "\n")
-            last = record["curve"][-1]
-            print(
-                f"{variant} seed {seed}: return {last['return']:.1f}, weight {last.get('weight')}, "
-                f"{record['seconds']:.0f} s",
-                flush=True,
-            )
-    records = [r for r in map(json.loads, log.read_text().splitlines()) if r["variant"] in args.variants]
+    return report(args)
+
+
+def _legacy(out: Path) -> list[dict[str, Any]]:
+    """The runs an output folder holds from before the cells: one JSON line each in ``runs.jsonl``."""
+    log = out / "runs.jsonl"
+    return [json.loads(line) for line in log.read_text().splitlines()] if log.is_file() else []
+
+
+def report(args: argparse.Namespace) -> int:
+    """``OUT/sac_attention.json`` and ``.png`` from the finished cells of the variants asked for."""
+    out = Path(args.out)
+    records = [r for r in [*_legacy(out), *read_cells(out / "cells")] if r["variant"] in args.variants]
+    if not records:
+        raise SystemExit(f"no finished runs under {out}; `python -m benchmarks sac_attention run --out {out}` first")
     rows = summary(records)
     meta = {
-        "command": "python -m benchmarks.sac_attention " + " ".join(argv if argv is not None else sys.argv[1:]),
+        "command": command(),
         "machine": cpu_model(),
         "date": time.strftime("%Y-%m-%d"),
         "hyperparameters": HYPERPARAMETERS,
     }
-    (out / "sac_attention.json").write_text(json.dumps({"meta": meta, "summary": rows, "runs": records}, indent=2))
+    write_json(out / "sac_attention.json", {"meta": meta, "summary": rows, "runs": records})
     plot(records, out / "sac_attention.png")
     for row in rows:
         print(json.dumps(row))
@@ -262,4 +280,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(alias_main("sac_attention"))

@@ -44,6 +44,7 @@ import argparse
 import json
 import sys
 import time
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -51,6 +52,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
+from benchmarks.harness import Cell, alias_main, run_cells, write_json, write_text
 from benchmarks.sac_attention import HYPERPARAMETERS as MOUNTAINCAR_HYPERPARAMETERS
 from benchmarks.sac_attention import RULE as MOUNTAINCAR_RULE
 from kgrl.budget import cap_frames
@@ -200,7 +202,7 @@ class Probe(BaseCallback):
                     point["entropy"] = point["inner_entropy"] = float(-log_prob.mean())
         if hasattr(model, "handover_open"):
             point["handover_open"] = bool(model.handover_open)
-            for kind, returns in model._handover_returns.items():  # its last measured episodes, each kind
+            for kind, returns in model.handover_returns.items():  # its last measured episodes, each kind
                 if returns:
                     point[f"handover_{kind}_return"] = float(np.mean(returns))
         self.eval_env.seed(self.eval_seed)
@@ -400,18 +402,18 @@ def plot(cells: list[dict[str, Any]], path: Path) -> Path:
     return path
 
 
-def report(out: Path) -> int:
+def write_report(out: Path) -> int:
     cells = [json.loads(p.read_text()) for p in sorted((out / "cells").glob("*.json"))]
     if not cells:
-        print(f"no finished cells in {out / 'cells'}; run `python -m benchmarks.sac_entropy run ...` first")
+        print(f"no finished cells in {out / 'cells'}; run `python -m benchmarks sac_entropy run ...` first")
         return 1
     rows = targets(cells)
     meta = {
-        "command": "python -m benchmarks.sac_entropy run --task T --variant V --seed S (each cell), then report",
+        "command": "python -m benchmarks sac_entropy run --task T --variant V --seed S (each cell), then report",
         "machine": cpu_model(),
         "date": time.strftime("%Y-%m-%d"),
     }
-    (out / "sac_entropy.json").write_text(json.dumps({"meta": meta, "targets": rows, "cells": cells}, indent=2))
+    write_json(out / "sac_entropy.json", {"meta": meta, "targets": rows, "cells": cells})
     plot(cells, out / "sac_entropy.png")
     lines = [
         "# SAC-KGRL's entropy temperature while the agent follows a knowledge",
@@ -452,7 +454,7 @@ def report(out: Path) -> int:
         lo = min(p.get("alpha_min", p["alpha"]) for p in c["curve"])
         hi = max(p.get("alpha_max", p["alpha"]) for p in c["curve"])
         alone = c["knowledge_alone_return"]
-        command = f"python -m benchmarks.sac_entropy run --task {c['task']} --variant {c['variant']} --seed {c['seed']}"
+        command = f"python -m benchmarks sac_entropy run --task {c['task']} --variant {c['variant']} --seed {c['seed']}"
         command += f" --steps {c['steps']}"
         note = f" ({c['note']})" if c.get("note") else ""
         lines.append(
@@ -462,19 +464,12 @@ def report(out: Path) -> int:
             f"`{command}`{note} |"
         )
     lines += ["", "![curves](sac_entropy.png)", ""]
-    (out / "sac_entropy.md").write_text("\n".join(lines))
+    write_text(out / "sac_entropy.md", "\n".join(lines))
     print("\n".join(lines))
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="python -m benchmarks.sac_entropy",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    sub = p.add_subparsers(dest="command", required=True)
-    r = sub.add_parser("run", help="train one cell")
+def add_run_arguments(r: argparse.ArgumentParser) -> None:
     r.add_argument("--task", choices=list(TASKS), required=True)
     r.add_argument("--variant", choices=list(VARIANTS), required=True)
     r.add_argument("--seed", type=int, default=0)
@@ -483,36 +478,35 @@ def main(argv: list[str] | None = None) -> int:
     )
     r.add_argument("--every", type=int, default=None, help="steps between points (default: the task's)")
     r.add_argument("--episodes", type=int, default=5, help="greedy evaluation episodes per point")
-    for q in (r, sub.add_parser("report", help="gather the cells into a report")):
-        q.add_argument("--out", default="bench-results/sac_entropy")
-    args = p.parse_args(argv)
-    out = Path(args.out)
-    if args.command == "report":
-        return report(out)
-    path = cell_path(out, args.task, args.variant, args.seed)
-    if path.is_file():
-        print(f"{path} is finished; delete it to train the cell again")
-        return 0
+    add_report_arguments(r)
+
+
+def add_report_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", default="bench-results/sac_entropy", help="the cells' folder (default %(default)s)")
+
+
+def report(args: argparse.Namespace) -> int:
+    return write_report(Path(args.out))
+
+
+def _made(args: argparse.Namespace) -> dict[str, Any]:
     task = TASKS[args.task]
-    cell = run_cell(
-        args.task,
-        args.variant,
-        args.seed,
-        cap_frames(args.steps or task["steps"]),
-        args.every or task["every"],
-        args.episodes,
-    )
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(cell))
-    tmp.replace(path)  # a finished cell appears whole or not at all
+    steps, every = cap_frames(args.steps or task["steps"]), args.every or task["every"]
+    cell = run_cell(args.task, args.variant, args.seed, steps, every, args.episodes)
     last = cell["curve"][-1]
     print(
         f"{args.task} {args.variant} seed {args.seed}: return {last['return']:.1f}, alpha {last['alpha']:.3g}, "
         f"{cell['seconds']:.0f} s"
     )
+    return cell
+
+
+def run(args: argparse.Namespace) -> int:
+    """One cell (``--task``, ``--variant``, ``--seed``): skipped when its file is written already."""
+    path = cell_path(Path(args.out), args.task, args.variant, args.seed)
+    run_cells([Cell(f"{args.task} {args.variant} seed {args.seed}", path, partial(_made, args))])
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(alias_main("sac_entropy"))

@@ -16,14 +16,15 @@ import time
 from pathlib import Path
 from typing import Any
 
-from benchmarks.common import machine_info, median, print_table, set_threads, write_result
+from benchmarks.common import add_output_arguments, machine_info, median, print_table, set_threads, write_result
 from kgrl.budget import cap_frames
 
 DEFAULT_ENVS = ("MiniGrid-Unlock-v0", "MiniGrid-DoorKey-5x5-v0", "MiniGrid-DoorKey-8x8-v0")
 METHODS = ("kgrl", "rl")
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
+def add_run_arguments(p: argparse.ArgumentParser) -> None:
+    add_output_arguments(p)
     p.add_argument("--envs", nargs="+", default=list(DEFAULT_ENVS), help="env ids")
     p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS, help="kgrl and/or rl")
     p.add_argument("--seeds", type=int, default=3, help="number of seeds (0, 1, ...)")
@@ -143,7 +144,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         ["env", "method", "reached", "median frames", "per seed"],
         rows,
     )
-    settings = {k: v for k, v in vars(args).items() if k not in ("func", "log", "command")}
+    settings = {k: v for k, v in vars(args).items() if k not in ("func", "log", "action")}
     path = write_result("sample-efficiency", {"settings": settings, "log": str(log), "runs": runs}, args.results_dir)
     print(f"\nwrote {path}")
     return {"runs": runs}

@@ -51,7 +51,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.common import DOORKEY_8, build, median, print_table, set_threads, write_result
+from benchmarks.common import DOORKEY_8, add_output_arguments, build, median, print_table, set_threads, write_result
 from kgrl.budget import cap_frames
 
 PPO_VARIANTS = ("raw", "raw_shm", "ppo", "ppo_shm", "kgrl_dummy", "kgrl", "kgrl_fast", "ppo_torchpool", "kgrl_sb3")
@@ -76,7 +76,8 @@ LABELS = {
 }
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
+def add_run_arguments(p: argparse.ArgumentParser) -> None:
+    add_output_arguments(p)
     p.add_argument("--env", default=DOORKEY_8, help="MiniGrid env id")
     p.add_argument(
         "--frames",
@@ -350,7 +351,7 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> dict[str, Any
             ["step", "median ms", "per repeat"],
             [[k, inner_med[k], " ".join(f"{x:.2f}" for x in v)] for k, v in inner_ms.items()],
         )
-    settings = {k: v for k, v in vars(args).items() if k not in ("func", "command", "results_dir")}
+    settings = {k: v for k, v in vars(args).items() if k not in ("func", "action", "results_dir")}
     result = {"settings": settings, "fps": fps, "median_fps": med, "ratios": out_ratios}
     if inner_ms:
         result["inner_step_ms"] = inner_ms

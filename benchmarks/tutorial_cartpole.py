@@ -1,6 +1,6 @@
 """The figure of the docs' "Writing knowledge" tutorial: a user's rule on CartPole-v1, from rule to trained agent.
 
-``python -m benchmarks.tutorial_cartpole [--out runs/tutorial] [--dest DIR] [--timesteps N]`` runs, as a user runs
+``python -m benchmarks tutorial_cartpole run [--out DIR] [--dest DIR] [--timesteps N]`` runs, as a user runs
 them (``--dest docs/results`` updates the docs' figure; the default writes under bench-results/):
 
 - ``kgrl train --env CartPole-v1 --knowledge docs.snippets.cartpole_rule:push_towards_pole`` (PPO-KGRL);
@@ -23,6 +23,8 @@ from pathlib import Path
 from typing import Any
 
 import pandas as pd
+
+from benchmarks.harness import alias_main, command, write_json
 
 RULE = "docs.snippets.cartpole_rule:push_towards_pole"
 SOLVED = 475.0  # CartPole-v1's reward threshold in Gymnasium's registry
@@ -71,9 +73,12 @@ def plot(curves: dict[str, pd.DataFrame], weights: pd.DataFrame, path: Path) -> 
     plt.close(fig)
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.tutorial_cartpole", description=__doc__)
-    p.add_argument("--out", default="runs/tutorial", help="where the two run directories go")
+def add_run_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--out",
+        default="bench-results/tutorial_cartpole/runs",
+        help="where the two run directories go (default %(default)s)",
+    )
     p.add_argument(
         "--dest",
         default="bench-results/tutorial_cartpole",
@@ -85,7 +90,9 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="frames of each training (default: the CartPole preset's, as the tutorial; KGRL_MAX_FRAMES caps it)",
     )
-    args = p.parse_args(argv)
+
+
+def run(args: argparse.Namespace) -> int:
     from kgrl.machine import machine_info
 
     out, dest = Path(args.out), Path(args.dest)
@@ -105,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     plot(curves, curves["PPO-KGRL (push_towards_pole)"], dest / "tutorial_cartpole.png")
     shutil.copyfile(runs["PPO-KGRL (push_towards_pole)"] / "attention.png", dest / "tutorial_cartpole_attention.png")
     result: dict[str, Any] = {
-        "command": " ".join(["python -m benchmarks.tutorial_cartpole", *(sys.argv[1:] if argv is None else argv)]),
+        "command": command(),
         "runs_as": ["kgrl " + " ".join(c) for c in commands],
         "machine": machine_info(),
         "frames_to_solved": {},  # the first rollout whose mean training return (last 100 episodes) >= SOLVED
@@ -123,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
         "return": episode["return"],
         "mean_weight": {name: sum(w) / len(w) for name, w in episode["weights"].items()},
     }
-    (dest / "tutorial_cartpole.json").write_text(json.dumps(result, indent=2) + "\n")
+    write_json(dest / "tutorial_cartpole.json", result)
     print(
         f"wrote {dest / 'tutorial_cartpole.png'}, {dest / 'tutorial_cartpole_attention.png'}, "
         f"{dest / 'tutorial_cartpole.json'}"
@@ -132,4 +139,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(alias_main("tutorial_cartpole"))
