@@ -40,8 +40,12 @@ test-fast: $(BIN)/.kgrl-installed
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/pytest -q -n auto --maxprocesses 4 -m "not learning and not expensive"
 
+# The list of benchmarks, then the two that take minutes (training speed, the knowledge's cost per batch), their
+# results under bench-results/. The others train for hours: each runs as `python -m benchmarks NAME run`.
 bench: $(BIN)/.kgrl-installed
 	$(BIN)/python -m benchmarks
+	$(BIN)/python -m benchmarks throughput run
+	$(BIN)/python -m benchmarks knowledge_cost run
 
 clean:
 	rm -rf $(VENV) runs site
