@@ -1,5 +1,5 @@
-"""The benchmarks run as their users run them (``python -m benchmarks ...`` from the repository root, at tiny
-sizes) and write results whose numbers agree with each other. No timing assertions: speed goals live in
+"""The benchmarks run as their users run them (``python -m benchmarks NAME run|report ...`` from the repository
+root, at tiny sizes) and write results whose numbers agree with each other. No timing assertions: speed goals live in
 benchmarks/. The tests import nothing from benchmarks/: what both use lives in the package or tests/helpers.py.
 """
 
@@ -42,9 +42,10 @@ def only_result(out_dir: Path, name: str) -> tuple[Path, dict]:
 
 def test_knowledge_cost_tables_and_result_file(tmp_path):
     tiny = ["--batches", "8", "--n-knowledge", "1", "3", "--forward-batch", "8", "--repeats", "1", "--min-time", "0"]
-    out = bench("benchmarks", "--results-dir", str(tmp_path), "knowledge", *tiny).stdout
+    out = bench("benchmarks", "knowledge_cost", "run", "--results-dir", str(tmp_path), *tiny).stdout
     path, data = only_result(tmp_path, "knowledge")
     assert data["benchmark"] == "knowledge" and data["machine"]["kgrl"] == kgrl.__version__
+    assert data["command"] == " ".join(["python -m benchmarks knowledge_cost run --results-dir", str(tmp_path), *tiny])
     assert {"date", "cpu", "torch", "stable_baselines3", "kgrl"} <= set(data["machine"])
     rows = data["per_batch"]
     assert [r["what"] for r in rows] == [
@@ -71,7 +72,7 @@ def test_knowledge_cost_tables_and_result_file(tmp_path):
 def test_throughput_medians_and_ratios_agree_with_the_measurements(tmp_path):
     variants = ["raw", "ppo", "kgrl_dummy", "ppo_torchpool"]  # in this process: no env workers to start
     tiny = ["--env", "MiniGrid-DoorKey-5x5-v0", "--n-envs", "4", "--frames", "512", "--repeats", "2"]
-    bench("benchmarks", "--results-dir", str(tmp_path), "throughput", *tiny, "--variants", *variants)
+    bench("benchmarks", "throughput", "run", "--results-dir", str(tmp_path), *tiny, "--variants", *variants)
     _, data = only_result(tmp_path, "throughput")
     fps, med, ratios = data["fps"], data["median_fps"], data["ratios"]
     assert list(fps) == ["raw", "ppo", "kgrl_dummy", "ppo_torchpool"]  # in the benchmark's order
@@ -98,7 +99,7 @@ needs_authors_code = pytest.mark.skipif(
 @needs_authors_code
 def test_throughput_runs_the_authors_code_in_the_same_turns(tmp_path):
     tiny = ["--env", "MiniGrid-DoorKey-5x5-v0", "--n-envs", "4", "--frames", "512", "--repeats", "2"]
-    bench("benchmarks", "--results-dir", str(tmp_path), "throughput", *tiny, "--variants", "kgrl_dummy", "ppo",
+    bench("benchmarks", "throughput", "run", "--results-dir", str(tmp_path), *tiny, "--variants", "kgrl_dummy", "ppo",
           "--authors-code", AUTHORS_CODE)  # fmt: skip
     _, data = only_result(tmp_path, "throughput")
     fps, med, ratios = data["fps"], data["median_fps"], data["ratios"]
@@ -115,14 +116,14 @@ def test_authors_learning_comparison_trains_their_kian_evaluates_and_reports(tmp
     out = tmp_path / "authors"
     tiny = ["--env", "MiniGrid-DoorKey-5x5-v0", "--seeds", "1", "--frames", "2048", "--eval-points", "1"]
     tiny += ["--eval-curve-episodes", "2", "--eval-episodes", "2", "--out", str(out)]
-    bench("benchmarks.authors_code", "learn", "--authors-code", AUTHORS_CODE, *tiny)
+    bench("benchmarks", "authors_code", "run", "--authors-code", AUTHORS_CODE, *tiny)
     record = json.loads((out / "MiniGrid-DoorKey-5x5-v0" / "s0" / "record.json").read_text())
     assert [(p["frames"], p["updates"]) for p in record["curve"]] == [(0, 0), (2048, 0)]
     assert record["frames_trained"] == 2048 and len(record["final"]["returns"]) == 2
     assert any("cuda:0" in change for change in record["authors_code"]["changes"])
-    again = bench("benchmarks.authors_code", "learn", "--authors-code", AUTHORS_CODE, *tiny).stdout
+    again = bench("benchmarks", "authors_code", "run", "--authors-code", AUTHORS_CODE, *tiny).stdout
     assert "skipped" in again  # a finished seed is not trained again
-    bench("benchmarks.authors_code", "report", "--authors", str(out), "--out", str(tmp_path / "cmp.md"))
+    bench("benchmarks", "authors_code", "report", "--authors", str(out), "--out", str(tmp_path / "cmp.md"))
     assert "| the authors' code (kian) | 1 |" in (tmp_path / "cmp.md").read_text()
 
 
@@ -132,7 +133,9 @@ def test_sample_efficiency_reports_the_frames_or_past_the_cap(tmp_path, threshol
     log = tmp_path / "log.jsonl"
     tiny = ["--envs", "MiniGrid-Empty-5x5-v0", "--methods", "kgrl", "--seeds", "1", "--max-frames", "2048"]
     tiny += ["--eval-every", "2048", "--eval-episodes", "2", "--confirm-episodes", "2", "--threshold", str(threshold)]
-    out = bench("benchmarks", "--results-dir", str(tmp_path), "sample-efficiency", *tiny, "--log", str(log)).stdout
+    out = bench(
+        "benchmarks", "sample_efficiency", "run", "--results-dir", str(tmp_path), *tiny, "--log", str(log)
+    ).stdout
     (run,) = only_result(tmp_path, "sample-efficiency")[1]["runs"]
     assert run["frames_trained"] == 2048 and run["max_frames"] == 2048 and run["knowledge"] == ["go_to_goal"]
     assert [frames for frames, _ in run["curve"]] == [2048]
@@ -151,28 +154,73 @@ def test_fetch_reach_benchmark_records_curves_and_merges(tmp_path):
     pytest.importorskip("gymnasium_robotics")
     first, second, merged = tmp_path / "kgrl.json", tmp_path / "rl.json", tmp_path / "both.json"
     tiny = ["--steps", "60", "--episodes", "2", "--curve-every", "30", "--curve-episodes", "2"]
-    bench("benchmarks.fetch_reach", *tiny, "--methods", "kgrl", "--out", str(first))
-    bench("benchmarks.fetch_reach", *tiny, "--methods", "rl", "--out", str(second))
+    bench("benchmarks", "fetch_reach", "run", *tiny, "--methods", "kgrl", "--out", str(first))
+    bench("benchmarks", "fetch_reach", "run", *tiny, "--methods", "rl", "--out", str(second))
     run = json.loads(first.read_text())["runs"][0]
     assert run["method"] == "sac-kgrl" and run["inner_sac"]  # the preset's default
     assert [p["steps"] for p in run["curve"]] == [30, 60]
     assert {"success", "inner_success", "inner_weight"} <= set(run["curve"][0])
     assert "inner_success" not in json.loads(second.read_text())["runs"][0]["curve"][0]
-    bench("benchmarks.fetch_reach", "--merge", str(first), str(second), "--out", str(merged))
+    bench("benchmarks", "fetch_reach", "report", str(first), str(second), "--out", str(merged))
     data = json.loads(merged.read_text())
     assert set(data["summary"]) == {"sac-kgrl", "sac-rl"} and merged.with_suffix(".png").is_file()
-    twice = bench("benchmarks.fetch_reach", "--merge", str(first), str(first), "--out", str(merged), ok=False)
-    assert twice.returncode == 2 and "more than once" in twice.stderr  # the same run twice: argparse's error
+    twice = bench("benchmarks", "fetch_reach", "report", str(first), str(first), "--out", str(merged), ok=False)
+    assert twice.returncode == 2 and "more than once" in twice.stderr  # the same run twice: a usage error
 
 
-def test_every_benchmark_module_imports():
-    names = sorted(p.stem for p in (ROOT / "benchmarks").glob("*.py") if p.stem not in ("__init__", "__main__"))
-    assert {"throughput", "sac_attention", "baselines", "fetch_reach", "kill_resume"} <= set(names)
+HARNESS = ("__init__", "__main__", "common", "harness")  # the package's own modules, not benchmarks
+
+
+def test_every_benchmark_module_imports_and_is_listed_with_its_line():
+    names = sorted(p.stem for p in (ROOT / "benchmarks").glob("*.py") if p.stem not in HARNESS)
+    assert {"throughput", "sac_attention", "baselines", "fetch_reach", "kill_resume", "figure5"} <= set(names)
     script = "import importlib, sys\nfor name in sys.argv[1:]:\n    importlib.import_module(f'benchmarks.{name}')"
     proc = subprocess.run([sys.executable, "-c", script, *names], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr  # an import error (a moved helper) fails here, by name
-    proc = bench("benchmarks", "--help")
-    assert "throughput" in proc.stdout and "sample-efficiency" in proc.stdout
+    listed = {}
+    for line in bench("benchmarks").stdout.splitlines():
+        name, _, summary = line.strip().partition(" ")
+        if line.startswith("  ") and name:
+            listed[name] = summary.strip()
+    assert sorted(listed) == names  # every module of benchmarks/ is a benchmark of the harness, and nothing else
+    assert all(listed.values())  # each with its one line
+    script = (  # each takes run and report: their --help, in one process
+        "import sys\nfrom benchmarks.harness import parser_for\nfor name in sys.argv[1:]:\n"
+        "    for action in ('run', 'report'):\n        try:\n"
+        "            parser_for(name).parse_args([action, '--help'])\n"
+        "        except SystemExit as e:\n            assert e.code == 0, (name, action)\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", script, *names], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    for name in names:
+        for action in ("run", "report"):
+            assert f"usage: python -m benchmarks {name} {action}" in proc.stdout, (name, action)
+    assert not list((ROOT / "benchmarks").glob("*.sh"))  # every benchmark is Python, on the harness
+
+
+def test_harness_report_of_a_result_names_how_it_was_made(tmp_path):
+    # fig7_protocol needs no training: run twice, the second in the form from before the harness.
+    pytest.importorskip("gymnasium_robotics")
+    bench("benchmarks", "fig7_protocol", "run", "--resets", "2", "--out", str(tmp_path))
+    first = json.loads((tmp_path / "fig7_protocol_reset.json").read_text())
+    assert first["meta"]["command"] == f"python -m benchmarks fig7_protocol run --resets 2 --out {tmp_path}"
+    for r in first["rows"]:  # two resets a goal range: a share of 0, 1/2 or 1
+        assert r["reached_at_reset"] in (0.0, 0.5, 1.0) and r["mean_distance"] <= r["max_distance"]
+    bench("benchmarks.fig7_protocol", "--resets", "2", "--out", str(tmp_path))  # the old form: the same command
+    assert (
+        json.loads((tmp_path / "fig7_protocol_reset.json").read_text())["meta"]["command"] == first["meta"]["command"]
+    )
+    (tmp_path / "fig7_protocol_reset.md").unlink()
+    bench("benchmarks", "fig7_protocol", "report", "--out", str(tmp_path))  # from the JSON alone
+    report = (tmp_path / "fig7_protocol_reset.md").read_text()
+    assert f"`{first['meta']['command']}`" in report and len(report.splitlines()) == 8 + len(first["rows"])
+    # The default report (a benchmark without its own): every value of a result, and how it was made.
+    md = tmp_path / "generic.md"
+    bench("benchmarks", "kill_resume", "report", str(tmp_path / "fig7_protocol_reset.json"), "--out", str(md))
+    text = md.read_text()
+    assert (
+        f"| meta.command | {first['meta']['command']} |" in text and f"| rows | {len(first['rows'])} values |" in text
+    )
 
 
 def test_attention_phases_splits_episodes_at_their_events(tmp_path: Path) -> None:
@@ -187,7 +235,7 @@ def test_attention_phases_splits_episodes_at_their_events(tmp_path: Path) -> Non
     }
     episode = {"weights": weights, "rewards": [0, 0, 0, 0, 0, 0.9], "events": [[1, "pick up key"], [3, "open door"]]}
     (run / "attention.json").write_text(json.dumps({"episodes": [episode, episode]}))
-    bench("benchmarks.attention_phases", f"{run}=tiny", "--out", str(tmp_path / "out"))
+    bench("benchmarks", "attention_phases", "run", f"{run}=tiny", "--out", str(tmp_path / "out"))
     data = json.loads((tmp_path / "out" / "attention_phases.json").read_text())["results"]["tiny"]
     phases = data["phases"]
     assert [p["episodes"] for p in phases] == [2, 2, 2] and data["success"] == 1.0
@@ -202,7 +250,16 @@ def test_attention_phases_splits_episodes_at_their_events(tmp_path: Path) -> Non
     other.mkdir()
     stuck = {"weights": {n: [1.0 if n == "go_to_goal" else 0.0] * 4 for n in weights}, "rewards": [0] * 4, "events": []}
     (other / "attention.json").write_text(json.dumps({"episodes": [stuck]}))
-    bench("benchmarks.attention_phases", f"{run},{other}=both", "--out", str(tmp_path / "out"), "--stem", "pooled")
+    bench(
+        "benchmarks",
+        "attention_phases",
+        "run",
+        f"{run},{other}=both",
+        "--out",
+        str(tmp_path / "out"),
+        "--stem",
+        "pooled",
+    )
     pooled = json.loads((tmp_path / "out" / "pooled.json").read_text())["results"]["both"]
     assert pooled["episodes"] == 3 and pooled["success"] == pytest.approx(2 / 3)
     assert [p["episodes"] for p in pooled["phases"]] == [3, 2, 2]
@@ -219,10 +276,10 @@ def test_sac_entropy_cell_and_report_mark_the_presets_variant(tmp_path: Path) ->
     out = str(tmp_path)
     cell = ["--task", "pendulum", "--seed", "0", "--steps", "1200", "--every", "600", "--episodes", "1"]
     for variant in ("handover_shared", "inner"):
-        bench("benchmarks.sac_entropy", "run", *cell, "--variant", variant, "--out", out)
-    again = bench("benchmarks.sac_entropy", "run", *cell, "--variant", "inner", "--out", out).stdout
-    assert "is finished" in again  # a finished cell is skipped, so an interrupted list can run again
-    bench("benchmarks.sac_entropy", "report", "--out", out)
+        bench("benchmarks", "sac_entropy", "run", *cell, "--variant", variant, "--out", out)
+    again = bench("benchmarks", "sac_entropy", "run", *cell, "--variant", "inner", "--out", out).stdout
+    assert "skipped pendulum inner seed 0: finished" in again  # so an interrupted list can run again
+    bench("benchmarks", "sac_entropy", "report", "--out", out)
     data = json.loads((tmp_path / "sac_entropy.json").read_text())
     rows = {r["variant"]: r for r in data["targets"]}
     assert rows["handover_shared"]["preset"] and not rows["inner"]["preset"]  # sac.yml's default on Pendulum
@@ -243,10 +300,11 @@ def test_abstain_regulations_cells_keep_the_regulated_agents_out_of_lava_and_rep
     out = str(tmp_path)
     tiny = ["--seeds", "1", "--frames", "2048", "--eval-episodes", "3", "--out", out]
     lava = ["--parts", "lava", "--envs", "MiniGrid-LavaGapS5-v0", "--methods", "regulation,MaskablePPO"]
-    bench("benchmarks.abstain_regulations", "run", *lava, *tiny)
-    bench("benchmarks.abstain_regulations", "run", "--parts", "doorkey", "--methods", "abstaining", *tiny)
-    again = bench("benchmarks.abstain_regulations", "run", *lava, *tiny).stdout
+    bench("benchmarks", "abstain_regulations", "run", *lava, *tiny)
+    bench("benchmarks", "abstain_regulations", "run", "--parts", "doorkey", "--methods", "abstaining", *tiny)
+    again = bench("benchmarks", "abstain_regulations", "run", *lava, *tiny).stdout
     assert "lava deaths" not in again  # every cell is written already, so nothing trains twice
+    assert again.count(": finished (") == 2  # the two lava cells, each skipped by name
     cells = {c["method"]: c for c in (json.loads(p.read_text()) for p in (tmp_path / "cells").rglob("*.json"))}
     assert set(cells) == {
         "PPO-KGRL (rule as regulation)",
@@ -260,7 +318,7 @@ def test_abstain_regulations_cells_keep_the_regulated_agents_out_of_lava_and_rep
         assert c["frames"] == 2048 and c["machine"] and c["date"]
     doorkey = cells["PPO-KGRL (abstaining rules)"]
     assert doorkey["weights"] and all(0.0 <= w["inner"] <= 1.0 for w in doorkey["weights"])
-    bench("benchmarks.abstain_regulations", "report", "--out", out)
+    bench("benchmarks", "abstain_regulations", "report", "--out", out)
     report = (tmp_path / "abstain_regulations.md").read_text()
     assert "| lava | MiniGrid-LavaGapS5-v0 | PPO-KGRL (rule as regulation) | 1 | 2,048 | 0 (" in report
     assert cells["MaskablePPO (mask from the env)"]["machine"] in report
@@ -271,7 +329,7 @@ def test_tutorial_cartpole_runs_at_a_tiny_budget_and_writes_where_it_is_told(tmp
     monkeypatch.setenv("KGRL_MAX_FRAMES", "4096")  # above --timesteps: it caps the evaluations alone
     dest = tmp_path / "figures"
     tiny = ["--timesteps", "2048", "--out", str(tmp_path / "runs"), "--dest", str(dest)]  # one rollout each
-    out = bench("benchmarks.tutorial_cartpole", *tiny).stdout
+    out = bench("benchmarks", "tutorial_cartpole", "run", *tiny).stdout
     data = json.loads((dest / "tutorial_cartpole.json").read_text())
     assert all(run["train"]["timesteps"] == 2048 for run in data["final_eval"].values())
     assert all(run["episodes"] == 2 for run in data["final_eval"].values())
