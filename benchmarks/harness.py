@@ -232,6 +232,13 @@ def load(name: str) -> ModuleType:
     return importlib.import_module(f"benchmarks.{name}")
 
 
+def run_parser(name: str) -> argparse.ArgumentParser:
+    """A parser of ``python -m benchmarks NAME run``'s options alone (what a test reads the defaults of)."""
+    p = argparse.ArgumentParser(prog=f"{PROG} {name} run")
+    load(name).add_run_arguments(p)
+    return p
+
+
 def parser_for(name: str) -> argparse.ArgumentParser:
     module = load(name)
     p = argparse.ArgumentParser(

@@ -204,7 +204,7 @@ def sac_models() -> dict[str, Any]:
 def inner_step_seconds(model: Any, steps: int, shared: bool = False) -> float:
     """Seconds per inner-policy step of an InnerPolicySAC model, timed alone: on a fresh replay batch
     each, or (``shared``) on one batch drawn beforehand, as ``inner_batch: shared`` hands SAC's over."""
-    batch = model.replay_buffer.sample(model.batch_size, env=model._vec_normalize_env) if shared else None
+    batch = model.replay_buffer.sample(model.batch_size, env=model.get_vec_normalize_env()) if shared else None
     model.policy.set_training_mode(True)
     start = time.perf_counter()
     for _ in range(steps):

@@ -336,6 +336,24 @@ def test_tutorial_cartpole_runs_at_a_tiny_budget_and_writes_where_it_is_told(tmp
     assert (dest / "tutorial_cartpole.png").is_file() and f"wrote {dest / 'tutorial_cartpole.png'}" in out
 
 
+def test_every_benchmark_writes_under_bench_results_by_default() -> None:
+    # Each option that names where results go defaults to bench-results/ (or to nothing: told, or temporary).
+    names = sorted(p.stem for p in (ROOT / "benchmarks").glob("*.py") if p.stem not in HARNESS)
+    script = (
+        "import json, sys\nfrom benchmarks.harness import run_parser\nout = {}\nfor name in sys.argv[1:]:\n"
+        "    for dest in ('out', 'dest', 'results_dir', 'run_dir'):\n"
+        "        default = run_parser(name).get_default(dest)\n"
+        "        if default is not None:\n            out[f'{name} --{dest}'] = str(default)\n"
+        "print(json.dumps(out))\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", script, *names], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    defaults = json.loads(proc.stdout)
+    assert {"throughput --results_dir", "sac_entropy --out", "figure5 --out", "tutorial_cartpole --dest"} <= {*defaults}
+    wrong = {k: v for k, v in defaults.items() if v != "bench-results" and not v.startswith("bench-results/")}
+    assert not wrong, wrong
+
+
 def test_no_benchmark_writes_into_the_docs_by_default() -> None:
     # A benchmark writes docs/results only when told (--out docs/..., --dest docs/...): a run at its defaults
     # must not overwrite the figures and records the docs show.
