@@ -1,4 +1,4 @@
-"""The paper's baselines beside KGRL (issue 11): BC, RL, RL+BC, KGRL, and the authors' A2T and KoGuN.
+"""The paper's baselines beside KGRL: BC, RL, RL+BC, KGRL, and the authors' A2T and KoGuN.
 
 ``python -m benchmarks baselines run [--envs ...] [--methods ...] [--seeds N] [--out DIR]`` trains every
 (env, method, seed) cell with ``kgrl train``'s runner on the presets' budgets (runs already finished are

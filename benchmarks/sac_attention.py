@@ -1,4 +1,4 @@
-"""Does SAC-KGRL keep the knowledge that works? The attention on a solving rule through training (issue 14).
+"""Does SAC-KGRL keep the knowledge that works? The attention on a solving rule through training.
 
 ``python -m benchmarks sac_attention run [--variants ...] [--seeds 3] [--steps 10000]`` trains SAC-KGRL on
 MountainCarContinuous-v0 with one user-written Gaussian rule, ``push_with_velocity`` (mean +0.9 when the
@@ -25,7 +25,7 @@ Variants (``--variants``):
   inner policy, measured alone in greedy episodes, scores as well (the Fetch presets' setting);
 - ``sac``: plain SAC, no knowledge.
 
-Hyperparameters as issue 14 sets them: gamma 0.99, tau 0.01, lr 7.3e-4, batch 256, 1000 random steps
+Hyperparameters: gamma 0.99, tau 0.01, lr 7.3e-4, batch 256, 1000 random steps
 first, nets 256x2, the key/query MLPs of the SAC preset (32). Each (variant, seed) is a cell,
 ``OUT/cells/<variant>_s<seed>.json``, skipped once written; ``report`` (run ends with it) writes
 ``OUT/sac_attention.json`` and ``OUT/sac_attention.png`` from them.
