@@ -49,7 +49,7 @@ def test_every_ppo_method_of_the_paper_and_authors_profiles_updates_as_torch_ac(
     model = build_model(cfg, env)
     env.close()
     assert (model.value_loss, model.init, model.bootstrap_truncated) == ("torch_ac", "rl_starter", False)
-    assert model.normalize_advantage is False and not model.uses_sb3_train()
+    assert model.normalize_advantage is False
     assert model.policy.ortho_init is False
     if method == "kgrl":  # the attention the profile names is the one the policy computes
         attention = {"paper": ("dot", "one"), "authors": ("cosine", "norm")}[profile]

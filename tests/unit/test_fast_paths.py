@@ -223,18 +223,37 @@ def test_knowledge_is_called_once_per_rollout_in_training() -> None:
         assert th.equal(v, fast.policy.state_dict()[k]), k
 
 
-def test_cached_outputs_serve_only_their_own_batch() -> None:
-    head = DiscreteKGRLHead(
-        [get_knowledge("go_to_goal")], gym.spaces.Discrete(7), latent_dim=4, features_dim=4, d_k=4, beta="one"
-    )
-    obs = th.zeros(3, 3, 7, 7)
-    other = obs.clone()
-    fake = th.full((3, 1, 7), 0.5)
-    head.cache_outputs(obs, fake)
-    assert head._outputs(obs, th.float32) is fake
-    assert th.equal(head._outputs(other, th.float32), head.knowledge_outputs(other))  # same values, recomputed
-    head.set_knowledge([get_knowledge("go_to_goal"), get_knowledge("get_key")])
-    assert head._outputs(obs, th.float32).shape == (3, 2, 7)  # a new set forgets the old outputs
+def test_each_minibatch_carries_the_knowledge_outputs_of_its_own_states() -> None:
+    from kgrl.algos.kgrl_ppo import KnowledgeRolloutBufferSamples
+
+    _, fast = _ppo_pair("MiniGrid-DoorKey-5x5-v0", n_envs=2)
+    fast.train = lambda: None  # collect one rollout of 2 envs x 32 steps, update nothing
+    _learn(fast, 64)
+    head = fast.policy.kgrl
+    batches = list(fast.rollout_buffer.get(16))
+    assert len(batches) == 4 and len(head.knowledge) == 3
+    for batch in batches:  # each its own rows, in the minibatch's (shuffled) order
+        assert isinstance(batch, KnowledgeRolloutBufferSamples)
+        assert th.equal(batch.knowledge, head.knowledge_outputs(batch.observations))
+    assert not th.equal(batches[0].knowledge, batches[1].knowledge)
+    head.set_knowledge([get_knowledge("go_to_goal")])  # another set: its outputs, as PPO would compute them now
+    (batch,) = fast.rollout_buffer.get(64)
+    assert batch.knowledge.shape == (64, 1, 7)
+    assert th.equal(batch.knowledge, head.knowledge_outputs(batch.observations))
+
+
+def test_a_policy_without_knowledge_gets_no_outputs_and_sb3s_call() -> None:
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from kgrl.algos import KGRLPPO
+
+    model = KGRLPPO("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=0), n_steps=8, batch_size=16)
+    model.train = lambda: None
+    model.learn(16)
+    (batch,) = model.rollout_buffer.get(16)
+    assert batch.knowledge is None  # SB3's own policy (method rl): evaluate_actions(obs, actions), as SB3 calls it
+    values, log_prob, _, _ = model.evaluate_minibatch(batch, batch.actions.long().flatten())
+    assert values.shape == (16, 1) and log_prob.shape == (16,)
 
 
 # ----------------------------------------------------------------------- compiled rollouts (an option)
@@ -283,19 +302,18 @@ def test_compiled_rollouts_fall_back_to_eager_with_a_warning(monkeypatch) -> Non
 
 @pytest.mark.expensive
 def test_train_threads_hold_for_the_updates_only(monkeypatch) -> None:
-    from stable_baselines3 import PPO
-
+    from kgrl.algos.ppo_update import PPOUpdate
     from kgrl.errors import ConfigError
     from kgrl.experiments.config import resolve_config
 
     seen: list[int] = []
-    plain_train = PPO.train
+    plain_train = PPOUpdate.train
 
     def counted(self) -> None:
         seen.append(th.get_num_threads())
         plain_train(self)
 
-    monkeypatch.setattr(PPO, "train", counted)
+    monkeypatch.setattr(PPOUpdate, "train", counted)
     _, fast = _ppo_pair("MiniGrid-DoorKey-5x5-v0")
     fast.train_threads = 2
     before = th.get_num_threads()

@@ -82,16 +82,32 @@ def test_the_torch_ac_update_on_a_fixed_batch_is_torch_acs_formula():
     assert not th.equal(model.policy.value_net.weight, again.policy.value_net.weight)
 
 
-def test_kgrls_update_loop_in_sb3s_form_is_sb3s_ppo_bit_for_bit():
-    kwargs = dict(n_steps=32, batch_size=16, n_epochs=2, seed=0)
-    sb3 = PPO("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=0), **kwargs)
+def _train_logs(model) -> dict[str, str]:
+    """What the last update logged (SB3 writes each value with ``str``): learn's last ``train`` is not dumped yet."""
+    return {k: f"{type(v).__name__}:{v}" for k, v in model.logger.name_to_value.items() if k.startswith("train/")}
+
+
+@pytest.mark.parametrize(
+    ("env_id", "extra"),
+    [
+        ("CartPole-v1", {}),
+        ("CartPole-v1", {"clip_range_vf": 0.1, "target_kl": 0.002}),  # the value clip, and SB3's early stop
+        ("Pendulum-v1", {}),  # a Gaussian policy: SB3 also logs its std
+    ],
+)
+def test_kgrls_one_update_in_sb3s_form_is_sb3s_ppo_train_bit_for_bit(env_id, extra):
+    kwargs = dict(n_steps=32, batch_size=16, n_epochs=3, seed=0, **extra)
+    sb3 = PPO("MlpPolicy", make_vec_env(env_id, n_envs=2, seed=0), **kwargs)
     sb3.learn(128)
-    ours = KGRLPPO("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=0), **kwargs)
-    assert ours.uses_sb3_train()
-    ours.train = ours._ppo_update  # kgrl's loop instead of SB3's, in SB3's form
+    ours = KGRLPPO("MlpPolicy", make_vec_env(env_id, n_envs=2, seed=0), **kwargs)
     ours.learn(128)
+    assert type(ours).train is not PPO.train  # the update is kgrl's, not SB3's own
     for (name, a), b in zip(sb3.policy.state_dict().items(), ours.policy.state_dict().values()):
         assert th.equal(a, b), name
+    assert _train_logs(ours) == _train_logs(sb3)  # the same values, of the same types
+    assert sb3._n_updates == ours._n_updates
+    if extra:  # the early stop bound: fewer updates than 4 rollouts x 3 epochs, and as many as SB3's
+        assert ours._n_updates < 12
 
 
 def test_rl_starter_init_gives_unit_rows_and_zero_bias_and_leaves_convolutions():

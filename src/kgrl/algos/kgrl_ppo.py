@@ -4,12 +4,12 @@ SB3's PPO calls the policy's ``evaluate_actions`` on every minibatch of every ep
 calls its knowledge ``n_epochs`` times (4 in the paper's setting) on each collected state, and once
 more while acting. The knowledge reads no learned parameter, so its outputs on a state do not change
 between epochs: :class:`KnowledgeRolloutBuffer` computes them once per rollout, for every state of the
-buffer in a few large batches, and hands each minibatch's rows to the policy's head
-(:meth:`~kgrl.policies.core.KGRLHead.cache_outputs`), which uses them for that minibatch's observation
-object only: SB3's ``PPO.train`` passes ``evaluate_actions`` the observations and the actions and nothing
-else, so the observations object is the one thing that carries the rows to the head without a copy of
-SB3's training loop. Everything else is SB3's ``PPO``: ``_setup_model`` is extended, to give the
-buffer the head, and ``collect_rollouts``, to collect in inference mode (and, as an option, compiled).
+buffer in a few large batches, and each minibatch it samples carries its rows in a field of its own
+(``knowledge``), which :class:`KGRLPPO`'s update hands to the policy's ``evaluate_actions``
+(``knowledge_outputs=``): the way sb3-contrib's ``MaskablePPO`` carries its action masks from its
+``MaskableRolloutBuffer`` to its policy. The update is :class:`~kgrl.algos.ppo_update.PPOUpdate`'s, SB3's
+``PPO.train`` term for term; ``_setup_model`` is extended, to give the buffer the policy's head, and
+``collect_rollouts``, to collect in inference mode (and, as an option, compiled).
 
 Exact: the same functions of the same states, so a rule gives the same bits as it would again in the
 minibatch; a knowledge that is itself a network (an exported agent) may differ in the last bit where
@@ -21,74 +21,102 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Callable, Iterator
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3 import PPO
 from stable_baselines3.common.buffers import DictRolloutBuffer, RolloutBuffer
+from stable_baselines3.common.type_aliases import TensorDict
 
 from kgrl.algos.base import KGRLAlgorithm
 from kgrl.algos.ppo_update import PPOUpdate
-from kgrl.policies.core import KGRLHead, KnowledgeSetMixin
+from kgrl.policies.actor_critic import KGRLActorCriticPolicy
+from kgrl.policies.core import KGRLHead
 
 CHUNK = 4096  # states per knowledge call when the buffer computes its outputs
 
 
 def _rows(outputs: Any, index: th.Tensor) -> Any:
+    """The rows ``index`` of :meth:`~kgrl.policies.core.KGRLHead.knowledge_outputs`' outputs."""
     if isinstance(outputs, tuple):
         return tuple(o[index] for o in outputs)
     return outputs[index]
 
 
 def _cat(parts: list[Any]) -> Any:
+    """:meth:`~kgrl.policies.core.KGRLHead.knowledge_outputs`' outputs of consecutive chunks, as one."""
     if isinstance(parts[0], tuple):
         return tuple(th.cat([p[i] for p in parts]) for i in range(len(parts[0])))
     return th.cat(parts)
 
 
+class KnowledgeRolloutBufferSamples(NamedTuple):
+    """SB3's ``RolloutBufferSamples`` and the knowledge's outputs on the same states (None: no knowledge)."""
+
+    observations: th.Tensor
+    actions: th.Tensor
+    old_values: th.Tensor
+    old_log_prob: th.Tensor
+    advantages: th.Tensor
+    returns: th.Tensor
+    knowledge: Any
+
+
+class DictKnowledgeRolloutBufferSamples(NamedTuple):
+    """SB3's ``DictRolloutBufferSamples`` and the knowledge's outputs on the same states (None: no knowledge)."""
+
+    observations: TensorDict
+    actions: th.Tensor
+    old_values: th.Tensor
+    old_log_prob: th.Tensor
+    advantages: th.Tensor
+    returns: th.Tensor
+    knowledge: Any
+
+
+KNOWLEDGE_SAMPLES = (KnowledgeRolloutBufferSamples, DictKnowledgeRolloutBufferSamples)
+
+
 class _KnowledgeOnce:
-    """What the two buffers share: the outputs of every stored state, computed at the first minibatch."""
+    """What the two buffers share: the outputs of every stored state, computed at the first minibatch (once
+    ``get`` has flattened the stored states), and each minibatch's rows of them in its samples."""
 
     head: KGRLHead | None = None  # the policy's head, given by KGRLPPO
-    observations: Any
     buffer_size: int
     n_envs: int
     device: th.device
 
     def reset(self) -> None:
         super().reset()  # type: ignore[misc]
-        self._outputs = None
-        if self.head is not None:
-            self.head.cache_outputs(None)
+        self._knowledge: tuple[list[str], Any] | None = None  # (the set's names, its outputs)
 
     def _obs_rows(self, start: int, stop: int) -> Any:
         raise NotImplementedError
 
-    def _get_samples(self, batch_inds: np.ndarray, env: Any = None) -> Any:
-        samples = super()._get_samples(batch_inds, env)  # type: ignore[misc]
-        self._hand_over(samples.observations, batch_inds)
-        return samples
-
-    def _hand_over(self, observations: Any, batch_inds: np.ndarray) -> None:
-        if self.head is None or not self.head.knowledge:
-            return
-        if self._outputs is None:
+    def _knowledge_rows(self, batch_inds: np.ndarray) -> Any:
+        """The knowledge's outputs on the stored states ``batch_inds``; None where the policy has none."""
+        head = self.head
+        if head is None or not head.knowledge:
+            return None
+        if self._knowledge is None or self._knowledge[0] != head.names:  # a set changed since: what PPO would see
             n = self.buffer_size * self.n_envs
             with th.no_grad():
-                self._outputs = _cat(
-                    [self.head.knowledge_outputs(self._obs_rows(i, min(i + CHUNK, n))) for i in range(0, n, CHUNK)]
+                outputs = _cat(
+                    [head.knowledge_outputs(self._obs_rows(i, min(i + CHUNK, n))) for i in range(0, n, CHUNK)]
                 )
-        index = th.as_tensor(batch_inds, device=self.device)
-        self.head.cache_outputs(observations, _rows(self._outputs, index))
+            self._knowledge = (head.names, outputs)
+        return _rows(self._knowledge[1], th.as_tensor(batch_inds, device=self.device))
 
 
 class KnowledgeRolloutBuffer(_KnowledgeOnce, RolloutBuffer):
-    """SB3's ``RolloutBuffer`` that also computes the knowledge's outputs once per stored state."""
+    """SB3's ``RolloutBuffer`` whose samples also carry the knowledge's outputs, computed once per stored state."""
 
     def _obs_rows(self, start: int, stop: int) -> th.Tensor:
         return self.to_torch(self.observations[start:stop])  # flattened by get() before any minibatch
+
+    def _get_samples(self, batch_inds: np.ndarray, env: Any = None) -> KnowledgeRolloutBufferSamples:  # type: ignore[override]
+        return KnowledgeRolloutBufferSamples(*super()._get_samples(batch_inds, env), self._knowledge_rows(batch_inds))
 
 
 class DictKnowledgeRolloutBuffer(_KnowledgeOnce, DictRolloutBuffer):
@@ -97,15 +125,19 @@ class DictKnowledgeRolloutBuffer(_KnowledgeOnce, DictRolloutBuffer):
     def _obs_rows(self, start: int, stop: int) -> dict[str, th.Tensor]:
         return {k: self.to_torch(v[start:stop]) for k, v in self.observations.items()}
 
+    def _get_samples(self, batch_inds: np.ndarray, env: Any = None) -> DictKnowledgeRolloutBufferSamples:  # type: ignore[override]
+        samples = super()._get_samples(batch_inds, env)
+        return DictKnowledgeRolloutBufferSamples(*samples, self._knowledge_rows(batch_inds))
 
-class KGRLPPO(KGRLAlgorithm, PPOUpdate, PPO):
-    """SB3's ``PPO`` whose rollout buffer computes each knowledge once per collected state (see the
-    module), and which collects its rollouts in ``torch.inference_mode`` (SB3's ``no_grad`` also keeps
-    autograd's version counters; the values are the same). Takes every argument of ``PPO``; with a
-    policy that has no knowledge head (method ``rl``) it is plain PPO.
+
+class KGRLPPO(KGRLAlgorithm, PPOUpdate):
+    """SB3's ``PPO`` whose rollout buffer computes each knowledge once per collected state and hands it to
+    each minibatch (see the module), and which collects its rollouts in ``torch.inference_mode`` (SB3's
+    ``no_grad`` also keeps autograd's version counters; the values are the same). Takes every argument of
+    ``PPO``; with a policy that has no knowledge head (method ``rl``) it is plain PPO.
 
     Also takes torch-ac's semantics as options (:class:`~kgrl.algos.ppo_update.PPOUpdate`): ``value_loss``,
-    ``init`` and ``bootstrap_truncated``; by default the update is SB3's ``PPO.train`` itself.
+    ``init`` and ``bootstrap_truncated``; by default the update is SB3's ``PPO.train``, term for term.
 
     :param compile_rollouts: act in the rollouts with ``torch.compile`` of the policy's forward pass
         (compiled at the first rollout, which takes a while; not saved with the model). The compiled kernels
@@ -130,8 +162,20 @@ class KGRLPPO(KGRLAlgorithm, PPOUpdate, PPO):
             dict_obs = isinstance(self.observation_space, spaces.Dict)
             self.rollout_buffer_class = DictKnowledgeRolloutBuffer if dict_obs else KnowledgeRolloutBuffer
         super()._setup_model()
-        if isinstance(self.rollout_buffer, _KnowledgeOnce) and isinstance(self.policy, KnowledgeSetMixin):
+        if isinstance(self.rollout_buffer, _KnowledgeOnce) and isinstance(self.policy, KGRLActorCriticPolicy):
             self.rollout_buffer.head = self.policy.kgrl
+
+    def evaluate_minibatch(self, batch: Any, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor | None, Any]:
+        """The policy's ``evaluate_actions``, given the knowledge's outputs the minibatch carries; where it carries
+        none (SB3's own policy for method ``rl``, or a KGRL policy without knowledge), SB3's call."""
+        policy = self.policy
+        carried = isinstance(batch, KNOWLEDGE_SAMPLES) and batch.knowledge is not None
+        if carried and isinstance(policy, KGRLActorCriticPolicy):
+            values, log_prob, entropy = policy.evaluate_actions(
+                batch.observations, actions, knowledge_outputs=batch.knowledge
+            )
+            return values, log_prob, entropy, None
+        return super().evaluate_minibatch(batch, actions)
 
     def train(self) -> None:
         threads, previous = self.train_threads, th.get_num_threads()

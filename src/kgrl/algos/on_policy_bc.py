@@ -26,7 +26,7 @@ from typing import Any
 
 import torch as th
 from gymnasium import spaces
-from stable_baselines3 import A2C, PPO
+from stable_baselines3 import A2C
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.type_aliases import PyTorchObs
 from stable_baselines3.common.utils import explained_variance
@@ -121,7 +121,7 @@ class OnPolicyBCMixin(KnowledgeCloning):
         return policy.value_net(latent_vf), dist.log_prob(actions), dist.entropy(), probs
 
 
-class PPOBC(KGRLAlgorithm, OnPolicyBCMixin, PPOUpdate, PPO):
+class PPOBC(KGRLAlgorithm, OnPolicyBCMixin, PPOUpdate):
     """SB3's ``PPO`` plus ``c_BC * KL(pi || pi_KG)`` (PPO-BC, paper eq. 5) in each minibatch's loss.
 
     Takes every argument of ``PPO``, ``bc_knowledge`` and ``bc_coef`` (:class:`OnPolicyBCMixin`), and
@@ -130,8 +130,8 @@ class PPOBC(KGRLAlgorithm, OnPolicyBCMixin, PPOUpdate, PPO):
 
     kgrl_algo = "ppo_bc"
 
-    def evaluate_minibatch(self, observations: PyTorchObs, actions: th.Tensor) -> tuple[Any, Any, Any, Any]:
-        return self._evaluate(observations, actions)
+    def evaluate_minibatch(self, batch: Any, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor | None, Any]:
+        return self._evaluate(batch.observations, actions)
 
     def extra_loss(self, observations: PyTorchObs, extra: Any) -> tuple[th.Tensor, dict[str, float]]:
         bc_loss = self.bc_loss(observations, extra)

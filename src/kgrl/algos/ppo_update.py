@@ -13,9 +13,11 @@ And rl-starter-files, whose model the paper's is (A.1.3), initialises every line
 N(0, 1) with each row scaled to unit norm and its bias at zero (``init_params`` in its ``model.py``); its
 convolutions keep torch's default. SB3 initialises orthogonally.
 
-:class:`PPOUpdate` is the minibatch loop of SB3's ``PPO.train``, term for term, with a hook for an extra loss
-term (PPO-BC's) and the value-loss form as an option; :func:`value_loss` and :func:`rl_starter_init` are the
-pieces on their own, and :class:`TruncationAsTermination` the rollouts' episode ends.
+:class:`PPOUpdate` is SB3's ``PPO`` whose ``train`` is written here, SB3's term for term, for every kgrl PPO
+algorithm: the one update, with hooks for the minibatch's forward pass (KGRL-PPO's knowledge outputs from its
+rollout buffer) and an extra loss term (PPO-BC's), and the value-loss form as an option; :func:`value_loss` and
+:func:`rl_starter_init` are the pieces on their own, and :class:`TruncationAsTermination` the rollouts' episode
+ends.
 """
 
 from __future__ import annotations
@@ -25,6 +27,9 @@ from typing import Any
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from stable_baselines3 import PPO
+from stable_baselines3.common.buffers import RolloutBuffer
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.type_aliases import PyTorchObs
 from stable_baselines3.common.utils import explained_variance
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
@@ -95,8 +100,13 @@ def check_ppo_options(value_loss_form: str, init: str) -> None:
         raise ConfigError(f"init must be one of {', '.join(INITS)}, got '{init}'")
 
 
-class PPOUpdate:
-    """Mixin (before SB3's ``PPO`` in the bases): PPO's update, and torch-ac's semantics as options.
+class PPOUpdate(PPO):
+    """SB3's ``PPO`` with its update written once, here, for kgrl's PPO algorithms, and torch-ac's semantics
+    as options. Subclassed as sb3-contrib's ``MaskablePPO`` extends SB3's on-policy algorithm: SB3 unmodified.
+
+    :meth:`train` is SB3's ``PPO.train`` (``stable_baselines3/ppo/ppo.py``) term for term, logging the same
+    values; a subclass changes the minibatch's forward pass (:meth:`evaluate_minibatch`, which reads what its
+    rollout buffer's samples carry) and adds a term to the loss (:meth:`extra_loss`).
 
     :ivar value_loss: ``sb3`` or ``torch_ac`` (:func:`value_loss`); under ``torch_ac`` the value clip is
         ``clip_range_vf`` if given, else the policy's ``clip_range``, as torch-ac's single ``clip_eps``.
@@ -124,56 +134,50 @@ class PPOUpdate:
         super().__init__(*args, **kwargs)
 
     def _setup_model(self) -> None:
-        super()._setup_model()  # type: ignore[misc]
+        super()._setup_model()
         if self.init == "rl_starter":
-            rl_starter_init(self.policy)  # type: ignore[attr-defined]
+            rl_starter_init(self.policy)
 
-    def collect_rollouts(self, env: VecEnv, *args: Any, **kwargs: Any) -> bool:
+    def collect_rollouts(
+        self, env: VecEnv, callback: BaseCallback, rollout_buffer: RolloutBuffer, n_rollout_steps: int
+    ) -> bool:
         if not self.bootstrap_truncated:
             env = TruncationAsTermination(env)
-        return super().collect_rollouts(env, *args, **kwargs)  # type: ignore[misc]
-
-    def uses_sb3_train(self) -> bool:
-        """Whether SB3's own ``PPO.train`` is the update (nothing of kgrl's in the loss)."""
-        return self.value_loss == "sb3" and type(self).extra_loss is PPOUpdate.extra_loss
+        return super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
 
     def extra_loss(self, observations: PyTorchObs, extra: Any) -> tuple[th.Tensor, dict[str, float]] | None:
         """A term added to each minibatch's loss, and what to log of it (None: nothing added)."""
         return None
 
-    def evaluate_minibatch(self, observations: PyTorchObs, actions: th.Tensor) -> tuple[Any, Any, Any, Any]:
-        """The policy's ``evaluate_actions`` outputs on a minibatch, and what :meth:`extra_loss` needs of the
-        same forward pass."""
-        values, log_prob, entropy = self.policy.evaluate_actions(observations, actions)  # type: ignore[attr-defined]
+    def evaluate_minibatch(self, batch: Any, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor | None, Any]:
+        """The policy's ``evaluate_actions`` outputs on a minibatch (a sample of the rollout buffer, ``actions``
+        as SB3's ``PPO.train`` hands them over), and what :meth:`extra_loss` needs of the same forward pass."""
+        values, log_prob, entropy = self.policy.evaluate_actions(batch.observations, actions)
         return values, log_prob, entropy, None
 
     def train(self) -> None:
-        if self.uses_sb3_train():
-            return super().train()  # type: ignore[misc]
-        self._ppo_update()
-
-    def _ppo_update(self) -> None:
-        """SB3's ``PPO.train``, term for term, with :func:`value_loss`'s form and :meth:`extra_loss`."""
-        self.policy.set_training_mode(True)  # type: ignore[attr-defined]
-        self._update_learning_rate(self.policy.optimizer)  # type: ignore[attr-defined]
-        progress = self._current_progress_remaining  # type: ignore[attr-defined]
-        clip_range = self.clip_range(progress)  # type: ignore[attr-defined]
-        clip_range_vf = None if self.clip_range_vf is None else self.clip_range_vf(progress)  # type: ignore[attr-defined]
+        """SB3's ``PPO.train``, term for term, with :func:`value_loss`'s form, :meth:`evaluate_minibatch`'s forward
+        pass and :meth:`extra_loss`'s term."""
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.policy.optimizer)
+        progress = self._current_progress_remaining
+        clip_range = self.clip_range(progress)  # type: ignore[operator]
+        clip_range_vf = None if self.clip_range_vf is None else self.clip_range_vf(progress)  # type: ignore[operator]
         value_clip = clip_range if (self.value_loss == "torch_ac" and clip_range_vf is None) else clip_range_vf
-        logs: dict[str, list[float]] = {"entropy": [], "pg": [], "value": [], "clip": [], "kl": []}
+        logs: dict[str, list[Any]] = {"entropy": [], "pg": [], "value": [], "clip": [], "kl": []}
         extra_logs: dict[str, list[float]] = {}
         loss = th.zeros(())
         stop = False
-        for epoch in range(self.n_epochs):  # type: ignore[attr-defined]
+        for epoch in range(self.n_epochs):
             logs["kl"] = []  # SB3 logs the last epoch's
-            for batch in self.rollout_buffer.get(self.batch_size):  # type: ignore[attr-defined]
+            for batch in self.rollout_buffer.get(self.batch_size):
                 actions = batch.actions
-                if isinstance(self.action_space, spaces.Discrete):  # type: ignore[attr-defined]
+                if isinstance(self.action_space, spaces.Discrete):
                     actions = actions.long().flatten()  # SB3 stores discrete actions as floats
-                values, log_prob, entropy, extra = self.evaluate_minibatch(batch.observations, actions)
+                values, log_prob, entropy, extra = self.evaluate_minibatch(batch, actions)
                 values = values.flatten()
                 advantages = batch.advantages
-                if self.normalize_advantage and len(advantages) > 1:  # type: ignore[attr-defined]
+                if self.normalize_advantage and len(advantages) > 1:
                     advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
                 log_ratio = log_prob - batch.old_log_prob
                 ratio = th.exp(log_ratio)
@@ -181,33 +185,34 @@ class PPOUpdate:
                 policy_loss = -th.min(advantages * ratio, advantages * clipped).mean()
                 v_loss = value_loss(values, batch.old_values, batch.returns, value_clip, self.value_loss)
                 e_loss = entropy_loss(entropy, log_prob)
-                loss = policy_loss + self.ent_coef * e_loss + self.vf_coef * v_loss  # type: ignore[attr-defined]
+                loss = policy_loss + self.ent_coef * e_loss + self.vf_coef * v_loss
                 added = self.extra_loss(batch.observations, extra)
                 if added is not None:
                     loss = loss + added[0]
                     for key, value in added[1].items():
                         extra_logs.setdefault(key, []).append(value)
                 with th.no_grad():
-                    approx_kl = float(th.mean((ratio - 1) - log_ratio))
+                    # SB3 keeps the KL as a float32 array (its mean is logged in float32), the rest as floats.
+                    approx_kl = th.mean((ratio - 1) - log_ratio).cpu().numpy()
                 logs["entropy"].append(e_loss.item())
                 logs["pg"].append(policy_loss.item())
                 logs["value"].append(v_loss.item())
-                logs["clip"].append(float(th.mean((th.abs(ratio - 1) > clip_range).float())))
+                logs["clip"].append(th.mean((th.abs(ratio - 1) > clip_range).float()).item())
                 logs["kl"].append(approx_kl)
-                if self.target_kl is not None and approx_kl > 1.5 * self.target_kl:  # type: ignore[attr-defined]
+                if self.target_kl is not None and approx_kl > 1.5 * self.target_kl:
                     stop = True  # SB3's early stop: this minibatch is not applied
-                    if self.verbose >= 1:  # type: ignore[attr-defined]
+                    if self.verbose >= 1:
                         print(f"Early stopping at step {epoch} due to reaching max kl: {approx_kl:.2f}")
                     break
-                self.policy.optimizer.zero_grad()  # type: ignore[attr-defined]
+                self.policy.optimizer.zero_grad()
                 loss.backward()
-                th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)  # type: ignore[attr-defined]
-                self.policy.optimizer.step()  # type: ignore[attr-defined]
-            self._n_updates += 1  # type: ignore[attr-defined]
+                th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+                self.policy.optimizer.step()
+            self._n_updates += 1
             if stop:
                 break
-        buffer = self.rollout_buffer  # type: ignore[attr-defined]
-        record = self.logger.record  # type: ignore[attr-defined]
+        buffer = self.rollout_buffer
+        record = self.logger.record
         record("train/entropy_loss", np.mean(logs["entropy"]))
         record("train/policy_gradient_loss", np.mean(logs["pg"]))
         record("train/value_loss", np.mean(logs["value"]))
@@ -215,9 +220,11 @@ class PPOUpdate:
             record(f"train/{key}", np.mean(values_logged))
         record("train/approx_kl", np.mean(logs["kl"]))
         record("train/clip_fraction", np.mean(logs["clip"]))
-        record("train/loss", float(loss.item()))
+        record("train/loss", loss.item())
         record("train/explained_variance", explained_variance(buffer.values.flatten(), buffer.returns.flatten()))
-        record("train/n_updates", self._n_updates, exclude="tensorboard")  # type: ignore[attr-defined]
+        if hasattr(self.policy, "log_std"):  # SB3 logs a Gaussian policy's state-independent std
+            record("train/std", th.exp(self.policy.log_std).mean().item())
+        record("train/n_updates", self._n_updates, exclude="tensorboard")
         record("train/clip_range", clip_range)
         if value_clip is not None:
             record("train/clip_range_vf", value_clip)

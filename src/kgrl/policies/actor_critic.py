@@ -135,10 +135,12 @@ class KGRLActorCriticPolicy(KnowledgeSetMixin, ActorCriticPolicy):
         pi_features, latent_pi, latent_vf = actor_critic_latents(self, obs)
         return latent_pi, (pi_features if self.kgrl.reads_features else latent_pi), latent_vf
 
-    def _kgrl_distribution(self, obs: PyTorchObs, latent_pi: th.Tensor, kq: th.Tensor):
+    def _kgrl_distribution(self, obs: PyTorchObs, latent_pi: th.Tensor, kq: th.Tensor, knowledge_outputs: Any = None):
         inner = self.action_net(latent_pi)
         log_std = None if self.discrete else self.log_std
-        return self.kgrl.distribution(obs, kq, inner, log_std, dist=self.action_dist)
+        return self.kgrl.distribution(
+            obs, kq, inner, log_std, dist=self.action_dist, knowledge_outputs=knowledge_outputs
+        )
 
     def forward(self, obs: PyTorchObs, deterministic: bool = False) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         latent_pi, kq, latent_vf = self._actor_inputs(obs)
@@ -152,9 +154,17 @@ class KGRLActorCriticPolicy(KnowledgeSetMixin, ActorCriticPolicy):
         actions = actions.reshape((-1, *self.action_space.shape))
         return actions, values, log_prob
 
-    def evaluate_actions(self, obs: PyTorchObs, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor | None]:
+    def evaluate_actions(
+        self, obs: PyTorchObs, actions: th.Tensor, knowledge_outputs: Any = None
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor | None]:
+        """SB3's ``evaluate_actions``: values, log-probabilities and entropy of ``actions``.
+
+        :param knowledge_outputs: the head's :meth:`~kgrl.policies.core.KGRLHead.knowledge_outputs` of ``obs``,
+            computed earlier (KGRL-PPO's rollout buffer carries them in its samples, as sb3-contrib's
+            ``MaskablePPO`` carries its action masks); None (SB3's own algorithms): the knowledge is called here.
+        """
         latent_pi, kq, latent_vf = self._actor_inputs(obs)
-        distribution = self._kgrl_distribution(obs, latent_pi, kq)
+        distribution = self._kgrl_distribution(obs, latent_pi, kq, knowledge_outputs)
         log_prob = distribution.log_prob(actions if not self.discrete else actions.flatten())
         values = self.value_net(latent_vf)
         return values, log_prob, distribution.entropy()

@@ -177,7 +177,6 @@ class KGRLHead(nn.Module):
         self.knowledge: list[Knowledge] = []
         # The components that may not act in any pass, by name (so that the set can change): set_inner.
         self._left_out: frozenset[str] = frozenset()
-        self._cached: tuple[Obs, Any] | None = None
         self.keys = KnowledgeKeys([], d_k, similarity, temperature)
         self.set_knowledge(knowledge, warn_new=False)
         self.regulations: list[Regulation] = []
@@ -214,7 +213,6 @@ class KGRLHead(nn.Module):
 
         :return: ``(added, removed)`` names.
         """
-        self.cache_outputs(None)  # outputs of another set
         ks = resolve(knowledge)
         if all(name in self._left_out for name in ["inner", *(k.name for k in ks)]):
             raise ValueError("without the inner policy the knowledge set cannot be empty: nothing would act")
@@ -283,10 +281,10 @@ class KGRLHead(nn.Module):
         return th.where(none_left, th.ones_like(says) if rows is None else rows, out)
 
     def abstention_rows(self, obs: Obs, rows: th.Tensor | None = None) -> th.Tensor | None:
-        """:meth:`_with_abstention` for a batch of observations (the knowledge called, or its cached outputs)."""
+        """:meth:`_with_abstention` for a batch of observations (the knowledge called)."""
         if not self.abstains:
             return rows
-        return self._with_abstention(self._outputs(obs, th.get_default_dtype()), rows)
+        return self._with_abstention(self.knowledge_outputs(obs, th.get_default_dtype()), rows)
 
     # -- which components may act -------------------------------------------------------------------
     def set_inner(self, use: bool) -> None:
@@ -355,23 +353,6 @@ class KGRLHead(nn.Module):
         group of rules, called once)."""
         raise NotImplementedError
 
-    def cache_outputs(self, obs: Obs | None, outputs: Any = None) -> None:
-        """Use ``outputs`` (:meth:`knowledge_outputs` of ``obs``, computed earlier) instead of calling the
-        knowledge again, for this very ``obs`` object only (checked by identity, so no other batch can read
-        them); ``None`` forgets them.
-
-        This is how :class:`kgrl.algos.KGRLPPO`'s rollout buffer hands each minibatch the outputs it computed
-        once per collected state: SB3's ``PPO.train`` calls ``policy.evaluate_actions(obs, actions)`` with no
-        room for another argument, and the minibatch's observations are the one object that reaches the head
-        unchanged from the buffer's ``_get_samples``.
-        """
-        self._cached = None if obs is None else (obs, outputs)
-
-    def _outputs(self, obs: Obs, dtype: th.dtype) -> Any:
-        if self._cached is not None and self._cached[0] is obs:
-            return self._cached[1]
-        return self.knowledge_outputs(obs, dtype)
-
     def distribution(
         self,
         obs: Obs,
@@ -380,6 +361,7 @@ class KGRLHead(nn.Module):
         inner_log_std: th.Tensor | None = None,
         dist: Any = None,
         may_act: th.Tensor | None = None,
+        knowledge_outputs: Any = None,
     ) -> KGRLCategoricalDistribution | KGRLSquashedMixtureDistribution:
         """Build the mixture for one batch.
 
@@ -388,6 +370,8 @@ class KGRLHead(nn.Module):
         :param dist: a distribution object of the head's kind to fill (a policy's ``action_dist``), or None.
         :param may_act: boolean ``(B, 1 + n)``: per state, which components are in the mixture (with the
             head's own mask, :meth:`may_act`).
+        :param knowledge_outputs: :meth:`knowledge_outputs` of ``obs``, computed earlier (KGRL-PPO's rollout
+            buffer computes them once per collected state); None: the knowledge is called here.
         """
         raise NotImplementedError
 
@@ -421,7 +405,7 @@ class DiscreteKGRLHead(KGRLHead):
         if self.beta == "norm":
             keys = self.keys.matrix(self.names) if keys is None else keys
             beta = query.norm(dim=-1, keepdim=True) * keys.norm(dim=-1)  # (B, n)
-        stacked = self._outputs(obs, query.dtype) if stacked is None else stacked
+        stacked = self.knowledge_outputs(obs, query.dtype) if stacked is None else stacked
         if all(k.kind == "probs" for k in self.knowledge):
             return stacked
         # Masks become softmax(beta * mask); probability outputs pass through as they are.
@@ -439,10 +423,12 @@ class DiscreteKGRLHead(KGRLHead):
         inner_log_std: th.Tensor | None = None,
         dist: Any = None,
         may_act: th.Tensor | None = None,
+        knowledge_outputs: Any = None,
     ) -> KGRLCategoricalDistribution:
-        stacked = None
+        stacked = knowledge_outputs
         if self.abstains:  # the knowledge is called first: its outputs say who abstains
-            stacked = self._outputs(obs, inner.dtype)
+            if stacked is None:
+                stacked = self.knowledge_outputs(obs, inner.dtype)
             may_act = self._with_abstention(stacked, may_act)
         scores, query, keys = self._attend(kq_input, may_act)
         d = dist if isinstance(dist, KGRLCategoricalDistribution) else KGRLCategoricalDistribution(self.n_actions)
@@ -491,7 +477,7 @@ class ContinuousKGRLHead(KGRLHead):
         if not self.knowledge:
             empty = like.new_zeros(batch, 0, self.action_dim)
             return empty, empty
-        return self._outputs(obs, like.dtype)
+        return self.knowledge_outputs(obs, like.dtype)
 
     def distribution(
         self,
@@ -501,10 +487,11 @@ class ContinuousKGRLHead(KGRLHead):
         inner_log_std: th.Tensor | None = None,
         dist: Any = None,
         may_act: th.Tensor | None = None,
+        knowledge_outputs: Any = None,
     ) -> KGRLSquashedMixtureDistribution:
         if inner_log_std is None:
             raise ValueError("the continuous head needs the inner policy's log-std (inner_log_std)")
-        outputs = self._gaussians(obs, inner)
+        outputs = self._gaussians(obs, inner) if knowledge_outputs is None else knowledge_outputs
         k_means, k_log_stds = outputs[0], outputs[1]
         if self.abstains:
             may_act = self._with_abstention(outputs, may_act)
