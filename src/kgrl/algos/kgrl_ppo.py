@@ -211,7 +211,7 @@ def forward_replaced(policy: th.nn.Module, forward: Callable[..., Any] | None) -
     if forward is None:
         yield
         return
-    policy.forward = forward  # type: ignore[method-assign]
+    policy.forward = forward
     try:
         yield
     finally:
