@@ -205,6 +205,8 @@ def test_knowledge_once_per_state_trains_exactly_as_sb3_ppo(env_id: str) -> None
     assert a.keys() == b.keys()
     for k in a:
         assert th.equal(a[k], b[k]), k  # bit for bit, after 2 rollouts of 3 epochs
+    logged = [{k: repr(v) for k, v in m.logger.name_to_value.items() if k.startswith("train/")} for m in (plain, fast)]
+    assert logged[0] == logged[1] and "train/approx_kl" in logged[0]  # the last update logged the same values
 
 
 def test_knowledge_is_called_once_per_rollout_in_training() -> None:
