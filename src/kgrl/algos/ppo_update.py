@@ -192,7 +192,7 @@ class PPOUpdate(PPO):
                     for key, value in added[1].items():
                         extra_logs.setdefault(key, []).append(value)
                 with th.no_grad():
-                    # SB3 keeps the KL as a float32 array (its mean is logged in float32), the rest as floats.
+                    # As SB3's: the KL a float32 array, compared with target_kl and averaged for the log in float32.
                     approx_kl = th.mean((ratio - 1) - log_ratio).cpu().numpy()
                 logs["entropy"].append(e_loss.item())
                 logs["pg"].append(policy_loss.item())
