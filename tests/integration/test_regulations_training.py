@@ -85,7 +85,7 @@ def test_a_user_regulation_keeps_every_episode_out_of_lava_and_is_rebound_by_nam
     assert kgrl.load(tmp_path / "again.zip").policy.regulation_names == [RULE]
 
 
-def test_abstaining_knowledge_trains_with_cached_outputs_and_save_load_keeps_it(tmp_path):
+def test_abstaining_knowledge_trains_with_buffered_outputs_and_save_load_keeps_it(tmp_path):
     env = make_env("MiniGrid-DoorKey-5x5-v0", n_envs=4, seed=0)
     kwargs = {"features_extractor_class": MiniGridCNN, "normalize_images": False}
     kwargs["knowledge"] = ["get_key_abstain", "open_door"]
