@@ -42,6 +42,7 @@ from typing import Any
 from benchmarks import authors_adapter as adapter
 from benchmarks.harness import command
 from benchmarks.harness import main as harness_main
+from kgrl.atomic import write_whole
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_ENVS = ("MiniGrid-DoorKey-5x5-v0", "MiniGrid-Unlock-v0")
@@ -136,11 +137,7 @@ def read_json(path: Path) -> dict[str, Any] | None:
 
 def write_json(path: Path, data: dict[str, Any]) -> None:
     """Write whole (a temporary file, renamed), never through a link."""
-    tmp = path.with_name(path.name + ".tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, 0o644)
-    with os.fdopen(fd, "w") as f:
-        f.write(json.dumps(data, indent=2))
-    os.replace(tmp, path)
+    write_whole(path, json.dumps(data, indent=2))
 
 
 def train_seed(args: argparse.Namespace, settings: dict[str, Any], where: Path, keep: set[int]) -> dict[str, Any]:
