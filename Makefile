@@ -25,10 +25,11 @@ train: $(BIN)/.kgrl-installed
 
 # Everything: ruff, every layer of tests/ (unit, integration, learning), then the docs site. What CI runs (.ci/run).
 # The tests run in parallel (pytest-xdist), one worker a core, at most 4: each test is in one process, and
-# the slowest ones are trainings that use one core each.
+# the slowest ones are trainings that use one core each. --maxschedchunk 1 hands the tests out one at a
+# time, slowest first (tests/conftest.py), so that no worker is left holding a queue while another idles.
 test: $(BIN)/.kgrl-docs-installed
 	$(BIN)/ruff check src tests benchmarks
-	$(BIN)/pytest -q -n auto --maxprocesses 4
+	$(BIN)/pytest -q -n auto --maxprocesses 4 --maxschedchunk 1
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --quiet
 
 # The site in site/ (mkdocs.yml); --strict fails on a broken link, reference or snippet.
@@ -38,7 +39,7 @@ docs: $(BIN)/.kgrl-docs-installed
 # While working: ruff, the unit tests and the quick integration tests (no learning tests, nothing marked expensive).
 test-fast: $(BIN)/.kgrl-installed
 	$(BIN)/ruff check src tests benchmarks
-	$(BIN)/pytest -q -n auto --maxprocesses 4 -m "not learning and not expensive"
+	$(BIN)/pytest -q -n auto --maxprocesses 4 --maxschedchunk 1 -m "not learning and not expensive"
 
 # The list of benchmarks, then the two that take minutes (training speed, the knowledge's cost per batch), their
 # results under bench-results/. The others train for hours: each runs as `python -m benchmarks NAME run`.

@@ -34,9 +34,10 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     """Mark each test with its folder's layer (a test outside the layer folders is refused by name), then
     put the slow ones first.
 
-    pytest-xdist's default scheduling hands the tests out in this order, one to whichever worker is free.
-    With the longest first, the short ones fill the gaps at the end; in collection order a page of the docs
-    or a learning test started last would run alone on one core while the others wait.
+    pytest-xdist hands the tests out in this order, one at a time to whichever worker is free under the
+    Makefile's ``--maxschedchunk 1`` (its default sends chunks, and a worker can be left with a queue while
+    another idles). With the longest first, the short ones fill the gaps at the end; in collection order a
+    page of the docs or a learning test started last would run alone on one core while the others wait.
     """
     for item in items:
         if any(item.get_closest_marker(layer) for layer in LAYERS):

@@ -2,10 +2,12 @@
 
 With ``KGRL_MAX_FRAMES=N`` in the environment, every training kgrl starts (``kgrl train``, each cell of
 ``kgrl reproduce``, ``make train`` and the benchmarks that train) trains at most ``N`` frames, every
-evaluation plays at most :data:`MAX_EVAL_EPISODES` episodes and ``kgrl reproduce`` runs at most
-:data:`MAX_SEEDS` seed per cell. A command that caps something says so in one line on stderr, so that
-a variable set by accident is seen. The docs' commands run in the tests under this cap: the pages show
-the commands at full size, and the cap shortens them without changing what the reader sees.
+evaluation plays at most :data:`MAX_EVAL_EPISODES` episodes, a training evaluates itself at most
+:data:`MAX_EVAL_POINTS` times after frame 0, ``kgrl reproduce`` runs at most :data:`MAX_SEEDS` seed per
+cell, and ``vec_env: auto`` steps the envs in the training's own process. A command that caps something
+says so in one line on stderr, so that a variable set by accident is seen. The docs' commands run in the
+tests under this cap: the pages show the commands at full size, and the cap shortens them without
+changing what the reader sees.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from kgrl.errors import ConfigError
 ENV_VAR = "KGRL_MAX_FRAMES"
 MAX_EVAL_EPISODES = 2  # enough for the mean and minimum of an evaluation to be computed as usual
 MAX_SEEDS = 1
+MAX_EVAL_POINTS = 2  # evaluations during a capped training, besides frame 0's: a curve, at little cost
 
 _announced: list[int] = []  # the cap this process said aloud (once per process)
 
@@ -70,3 +73,12 @@ def cap_episodes(episodes: int) -> int:
 def cap_seeds(seeds: int) -> int:
     """``kgrl reproduce``'s seeds per cell, or :data:`MAX_SEEDS` under the cap where that is lower."""
     return _cap(seeds, MAX_SEEDS if max_frames() is not None else None)
+
+
+def cap_eval_every(every: int, frames: int) -> int:
+    """The frames between evaluations during a training of ``frames`` frames: ``every``, or under the cap at
+    least ``frames / MAX_EVAL_POINTS`` (an untrained agent's evaluation plays whole episodes, each costing
+    more than the capped training's frames)."""
+    if max_frames() is None or every <= 0 or frames <= 0:
+        return every
+    return max(every, -(-frames // MAX_EVAL_POINTS))

@@ -74,16 +74,18 @@ NON_NEGATIVE = ("eval_every", "checkpoint_freq", "threads", "train_threads", "de
 
 def _environment_help() -> str:
     """The ``environment:`` section of ``kgrl --help``, with :mod:`kgrl.budget`'s numbers."""
-    from kgrl.budget import ENV_VAR, MAX_EVAL_EPISODES, MAX_SEEDS
+    from kgrl.budget import ENV_VAR, MAX_EVAL_EPISODES, MAX_EVAL_POINTS, MAX_SEEDS
 
     return f"""
 environment:
   {ENV_VAR}=N  a cap for tests and quick checks. Every training kgrl starts
       (kgrl train, make train, each cell of kgrl reproduce, the benchmarks that train)
       trains at most N frames (rounded up to a whole rollout), every evaluation plays
-      at most {MAX_EVAL_EPISODES} episodes, and kgrl reproduce runs {MAX_SEEDS} seed per cell and records
-      the sweep apart (sweeps/NAME_xSCALE_maxN.json). A command it caps says so in one
-      line on stderr: "{ENV_VAR}=N caps this run at N frames, ..."
+      at most {MAX_EVAL_EPISODES} episodes, a training evaluates itself at most {MAX_EVAL_POINTS} times after frame 0,
+      and kgrl reproduce runs {MAX_SEEDS} seed per cell and records the sweep apart
+      (sweeps/NAME_xSCALE_maxN.json); vec_env auto steps the envs in the training's
+      own process. A command it caps says so in one line on stderr:
+      "{ENV_VAR}=N caps this run at N frames, ..."
 """
 
 

@@ -100,6 +100,24 @@ def test_a_capped_curve_experiment_still_evaluates_during_training(cap, tmp_path
     assert task.overrides["timesteps"] == 512
     assert 0 < task.overrides["eval_every"] <= 512
     assert task.overrides["eval_curve_episodes"] <= budget.MAX_EVAL_EPISODES
+    assert 512 / task.overrides["eval_every"] <= budget.MAX_EVAL_POINTS  # a curve, not one per rollout
+
+
+def test_the_cap_spaces_the_evaluations_and_steps_the_envs_in_process(cap):
+    from kgrl.envs.factory import resolve_vec_env, usable_cpus
+
+    cap(None)
+    assert budget.cap_eval_every(50, 10_000) == 50
+    shm = resolve_vec_env("auto", 16)
+    assert shm == ("shm" if usable_cpus() >= 2 else "dummy")
+    cap("1000")
+    assert budget.cap_eval_every(50, 1000) == 500
+    assert budget.cap_eval_every(800, 1000) == 800  # already sparser: as given
+    assert budget.cap_eval_every(0, 1000) == 0  # no evaluations: none
+    assert resolve_vec_env("auto", 16) == "dummy"
+    assert resolve_vec_env("shm", 16) == "shm"  # asked for by name: as asked
+    cfg = capped(resolve_config("MiniGrid-DoorKey-5x5-v0", "ppo", overrides={"eval_every": 64}))
+    assert cfg.eval_every == 500
 
 
 # ------------------------------------------------------------------------------------ default run directories

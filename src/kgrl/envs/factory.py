@@ -11,7 +11,8 @@ Vectorised envs: ``DummyVecEnv`` (``"dummy"``, every env in this process), SB3's
 (``"subproc"``, a process per env), :class:`~kgrl.envs.shm_vec_env.SharedMemoryVecEnv` (``"shm"``, a
 slice of the envs per CPU core, this process stepping one, worker processes the others, observations in
 shared memory; the same trajectories as ``DummyVecEnv``), or ``"auto"`` (``kgrl train``'s default):
-``shm`` for 8 envs or more where this process may use 2 cores or more, else ``dummy``.
+``shm`` for 8 envs or more where this process may use 2 cores or more, else ``dummy`` (and ``dummy`` under
+``KGRL_MAX_FRAMES``).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ import numpy as np
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
+from kgrl.budget import max_frames
 from kgrl.envs.shm_vec_env import SharedMemoryVecEnv, available_cpus
 from kgrl.errors import EnvNotFoundError
 
@@ -52,10 +54,12 @@ def usable_cpus() -> int:
 
 def resolve_vec_env(vec_env: str, n_envs: int) -> str:
     """The vec env ``vec_env`` names; ``"auto"``: ``"shm"`` for ``AUTO_SHM_MIN_ENVS`` envs or more on 2
-    usable cores or more (POSIX), else ``"dummy"``."""
+    usable cores or more (POSIX) and no ``KGRL_MAX_FRAMES`` cap, else ``"dummy"``."""
     if vec_env == "auto":
+        # Under KGRL_MAX_FRAMES a run trains a rollout or two: starting the workers (each imports torch and
+        # kgrl) costs more than stepping its envs in this process, and the trajectories are the same.
         parallel = n_envs >= AUTO_SHM_MIN_ENVS and usable_cpus() >= 2 and os.name == "posix"
-        return "shm" if parallel else "dummy"
+        return "shm" if parallel and max_frames() is None else "dummy"
     if vec_env not in VEC_ENVS:
         raise ValueError(f"vec_env must be 'auto' or one of {', '.join(map(repr, VEC_ENVS))}, got {vec_env!r}")
     return vec_env

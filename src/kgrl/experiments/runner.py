@@ -23,7 +23,7 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
 from kgrl.atomic import write_whole
-from kgrl.budget import cap_episodes, cap_frames
+from kgrl.budget import cap_episodes, cap_eval_every, cap_frames
 from kgrl.callbacks import AttentionLogger, EvalCurve, RunLogSchedule
 from kgrl.envs import make_env
 from kgrl.errors import (
@@ -88,10 +88,12 @@ def planned_frames(cfg: RunConfig) -> int:
 
 
 def capped(cfg: RunConfig) -> RunConfig:
-    """``cfg`` under ``KGRL_MAX_FRAMES`` (:mod:`kgrl.budget`): its frames, evaluation episodes and SAC-BC
+    """``cfg`` under ``KGRL_MAX_FRAMES`` (:mod:`kgrl.budget`): its frames, evaluations and SAC-BC
     demonstration steps capped; ``cfg`` itself where nothing is capped."""
+    timesteps = cap_frames(cfg.timesteps)
     changes = {
-        "timesteps": cap_frames(cfg.timesteps),
+        "timesteps": timesteps,
+        "eval_every": cap_eval_every(cfg.eval_every, timesteps),
         "demo_steps": cap_frames(cfg.demo_steps),
         "eval_episodes": cap_episodes(cfg.eval_episodes),
         "eval_curve_episodes": cap_episodes(cfg.eval_curve_episodes),

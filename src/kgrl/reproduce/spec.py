@@ -44,7 +44,7 @@ from typing import TYPE_CHECKING, Any
 
 import yaml
 
-from kgrl.budget import cap_episodes, cap_frames, cap_seeds, max_frames
+from kgrl.budget import cap_episodes, cap_eval_every, cap_frames, cap_seeds, max_frames
 from kgrl.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -287,7 +287,7 @@ def cell_training(exp: Experiment, cell: Cell, budget_scale: float, profile: str
     if cell.knowledge is not None:
         overrides["knowledge"] = list(cell.knowledge)
     if exp.eval_points and timesteps:
-        overrides["eval_every"] = max(1, math.ceil(timesteps / exp.eval_points))
+        overrides["eval_every"] = cap_eval_every(max(1, math.ceil(timesteps / exp.eval_points)), timesteps)
         overrides["eval_curve_episodes"] = cap_episodes(exp.eval_curve_episodes)
     if max_frames() is not None:  # the rest of the cap here too, so that a worker has nothing left to cap
         for key, cap in (("eval_episodes", cap_episodes), ("demo_steps", cap_frames)):
