@@ -196,7 +196,8 @@ def test_help_documents_the_cap(capsys):
     out = capsys.readouterr().out
     assert f'"{budget.ENV_VAR}=N caps this run at N frames, ..."' in out  # the line a capped command prints
     episodes, seeds = budget.MAX_EVAL_EPISODES, budget.MAX_SEEDS
-    assert f"at most {episodes} episodes, and kgrl reproduce runs {seeds} seed per cell" in out
+    assert f"at most {episodes} episodes, a training evaluates itself at most {budget.MAX_EVAL_POINTS} times" in out
+    assert f"kgrl reproduce runs {seeds} seed per cell" in out
 
 
 def test_a_report_of_success_where_the_env_defines_none_is_refused_by_name():

@@ -100,7 +100,10 @@ def test_every_exported_kind_round_trips_bit_for_bit(kind: str, tmp_path: Path):
         out_before, out_after = before(obs), after(obs)
     pairs = zip(out_before, out_after) if isinstance(out_before, tuple) else [(out_before, out_after)]
     for a, b in pairs:
-        assert th.equal(a, b)
+        # The weights are equal bit for bit (above). The same weights in other buffers may round differently
+        # in a BLAS kernel (its path depends on alignment and on the threads an earlier test left), so the
+        # forward passes are compared to float32 rounding: what this checks is the rebuilt layers.
+        th.testing.assert_close(a, b, rtol=1e-6, atol=1e-7)
 
 
 def test_reading_an_artifact_leaves_the_torch_random_state_as_it_was(tmp_path: Path):
