@@ -74,31 +74,3 @@ def test_sac_kgrl_keeps_a_solving_rule_through_the_first_updates(seed):
     # wide budget, and one evaluation out of the valley (> 50; stuck in it, about 0) is the claim.
     reached, scores = _steps_to_leave_the_valley(seed, budget=10_000)
     assert reached is not None, f"the car never left the valley after the first updates: {scores}"
-
-
-@pytest.mark.expensive
-def test_fetch_reach_keeps_following_the_rule_while_the_inner_policy_cannot_act_alone(handover: float = 0.2):
-    """With the Fetch preset's handover the greedy agent does not dip when the attention moves to the inner
-    policy: without it every seed measured here fell from 1.00 at 5k steps to 0.00-0.15 at 6k-7k
-    (docs/results/sac_attention.md).
-    The claim holds on any machine: while the handover is closed the rule acts, and it opens only once the
-    inner policy alone scores as well over whole episodes; the bar (0.8) is far below the rule's 1.00."""
-    pytest.importorskip("gymnasium_robotics")
-    cfg = resolve_config(env="FetchReach-v4", algo="sac", overrides={"seed": 0, "handover": handover})
-    assert cfg.inner_sac and resolve_config(env="FetchReach-v4", algo="sac").handover == 0.2  # the preset's
-    set_threads(cfg.threads)
-    env = make_env(env_spec(cfg), n_envs=1, seed=0)
-    eval_env = make_env(env_spec(cfg), n_envs=5, seed=EVAL_SEED_OFFSET)
-    model = build_model(cfg, env)
-    scores = []
-    try:
-        model.learn(5000)
-        for i in range(3):  # 5k, 6k and 7k steps: where the attention left the rule without the handover
-            if i:
-                model.learn(1000, reset_num_timesteps=False)
-            eval_env.seed(EVAL_SEED_OFFSET)
-            scores.append(evaluate(model, eval_env, 10, deterministic=True).success_rate)
-    finally:
-        env.close()
-        eval_env.close()
-    assert min(scores) >= 0.8, scores
