@@ -35,6 +35,14 @@ def bench(*args: str, ok: bool = True) -> subprocess.CompletedProcess:
     return proc
 
 
+def python_script(script: str, *args: str) -> subprocess.CompletedProcess:
+    """``python -c SCRIPT ARGS`` at the repository root, which must exit 0: the benchmarks' parsers are read in a
+    process of their own, so that importing every benchmark leaves this one as it was."""
+    proc = subprocess.run([sys.executable, "-c", script, *args], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    return proc
+
+
 def only_result(out_dir: Path, name: str) -> tuple[Path, dict]:
     (path,) = out_dir.glob(f"{name}-*.json")
     return path, json.loads(path.read_text())
@@ -190,8 +198,7 @@ def test_every_benchmark_module_imports_and_is_listed_with_its_line():
         "            parser_for(name).parse_args([action, '--help'])\n"
         "        except SystemExit as e:\n            assert e.code == 0, (name, action)\n"
     )
-    proc = subprocess.run([sys.executable, "-c", script, *names], cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr
+    proc = python_script(script, *names)
     for name in names:
         for action in ("run", "report"):
             assert f"usage: python -m benchmarks {name} {action}" in proc.stdout, (name, action)
@@ -346,9 +353,7 @@ def test_every_benchmark_writes_under_bench_results_by_default() -> None:
         "        if default is not None:\n            out[f'{name} --{dest}'] = str(default)\n"
         "print(json.dumps(out))\n"
     )
-    proc = subprocess.run([sys.executable, "-c", script, *names], cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr
-    defaults = json.loads(proc.stdout)
+    defaults = json.loads(python_script(script, *names).stdout)
     assert {"throughput --results_dir", "sac_entropy --out", "figure5 --out", "tutorial_cartpole --dest"} <= {*defaults}
     wrong = {k: v for k, v in defaults.items() if v != "bench-results" and not v.startswith("bench-results/")}
     assert not wrong, wrong
