@@ -183,8 +183,7 @@ def test_every_benchmark_module_imports_and_is_listed_with_its_line():
     names = sorted(p.stem for p in (ROOT / "benchmarks").glob("*.py") if p.stem not in HARNESS)
     assert {"throughput", "sac_attention", "baselines", "fetch_reach", "kill_resume", "figure5"} <= set(names)
     script = "import importlib, sys\nfor name in sys.argv[1:]:\n    importlib.import_module(f'benchmarks.{name}')"
-    proc = subprocess.run([sys.executable, "-c", script, *names], cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr  # an import error (a moved helper) fails here, by name
+    python_script(script, *names)  # an import error (a moved helper) fails here, by name
     listed = {}
     for line in bench("benchmarks").stdout.splitlines():
         name, _, summary = line.strip().partition(" ")
