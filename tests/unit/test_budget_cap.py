@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -109,7 +110,7 @@ def test_the_cap_spaces_the_evaluations_and_steps_the_envs_in_process(cap):
     cap(None)
     assert budget.cap_eval_every(50, 10_000) == 50
     shm = resolve_vec_env("auto", 16)
-    assert shm == ("shm" if usable_cpus() >= 2 else "dummy")
+    assert shm == ("shm" if usable_cpus() >= 2 and os.name == "posix" else "dummy")
     cap("1000")
     assert budget.cap_eval_every(50, 1000) == 500
     assert budget.cap_eval_every(800, 1000) == 800  # already sparser: as given
