@@ -7,6 +7,7 @@ dependency on that layer. The layers, lowest first, are DESIGN.md's.
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 import kgrl
@@ -99,3 +100,11 @@ def test_no_import_cycle():
         if name not in state:
             visit(name)
     assert not cycles, "\n".join(" -> ".join(c) for c in cycles)
+
+
+def test_the_docs_layer_table_is_this_one():
+    """The table on the "Adding a method" page lists these layers, in this order."""
+    page = Path(__file__).parents[2] / "docs" / "adding-a-method.md"
+    rows = [line for line in page.read_text().splitlines() if re.match(r"\| \d+ \|", line)]
+    documented = [tuple(re.findall(r"`(kgrl\.[a-z_.]+)`", row.split("|")[2])) for row in rows]
+    assert documented == LAYERS
