@@ -42,7 +42,7 @@ from typing import Any
 from benchmarks import authors_adapter as adapter
 from benchmarks.harness import command
 from benchmarks.harness import main as harness_main
-from kgrl.atomic import write_whole
+from kgrl.atomic import read_object, write_whole
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_ENVS = ("MiniGrid-DoorKey-5x5-v0", "MiniGrid-Unlock-v0")
@@ -127,14 +127,6 @@ def learn_settings(args: argparse.Namespace, env_id: str, seed: int) -> dict[str
     }
 
 
-def read_json(path: Path) -> dict[str, Any] | None:
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    return data if isinstance(data, dict) else None
-
-
 def write_json(path: Path, data: dict[str, Any]) -> None:
     """Write whole (a temporary file, renamed), never through a link."""
     write_whole(path, json.dumps(data, indent=2))
@@ -202,7 +194,7 @@ def learn_seed(args: argparse.Namespace, folder: Path, env_id: str, seed: int) -
     where = seed_dir(Path(args.out), env_id, seed)
     record = where / RECORD
     with exclusive(where, "the authors' run directory"):
-        done = read_json(record)
+        done = read_object(record)
         if done is not None:
             if done.get("settings") != settings:
                 raise SystemExit(
@@ -217,7 +209,7 @@ def learn_seed(args: argparse.Namespace, folder: Path, env_id: str, seed: int) -
         total = -(-settings["frames"] // per_update) * per_update  # train.py trains whole updates
         points = curve_points(total, settings["eval_every"], n_envs, per_update)
         keep = {u for _, u in points} | {total // per_update}  # and the final evaluation's: all updates
-        trained = read_json(where / TRAINED)
+        trained = read_object(where / TRAINED)
         snapshots = [where / SNAPSHOTS / adapter.snapshot_name(u) for u in sorted(keep)]
         same = trained is not None and all(trained["settings"].get(k) == settings[k] for k in TRAINING_KEYS)
         if not same or not all(p.is_file() for p in snapshots):
@@ -284,7 +276,7 @@ def authors_runs(out: Path) -> list[dict[str, Any]]:
     """Every record ``learn`` wrote under ``out``, as rows of the comparison."""
     rows = []
     for path in sorted(out.glob(f"*/s*/{RECORD}")):
-        data = read_json(path)
+        data = read_object(path)
         try:
             rows.append(_authors_row(path, data or {}))
         except (KeyError, TypeError, ValueError) as e:

@@ -1,4 +1,5 @@
 """Writing a file whole and never through a symbolic link: the one way kgrl writes what a kill must not cut.
+And reading back the JSON objects so written, where a missing or damaged file means "not there yet".
 
 A file is written to a new temporary file beside it, flushed to disk, then renamed into place, so that a
 kill leaves the old file or the new one, never half of one (the rule SQLite and Git follow). The
@@ -10,10 +11,11 @@ binary file object (SB3's ``model.save``, ``numpy.savez``, ``torch.save`` and ``
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 from collections.abc import Callable
 from pathlib import Path
-from typing import BinaryIO, TypeAlias
+from typing import Any, BinaryIO, TypeAlias
 
 from kgrl.errors import RunDirError
 
@@ -75,3 +77,17 @@ def fsync_dir(path: Path) -> None:
         os.fsync(fd)
     finally:
         os.close(fd)
+
+
+def read_object(path: Path) -> dict[str, Any] | None:
+    """The JSON object in ``path``; None if the file is missing, unreadable, not JSON, or not an object.
+
+    For the files whose absence only means "not finished" (an evaluation, a sweep's record): a reader
+    that must tell a damaged file from a missing one (a run's format, a checkpoint's manifest) reads it
+    itself and says which.
+    """
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from kgrl.atomic import write_new, write_whole
+from kgrl.atomic import read_object, write_new, write_whole
 from kgrl.errors import RunDirError
 
 
@@ -81,3 +81,14 @@ def test_write_new_creates_only_a_new_file(tmp_path: Path, planted: str):
     with pytest.raises(FileExistsError):
         write_new(path, "{}")
     assert target.read_text() == "keep"
+
+
+def test_read_object_is_the_object_or_none_for_anything_else(tmp_path):
+    path = tmp_path / "eval.json"
+    assert read_object(path) is None  # missing
+    for text in ('{"mean_return": 0.5, "returns": [1, 0]}', "[1, 2]", '{"cut', "\udcff"):
+        path.write_bytes(text.encode("utf-8", "surrogateescape"))
+        expected = {"mean_return": 0.5, "returns": [1, 0]} if text.startswith('{"mean') else None
+        assert read_object(path) == expected, text
+    (tmp_path / "folder.json").mkdir()
+    assert read_object(tmp_path / "folder.json") is None

@@ -38,7 +38,7 @@ from typing import Any
 
 import yaml
 
-from kgrl.atomic import link_refusal, write_whole
+from kgrl.atomic import link_refusal, read_object, write_whole
 from kgrl.errors import ConfigError, RunDirError, RunDirInUseError
 from kgrl.evaluation import EvalResult
 from kgrl.experiments.config import RunConfig
@@ -240,10 +240,7 @@ class RunDir:
     # ----------------------------------------------------------------------------------- results
     def read_train_info(self) -> dict[str, Any]:
         """What ``train.json`` says (frames, seconds, the last attention weights); empty if unfinished."""
-        try:
-            return json.loads(self.train_info.read_text())
-        except (OSError, ValueError):
-            return {}
+        return read_object(self.train_info) or {}
 
     def finish(self, info: dict[str, Any]) -> None:
         """Write ``train.json`` whole (temporary file, renamed): the last step, which marks the run finished."""
@@ -272,10 +269,7 @@ class RunDir:
 
     def read_eval(self, stem: str = FINAL_EVAL) -> dict[str, Any] | None:
         """An evaluation written by :meth:`write_eval` or :meth:`add_eval`; None if missing or unreadable."""
-        try:
-            return json.loads(self.eval_file(stem).read_text())
-        except (OSError, json.JSONDecodeError):
-            return None
+        return read_object(self.eval_file(stem))
 
 
 # The locks this process holds, by directory: a sweep's task holds its run's lock and trains inside it.

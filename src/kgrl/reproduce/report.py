@@ -14,7 +14,6 @@ Each report states the commands that made the runs, the budget scale, the seeds,
 
 from __future__ import annotations
 
-import json
 import statistics
 import textwrap
 from collections import defaultdict
@@ -23,19 +22,13 @@ from typing import Any
 
 import numpy as np
 
+from kgrl.atomic import read_object
 from kgrl.errors import ConfigError
 from kgrl.experiments.methods import find_method
 from kgrl.experiments.run_dir import FINAL_EVAL, RunDir
 from kgrl.reproduce.sweep import SWEEPS, UNFINISHED, sweep_eval_stem
 
 BOOTSTRAP_RESAMPLES = 2000
-
-
-def _read_json(path: Path) -> dict[str, Any] | None:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
-        return None
 
 
 def read_eval(run_dir: Path, key: str) -> dict[str, Any] | None:
@@ -80,7 +73,7 @@ class Sweep:
 
     def __init__(self, root: Path, path: Path):
         self.root, self.path = root, path
-        data = _read_json(path)
+        data = read_object(path)
         if data is None or "tasks" not in data:
             raise ConfigError(f"sweep record '{path}' is not readable; run `kgrl reproduce` again to rewrite it")
         self.data = data
