@@ -286,12 +286,43 @@ def estimate(tasks: list[Task], workers: int) -> Estimate:
 # ------------------------------------------------------------------------------------------- backends
 
 
+# What a worker imports before it is forked (see _worker_context): the training stack, and torch._dynamo,
+# which torch.optim imports when the first optimizer is built.
+PRELOAD = ("kgrl.experiments.runner", "torch._dynamo")
+
+
+def _worker_context() -> multiprocessing.context.BaseContext:
+    """The way workers start: from a fork server on Linux, else spawned.
+
+    A spawned worker imports torch, SB3 and kgrl anew, seconds before its first frame. A fork server imports
+    them once (``PRELOAD``) and forks each worker from itself: each is a fresh process all the same, with
+    the parent's working directory, ``sys.path`` and main module, as a spawned one has (multiprocessing
+    passes them along). Not on macOS, where forking a process that has loaded system frameworks is unsafe
+    (CPython's reason for spawning there).
+    """
+    if sys.platform != "linux" or "forkserver" not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("spawn")
+    context = multiprocessing.get_context("forkserver")
+    # The preload list is the process's one fork server's: it takes effect if this starts that server.
+    context.set_forkserver_preload(list(PRELOAD))
+    return context
+
+
+def _start_worker(environment: dict[str, str]) -> None:
+    """A worker's first step: the sweep's environment (a fork server's children inherit the server's,
+    made when it started, not the sweep's now), then the stop signals held between trainings."""
+    from kgrl.experiments.runner import defer_stop_signals
+
+    os.environ.clear()
+    os.environ.update(environment)
+    defer_stop_signals()  # an idle worker that gets SIGTERM must not die: the pool would break
+
+
 class PoolBackend:
     """A local process pool: one fresh process per task (a worker holds nothing from an earlier cell).
 
     Under ``KGRL_MAX_FRAMES`` a worker runs task after task instead: a capped cell is a check that the
-    sweep runs, not a result, and starting a process (torch, SB3 and the envs imported anew) costs more
-    than training the capped cell.
+    sweep runs, not a result, and even a forked process costs more than training the capped cell.
     """
 
     def __init__(self, workers: int):
@@ -299,13 +330,12 @@ class PoolBackend:
         self._pool = self._new()
 
     def _new(self) -> cf.ProcessPoolExecutor:
-        from kgrl.experiments.runner import defer_stop_signals
-
         return cf.ProcessPoolExecutor(
             max_workers=self.workers,
-            mp_context=multiprocessing.get_context("spawn"),
+            mp_context=_worker_context(),
             max_tasks_per_child=None if max_frames() is not None else 1,
-            initializer=defer_stop_signals,  # an idle worker that gets SIGTERM must not die: the pool would break
+            initializer=_start_worker,
+            initargs=(dict(os.environ),),
         )
 
     def submit(self, task: Task) -> Any:
