@@ -166,3 +166,61 @@ def trial(root: Path, reference: Path, timesteps: int, rng: np.random.Generator)
         "same_curve": bool(same_curve),
         "same_eval": bool(same_eval),
     }
+
+
+# The modules a forked command finds imported: those kgrl's sweep workers preload (the training stack).
+FORK_PRELOAD = ("kgrl.experiments.runner", "torch._dynamo")
+
+
+def _run_forked(module: str, args: tuple[str, ...], cwd: str, env: dict[str, str], out: str, err: str) -> None:
+    """In the forked process: what ``python -m MODULE ARGS`` in ``cwd`` with ``env`` does, output to files."""
+    import runpy
+    import warnings
+
+    os.chdir(cwd)
+    os.environ.clear()
+    os.environ.update(env)
+    if env.get("PYTHONWARNINGS") == "ignore":
+        warnings.simplefilter("ignore")
+    for fd, path in ((1, out), (2, err)):
+        target = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        os.dup2(target, fd)
+        os.close(target)
+    sys.path.insert(0, cwd)  # as `python -m` puts the working directory first
+    sys.argv = [module, *args]
+    try:
+        runpy.run_module(module, run_name="__main__", alter_sys=True)
+    finally:
+        sys.stdout.flush()
+        sys.stderr.flush()
+
+
+def run_module(
+    module: str, *args: str, cwd: Path, env: dict[str, str] | None = None, timeout: float = 600
+) -> subprocess.CompletedProcess:
+    """``python -m MODULE ARGS``, run in a process forked from a server that has imported torch, SB3 and kgrl
+    once (Linux; elsewhere a fresh interpreter). The process is a new one all the same: its own working
+    directory, environment, ``sys.argv`` and exit code; the module itself (a benchmark) is imported anew in it.
+    It saves each command the seconds of those imports, as kgrl's sweep workers do."""
+    import multiprocessing
+    import tempfile
+
+    env = dict(os.environ if env is None else env)
+    if sys.platform != "linux":
+        return subprocess.run(
+            [sys.executable, "-m", module, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout
+        )
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload(list(FORK_PRELOAD))
+    with tempfile.TemporaryDirectory() as tmp:
+        out, err = Path(tmp, "stdout"), Path(tmp, "stderr")
+        proc = context.Process(target=_run_forked, args=(module, args, str(cwd), env, str(out), str(err)))
+        proc.start()
+        proc.join(timeout)
+        if proc.exitcode is None:
+            proc.kill()
+            proc.join()
+            raise subprocess.TimeoutExpired([module, *args], timeout)
+        return subprocess.CompletedProcess(
+            [module, *args], proc.exitcode, out.read_text(errors="replace"), err.read_text(errors="replace")
+        )

@@ -15,21 +15,15 @@ from pathlib import Path
 import pytest
 
 import kgrl
+from tests.helpers import run_module
 
 ROOT = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.expensive  # each runs a fresh interpreter or several: not in make test-fast
 
 
 def bench(*args: str, ok: bool = True) -> subprocess.CompletedProcess:
-    """``python -m ARGS`` in a fresh interpreter at the repository root (where ``benchmarks`` imports)."""
-    proc = subprocess.run(
-        [sys.executable, "-m", *args],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=600,
-        env={**os.environ, "PYTHONWARNINGS": "ignore"},
-    )
+    """``python -m ARGS`` in a process of its own at the repository root (where ``benchmarks`` imports)."""
+    proc = run_module(*args, cwd=ROOT, env={**os.environ, "PYTHONWARNINGS": "ignore"})
     if ok:
         assert proc.returncode == 0, proc.stderr
     return proc
