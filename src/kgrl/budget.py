@@ -4,10 +4,10 @@ With ``KGRL_MAX_FRAMES=N`` in the environment, every training kgrl starts (``kgr
 ``kgrl reproduce``, ``make train`` and the benchmarks that train) trains at most ``N`` frames, every
 evaluation plays at most :data:`MAX_EVAL_EPISODES` episodes, a training evaluates itself at most
 :data:`MAX_EVAL_POINTS` times after frame 0, ``kgrl reproduce`` runs at most :data:`MAX_SEEDS` seed per
-cell, and ``vec_env: auto`` steps the envs in the training's own process. A command that caps something
-says so in one line on stderr, so that a variable set by accident is seen. The docs' commands run in the
-tests under this cap: the pages show the commands at full size, and the cap shortens them without
-changing what the reader sees.
+cell, ``vec_env: auto`` steps the envs in the training's own process, and a replay buffer holds at most
+``N`` transitions. A command that caps something says so in one line on stderr, so that a variable set by
+accident is seen. The docs' commands run in the tests under this cap: the pages show the commands at full
+size, and the cap shortens them without changing what the reader sees.
 """
 
 from __future__ import annotations

@@ -84,7 +84,8 @@ environment:
       at most {MAX_EVAL_EPISODES} episodes, a training evaluates itself at most {MAX_EVAL_POINTS} times after frame 0,
       and kgrl reproduce runs {MAX_SEEDS} seed per cell and records the sweep apart
       (sweeps/NAME_xSCALE_maxN.json); vec_env auto steps the envs in the training's
-      own process. A command it caps says so in one line on stderr:
+      own process, and a replay buffer holds at most N transitions. A command it
+      caps says so in one line on stderr:
       "{ENV_VAR}=N caps this run at N frames, ..."
 """
 

@@ -186,3 +186,19 @@ def test_reproduce_estimates_the_frames_left_and_their_time(cap, tmp_path):
     assert measured.rates == {"ppo": (128.0, "measured")}
     assert measured.seconds == pytest.approx(frames / 128.0 / min(4, len(tasks)))
     assert "PPO at 128 frames/s per worker, as the finished runs here trained" in measured.summary(4)
+
+
+@pytest.mark.parametrize("limit", [None, "1024"])
+def test_a_capped_sac_model_holds_a_replay_buffer_of_the_caps_size(cap, limit):
+    from kgrl.envs import make_env
+    from kgrl.experiments.build import build_model, env_spec
+
+    cap(limit)
+    cfg = resolve_config("Pendulum-v1", "sac")
+    env = make_env(env_spec(cfg), n_envs=1, seed=0)
+    try:
+        model = build_model(cfg, env)
+    finally:
+        env.close()
+    assert model.replay_buffer.buffer_size == (cfg.algo_kwargs["buffer_size"] if limit is None else 1024)
+    assert cfg.algo_kwargs["buffer_size"] > 1024  # the preset's, and the config keeps it

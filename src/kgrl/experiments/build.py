@@ -14,6 +14,7 @@ import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from kgrl import algos
+from kgrl.budget import max_frames
 from kgrl.envs import EnvSpec, make_env
 from kgrl.errors import ConfigError, KgrlError, ObservationSpaceError
 from kgrl.experiments.config import RunConfig
@@ -91,6 +92,11 @@ def build_model(cfg: RunConfig, env: Any, tensorboard_log: str | None = None) ->
     resolve_regulations(cfg.regulations)
     check_algo_fits(cfg, env.action_space)
     algo_kwargs = algo_kwargs_for(cfg, env)
+    cap = max_frames()
+    if cap is not None and algo_kwargs.get("buffer_size", 0) > cap:
+        # A capped training never fills more than the cap's transitions: a larger replay buffer would
+        # only cost its allocation (SB3's HER buffer builds a Python object per slot).
+        algo_kwargs["buffer_size"] = cap
     return algo_class_for(cfg)(
         policy_class_for(cfg, env.observation_space),
         env,
