@@ -42,7 +42,7 @@ from tests.helpers import (
 )
 
 ENV = "MiniGrid-Empty-5x5-v0"
-FRAMES = 8192
+FRAMES = 4096  # 16 rollouts (log rows) of 256 frames, a checkpoint every 2: the kills land among them
 
 
 @pytest.fixture(scope="module")
