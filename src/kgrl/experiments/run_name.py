@@ -21,11 +21,12 @@ NAME_PART_MAX = 40  # characters of a knowledge or regulation set in a default r
 def names_part(names: list[str]) -> str:
     """``names`` joined by ``+``, in filename-safe characters: an exported agent's file by its name without
     folder or suffix, any other character than a letter, digit, ``.``, ``_`` or ``-`` as ``-``; ``none`` for
-    no names. A set that would otherwise read as another (a combination ``a+b`` or ``a|b``, a file's
-    folder left out) or that is long is cut and ends in a short hash of the whole, so sets stay apart."""
+    no names. A set that would otherwise read as another (a combination ``a+b`` or ``a|b``, a wrapper
+    ``noisy(a,0.5)``, a file's folder left out) or that is long is cut and ends in a short hash of the whole,
+    so sets stay apart."""
     short = [Path(n).stem if ("/" in n or n.endswith(ARTIFACT_SUFFIX)) else n for n in names] or ["none"]
     text = "+".join(re.sub(r"[^A-Za-z0-9._-]+", "-", n).strip("-.") or "x" for n in short)
-    if len(text) > NAME_PART_MAX or any(c in n for n in names for c in "+|/"):
+    if len(text) > NAME_PART_MAX or any(c in n for n in names for c in "+|/("):
         digest = hashlib.sha1("\0".join(names).encode()).hexdigest()[:8]
         text = f"{text[: NAME_PART_MAX - 9].rstrip('-.+')}-{digest}"
     return text

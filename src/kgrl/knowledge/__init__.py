@@ -10,6 +10,8 @@ Modules, each importing only those listed before it:
 - :mod:`~kgrl.knowledge.learned`: exported agents, the ``.kgrl`` artifacts;
 - :mod:`~kgrl.knowledge.resolve`: specs (names, ``module:function``, ``.kgrl`` paths, ``a+b`` and
   ``a|b``), for knowledge and regulations alike, and :func:`combine`;
+- :mod:`~kgrl.knowledge.quality`: knowledge made worse on purpose (:func:`noisy`, :func:`adversarial`,
+  :func:`partial`), with specs of their own (``noisy(get_key,0.25)``);
 - :mod:`~kgrl.knowledge.regulations`: regulations composed, the actions all of them allow;
 - :mod:`~kgrl.knowledge.minigrid`, :mod:`~kgrl.knowledge.fetch`: the paper's rules, and
   :mod:`~kgrl.knowledge.classic`: a Pendulum-v1 controller; registered when this package is imported, so
@@ -30,6 +32,7 @@ from kgrl.knowledge.base import (
     evaluate_knowledge,
     unbound,
 )
+from kgrl.knowledge.quality import adversarial, noisy, partial
 from kgrl.knowledge.registry import knowledge, knowledge_group, list_knowledge, list_regulations, register, regulation
 from kgrl.knowledge.regulations import allowed_actions
 from kgrl.knowledge.resolve import combine, get_knowledge, get_regulation, resolve
@@ -44,6 +47,7 @@ __all__ = [
     "Obs",
     "ProbsOutput",
     "Regulation",
+    "adversarial",
     "allowed_actions",
     "combine",
     "evaluate_knowledge",
@@ -53,6 +57,8 @@ __all__ = [
     "knowledge_group",
     "list_knowledge",
     "list_regulations",
+    "noisy",
+    "partial",
     "register",
     "regulation",
     "resolve",

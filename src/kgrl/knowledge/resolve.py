@@ -23,7 +23,7 @@ from __future__ import annotations
 import copyreg
 import dataclasses
 import itertools
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -110,6 +110,9 @@ def _find(spec: str, regulation: bool) -> Knowledge:
         combined = _parse_combined(spec) if ("+" in spec or "|" in spec) and not is_file else None
         if combined is not None:
             return combined
+        form = _split_form(spec)
+        if form is not None and form[0] in _SPEC_FORMS:  # noisy(get_key,0.5) and the like
+            return _SPEC_FORMS[form[0]](spec, form[1])
         if spec.endswith(ARTIFACT_SUFFIX):  # an exported agent
             return artifact_knowledge(spec)
     not_found = _not_found(regulation)
@@ -143,6 +146,35 @@ def _find(spec: str, regulation: bool) -> Knowledge:
         )
     kinds = "a Regulation or a function" if regulation else "a Knowledge or a function"
     raise not_found(f"{what} '{spec}' is a {type(obj).__name__}, not {kinds}")
+
+
+# Knowledge made from other knowledge by a spec of the form ``NAME(ARGS)``: NAME -> a function of the spec
+# and its arguments (split at top-level commas) that makes it. The wrappers register themselves here
+# (kgrl.knowledge.quality), so that this module, below them, names none of them.
+_SPEC_FORMS: dict[str, Callable[[str, list[str]], Knowledge]] = {}
+
+
+def register_spec_form(name: str, make: Callable[[str, list[str]], Knowledge]) -> None:
+    """Let specs ``name(ARG,...)`` resolve through ``make(spec, args)``; its first argument is a knowledge spec."""
+    _SPEC_FORMS[name] = make
+
+
+def _split_form(spec: str) -> tuple[str, list[str]] | None:
+    """``(NAME, args)`` of a spec ``NAME(a,b,...)``, split at the commas outside brackets; None if it is none."""
+    head, bracket, _ = spec.partition("(")
+    if not bracket or not spec.endswith(")") or not head.isidentifier():
+        return None
+    depth, parts, start = 0, [], len(head) + 1
+    for i in range(len(head), len(spec)):
+        depth += spec[i] == "("
+        depth -= spec[i] == ")"
+        if depth == 0 and i != len(spec) - 1:
+            return None  # NAME(a)+b or NAME(a)(b): the brackets close before the end
+        if depth == 1 and spec[i] == ",":
+            parts.append(spec[start:i].strip())
+            start = i + 1
+    parts.append(spec[start:-1].strip())
+    return head, parts
 
 
 def bind(name: str, *, regulation: bool = False) -> Knowledge:
@@ -232,6 +264,9 @@ def is_registered_name(name: str) -> bool:
         return False
     if registry.get(name) is not None:
         return True
+    form = _split_form(name)
+    if form is not None and form[0] in _SPEC_FORMS:  # a wrapper of a registered name; its numbers are data
+        return bool(form[1]) and is_registered_name(form[1][0])
     try:
         split = _split_top(name)
     except KnowledgeNotFoundError:
