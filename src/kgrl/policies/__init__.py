@@ -1,4 +1,4 @@
-"""SB3 policies with the KGRL actor, and the baselines' policies (BC's, A2T's, KoGuN's)."""
+"""SB3 policies with the KGRL actor, and the baselines' and peers' policies (BC's, A2T's, KoGuN's, residual SAC's)."""
 
 from typing import Any
 
@@ -15,14 +15,16 @@ from kgrl.policies.core import (
 )
 from kgrl.policies.fusion import A2TPolicy, KoGuNPolicy
 from kgrl.policies.knowledge_only import KnowledgePolicy
+from kgrl.policies.residual import ResidualSACPolicy
 
 
 def policy_knowledge(policy: Any) -> list[Knowledge]:
-    """The knowledge a policy holds: a KGRL policy's head's, or a baseline policy's own (BC's
-    :class:`KnowledgePolicy`, :class:`A2TPolicy`, :class:`KoGuNPolicy`); none for any other policy."""
+    """The knowledge a policy holds: a KGRL policy's head's, or a baseline's or peer's policy's own (BC's
+    :class:`KnowledgePolicy`, :class:`A2TPolicy`, :class:`KoGuNPolicy`, :class:`ResidualSACPolicy`); none for any
+    other policy."""
     if isinstance(policy, KnowledgeSetMixin):
         return list(policy.kgrl.knowledge)
-    if isinstance(policy, (KnowledgePolicy, A2TPolicy, KoGuNPolicy)):
+    if isinstance(policy, (KnowledgePolicy, A2TPolicy, KoGuNPolicy, ResidualSACPolicy)):
         return list(policy.knowledge)
     return []
 
@@ -43,6 +45,7 @@ __all__ = [
     "KnowledgePolicy",
     "KnowledgeSetMixin",
     "KoGuNPolicy",
+    "ResidualSACPolicy",
     "make_head",
     "policy_knowledge",
     "policy_regulations",

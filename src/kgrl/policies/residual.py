@@ -1,0 +1,125 @@
+"""Residual policy learning on SAC: the agent learns a correction to a controller's action.
+
+Silver et al. 2018 and Johannink et al. (ICRA 2019) add a learned residual to a controller's action, so that
+the agent starts at the controller's performance and learns only what the controller gets wrong. SAC acts
+through ``tanh``: its action, in ``[-1, 1]``, is ``tanh(u)`` with ``u`` Gaussian. Here the controller's
+action ``c(s)``, rescaled to ``[-1, 1]``, shifts that Gaussian's mean by ``atanh(c(s))``:
+
+    a = tanh(u + atanh(c(s))),   u ~ N(mu(s), sigma(s))
+
+so the action's distribution is still SB3's squashed Gaussian, with the mean ``mu(s) + atanh(c(s))``, and
+SAC's entropy term uses its exact log-probability (a clipped sum ``clip(c + r)`` would put mass on the
+bounds that no density describes). The residual's mean layer starts at zero: before any update the agent's
+greedy action is the controller's. Where the controller abstains, the residual acts alone (no shift).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import torch as th
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, CombinedExtractor, FlattenExtractor
+from stable_baselines3.sac.policies import Actor, SACPolicy
+
+from kgrl.knowledge.base import Knowledge, evaluate_gaussian
+from kgrl.knowledge.resolve import as_one, resolve
+
+# How close to a bound a controller's rescaled action may come before atanh: a controller at a bound
+# (bang-bang) shifts the mean by atanh(1 - EDGE), about 5 standard deviations of the initial policy.
+EDGE = 1e-4
+
+
+class ResidualActor(Actor):
+    """SB3's SAC actor with its Gaussian's mean shifted by the controller's action (see the module docstring).
+
+    :param controller: continuous knowledge (kind ``"gaussian"``); its mean is the controller's action. None:
+        the residual acts alone (an agent evaluated with its controller removed).
+    """
+
+    def __init__(self, *args: Any, controller: Knowledge | None, **kwargs: Any):
+        super().__init__(*args, **kwargs)
+        self.controller = controller
+        th.nn.init.zeros_(self.mu.weight)  # the agent starts at the controller
+        th.nn.init.zeros_(self.mu.bias)
+        box = self.action_space
+        assert isinstance(box, gym.spaces.Box)
+        self.register_buffer("low", th.as_tensor(box.low, dtype=th.float32), persistent=False)
+        self.register_buffer("high", th.as_tensor(box.high, dtype=th.float32), persistent=False)
+
+    def controller_shift(self, obs: Any) -> th.Tensor:
+        """``atanh`` of the controller's action rescaled to ``[-1, 1]``, ``(B, D)``; 0 where it abstains."""
+        if self.controller is None:
+            return th.zeros(1, self.low.shape[0], device=self.low.device)
+        with th.no_grad():
+            out = evaluate_gaussian([self.controller], obs, self.low.shape[0])[0]
+            scaled = 2.0 * (out.mean.to(self.low.dtype) - self.low) / (self.high - self.low) - 1.0
+            shift = th.atanh(scaled.clamp(-1.0 + EDGE, 1.0 - EDGE))
+            return th.where(out.speaking()[:, None], shift, th.zeros_like(shift))
+
+    def get_action_dist_params(self, obs: Any) -> tuple[th.Tensor, th.Tensor, dict[str, th.Tensor]]:
+        mean, log_std, kwargs = super().get_action_dist_params(obs)
+        return mean + self.controller_shift(obs), log_std, kwargs
+
+
+class ResidualSACPolicy(SACPolicy):
+    """SB3's SAC policy whose actor learns a residual on ``knowledge`` (its controllers, summed where several).
+
+    :param knowledge: continuous knowledge: names, ``module:function`` or :class:`~kgrl.knowledge.Knowledge`;
+        a saved model records the names and binds them again on load.
+    """
+
+    actor: ResidualActor
+
+    def __init__(
+        self,
+        observation_space: gym.Space,
+        action_space: gym.spaces.Box,
+        lr_schedule: Any,
+        *args: Any,
+        knowledge: Sequence[str | Knowledge] = (),
+        features_extractor_class: type[BaseFeaturesExtractor] | None = None,
+        **kwargs: Any,
+    ):
+        if kwargs.get("use_sde"):
+            raise ValueError("ResidualSACPolicy does not support gSDE (use_sde=True)")
+        self.knowledge: list[Knowledge] = []
+        self._controller = self._as_controller(knowledge, action_space)  # make_actor reads it, through _build
+        self.knowledge = resolve(knowledge)
+        if features_extractor_class is None:
+            dict_obs = isinstance(observation_space, gym.spaces.Dict)
+            features_extractor_class = CombinedExtractor if dict_obs else FlattenExtractor
+        super().__init__(
+            observation_space,
+            action_space,
+            lr_schedule,
+            *args,
+            features_extractor_class=features_extractor_class,
+            **kwargs,
+        )
+
+    @property
+    def knowledge_names(self) -> list[str]:
+        return [k.name for k in self.knowledge]
+
+    @staticmethod
+    def _as_controller(knowledge: Sequence[str | Knowledge], action_space: gym.spaces.Box) -> Knowledge | None:
+        ks = resolve(knowledge)
+        if not ks:
+            return None
+        controller = as_one(ks)
+        controller.check_action_space(action_dim=int(action_space.shape[0]))
+        return controller
+
+    def set_knowledge(self, knowledge: Sequence[str | Knowledge]) -> tuple[list[str], list[str]]:
+        """Correct another controller's action (none: the residual acts alone); returns ``(added, removed)``."""
+        before = self.knowledge_names
+        self.actor.controller = self._as_controller(knowledge, self.action_space)
+        self.knowledge = resolve(knowledge)
+        after = self.knowledge_names
+        return [n for n in after if n not in before], [n for n in before if n not in after]
+
+    def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> ResidualActor:
+        actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
+        return ResidualActor(**actor_kwargs, controller=self._controller).to(self.device)

@@ -1,0 +1,79 @@
+"""Residual SAC (kgrl.policies.residual): it starts at the controller, and its log-probability is exact."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch as th
+
+from kgrl.envs import make_env
+from kgrl.errors import ConfigError
+from kgrl.experiments.build import build_model, env_spec
+from kgrl.experiments.config import resolve_config
+from kgrl.knowledge import Knowledge, register
+from kgrl.loading import load
+from kgrl.policies import ResidualSACPolicy, policy_knowledge
+
+CONTROLLER = "residual_test_half_cos"  # Pendulum-v1: torque 0.5 cos(theta), inside its [-2, 2]
+
+
+@pytest.fixture
+def model():
+    register(
+        Knowledge(CONTROLLER, lambda o: (0.5 * o[:, :1], th.full((len(o), 1), -1.0)), "gaussian", action_dim=1),
+        overwrite=True,
+    )
+    cfg = resolve_config("Pendulum-v1", "sac", overrides={"method": "residual", "knowledge": [CONTROLLER], "seed": 3})
+    cfg.algo_kwargs.update(learning_starts=64, buffer_size=1000, batch_size=32)
+    env = make_env(env_spec(cfg), n_envs=1, seed=3)
+    yield build_model(cfg, env)
+    env.close()
+
+
+def states(n: int = 64) -> np.ndarray:
+    theta = np.linspace(-np.pi, np.pi, n)
+    return np.stack([np.cos(theta), np.sin(theta), np.linspace(-8, 8, n)], axis=1).astype(np.float32)
+
+
+def test_before_any_update_the_agent_acts_as_the_controller(model):
+    assert isinstance(model.policy, ResidualSACPolicy) and policy_knowledge(model.policy)[0].name == CONTROLLER
+    obs = states()
+    actions, _ = model.predict(obs, deterministic=True)
+    np.testing.assert_allclose(actions[:, 0], 0.5 * obs[:, 0], atol=1e-5)
+
+
+def test_the_log_probability_is_the_shifted_squashed_gaussians(model):
+    obs = th.as_tensor(states())
+    actor = model.policy.actor
+    with th.no_grad():
+        actions, log_prob = actor.action_log_prob(obs)
+        latent = actor.latent_pi(actor.extract_features(obs, actor.features_extractor))
+        mu = actor.mu(latent)  # the residual's own mean: zero before any update
+        log_std = actor.log_std(latent).clamp(-20, 2)
+    assert th.equal(mu, th.zeros_like(mu))
+    # By hand: the controller's torque on [-2, 2] as [-1, 1], its atanh the Gaussian's shift; SB3's tanh
+    # correction log(1 - a^2 + 1e-6).
+    shift = th.atanh(2 * (0.5 * obs[:, :1] + 2) / 4 - 1)
+    u = th.atanh(actions.clamp(-1 + 1e-6, 1 - 1e-6))
+    by_hand = th.distributions.Normal(mu + shift, log_std.exp()).log_prob(u).sum(1)
+    by_hand -= th.log(1 - actions.pow(2) + 1e-6).sum(1)
+    th.testing.assert_close(log_prob, by_hand, rtol=1e-4, atol=1e-4)
+
+
+def test_it_trains_saves_and_loads_to_the_same_actions(model, tmp_path):
+    model.learn(200)
+    assert not th.equal(model.policy.actor.mu.weight, th.zeros_like(model.policy.actor.mu.weight))  # it learned
+    model.save(tmp_path / "model.zip")
+    loaded = load(tmp_path / "model.zip", "sac")
+    obs = states()
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+    assert loaded.policy.knowledge_names == [CONTROLLER]
+    loaded.policy.set_knowledge([])  # the residual alone
+    assert not np.allclose(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+
+
+def test_discrete_actions_and_a_missing_controller_are_refused_in_one_line():
+    with pytest.raises(ConfigError, match=r"--method residual is built on SAC .*; use --algo sac"):
+        resolve_config("MiniGrid-DoorKey-5x5-v0", "ppo", overrides={"method": "residual"}, flags=["method"])
+    with pytest.raises(ConfigError, match=r"method residual needs knowledge; give --knowledge NAME"):
+        resolve_config("Pendulum-v1", "sac", overrides={"method": "residual"})
