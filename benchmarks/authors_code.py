@@ -355,10 +355,25 @@ def kgrl_runs(paths: list[str], threshold: float) -> list[dict[str, Any]]:
                 ),
                 "source": str(path),
                 "date": _mtime(run.train_info),
-                "machine": "machine not recorded in the run directory",
+                "machine": _sweep_machine(Path(path)),
             }
         )
     return rows
+
+
+def _sweep_machine(run_dir: Path) -> str:
+    """The CPU of the ``kgrl reproduce`` that trained ``run_dir`` (``OUT/runs/...``), from its sweep record
+    (``OUT/sweeps/*.json``, which lists its tasks' run directories and the commands' machines)."""
+    from kgrl.reproduce.sweep import SWEEPS
+
+    target = run_dir.resolve()
+    for out in target.parents:
+        for record in sorted((out / SWEEPS).glob("*.json")) if (out / SWEEPS).is_dir() else []:
+            data = read_object(record) or {}
+            if any((out / str(t.get("run_dir", ""))).resolve() == target for t in data.get("tasks", [])):
+                cpus = sorted({str(c.get("machine", {}).get("cpu")) for c in data.get("commands", [])})
+                return ", ".join(cpus) or "machine not recorded"
+    return "machine not recorded (no sweep record lists this run)"
 
 
 def _mtime(path: Path) -> str:

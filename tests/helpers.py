@@ -174,9 +174,13 @@ FORK_PRELOAD = ("kgrl.experiments.runner", "torch._dynamo")
 
 def _run_forked(module: str, args: tuple[str, ...], cwd: str, env: dict[str, str], out: str, err: str) -> None:
     """In the forked process: what ``python -m MODULE ARGS`` in ``cwd`` with ``env`` does, output to files."""
+    import multiprocessing
     import runpy
     import warnings
 
+    # multiprocessing made this process's default start method the fork server's; a fresh interpreter has
+    # the platform's (code that starts processes of its own, as the authors' ParallelEnv, relies on it).
+    multiprocessing.set_start_method(None, force=True)
     os.chdir(cwd)
     os.environ.clear()
     os.environ.update(env)
