@@ -297,6 +297,7 @@ def _authors_row(path: Path, data: dict[str, Any]) -> dict[str, Any]:
         "source": str(path),
         "date": str(data["machine"]["date"]),
         "machine": str(data["machine"]["cpu"]),
+        "commands": [str(data.get("command", "not recorded"))],
     }
 
 
@@ -355,15 +356,15 @@ def kgrl_runs(paths: list[str], threshold: float) -> list[dict[str, Any]]:
                 ),
                 "source": str(path),
                 "date": _mtime(run.train_info),
-                "machine": _sweep_machine(Path(path)),
+                **_sweep_made(Path(path)),
             }
         )
     return rows
 
 
-def _sweep_machine(run_dir: Path) -> str:
-    """The CPU of the ``kgrl reproduce`` that trained ``run_dir`` (``OUT/runs/...``), from its sweep record
-    (``OUT/sweeps/*.json``, which lists its tasks' run directories and the commands' machines)."""
+def _sweep_made(run_dir: Path) -> dict[str, Any]:
+    """The CPU and the commands of the ``kgrl reproduce`` that trained ``run_dir`` (``OUT/runs/...``), from its
+    sweep record (``OUT/sweeps/*.json``, which lists its tasks' run directories and its commands)."""
     from kgrl.reproduce.sweep import SWEEPS
 
     target = run_dir.resolve()
@@ -371,9 +372,10 @@ def _sweep_machine(run_dir: Path) -> str:
         for record in sorted((out / SWEEPS).glob("*.json")) if (out / SWEEPS).is_dir() else []:
             data = read_object(record) or {}
             if any((out / str(t.get("run_dir", ""))).resolve() == target for t in data.get("tasks", [])):
-                cpus = sorted({str(c.get("machine", {}).get("cpu")) for c in data.get("commands", [])})
-                return ", ".join(cpus) or "machine not recorded"
-    return "machine not recorded (no sweep record lists this run)"
+                made = [c for c in data.get("commands", []) if isinstance(c, dict)]
+                cpus = sorted({str(c.get("machine", {}).get("cpu")) for c in made})
+                return {"machine": ", ".join(cpus) or "not recorded", "commands": [str(c.get("command")) for c in made]}
+    return {"machine": "not recorded (no sweep record lists this run)", "commands": []}
 
 
 def _mtime(path: Path) -> str:
@@ -469,6 +471,8 @@ def report_md(result: dict[str, Any], threshold: float, command: str) -> str:
             dates = sorted({r["date"] for r in side["rows"]})
             machines = sorted({r["machine"] for r in side["rows"]})
             lines.append(f"  ({', '.join(machines)}; {dates[0]} to {dates[-1]}; {side['rows'][0]['source']} ...)")
+            commands = sorted({c for r in side["rows"] for c in r.get("commands", [])})
+            lines += [f"  made by `{c}`" for c in commands]
         lines.append("")
     return "\n".join(lines)
 
