@@ -399,6 +399,35 @@ def test_sac_kgrl_with_inner_sac_resumes_exactly(tmp_path, handover):
         assert result_a.returns == result_b.returns
 
 
+@pytest.mark.expensive
+def test_residual_sac_resumes_exactly(tmp_path):
+    """A residual SAC run killed after a checkpoint (inside the warm-up, and after it) ends as the one not killed."""
+    cfg = resolve_config(
+        "Pendulum-v1",
+        "sac",
+        overrides={
+            "method": "residual",
+            "knowledge": ["pendulum_swing_up"],
+            "timesteps": 400,
+            "checkpoint_freq": 100,
+            "keep_checkpoints": 10,
+            "eval_episodes": 2,
+        },
+    )
+    cfg.algo_kwargs.update(learning_starts=150, batch_size=32, buffer_size=1_000)
+    cfg.policy_kwargs.update(net_arch=[32, 32])
+    a, result_a = train(cfg, tmp_path / "a", progress_bar=False)
+    for frames in (100, 200):
+        b = tmp_path / f"b{frames}"
+        shutil.copytree(a, b)
+        cut_after(b, frames)
+        _, result_b = resume(b, progress_bar=False)
+        one, two = kgrl.load(a / "model.zip", "sac"), kgrl.load(b / "model.zip", "sac")
+        for (name, p), q in zip(one.policy.state_dict().items(), two.policy.state_dict().values()):
+            assert th.equal(p, q), f"{name}, resumed from frame {frames}"
+        assert result_a.returns == result_b.returns
+
+
 class _LockedCartPole(CartPoleEnv):
     """An env that cannot be pickled (it holds a lock)."""
 
