@@ -16,3 +16,14 @@ def test_a_status_read_back_from_a_record_compares_as_the_enum():
     read = json.loads(json.dumps([Status.FAILED, Status.DONE]))
     assert [s in UNFINISHED for s in read] == [True, False]
     assert Status(read[0]) is Status.FAILED
+
+
+def test_a_records_task_line_round_trips_and_an_old_or_partial_one_reads_with_defaults():
+    from kgrl.reproduce.sweep import Status, TaskRecord
+
+    line = {"cell_id": "c", "seed": 1, "run_dir": "runs/c/s1", "status": "interrupted", "error": "stopped"}
+    record = TaskRecord.from_dict({**line, "unknown_key": 3, "overrides": "not a mapping"})
+    assert record.status is Status.INTERRUPTED and record.overrides == {} and record.deps == {}
+    assert TaskRecord.from_dict(record.to_dict()) == record
+    assert record.to_dict()["status"] == "interrupted"  # written as its plain value
+    assert TaskRecord.from_dict({"cell_id": "c", "seed": 0, "run_dir": "r", "status": "exploded"}).status is Status.NOT_RUN

@@ -26,7 +26,7 @@ from kgrl.atomic import read_object
 from kgrl.errors import ConfigError
 from kgrl.experiments.methods import find_method
 from kgrl.experiments.run_dir import FINAL_EVAL, RunDir
-from kgrl.reproduce.sweep import SWEEPS, UNFINISHED, sweep_eval_stem
+from kgrl.reproduce.sweep import SWEEPS, UNFINISHED, TaskRecord, sweep_eval_stem
 
 BOOTSTRAP_RESAMPLES = 2000
 
@@ -83,7 +83,7 @@ class Sweep:
         self.max_frames: int | None = data.get("max_frames")  # KGRL_MAX_FRAMES's cap, None for none
         self.metric: str = data.get("metric", "return")
         self.threshold: float = float(data.get("threshold", 0.9))
-        self.tasks = data["tasks"]
+        self.tasks = [TaskRecord.from_dict(t) for t in data["tasks"] if isinstance(t, dict)]
         self._curves: dict[Path, list[tuple[int, float]]] = {}
 
     @property
@@ -92,33 +92,33 @@ class Sweep:
 
         return sweep_stem(self.name, self.scale, self.profile, self.max_frames)
 
-    def run_dir(self, task: dict[str, Any]) -> Path:
-        return self.root / task["run_dir"]
+    def run_dir(self, task: TaskRecord) -> Path:
+        return self.root / task.run_dir
 
-    def finished(self, task: dict[str, Any]) -> bool:
+    def finished(self, task: TaskRecord) -> bool:
         """Whether a task's run is finished: as its record says, or, where the record says it stopped or had
         not run, as its run directory says (a task still training when its record was last written, or when
         its sweep was killed, is 'not run' there)."""
-        if task["status"] in ("done", "skipped"):
+        if task.status in ("done", "skipped"):
             return True
-        return task["status"] in ("interrupted", "not run") and RunDir(self.run_dir(task)).is_finished()
+        return task.status in ("interrupted", "not run") and RunDir(self.run_dir(task)).is_finished()
 
-    def seeds_of(self, cell_id: str) -> list[dict[str, Any]]:
-        return [t for t in self.tasks if t["cell_id"] == cell_id]
+    def seeds_of(self, cell_id: str) -> list[TaskRecord]:
+        return [t for t in self.tasks if t.cell_id == cell_id]
 
     def evals(self, cell_id: str, key: str) -> list[dict[str, Any]]:
         """The evaluation ``key`` of each seed of a cell that has it."""
         found = (read_eval(self.run_dir(t), key) for t in self.seeds_of(cell_id))
         return [r for r in found if r is not None]
 
-    def curve_cells(self) -> dict[str, dict[str, list[dict[str, Any]]]]:
+    def curve_cells(self) -> dict[str, dict[str, list[TaskRecord]]]:
         """group -> label -> tasks, in the file's order."""
-        out: dict[str, dict[str, list[dict[str, Any]]]] = defaultdict(lambda: defaultdict(list))
+        out: dict[str, dict[str, list[TaskRecord]]] = defaultdict(lambda: defaultdict(list))
         for t in self.tasks:
-            out[t["group"]][t["label"]].append(t)
+            out[t.group][t.label].append(t)
         return out
 
-    def curve(self, task: dict[str, Any]) -> list[tuple[int, float]]:
+    def curve(self, task: TaskRecord) -> list[tuple[int, float]]:
         """A run's evaluation curve as ``(frames, metric)``, read once (every section asks for it)."""
         from kgrl.callbacks import read_curve
 
@@ -128,7 +128,7 @@ class Sweep:
             self._curves[run_dir] = sorted({int(p["frames"]): metric_of(p, self.metric) for p in points}.items())
         return self._curves[run_dir]
 
-    def finals(self, tasks: list[dict[str, Any]]) -> list[float]:
+    def finals(self, tasks: list[TaskRecord]) -> list[float]:
         """The metric of the evaluation after training, for each of ``tasks`` that has one."""
         return [metric_of(r, self.metric) for t in tasks if (r := read_eval(self.run_dir(t), "final"))]
 
@@ -215,7 +215,7 @@ def frames_to_threshold_md(sweep: Sweep) -> list[str]:
         lines[-1] += " The paper publishes these curves as figures only, so there is no paper value to put beside them."
     # A cell that reads other cells' agents (reuse, "@CELL") also counts the frames that trained them, as the
     # paper's claim for Figure 5 does ("even counting the Unlock agent's own frames").
-    sources = any(t.get("deps") for t in sweep.tasks)
+    sources = any(t.deps for t in sweep.tasks)
     if sources:
         lines[-1] += " With the sources' frames: the median plus the frames that trained the agents it reuses."
     lines += [
@@ -236,7 +236,7 @@ def frames_to_threshold_md(sweep: Sweep) -> list[str]:
                 final = read_eval(sweep.run_dir(t), "final")
                 if final is not None:
                     finals.append(metric_of(final, sweep.metric))
-                if not trains(t["overrides"].get("method")) or not curve:
+                if not trains(t.overrides.get("method")) or not curve:
                     hit = None if final is None or finals[-1] < sweep.threshold else 0
                 # A run still training has its first crossing if it made one; if not, it is undecided, not
                 # "never" (a later evaluation may reach the threshold).
@@ -253,14 +253,14 @@ def frames_to_threshold_md(sweep: Sweep) -> list[str]:
     return [*lines, ""]
 
 
-def _with_sources(sweep: Sweep, tasks: list[dict[str, Any]], reached: list[int]) -> str:
+def _with_sources(sweep: Sweep, tasks: list[TaskRecord], reached: list[int]) -> str:
     """The median frames to the threshold plus the training frames of the cells a cell reads agents from."""
-    deps = tasks[0].get("deps") or {}
+    deps = tasks[0].deps
     if not deps:
         return "—"
     if not reached:
         return "never"
-    frames = {t["cell_id"]: int(t["overrides"].get("timesteps", 0)) for t in sweep.tasks}
+    frames = {t.cell_id: int(t.overrides.get("timesteps", 0)) for t in sweep.tasks}
     return f"{int(statistics.median(reached)) + sum(frames.get(d, 0) for d in deps):,}"
 
 
@@ -268,7 +268,7 @@ def has_curves(sweep: Sweep) -> bool:
     return any(sweep.curve(t) for t in sweep.tasks)
 
 
-def label_colors(cells: dict[str, dict[str, list[dict[str, Any]]]]) -> dict[str, str]:
+def label_colors(cells: dict[str, dict[str, list[TaskRecord]]]) -> dict[str, str]:
     """One colour a method label, the same in every panel, so that PPO is one colour across the envs even
     where a panel lacks a method that comes before it (BC on an env with no rules to clone)."""
     order = dict.fromkeys(label for labels in cells.values() for label in labels)
@@ -295,7 +295,7 @@ def plot_curves(sweep: Sweep, path: Path) -> Path | None:
         labels = cells[group]
         # The axis spans the panel's budget, so a report of a sweep still running shows how far its runs have
         # got, not an axis as long as the shortest curve (a cell with only its frame-0 evaluation so far).
-        x_max = max([1] + [int(t["overrides"].get("timesteps", 0)) for ts in labels.values() for t in ts])
+        x_max = max([1] + [int(t.overrides.get("timesteps", 0)) for ts in labels.values() for t in ts])
         for label, tasks in labels.items():
             color = colors[label]
             curves = [c for c in (sweep.curve(t) for t in tasks) if c]
@@ -352,7 +352,7 @@ def plot_sweeps(sweep: Sweep, out_dir: Path) -> list[tuple[dict[str, Any], Path,
                 results = [read_eval(sweep.run_dir(t), k) for k in keys]
                 if all(r is not None for r in results):
                     rows.append([metric_of(r, sweep.metric) for r in results if r is not None])
-            label = tasks[0]["label"] if tasks else cell_id
+            label = tasks[0].label if tasks else cell_id
             if not rows:
                 lines.append(f"| {label} | " + " | ".join("—" for _ in xs) + " |")
                 continue
@@ -388,7 +388,7 @@ def missing_cells(sweep: Sweep) -> list[str]:
 
     if sweep.name not in EXPERIMENTS:
         return []
-    have = {t["cell_id"] for t in sweep.tasks}
+    have = {t.cell_id for t in sweep.tasks}
     return [c.id for c in load_experiment(sweep.name).cells if c.id not in have]
 
 
@@ -404,9 +404,9 @@ def budgets_text(sweep: Sweep) -> str:
 
     per_env: dict[str, set[int]] = defaultdict(set)
     for t in sweep.tasks:
-        frames = int(t.get("overrides", {}).get("timesteps") or 0)  # 0: BC trains nothing
-        if t.get("env") and frames:
-            per_env[short_env(t["env"])].add(frames)
+        frames = int(t.overrides.get("timesteps") or 0)  # 0: BC trains nothing
+        if t.env and frames:
+            per_env[short_env(t.env)].add(frames)
     times = "" if sweep.scale == 1 else f"{sweep.scale:g} times "
     by_whose: dict[str, list[str]] = defaultdict(list)
     for env, budgets in per_env.items():
@@ -420,7 +420,7 @@ def budgets_text(sweep: Sweep) -> str:
 def header_md(sweep: Sweep) -> list[str]:
     d = sweep.data
     done = sum(sweep.finished(t) for t in sweep.tasks)
-    seeds = sorted({t["seed"] for t in sweep.tasks})
+    seeds = sorted({t.seed for t in sweep.tasks})
     lines = [f"# {d['title']}" + (f" (profile {sweep.profile})" if sweep.profile != "kgrl" else ""), ""]
     if sweep.profile != "kgrl":
         from kgrl.experiments.config import PROFILES
@@ -457,9 +457,9 @@ def header_md(sweep: Sweep) -> list[str]:
     missing = missing_cells(sweep)
     if missing:
         lines.append(f"- **Not run** (this report covers part of the experiment): {', '.join(missing)}.")
-    failed = [t for t in sweep.tasks if t["status"] in UNFINISHED and not sweep.finished(t)]
+    failed = [t for t in sweep.tasks if t.status in UNFINISHED and not sweep.finished(t)]
     for t in failed:
-        lines.append(f"- {t['status']}: {t['cell_id']} seed {t['seed']}: {t['error']}")
+        lines.append(f"- {t.status.value}: {t.cell_id} seed {t.seed}: {t.error}")
     if d.get("notes"):
         lines += ["", d["notes"]]
     return [*lines, ""]

@@ -412,6 +412,57 @@ class RayBackend:
 # ---------------------------------------------------------------------------------------------- sweep
 
 
+@dataclasses.dataclass(frozen=True)
+class TaskRecord:
+    """One task's line in a sweep's record (``OUT/sweeps/*.json``): the task, its run directory relative to
+    ``OUT``, and how it ended. :meth:`from_dict` reads a line leniently: one written by an earlier kgrl, or
+    by hand, may lack fields, which then take these defaults."""
+
+    cell_id: str
+    seed: int
+    run_dir: str
+    experiment: str = ""
+    label: str = ""
+    group: str = ""
+    env: str = ""
+    algo: str = ""
+    overrides: dict[str, Any] = dataclasses.field(default_factory=dict)
+    snapshots: list[int] = dataclasses.field(default_factory=list)
+    export: str | None = None
+    evals: list[dict[str, Any]] = dataclasses.field(default_factory=list)
+    deps: dict[str, str] = dataclasses.field(default_factory=dict)
+    dep_exports: dict[str, str] = dataclasses.field(default_factory=dict)
+    status: Status = Status.NOT_RUN
+    error: str = ""
+
+    @classmethod
+    def of(cls, task: Task, out: Path, status: Status, error: str = "") -> TaskRecord:
+        return cls(
+            **{**dataclasses.asdict(task), "run_dir": os.path.relpath(task.run_dir, out)}, status=status, error=error
+        )
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TaskRecord:
+        """A line as :meth:`to_dict` writes it; unknown keys are left out, an unknown status is 'not run'."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        values = {k: v for k, v in data.items() if k in known}
+        statuses = {s.value: s for s in Status}
+        values["status"] = statuses.get(str(values.get("status", "")), Status.NOT_RUN)
+        for name, kind in (
+            ("overrides", dict),
+            ("deps", dict),
+            ("dep_exports", dict),
+            ("snapshots", list),
+            ("evals", list),
+        ):
+            if not isinstance(values.get(name, kind()), kind):
+                values[name] = kind()
+        return cls(**{"cell_id": "", "seed": 0, "run_dir": "", **values})
+
+    def to_dict(self) -> dict[str, Any]:
+        return {**dataclasses.asdict(self), "status": self.status.value}
+
+
 @dataclasses.dataclass
 class Outcome:
     """How a task ended in this sweep."""
@@ -644,15 +695,13 @@ def record_sweep(
     path = out / SWEEPS / f"{sweep_stem(experiment.name, budget_scale, profile, cap)}.json"
     old = json.loads(path.read_text()) if path.is_file() else {}
     status = {o.task.run_dir: o for o in outcomes}
-    rows = {(r["cell_id"], r["seed"]): r for r in old.get("tasks", [])}
+    rows = {(r.cell_id, r.seed): r for r in map(TaskRecord.from_dict, old.get("tasks", [])) if r.cell_id}
     for t in tasks:
         o = status.get(t.run_dir)
-        rows[(t.cell_id, t.seed)] = {
-            **dataclasses.asdict(t),
-            "run_dir": os.path.relpath(t.run_dir, out),
-            "status": o.status if o else (Status.DONE if is_complete(t) else Status.NOT_RUN),  # o: None after Ctrl-C
-            "error": o.error if o else "",
-        }
+        if o is not None:
+            rows[(t.cell_id, t.seed)] = TaskRecord.of(t, out, o.status, o.error)
+        else:  # not run by this call, or stopped by Ctrl-C before it reported
+            rows[(t.cell_id, t.seed)] = TaskRecord.of(t, out, Status.DONE if is_complete(t) else Status.NOT_RUN)
     order = {c.id: i for i, c in enumerate(experiment.cells)}  # the report follows the file's order
     data = {
         "experiment": experiment.name,
@@ -667,7 +716,7 @@ def record_sweep(
         "max_frames": cap,
         "seeds": max(seeds, old.get("seeds", 0)),
         "commands": [*old.get("commands", []), *([{"command": command, "machine": machine_info()}] if command else [])],
-        "tasks": sorted(rows.values(), key=lambda r: (order.get(r["cell_id"], len(order)), r["seed"])),
+        "tasks": [r.to_dict() for r in sorted(rows.values(), key=lambda r: (order.get(r.cell_id, len(order)), r.seed))],
     }
     path.parent.mkdir(parents=True, exist_ok=True)
     write_whole(path, json.dumps(data, indent=2, default=str))
