@@ -353,6 +353,23 @@ def test_truncated_and_foreign_model_files_get_one_line(tmp_path, capsys):
     assert main(["eval", str(run)]) == 0
 
 
+def sac_resumed_from(cfg, tmp_path: Path, cuts: tuple[int, ...]):
+    """Train ``cfg``; for each frame count of ``cuts``, a copy cut back to its checkpoint there and resumed.
+    Yields ``(uninterrupted model, resumed model)`` after checking that the two have the same weights
+    and the same final evaluation."""
+    a, result_a = train(cfg, tmp_path / "a", progress_bar=False)
+    for frames in cuts:
+        b = tmp_path / f"b{frames}"
+        shutil.copytree(a, b)
+        cut_after(b, frames)
+        _, result_b = resume(b, progress_bar=False)
+        one, two = kgrl.load(a / "model.zip", "sac"), kgrl.load(b / "model.zip", "sac")
+        for (name, p), q in zip(one.policy.state_dict().items(), two.policy.state_dict().values()):
+            assert th.equal(p, q), f"{name}, resumed from frame {frames}"
+        assert result_a.returns == result_b.returns, f"resumed from frame {frames}"
+        yield one, two
+
+
 @pytest.mark.expensive
 @pytest.mark.parametrize("handover", [0.0, 0.4])
 def test_sac_kgrl_with_inner_sac_resumes_exactly(tmp_path, handover):
@@ -381,22 +398,13 @@ def test_sac_kgrl_with_inner_sac_resumes_exactly(tmp_path, handover):
     )
     cfg.algo_kwargs.update(learning_starts=250, batch_size=32, buffer_size=1_000)
     cfg.policy_kwargs.update(net_arch=[32, 32], key_query_arch=[16])
-    a, result_a = train(cfg, tmp_path / "a", progress_bar=False)
-    for frames in (200, 300):
-        b = tmp_path / f"b{frames}"
-        shutil.copytree(a, b)
-        cut_after(b, frames)
-        _, result_b = resume(b, progress_bar=False)
-        one, two = kgrl.load(a / "model.zip", "sac"), kgrl.load(b / "model.zip", "sac")
+    for one, two in sac_resumed_from(cfg, tmp_path, (200, 300)):
         assert type(two).__name__ == "InnerPolicySAC"
-        for (name, p), q in zip(one.policy.state_dict().items(), two.policy.state_dict().values()):
-            assert th.equal(p, q), f"{name}, resumed from frame {frames}"
         assert th.equal(one.inner_log_ent_coef, two.inner_log_ent_coef)
         assert th.equal(one.log_ent_coef, two.log_ent_coef)
         assert one.handover_episodes == two.handover_episodes == handover
         assert one.shared_temperature and two.shared_temperature  # the SAC preset's: SAC's is the inner one
         assert one._handover_returns == two._handover_returns
-        assert result_a.returns == result_b.returns
 
 
 @pytest.mark.expensive
@@ -416,16 +424,8 @@ def test_residual_sac_resumes_exactly(tmp_path):
     )
     cfg.algo_kwargs.update(learning_starts=150, batch_size=32, buffer_size=1_000)
     cfg.policy_kwargs.update(net_arch=[32, 32])
-    a, result_a = train(cfg, tmp_path / "a", progress_bar=False)
-    for frames in (100, 200):
-        b = tmp_path / f"b{frames}"
-        shutil.copytree(a, b)
-        cut_after(b, frames)
-        _, result_b = resume(b, progress_bar=False)
-        one, two = kgrl.load(a / "model.zip", "sac"), kgrl.load(b / "model.zip", "sac")
-        for (name, p), q in zip(one.policy.state_dict().items(), two.policy.state_dict().values()):
-            assert th.equal(p, q), f"{name}, resumed from frame {frames}"
-        assert result_a.returns == result_b.returns
+    for _ in sac_resumed_from(cfg, tmp_path, (100, 200)):
+        pass  # the weights and the evaluation: sac_resumed_from checks them
 
 
 class _LockedCartPole(CartPoleEnv):

@@ -10,8 +10,16 @@ from kgrl.reproduce.report import Sweep, header_md
 
 def _sweep(tmp_path: Path, scale: float, cells: list[tuple[str, int]]) -> Sweep:
     tasks = [
-        {"cell_id": f"c{i}", "seed": 0, "group": env, "label": "M", "run_dir": f"runs/c{i}", "status": "done",
-         "env": env, "overrides": {"timesteps": frames}}
+        {
+            "cell_id": f"c{i}",
+            "seed": 0,
+            "group": env,
+            "label": "M",
+            "run_dir": f"runs/c{i}",
+            "status": "done",
+            "env": env,
+            "overrides": {"timesteps": frames},
+        }
         for i, (env, frames) in enumerate(cells)
     ]
     record = tmp_path / "sweeps" / f"e_x{scale:g}.json"

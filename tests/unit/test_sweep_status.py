@@ -26,4 +26,5 @@ def test_a_records_task_line_round_trips_and_an_old_or_partial_one_reads_with_de
     assert record.status is Status.INTERRUPTED and record.overrides == {} and record.deps == {}
     assert TaskRecord.from_dict(record.to_dict()) == record
     assert record.to_dict()["status"] == "interrupted"  # written as its plain value
-    assert TaskRecord.from_dict({"cell_id": "c", "seed": 0, "run_dir": "r", "status": "exploded"}).status is Status.NOT_RUN
+    unknown = TaskRecord.from_dict({"cell_id": "c", "seed": 0, "run_dir": "r", "status": "exploded"})
+    assert unknown.status is Status.NOT_RUN
