@@ -59,8 +59,9 @@ def test_the_state_numbers_are_the_documented_hash_and_a_function_of_the_state_a
 def test_noisy_replaces_the_suggestion_in_the_hashed_states_with_the_hashed_action(rules):
     mask, _, probs, _ = rules
     k = noisy(mask, 0.5, seed=2)
-    assert k.name == "noisy(q_mask,0.5,seed=2)" and get_knowledge(k.name) is k
+    assert k.name == "noisy(q_mask,0.5,seed=2)"
     out = k(OBS, 3).values
+    assert th.equal(get_knowledge(k.name)(OBS, 3).values, out)  # its name is its spec
     u = state_uniforms(OBS, 2, seed=2, person=b"kgrl-noisy")
     for row, (pick, which) in enumerate(u):
         expected = th.eye(3)[int(which * 3)] if pick < 0.5 else th.eye(3)[0]
@@ -104,6 +105,14 @@ def test_partial_abstains_outside_its_coverage(rules):
     assert th.equal(partial(silent, 1.0)(OBS, 3).speaking(), th.tensor([True, True, True, False]))
     g = partial(ctrl, 0.5)(OBS, 2)
     assert th.equal(g.speaks, th.as_tensor(u < 0.5)) and th.equal(g.mean, OBS * 0.5)
+
+
+def test_a_spec_wraps_what_the_inner_name_stands_for_now(rules):
+    mask = rules[0]
+    before = adversarial(mask)(OBS, 3).values
+    register(Knowledge("q_mask", lambda o: th.eye(3)[th.ones(len(o), dtype=th.long)], "mask"), overwrite=True)
+    after = get_knowledge("adversarial(q_mask)")(OBS, 3).values
+    assert th.equal(after, 1 - th.eye(3)[[1, 1, 1, 1]]) and not th.equal(before, after)
 
 
 def test_specs_resolve_nest_and_refuse_in_one_line(rules):

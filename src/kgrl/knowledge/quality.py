@@ -11,9 +11,10 @@ Which states are picked, and the random suggestion in each, are a fixed function
 evaluation, in every process, so a run is reproducible and a saved agent binds the same knowledge again.
 
 Each has a name that is also its spec, so that it works wherever a knowledge name does (``--knowledge``,
-``kgrl.load``, a saved model): ``noisy(get_key,0.25)``, ``noisy(get_key,0.25,seed=3)``,
-``adversarial(open_door)``, ``partial(get_key,0.5)``, ``noisy(pendulum_swing_up,0.5,low=-2,high=2)``. The
-knowledge inside may be any spec, a combination included: ``noisy(get_key+open_door,0.5)``.
+``kgrl.load``, a saved model), wherever the knowledge inside resolves by its name: ``noisy(get_key,0.25)``,
+``noisy(get_key,0.25,seed=3)``, ``adversarial(open_door)``, ``partial(get_key,0.5)``,
+``noisy(pendulum_swing_up,0.5,low=-2,high=2)``. The knowledge inside may be any spec, a combination
+included: ``noisy(get_key+open_door,0.5)``.
 """
 
 from __future__ import annotations
@@ -27,7 +28,6 @@ import numpy as np
 import torch as th
 
 from kgrl.errors import KnowledgeNotFoundError
-from kgrl.knowledge import registry
 from kgrl.knowledge.base import Knowledge, Obs, RawOutput, evaluate_discrete, evaluate_gaussian
 from kgrl.knowledge.resolve import get_knowledge, register_spec_form
 
@@ -74,8 +74,12 @@ def _named(form: str, inner: Knowledge, args: Sequence[str], extra: dict[str, An
 def _wrapped(
     inner: Knowledge, name: str, fn: Callable[[Obs], RawOutput], recipe: tuple[str, ...], **over: Any
 ) -> Knowledge:
-    """The knowledge ``name`` computing ``fn``, of ``inner``'s kind and spaces, registered under its name."""
-    made = Knowledge(
+    """The knowledge ``name`` computing ``fn``, of ``inner``'s kind and spaces.
+
+    It is not registered: its name resolves by parsing, to a wrapper of whatever the inner name stands for
+    then, so that a knowledge registered again under the inner name is the one wrapped.
+    """
+    return Knowledge(
         name,
         fn,
         inner.kind,
@@ -87,10 +91,6 @@ def _wrapped(
         carried_keys=inner.carried_keys,
         abstain=over.pop("abstain", inner.abstain),
     )
-    existing = registry.get(name)
-    if existing is not None and existing.recipe == made.recipe:
-        return existing
-    return registry.register(made, overwrite=existing is not None and existing.recipe is not None)
 
 
 def noisy(
