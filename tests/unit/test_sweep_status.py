@@ -28,3 +28,20 @@ def test_a_records_task_line_round_trips_and_an_old_or_partial_one_reads_with_de
     assert record.to_dict()["status"] == "interrupted"  # written as its plain value
     unknown = TaskRecord.from_dict({"cell_id": "c", "seed": 0, "run_dir": "r", "status": "exploded"})
     assert unknown.status is Status.NOT_RUN
+
+
+def test_a_damaged_sweep_record_is_kept_aside_and_a_new_one_starts(tmp_path, capsys):
+    from pathlib import Path
+
+    from kgrl.reproduce.spec import expand, load_experiment
+    from kgrl.reproduce.sweep import record_sweep
+
+    exp = load_experiment(str(Path(__file__).parents[1] / "data" / "tiny_experiment.yml"))
+    tasks = expand(exp, tmp_path)
+    path = record_sweep(tmp_path, exp, tasks, [], 1.0, 1, "first")
+    path.write_text('{"experiment": "tiny", "tasks": [')  # cut short
+    assert record_sweep(tmp_path, exp, tasks, [], 1.0, 1, "second") == path
+    (aside,) = path.parent.glob(f"{path.name}.damaged-*")  # not *.json, which kgrl report reads
+    assert aside.read_text() == '{"experiment": "tiny", "tasks": ['
+    assert [c["command"] for c in json.loads(path.read_text())["commands"]] == ["second"]
+    assert str(aside) in capsys.readouterr().err

@@ -29,7 +29,7 @@ from typing import Any
 
 from stable_baselines3.common.callbacks import BaseCallback
 
-from kgrl.atomic import write_whole
+from kgrl.atomic import read_object, write_whole
 from kgrl.budget import max_frames
 from kgrl.errors import ConfigError, TrainingInterrupted
 from kgrl.experiments.run_dir import RunDir
@@ -675,6 +675,25 @@ def sweep_stem(experiment: str, budget_scale: float, profile: str = "kgrl", max_
     return stem + ("" if max_frames is None else f"_max{max_frames}")
 
 
+def _earlier_record(path: Path) -> dict[str, Any]:
+    """The record a sweep adds to: the one at ``path``, empty if there is none. A damaged one (cut by a full
+    disk, edited by hand) is moved aside, named in one line, and a new record starts; nothing is lost."""
+    if not path.exists():
+        return {}
+    old = read_object(path)
+    if old is not None:
+        return old
+    # Not *.json: `kgrl report` reads every record in the folder.
+    aside = path.with_name(f"{path.name}.damaged-{time.strftime('%Y%m%dT%H%M%S')}")
+    os.replace(path, aside)
+    print(
+        f"warning: the sweep record '{path}' could not be read; it is kept as '{aside}', and a new one starts "
+        "(the runs themselves are untouched)",
+        file=sys.stderr,
+    )
+    return {}
+
+
 def record_sweep(
     out: Path,
     experiment: Any,
@@ -693,7 +712,7 @@ def record_sweep(
 
     cap = max_frames()
     path = out / SWEEPS / f"{sweep_stem(experiment.name, budget_scale, profile, cap)}.json"
-    old = json.loads(path.read_text()) if path.is_file() else {}
+    old = _earlier_record(path)
     status = {o.task.run_dir: o for o in outcomes}
     rows = {(r.cell_id, r.seed): r for r in map(TaskRecord.from_dict, old.get("tasks", [])) if r.cell_id}
     for t in tasks:
