@@ -94,7 +94,10 @@ def attention_trace(
     """
     policy = model.policy
     if not isinstance(policy, AttentionPolicy):
-        raise ConfigError("this model has no knowledge attention to explain (it was trained with method 'rl')")
+        raise ConfigError(
+            f"this model's policy is {type(policy).__name__}, which has no knowledge attention to explain "
+            "(--method kgrl or a2t trains one that has)"
+        )
     # The first env itself, for its events and frames: a DummyVecEnv steps its envs in this process.
     first_env = env.envs[0] if isinstance(env, DummyVecEnv) else None
     if frames and first_env is None:

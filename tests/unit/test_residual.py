@@ -77,3 +77,13 @@ def test_discrete_actions_and_a_missing_controller_are_refused_in_one_line():
         resolve_config("MiniGrid-DoorKey-5x5-v0", "ppo", overrides={"method": "residual"}, flags=["method"])
     with pytest.raises(ConfigError, match=r"method residual needs knowledge; give --knowledge NAME"):
         resolve_config("Pendulum-v1", "sac", overrides={"method": "residual"})
+
+
+def test_explain_and_export_say_why_a_residual_agent_has_nothing_for_them(model):
+    from kgrl.explain import attention_trace
+    from kgrl.policies.export import inner_actor_of
+
+    with pytest.raises(ConfigError, match="policy is ResidualSACPolicy, which has no knowledge attention"):
+        attention_trace(model, model.env)
+    with pytest.raises(ConfigError, match="policy is ResidualSACPolicy, which holds no inner actor"):
+        inner_actor_of(model)

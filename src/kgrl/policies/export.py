@@ -26,7 +26,10 @@ def inner_actor_of(model: BaseAlgorithm) -> InnerActor:
     """
     policy = model.policy
     if not isinstance(policy, KnowledgeSetMixin):
-        raise ConfigError("only a KGRL agent can be exported (this one was trained with method 'rl')")
+        raise ConfigError(
+            f"only a KGRL agent can be exported: this one's policy is {type(policy).__name__}, which holds no inner "
+            "actor and keys (--method kgrl trains one)"
+        )
     if isinstance(policy, KGRLSACPolicy):  # SB3's actor layers are the inner policy
         actor = policy.actor
         parts: tuple[Any, ...] = (actor.features_extractor, actor.latent_pi, actor.mu, actor.log_std)
