@@ -131,6 +131,25 @@ def test_resume_from_each_checkpoint_gives_the_uninterrupted_curve(tmp_path):
             assert th.equal(p, q), name
 
 
+@pytest.mark.expensive
+def test_a_jsrl_run_resumes_to_the_same_curve_stage_and_guide_steps(tmp_path):
+    """The curriculum's stage, its episodes' returns and each env's guide (its step count and draws) come back."""
+    cfg = small_cfg(method="jsrl", knowledge=["go_to_goal"], keep_checkpoints=10)
+    cfg.algo_kwargs.update(window=4)  # a stage moves on within this short run
+    a, result_a = train(cfg, tmp_path / "a", progress_bar=False)
+    assert pd.read_csv(a / "progress.csv")["jsrl/stage"].iloc[-1] > 0
+    for f in (512, 1024):
+        b = tmp_path / f"b{f}"
+        shutil.copytree(a, b)
+        cut_after(b, f)
+        _, result_b = resume(b, progress_bar=False)
+        pd.testing.assert_frame_equal(curve(b), curve(a), check_exact=True, obj=f"resumed from frame {f}")
+        one, two = kgrl.load(a / "model.zip"), kgrl.load(b / "model.zip")
+        assert (one.jsrl_stage, one.jsrl_best) == (two.jsrl_stage, two.jsrl_best)
+        assert one.jsrl_stage_returns == two.jsrl_stage_returns
+        assert result_a.returns == result_b.returns
+
+
 def test_a_stop_signal_held_outside_training_stops_the_next_one_at_its_first_checkpoint(tmp_path, monkeypatch):
     """A sweep's worker defers SIGTERM (and Ctrl-C) outside training: one that comes while it sets up a run
     does not kill it; the run writes its first checkpoint and stops there, resumable."""

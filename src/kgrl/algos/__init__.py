@@ -9,6 +9,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 
 from kgrl.algos.base import DEFAULT_BC_COEF, KGRLAlgorithm, KnowledgeCloning
 from kgrl.algos.inner_sac import InnerPolicySAC
+from kgrl.algos.jsrl import JSRLPPO
 from kgrl.algos.kgrl_ppo import KGRLPPO, DictKnowledgeRolloutBuffer, KnowledgeRolloutBuffer
 from kgrl.algos.knowledge_only import KnowledgeOnlyAgent
 from kgrl.algos.on_policy_bc import A2CBC, PPOBC
@@ -17,13 +18,14 @@ from kgrl.algos.sac_bc import SACBC
 SB3_ALGORITHMS: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "a2c": A2C, "sac": SAC}
 ALGORITHMS: dict[str, type[BaseAlgorithm]] = {
     **SB3_ALGORITHMS,
-    **{cls.kgrl_algo: cls for cls in (KnowledgeOnlyAgent, KGRLPPO, InnerPolicySAC, PPOBC, A2CBC, SACBC)},
+    **{cls.kgrl_algo: cls for cls in (KnowledgeOnlyAgent, KGRLPPO, InnerPolicySAC, PPOBC, A2CBC, SACBC, JSRLPPO)},
 }
 
 __all__ = [
     "A2CBC",
     "ALGORITHMS",
     "DEFAULT_BC_COEF",
+    "JSRLPPO",
     "KGRLPPO",
     "PPOBC",
     "SACBC",

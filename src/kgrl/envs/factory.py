@@ -31,6 +31,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 from kgrl.budget import max_frames
+from kgrl.envs.guide import GuidePrefix
 from kgrl.envs.shm_vec_env import SharedMemoryVecEnv, available_cpus
 from kgrl.errors import EnvNotFoundError
 
@@ -86,6 +87,8 @@ class EnvSpec:
     :param goal_scale: Fetch only: multiplies the goal sampling range (paper Figure 7).
     :param max_episode_steps: override the time limit (None: the env's own).
     :param time_feature: append the remaining time of the episode (:class:`TimeFeature`).
+    :param guide: knowledge names: each episode opens with the guide's steps, inside ``reset()``
+        (:class:`~kgrl.envs.guide.GuidePrefix`, Jump-Start RL's training env; its horizon starts at 0).
     """
 
     env_id: str
@@ -93,6 +96,7 @@ class EnvSpec:
     goal_scale: float = 1.0
     max_episode_steps: int | None = None
     time_feature: bool = False
+    guide: tuple[str, ...] = ()
 
 
 class ImageIndexObs(gym.ObservationWrapper):
@@ -240,7 +244,8 @@ def make_single_env(spec: EnvSpec | str, render_mode: str | None = None) -> gym.
     """One environment, wrapped as kgrl's policies and rules expect."""
     spec = EnvSpec(spec) if isinstance(spec, str) else spec
     env = _make_single_env(spec, render_mode)
-    return TimeFeature(env) if spec.time_feature else env
+    env = TimeFeature(env) if spec.time_feature else env
+    return GuidePrefix(env, spec.guide) if spec.guide else env
 
 
 def _make_single_env(spec: EnvSpec, render_mode: str | None) -> gym.Env:

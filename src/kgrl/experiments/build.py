@@ -41,6 +41,11 @@ def env_spec(cfg: RunConfig, env_id: str | None = None) -> EnvSpec:
     return cfg.env_spec(env_id)
 
 
+def training_env_spec(cfg: RunConfig) -> EnvSpec:
+    """The env ``cfg`` trains on: :func:`env_spec`'s, with what the method adds (JSRL's guide)."""
+    return method_of(cfg).training_env(cfg, env_spec(cfg))
+
+
 def policy_kwargs_for(cfg: RunConfig, observation_space: gym.Space) -> dict[str, Any]:
     """SB3 policy kwargs from the config: activation names to classes, the right extractor (the method's)."""
     return method_of(cfg).policy_kwargs(cfg, observation_space)

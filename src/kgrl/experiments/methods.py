@@ -15,7 +15,9 @@ it: the configuration validates through this table, so the table sits below it.
 
 from __future__ import annotations
 
+import dataclasses
 import os
+import statistics
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from types import MappingProxyType
@@ -29,6 +31,7 @@ from stable_baselines3.common.torch_layers import CombinedExtractor
 
 from kgrl.algos import (
     A2CBC,
+    JSRLPPO,
     KGRLPPO,
     PPOBC,
     SACBC,
@@ -36,7 +39,8 @@ from kgrl.algos import (
     InnerPolicySAC,
     KnowledgeOnlyAgent,
 )
-from kgrl.envs import is_minigrid, make_env
+from kgrl.envs import EnvSpec, is_minigrid, make_env, make_single_env
+from kgrl.envs.guide import guide_episode_lengths
 from kgrl.errors import ConfigError
 from kgrl.experiments.sac_setup import sac_algo_kwargs
 from kgrl.nn.extractors import MiniGridCNN
@@ -213,6 +217,10 @@ class Method:
         """What loading a checkpoint of ``cfg`` must be given again (what SB3 does not save with the model)."""
         return {}
 
+    def training_env(self, cfg: Any, spec: EnvSpec) -> EnvSpec:
+        """The env ``cfg`` trains on, given the one it is evaluated on (the same, but for JSRL's guide)."""
+        return spec
+
     def uses_inner_sac(self, cfg: Any) -> bool:
         """Whether ``cfg`` trains an inner policy apart too (``--inner-sac``, SAC only)."""
         return self.inner_sac and cfg.algo == "sac" and bool(cfg.inner_sac)
@@ -374,7 +382,36 @@ class Residual(Method):
     algos_why = " (the residual is added to a continuous action)"
 
 
-METHODS: dict[str, Method] = {m.name: m for m in (KGRL(), RL(), BC(), RLBC(), A2T(), KoGuN(), Residual())}
+class JSRL(Method):
+    """Jump-Start RL (Uchendu et al., ICML 2023): the knowledge, as a guide, opens each training episode and
+    the learner, SB3's plain policy, takes over; a curriculum shortens the guide's part (:mod:`kgrl.algos.jsrl`)."""
+
+    name = "jsrl"
+    help = "the knowledge opens each episode as a guide, for fewer steps as the learner improves"
+    algorithms = MappingProxyType({"ppo": JSRLPPO})
+    label_suffix = "-JSRL"
+    algos_why = " (the guide's steps are part of each episode's reset, kept out of the on-policy update)"
+    GUIDE_EPISODES = 5  # the guide's episodes that measure its typical length, the curriculum's start
+
+    def method_kwargs(self, cfg: Any) -> dict[str, Any]:
+        return {"guide_horizon": guide_horizon(cfg)}
+
+    def training_env(self, cfg: Any, spec: EnvSpec) -> EnvSpec:
+        return dataclasses.replace(spec, guide=tuple(cfg.knowledge))
+
+
+def guide_horizon(cfg: Any) -> int:
+    """The curriculum's start: the median length of the guide's episodes, alone, on the run's env."""
+    spec = cfg.env_spec()
+    env = make_single_env(spec)
+    try:
+        lengths = guide_episode_lengths(env, cfg.knowledge, JSRL.GUIDE_EPISODES, seed=DEMO_SEED)
+    finally:
+        env.close()
+    return int(statistics.median(lengths))
+
+
+METHODS: dict[str, Method] = {m.name: m for m in (KGRL(), RL(), BC(), RLBC(), A2T(), KoGuN(), Residual(), JSRL())}
 
 
 def find_method(name: Any) -> Method | None:

@@ -47,6 +47,7 @@ from kgrl.experiments.build import (
     eval_deterministic,
     resume_kwargs,
     set_threads,
+    training_env_spec,
 )
 from kgrl.experiments.checkpoints import (
     Checkpoint,
@@ -132,7 +133,7 @@ def train(
         with run.writing():
             check_free(run, overwrite)
     set_threads(cfg.threads)
-    env = make_env(env_spec(cfg), n_envs=cfg.n_envs, seed=cfg.seed, vec_env=cfg.vec_env)
+    env = make_env(training_env_spec(cfg), n_envs=cfg.n_envs, seed=cfg.seed, vec_env=cfg.vec_env)
     with contextlib.ExitStack() as lock:
         try:
             model = build_model(cfg, env) if init is None else init_model(cfg, RunDir(init), env)
@@ -275,7 +276,7 @@ def _restore(cfg: RunConfig, run: RunDir, ckpt: Checkpoint) -> tuple[BaseAlgorit
     if ckpt.env_state is not None:
         env = load_env_state(ckpt)
     else:
-        env = make_env(env_spec(cfg), n_envs=cfg.n_envs, seed=cfg.seed, vec_env=cfg.vec_env)
+        env = make_env(training_env_spec(cfg), n_envs=cfg.n_envs, seed=cfg.seed, vec_env=cfg.vec_env)
     check_model(ckpt)  # SB3 cloudpickles some of the model: the same checks as env.pkl's, before it loads
     try:
         # force_reset=False keeps the observation the run stopped at (SB3 would reset the env on load).

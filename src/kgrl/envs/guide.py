@@ -1,0 +1,115 @@
+"""A guide's prefix of each episode, for Jump-Start RL (Uchendu et al., ICML 2023).
+
+JSRL lets a guide policy act for the first ``h`` steps of an episode and the learner from then on. For an
+on-policy learner (PPO) the guide's steps must not enter the update as if the learner had taken them, so
+here they are part of the reset: :class:`GuidePrefix` plays the guide for ``h`` steps inside ``reset()``, and
+the learner's episode starts in the state the guide leaves. The learner never sees those steps, their
+observations or their rewards (nor does the ``Monitor`` above this wrapper); the wrapper counts them
+(``guide_steps``), and the algorithm logs the count.
+
+The guide is any kgrl knowledge (a rule, a controller, an exported ``.kgrl`` agent), held by name so that
+the wrapper pickles to a vec env's worker processes and into checkpoints: a discrete guide's action is drawn
+from its suggestion (uniform among a mask's suggested actions, uniform where it suggests nothing), a
+continuous guide's is its mean, clipped to the action space. The draws come from the wrapper's own
+generator, seeded with the episode's reset seed, so a run is reproducible.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+
+from kgrl.knowledge.base import DiscreteOutput, Knowledge, evaluate_knowledge
+from kgrl.knowledge.resolve import as_one
+
+GUIDE_SEED_OFFSET = 77_777  # the guide's draws: apart from the env's own seed
+
+
+def batched(obs: Any) -> Any:
+    """One observation as the batch of one that knowledge reads (a dict observation entry by entry)."""
+    if isinstance(obs, dict):
+        return {k: th.as_tensor(np.asarray(v)[None]) for k, v in obs.items()}
+    return th.as_tensor(np.asarray(obs)[None])
+
+
+def guide_action(guide: Knowledge, obs: Any, action_space: gym.Space, rng: np.random.Generator) -> Any:
+    """The guide's action in one observation (see the module docstring)."""
+    if isinstance(action_space, gym.spaces.Discrete):
+        (out,) = evaluate_knowledge([guide], batched(obs), int(action_space.n))
+        assert isinstance(out, DiscreteOutput)
+        probs, _ = out.as_policy()
+        p = probs[0].double().numpy()
+        return int(rng.choice(len(p), p=p / p.sum()))
+    assert isinstance(action_space, gym.spaces.Box)
+    (out,) = evaluate_knowledge([guide], batched(obs), int(action_space.shape[0]))
+    mean = out.mean[0].detach().cpu().numpy().astype(action_space.dtype)  # type: ignore[union-attr]
+    return np.clip(mean, action_space.low, action_space.high)
+
+
+class GuidePrefix(gym.Wrapper):
+    """Each episode opens with ``horizon`` steps of the guide, played inside ``reset()``.
+
+    :param guide: the guide's knowledge names (several act as one: :func:`~kgrl.knowledge.resolve.as_one`).
+    :param horizon: the guide's steps at the start of each episode (``set_guide_horizon`` changes it).
+    :param random: draw each episode's number of guide steps uniformly from ``0 .. horizon`` (JSRL's random
+        switching) instead of taking ``horizon`` itself (its curriculum).
+
+    Where the episode ends within the prefix, the env is reset and the learner starts there, with no prefix.
+    """
+
+    def __init__(self, env: gym.Env, guide: Sequence[str], horizon: int = 0, random: bool = False):
+        super().__init__(env)
+        self.guide_names = tuple(guide)
+        self.guide = as_one(list(self.guide_names))
+        self.horizon, self.random = int(horizon), bool(random)
+        self.guide_steps = 0  # every step the guide has taken in this env
+        self.last_prefix = 0  # the guide's steps before the learner's current episode
+        self._rng = np.random.default_rng(GUIDE_SEED_OFFSET)
+
+    def set_guide_horizon(self, horizon: int, random: bool = False) -> None:
+        self.horizon, self.random = int(horizon), bool(random)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict]:
+        if seed is not None:
+            self._rng = np.random.default_rng([seed, GUIDE_SEED_OFFSET])
+        obs, info = self.env.reset(seed=seed, options=options)
+        steps = int(self._rng.integers(0, self.horizon + 1)) if self.random else self.horizon
+        self.last_prefix = 0
+        for _ in range(steps):
+            action = guide_action(self.guide, obs, self.action_space, self._rng)
+            obs, _, terminated, truncated, info = self.env.step(action)
+            self.guide_steps += 1
+            self.last_prefix += 1
+            if terminated or truncated:  # the guide finished the episode: the learner starts a fresh one
+                obs, info = self.env.reset()
+                self.last_prefix = 0
+                break
+        return obs, info
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state.pop("guide")  # code is never pickled: the names bind again
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self.guide = as_one(list(self.guide_names))
+
+
+def guide_episode_lengths(env: gym.Env, guide: Sequence[str], episodes: int, seed: int) -> list[int]:
+    """The guide alone, for ``episodes`` episodes of ``env`` from ``seed`` on: each episode's length."""
+    knowledge = as_one(list(guide))
+    rng = np.random.default_rng([seed, GUIDE_SEED_OFFSET])
+    lengths = []
+    for i in range(episodes):
+        obs, _ = env.reset(seed=seed + i)
+        for t in range(1, 100_000):
+            obs, _, terminated, truncated, _ = env.step(guide_action(knowledge, obs, env.action_space, rng))
+            if terminated or truncated:
+                lengths.append(t)
+                break
+    return lengths

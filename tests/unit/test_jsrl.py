@@ -1,0 +1,99 @@
+"""Jump-Start RL (kgrl.envs.guide, kgrl.algos.jsrl): the guide's steps, the curriculum, the learner alone."""
+
+from __future__ import annotations
+
+import pytest
+
+from kgrl.envs import EnvSpec, make_env, make_single_env
+from kgrl.envs.guide import GuidePrefix
+from kgrl.errors import ConfigError
+from kgrl.experiments.build import build_model, env_spec, training_env_spec
+from kgrl.experiments.config import resolve_config
+
+RULES = ("get_key", "open_door", "go_to_goal")
+DK5 = "MiniGrid-DoorKey-5x5-v0"
+
+
+@pytest.mark.parametrize("horizon", [0, 1, 4])
+def test_the_guide_takes_exactly_h_steps_inside_reset(horizon):
+    env = make_single_env(EnvSpec(DK5, guide=RULES))
+    assert isinstance(env, GuidePrefix)
+    env.set_guide_horizon(horizon)
+    env.reset(seed=3)
+    assert env.unwrapped.step_count == horizon == env.last_prefix == env.guide_steps  # MiniGrid counts its steps
+    env.reset()
+    assert env.unwrapped.step_count == horizon and env.guide_steps == 2 * horizon
+
+
+def test_the_prefix_is_the_guides_and_reproducible():
+    def opening(seed: int, random: bool) -> list:
+        env = make_single_env(EnvSpec(DK5, guide=RULES))
+        env.set_guide_horizon(6, random=random)
+        env.reset(seed=seed)
+        return [(env.last_prefix, tuple(env.unwrapped.agent_pos)) for _ in range(5) if env.reset()]
+
+    assert opening(1, False) == opening(1, False)
+    assert {n for n, _ in opening(1, False)} == {6}
+    drawn = opening(1, True)
+    assert drawn == opening(1, True) and all(0 <= n <= 6 for n, _ in drawn) and len({n for n, _ in drawn}) > 1
+
+
+def test_a_guide_that_ends_the_episode_leaves_the_learner_a_fresh_one():
+    env = make_single_env(EnvSpec(DK5, max_episode_steps=3, guide=RULES))
+    env.set_guide_horizon(10)
+    env.reset(seed=0)
+    assert env.last_prefix == 0 and env.guide_steps == 3 and env.unwrapped.step_count == 0
+
+
+def jsrl_model(switching: str = "curriculum"):
+    cfg = resolve_config(DK5, overrides={"method": "jsrl", "n_envs": 2})
+    cfg.algo_kwargs.update(n_steps=32, batch_size=32, switching=switching)
+    return cfg, build_model(cfg, make_env(training_env_spec(cfg), n_envs=2, seed=0))
+
+
+def test_the_curriculum_moves_on_as_the_papers_algorithm_1():
+    cfg, model = jsrl_model()
+    h = model.guide_horizon
+    assert h > 0 and model.horizon == h  # the guide's median episode length, measured on the run's env
+    model.jsrl_stage_returns = [0.5] * (model.window - 1)
+    assert not model.advance()  # too few episodes
+    model.jsrl_stage_returns.append(0.5)
+    assert model.advance() and model.jsrl_stage == 1 and model.jsrl_best == 0.5
+    assert model.horizon == round(h * 0.9)
+    model.jsrl_stage_returns = [0.47] * model.window  # below 0.5 less 5%
+    assert not model.advance()
+    model.jsrl_stage_returns += [0.48] * model.window  # the last window's mean: 0.48 >= 0.475
+    assert model.advance() and model.jsrl_stage == 2 and model.jsrl_best == 0.5
+    model.jsrl_stage = model.stages
+    assert model.horizon == 0 and not model.advance()  # the learner alone, for good
+    # The guide opens the training env's episodes only: the evaluation's env is the learner's alone.
+    assert training_env_spec(cfg).guide == tuple(cfg.knowledge) == RULES and env_spec(cfg).guide == ()
+
+
+def test_random_switching_draws_each_episodes_horizon_and_never_advances():
+    _, model = jsrl_model("random")
+    model.jsrl_stage_returns = [1.0] * 100
+    assert not model.advance() and model.horizon == model.guide_horizon
+
+
+def test_jsrl_trains_logs_its_horizon_saves_and_loads(tmp_path):
+    import pandas as pd
+
+    import kgrl
+    from kgrl.experiments.runner import train
+
+    cfg = resolve_config(DK5, overrides={"method": "jsrl", "n_envs": 4, "timesteps": 512, "eval_episodes": 2})
+    cfg.algo_kwargs.update(n_steps=64, batch_size=64)
+    run, _ = train(cfg, tmp_path / "run", progress_bar=False)
+    log = pd.read_csv(run / "progress.csv")
+    assert (log["jsrl/horizon"] > 0).all() and log["jsrl/guide_steps"].is_monotonic_increasing
+    assert log["jsrl/guide_steps"].iloc[0] > 0  # the first episodes open with the guide too
+    loaded = kgrl.load(run / "model.zip")
+    assert type(loaded).__name__ == "JSRLPPO" and loaded.guide_horizon > 0
+
+
+def test_jsrl_is_refused_without_knowledge_and_on_sac_in_one_line():
+    with pytest.raises(ConfigError, match="method jsrl needs knowledge"):
+        resolve_config(DK5, overrides={"method": "jsrl", "knowledge": []})
+    with pytest.raises(ConfigError, match=r"--method jsrl is built on PPO .*; use --algo ppo"):
+        resolve_config("Pendulum-v1", "sac", overrides={"method": "jsrl"}, flags=["method"])
