@@ -1,6 +1,6 @@
 # How each method copes as the knowledge gets worse (kgrl.knowledge.quality: the rules made noisy, random
-# or adversarial), on DoorKey-5x5 (DoorKey-8x8 at 3 seeds
-# does not fit a 2-core machine's day). PPO takes no knowledge: one cell. About 19M frames: most of a day.
+# or adversarial), on DoorKey-5x5: DoorKey-8x8 at 3 seeds does not fit a 2-core machine's day.
+# PPO takes no knowledge: one cell. About 24M frames: a day on 2 cores.
 # Resumable; the report puts every cell's curve and final return side by side:
 #   kgrl reproduce benchmarks/experiments/knowledge_quality_doorkey.yml --out runs/reproduce
 #   kgrl report runs/reproduce --experiment knowledge_quality_doorkey
@@ -20,6 +20,8 @@ cells:
      method: kogun, knowledge: ["get_key", "open_door", "go_to_goal"], timesteps: 300000}
   - {id: dk5-a2t-perfect, label: PPO-A2T (perfect), group: DoorKey-5x5, env: MiniGrid-DoorKey-5x5-v0,
      method: a2t, knowledge: ["get_key", "open_door", "go_to_goal"], timesteps: 300000}
+  - {id: dk5-jsrl-perfect, label: PPO-JSRL (perfect), group: DoorKey-5x5, env: MiniGrid-DoorKey-5x5-v0,
+     method: jsrl, knowledge: ["get_key", "open_door", "go_to_goal"], timesteps: 300000}
   - {id: dk5-kgrl-noisy25, label: PPO-KGRL (noisy25), group: DoorKey-5x5, env: MiniGrid-DoorKey-5x5-v0,
      method: kgrl, knowledge: ["noisy(get_key,0.25)", "noisy(open_door,0.25)", "noisy(go_to_goal,0.25)"], timesteps: 300000}
   - {id: dk5-ppo-bc-noisy25, label: PPO-BC (noisy25), group: DoorKey-5x5, env: MiniGrid-DoorKey-5x5-v0,
@@ -28,6 +30,8 @@ cells:
      method: kogun, knowledge: ["noisy(get_key,0.25)", "noisy(open_door,0.25)", "noisy(go_to_goal,0.25)"], timesteps: 300000}
   - {id: dk5-a2t-noisy25, label: PPO-A2T (noisy25), group: DoorKey-5x5, env: MiniGrid-DoorKey-5x5-v0,
      method: a2t, knowledge: ["noisy(get_key,0.25)", "noisy(open_door,0.25)", "noisy(go_to_goal,0.25)"], timesteps: 300000}
+  - {id: dk5-jsrl-noisy25, label: PPO-JSRL (noisy25), group: DoorKey-5x5, env: MiniGrid-DoorKey-5x5-v0,
+     method: jsrl, knowledge: ["noisy(get_key,0.25)", "noisy(open_door,0.25)", "noisy(go_to_goal,0.25)"], timesteps: 300000}
   - {id: dk5-kgrl-noisy50, label: PPO-KGRL (noisy50), group: DoorKey-5x5, env: MiniGrid-DoorKey-5x5-v0,
      method: kgrl, knowledge: ["noisy(get_key,0.5)", "noisy(open_door,0.5)", "noisy(go_to_goal,0.5)"], timesteps: 300000}
   - {id: dk5-ppo-bc-noisy50, label: PPO-BC (noisy50), group: DoorKey-5x5, env: MiniGrid-DoorKey-5x5-v0,
@@ -36,6 +40,8 @@ cells:
      method: kogun, knowledge: ["noisy(get_key,0.5)", "noisy(open_door,0.5)", "noisy(go_to_goal,0.5)"], timesteps: 300000}
   - {id: dk5-a2t-noisy50, label: PPO-A2T (noisy50), group: DoorKey-5x5, env: MiniGrid-DoorKey-5x5-v0,
      method: a2t, knowledge: ["noisy(get_key,0.5)", "noisy(open_door,0.5)", "noisy(go_to_goal,0.5)"], timesteps: 300000}
+  - {id: dk5-jsrl-noisy50, label: PPO-JSRL (noisy50), group: DoorKey-5x5, env: MiniGrid-DoorKey-5x5-v0,
+     method: jsrl, knowledge: ["noisy(get_key,0.5)", "noisy(open_door,0.5)", "noisy(go_to_goal,0.5)"], timesteps: 300000}
   - {id: dk5-kgrl-random, label: PPO-KGRL (random), group: DoorKey-5x5, env: MiniGrid-DoorKey-5x5-v0,
      method: kgrl, knowledge: ["noisy(get_key,1)", "noisy(open_door,1)", "noisy(go_to_goal,1)"], timesteps: 300000}
   - {id: dk5-ppo-bc-random, label: PPO-BC (random), group: DoorKey-5x5, env: MiniGrid-DoorKey-5x5-v0,
@@ -44,6 +50,8 @@ cells:
      method: kogun, knowledge: ["noisy(get_key,1)", "noisy(open_door,1)", "noisy(go_to_goal,1)"], timesteps: 300000}
   - {id: dk5-a2t-random, label: PPO-A2T (random), group: DoorKey-5x5, env: MiniGrid-DoorKey-5x5-v0,
      method: a2t, knowledge: ["noisy(get_key,1)", "noisy(open_door,1)", "noisy(go_to_goal,1)"], timesteps: 300000}
+  - {id: dk5-jsrl-random, label: PPO-JSRL (random), group: DoorKey-5x5, env: MiniGrid-DoorKey-5x5-v0,
+     method: jsrl, knowledge: ["noisy(get_key,1)", "noisy(open_door,1)", "noisy(go_to_goal,1)"], timesteps: 300000}
   - {id: dk5-kgrl-adversarial, label: PPO-KGRL (adversarial), group: DoorKey-5x5, env: MiniGrid-DoorKey-5x5-v0,
      method: kgrl, knowledge: ["adversarial(get_key)", "adversarial(open_door)", "adversarial(go_to_goal)"], timesteps: 300000}
   - {id: dk5-ppo-bc-adversarial, label: PPO-BC (adversarial), group: DoorKey-5x5, env: MiniGrid-DoorKey-5x5-v0,
@@ -52,3 +60,5 @@ cells:
      method: kogun, knowledge: ["adversarial(get_key)", "adversarial(open_door)", "adversarial(go_to_goal)"], timesteps: 300000}
   - {id: dk5-a2t-adversarial, label: PPO-A2T (adversarial), group: DoorKey-5x5, env: MiniGrid-DoorKey-5x5-v0,
      method: a2t, knowledge: ["adversarial(get_key)", "adversarial(open_door)", "adversarial(go_to_goal)"], timesteps: 300000}
+  - {id: dk5-jsrl-adversarial, label: PPO-JSRL (adversarial), group: DoorKey-5x5, env: MiniGrid-DoorKey-5x5-v0,
+     method: jsrl, knowledge: ["adversarial(get_key)", "adversarial(open_door)", "adversarial(go_to_goal)"], timesteps: 300000}
