@@ -26,6 +26,12 @@ def test_a_records_task_line_round_trips_and_an_old_or_partial_one_reads_with_de
     assert record.status is Status.INTERRUPTED and record.overrides == {} and record.deps == {}
     assert TaskRecord.from_dict(record.to_dict()) == record
     assert record.to_dict()["status"] == "interrupted"  # written as its plain value
+    import dataclasses
+
+    from kgrl.reproduce.spec import Task
+    from kgrl.reproduce.sweep import _missing_task_fields
+
+    assert set(_missing_task_fields()) == {f.name for f in dataclasses.fields(Task)}  # every field has its empty value
     unknown = TaskRecord.from_dict({"cell_id": "c", "seed": 0, "run_dir": "r", "status": "exploded"})
     assert unknown.status is Status.NOT_RUN
 

@@ -26,7 +26,7 @@ from kgrl.atomic import read_object
 from kgrl.errors import ConfigError
 from kgrl.experiments.methods import find_method
 from kgrl.experiments.run_dir import FINAL_EVAL, RunDir
-from kgrl.reproduce.sweep import SWEEPS, UNFINISHED, TaskRecord, sweep_eval_stem
+from kgrl.reproduce.sweep import SWEEPS, UNFINISHED, Status, TaskRecord, sweep_eval_stem
 
 BOOTSTRAP_RESAMPLES = 2000
 
@@ -99,9 +99,9 @@ class Sweep:
         """Whether a task's run is finished: as its record says, or, where the record says it stopped or had
         not run, as its run directory says (a task still training when its record was last written, or when
         its sweep was killed, is 'not run' there)."""
-        if task.status in ("done", "skipped"):
+        if task.status in (Status.DONE, Status.SKIPPED):
             return True
-        return task.status in ("interrupted", "not run") and RunDir(self.run_dir(task)).is_finished()
+        return task.status in (Status.INTERRUPTED, Status.NOT_RUN) and RunDir(self.run_dir(task)).is_finished()
 
     def seeds_of(self, cell_id: str) -> list[TaskRecord]:
         return [t for t in self.tasks if t.cell_id == cell_id]

@@ -412,26 +412,23 @@ class RayBackend:
 # ---------------------------------------------------------------------------------------------- sweep
 
 
-@dataclasses.dataclass(frozen=True)
-class TaskRecord:
+def _missing_task_fields() -> dict[str, Any]:
+    """What a record's line takes for a :class:`Task` field it lacks (see :meth:`TaskRecord.from_dict`)."""
+    return {
+        **{name: "" for name in ("experiment", "cell_id", "label", "group", "run_dir", "env", "algo")},
+        "seed": 0,
+        "export": None,
+        **{name: {} for name in ("overrides", "deps", "dep_exports")},
+        **{name: [] for name in ("snapshots", "evals")},
+    }
+
+
+@dataclasses.dataclass
+class TaskRecord(Task):
     """One task's line in a sweep's record (``OUT/sweeps/*.json``): the task, its run directory relative to
     ``OUT``, and how it ended. :meth:`from_dict` reads a line leniently: one written by an earlier kgrl, or
-    by hand, may lack fields, which then take these defaults."""
+    by hand, may lack fields, which then take empty values."""
 
-    cell_id: str
-    seed: int
-    run_dir: str
-    experiment: str = ""
-    label: str = ""
-    group: str = ""
-    env: str = ""
-    algo: str = ""
-    overrides: dict[str, Any] = dataclasses.field(default_factory=dict)
-    snapshots: list[int] = dataclasses.field(default_factory=list)
-    export: str | None = None
-    evals: list[dict[str, Any]] = dataclasses.field(default_factory=list)
-    deps: dict[str, str] = dataclasses.field(default_factory=dict)
-    dep_exports: dict[str, str] = dataclasses.field(default_factory=dict)
     status: Status = Status.NOT_RUN
     error: str = ""
 
@@ -443,21 +440,16 @@ class TaskRecord:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TaskRecord:
-        """A line as :meth:`to_dict` writes it; unknown keys are left out, an unknown status is 'not run'."""
-        known = {f.name for f in dataclasses.fields(cls)}
-        values = {k: v for k, v in data.items() if k in known}
+        """A line as :meth:`to_dict` writes it; unknown keys are left out, an unknown status is 'not run', and
+        a mapping or list field of another type is empty."""
+        values = _missing_task_fields()
+        for name, value in data.items():
+            if name in values and (not isinstance(values[name], (dict, list)) or isinstance(value, type(values[name]))):
+                values[name] = value
         statuses = {s.value: s for s in Status}
-        values["status"] = statuses.get(str(values.get("status", "")), Status.NOT_RUN)
-        for name, kind in (
-            ("overrides", dict),
-            ("deps", dict),
-            ("dep_exports", dict),
-            ("snapshots", list),
-            ("evals", list),
-        ):
-            if not isinstance(values.get(name, kind()), kind):
-                values[name] = kind()
-        return cls(**{"cell_id": "", "seed": 0, "run_dir": "", **values})
+        values["status"] = statuses.get(str(data.get("status", "")), Status.NOT_RUN)
+        values["error"] = data.get("error", "")
+        return cls(**values)
 
     def to_dict(self) -> dict[str, Any]:
         return {**dataclasses.asdict(self), "status": self.status.value}
