@@ -21,6 +21,7 @@ import pandas as pd
 import yaml
 
 from kgrl.experiments.checkpoints import list_checkpoints
+from kgrl.reproduce.sweep import PRELOAD
 
 
 def learn_until(
@@ -168,10 +169,6 @@ def trial(root: Path, reference: Path, timesteps: int, rng: np.random.Generator)
     }
 
 
-# The modules a forked command finds imported: those kgrl's sweep workers preload (the training stack).
-FORK_PRELOAD = ("kgrl.experiments.runner", "torch._dynamo")
-
-
 def _run_forked(module: str, args: tuple[str, ...], cwd: str, env: dict[str, str], out: str, err: str) -> None:
     """In the forked process: what ``python -m MODULE ARGS`` in ``cwd`` with ``env`` does, output to files."""
     import multiprocessing
@@ -215,7 +212,7 @@ def run_module(
             [sys.executable, "-m", module, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout
         )
     context = multiprocessing.get_context("forkserver")
-    context.set_forkserver_preload(list(FORK_PRELOAD))
+    context.set_forkserver_preload(list(PRELOAD))  # the training stack, as kgrl's sweep workers have it
     with tempfile.TemporaryDirectory() as tmp:
         out, err = Path(tmp, "stdout"), Path(tmp, "stderr")
         proc = context.Process(target=_run_forked, args=(module, args, str(cwd), env, str(out), str(err)))

@@ -93,17 +93,11 @@ environment:
 def _knowledge_list(text: str) -> list[str]:
     """``a,b,c``, split at the commas outside brackets (``noisy(get_key,0.5),open_door`` is two); an empty
     string or ``none`` is the empty set."""
+    from kgrl.knowledge.resolve import split_outside_brackets
+
     if text.strip().lower() in ("", "none"):
         return []
-    parts, depth, start = [], 0, 0
-    for i, c in enumerate(text):
-        depth += c == "("
-        depth -= c == ")"
-        if c == "," and depth == 0:
-            parts.append(text[start:i])
-            start = i + 1
-    parts.append(text[start:])
-    return [t.strip() for t in parts if t.strip()]
+    return [t.strip() for t in split_outside_brackets(text) if t.strip()]
 
 
 # The RunConfig fields that `kgrl train` takes as flags; their help comes from the fields themselves.

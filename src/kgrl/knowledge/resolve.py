@@ -159,22 +159,28 @@ def register_spec_form(name: str, make: Callable[[str, list[str]], Knowledge]) -
     _SPEC_FORMS[name] = make
 
 
+def split_outside_brackets(text: str, separator: str = ",") -> list[str]:
+    """``text`` split at each ``separator`` outside brackets: ``noisy(get_key,0.5),open_door`` is two parts."""
+    parts, depth, start = [], 0, 0
+    for i, c in enumerate(text):
+        depth += (c == "(") - (c == ")")
+        if c == separator and depth == 0:
+            parts.append(text[start:i])
+            start = i + 1
+    return [*parts, text[start:]]
+
+
 def _split_form(spec: str) -> tuple[str, list[str]] | None:
     """``(NAME, args)`` of a spec ``NAME(a,b,...)``, split at the commas outside brackets; None if it is none."""
     head, bracket, _ = spec.partition("(")
     if not bracket or not spec.endswith(")") or not head.isidentifier():
         return None
-    depth, parts, start = 0, [], len(head) + 1
-    for i in range(len(head), len(spec)):
-        depth += spec[i] == "("
-        depth -= spec[i] == ")"
-        if depth == 0 and i != len(spec) - 1:
+    inner, depth = spec[len(head) + 1 : -1], 0
+    for c in inner:
+        depth += (c == "(") - (c == ")")
+        if depth < 0:
             return None  # NAME(a)+b or NAME(a)(b): the brackets close before the end
-        if depth == 1 and spec[i] == ",":
-            parts.append(spec[start:i].strip())
-            start = i + 1
-    parts.append(spec[start:-1].strip())
-    return head, parts
+    return head, [part.strip() for part in split_outside_brackets(inner)]
 
 
 def bind(name: str, *, regulation: bool = False) -> Knowledge:
