@@ -72,7 +72,12 @@ def _named(form: str, inner: Knowledge, args: Sequence[str], extra: dict[str, An
 
 
 def _wrapped(
-    inner: Knowledge, name: str, fn: Callable[[Obs], RawOutput], recipe: tuple[str, ...], **over: Any
+    inner: Knowledge,
+    name: str,
+    fn: Callable[[Obs], RawOutput],
+    recipe: tuple[str, ...],
+    description: str,
+    abstain: bool | None = None,
 ) -> Knowledge:
     """The knowledge ``name`` computing ``fn``, of ``inner``'s kind and spaces.
 
@@ -85,11 +90,11 @@ def _wrapped(
         inner.kind,
         n_actions=inner.n_actions,
         action_dim=inner.action_dim,
-        description=over.pop("description"),
+        description=description,
         recipe=(recipe[0], (inner.name, *recipe[1:])),
         observation_space=inner.observation_space,
         carried_keys=inner.carried_keys,
-        abstain=over.pop("abstain", inner.abstain),
+        abstain=inner.abstain if abstain is None else abstain,
     )
 
 
@@ -175,7 +180,7 @@ def adversarial(k: str | Knowledge, name: str | None = None) -> Knowledge:
         def complement(obs: Obs) -> th.Tensor:
             out = evaluate_discrete([inner], obs)[0]
             n = out.values.shape[1]
-            flipped = (1.0 - out.values) / max(n - 1, 1) if n > 1 else out.values
+            flipped = (1.0 - out.values) / (n - 1) if n > 1 else out.values
             return th.where(out.speaking()[:, None], flipped, out.values)
 
         return _wrapped(inner, name, complement, ("adversarial",), description=description)
