@@ -84,9 +84,8 @@ class ResidualSACPolicy(SACPolicy):
     ):
         if kwargs.get("use_sde"):
             raise ValueError("ResidualSACPolicy does not support gSDE (use_sde=True)")
-        self.knowledge: list[Knowledge] = []
-        self._controller = self._as_controller(knowledge, action_space)  # make_actor reads it, through _build
         self.knowledge = resolve(knowledge)
+        self._controller = self._as_controller(self.knowledge, action_space)  # make_actor reads it, in _build
         if features_extractor_class is None:
             dict_obs = isinstance(observation_space, gym.spaces.Dict)
             features_extractor_class = CombinedExtractor if dict_obs else FlattenExtractor
@@ -104,8 +103,7 @@ class ResidualSACPolicy(SACPolicy):
         return [k.name for k in self.knowledge]
 
     @staticmethod
-    def _as_controller(knowledge: Sequence[str | Knowledge], action_space: gym.spaces.Box) -> Knowledge | None:
-        ks = resolve(knowledge)
+    def _as_controller(ks: list[Knowledge], action_space: gym.spaces.Box) -> Knowledge | None:
         if not ks:
             return None
         controller = as_one(ks)
@@ -114,9 +112,9 @@ class ResidualSACPolicy(SACPolicy):
 
     def set_knowledge(self, knowledge: Sequence[str | Knowledge]) -> tuple[list[str], list[str]]:
         """Correct another controller's action (none: the residual acts alone); returns ``(added, removed)``."""
-        before = self.knowledge_names
-        self.actor.controller = self._as_controller(knowledge, self.action_space)
-        self.knowledge = resolve(knowledge)
+        before, ks = self.knowledge_names, resolve(knowledge)
+        self.actor.controller = self._as_controller(ks, self.action_space)
+        self.knowledge = ks
         after = self.knowledge_names
         return [n for n in after if n not in before], [n for n in before if n not in after]
 
