@@ -21,7 +21,7 @@ import pandas as pd
 import yaml
 
 from kgrl.experiments.checkpoints import list_checkpoints
-from kgrl.reproduce.sweep import PRELOAD
+from kgrl.reproduce.sweep import worker_context
 
 
 def learn_until(
@@ -203,16 +203,14 @@ def run_module(
     once (Linux; elsewhere a fresh interpreter). The process is a new one all the same: its own working
     directory, environment, ``sys.argv`` and exit code; the module itself (a benchmark) is imported anew in it.
     It saves each command the seconds of those imports, as kgrl's sweep workers do."""
-    import multiprocessing
     import tempfile
 
     env = dict(os.environ if env is None else env)
-    if sys.platform != "linux":
+    context = worker_context()  # kgrl's sweep workers' way to start, preloaded with the training stack
+    if context.get_start_method() != "forkserver":
         return subprocess.run(
             [sys.executable, "-m", module, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout
         )
-    context = multiprocessing.get_context("forkserver")
-    context.set_forkserver_preload(list(PRELOAD))  # the training stack, as kgrl's sweep workers have it
     with tempfile.TemporaryDirectory() as tmp:
         out, err = Path(tmp, "stdout"), Path(tmp, "stderr")
         proc = context.Process(target=_run_forked, args=(module, args, str(cwd), env, str(out), str(err)))

@@ -286,12 +286,12 @@ def estimate(tasks: list[Task], workers: int) -> Estimate:
 # ------------------------------------------------------------------------------------------- backends
 
 
-# What a worker imports before it is forked (see _worker_context): the training stack, and torch._dynamo,
+# What a worker imports before it is forked (see worker_context): the training stack, and torch._dynamo,
 # which torch.optim imports when the first optimizer is built.
 PRELOAD = ("kgrl.experiments.runner", "torch._dynamo")
 
 
-def _worker_context() -> multiprocessing.context.BaseContext:
+def worker_context() -> multiprocessing.context.BaseContext:
     """The way workers start: from a fork server on Linux, else spawned.
 
     A spawned worker imports torch, SB3 and kgrl anew, seconds before its first frame. A fork server imports
@@ -332,7 +332,7 @@ class PoolBackend:
     def _new(self) -> cf.ProcessPoolExecutor:
         return cf.ProcessPoolExecutor(
             max_workers=self.workers,
-            mp_context=_worker_context(),
+            mp_context=worker_context(),
             max_tasks_per_child=None if max_frames() is not None else 1,
             initializer=_start_worker,
             initargs=(dict(os.environ),),
