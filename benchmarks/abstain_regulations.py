@@ -204,9 +204,9 @@ def run_cell(part: str, env_id: str, label: str, seed: int, frames: int, eval_ep
     success = part == "pickandplace"
     start = time.time()
     if spec.get("maskable"):
-        model, env = _maskable(cfg, cfg.n_envs, seed)
+        model, env = _maskable(cfg, cfg.envs.n_envs, seed)
     else:
-        env = make_env(env_spec(cfg), n_envs=cfg.n_envs, seed=seed)
+        env = make_env(env_spec(cfg), n_envs=cfg.envs.n_envs, seed=seed)
         model = build_model(cfg, env)
     attention = AttentionLogger(every=1000) if cfg.method == "kgrl" else None
     tracker = Tracker(attention, lava=part == "lava", success=success)

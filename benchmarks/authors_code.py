@@ -92,7 +92,7 @@ def protocol_defaults() -> dict[str, Any]:
         "eval_points": exp.eval_points,
         "eval_curve_episodes": exp.eval_curve_episodes,
         "threshold": exp.threshold,
-        "eval_episodes": cfg.eval_episodes,
+        "eval_episodes": cfg.evaluation.eval_episodes,
         "deterministic": eval_deterministic(cfg),
     }
 
@@ -352,7 +352,10 @@ def kgrl_runs(paths: list[str], threshold: float) -> list[dict[str, Any]]:
                 "frames_to_threshold": frames_to(curve, threshold),
                 "final": float(final["mean_return"]),
                 "protocol": _protocol(
-                    cfg.eval_every, cfg.eval_curve_episodes, cfg.eval_episodes, eval_deterministic(cfg)
+                    cfg.evaluation.eval_every,
+                    cfg.evaluation.eval_curve_episodes,
+                    cfg.evaluation.eval_episodes,
+                    eval_deterministic(cfg),
                 ),
                 "source": str(path),
                 "date": _mtime(run.train_info),

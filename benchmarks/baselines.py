@@ -121,7 +121,7 @@ def read_cells(out: Path) -> list[dict[str, Any]]:
             label = next(
                 lab
                 for lab, o in METHODS.items()
-                if o["method"] == cfg.method and o.get("inner_sac", cfg.inner_sac) == cfg.inner_sac
+                if o["method"] == cfg.method and o.get("inner_sac", cfg.extras.inner_sac) == cfg.extras.inner_sac
             )
             fetch = _family(cfg.env) == "fetch"
             ev = json.loads((run_dir / "eval.json").read_text())

@@ -87,7 +87,7 @@ def build(
 
     overrides = {"method": method, "seed": seed, "n_envs": n_envs, "device": "cpu", "knowledge": knowledge, **overrides}
     cfg = resolve_config(env_id, algo, overrides=overrides)  # None: the preset's
-    env = make_env(env_spec(cfg), n_envs=cfg.n_envs, seed=cfg.seed, vec_env=cfg.vec_env)
+    env = make_env(env_spec(cfg), n_envs=cfg.envs.n_envs, seed=cfg.seed, vec_env=cfg.envs.vec_env)
     return build_model(cfg, env)
 
 

@@ -97,7 +97,7 @@ def run_one(
     if method == "kgrl-paper":
         overrides["inner_sac"] = False
     cfg = resolve_config(env=ENV_ID, algo="sac", config_file=config, overrides=overrides)
-    env = make_env(env_spec(cfg), n_envs=cfg.n_envs, seed=seed)
+    env = make_env(env_spec(cfg), n_envs=cfg.envs.n_envs, seed=seed)
     model = build_model(cfg, env)  # InnerPolicySAC with inner_sac, as `kgrl train` builds it
     callbacks: list[BaseCallback] = []
     curve = None
@@ -124,7 +124,7 @@ def run_one(
         "steps": steps,
         "knowledge": list(cfg.knowledge),
         "inner_sac": uses_inner_sac(cfg),
-        "policy_kwargs": {k: str(v) for k, v in cfg.policy_kwargs.items()},
+        "policy_kwargs": {k: str(v) for k, v in cfg.head.policy_kwargs.items()},
         "success_rate": result.success_rate,
         "mean_return": result.mean_return,
         "train_seconds": seconds,

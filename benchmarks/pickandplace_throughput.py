@@ -76,13 +76,13 @@ def run(args: argparse.Namespace) -> int:
     overrides = {"eval_episodes": args.eval_episodes, "inner_sac": args.inner_sac}
     cfg = resolve_config(env=ENV_ID, algo="sac", overrides=overrides)
     if args.learning_starts is not None:
-        cfg.algo_kwargs["learning_starts"] = args.learning_starts
-    cfg.algo_kwargs["buffer_size"] = args.buffer_size
-    starts = int(cfg.algo_kwargs.get("learning_starts", 100))
+        cfg.algorithm.algo_kwargs["learning_starts"] = args.learning_starts
+    cfg.algorithm.algo_kwargs["buffer_size"] = args.buffer_size
+    starts = int(cfg.algorithm.algo_kwargs.get("learning_starts", 100))
     cfg.timesteps = starts + args.train_steps
     # The runner's checkpoints: the one at the start (as every run writes), then by time (the preset's
     # 10 minutes), each with the filled part of the replay buffer.
-    cfg.checkpoint_freq = 0
+    cfg.checkpoints.checkpoint_freq = 0
     clock = StepClock(starts)
 
     wall = time.perf_counter()
@@ -93,12 +93,12 @@ def run(args: argparse.Namespace) -> int:
     train_sps = steps / (clock.end[1] - clock.start[1])
     record = {
         "env": ENV_ID,
-        "net_arch": cfg.policy_kwargs.get("net_arch"),
-        "key_query_arch": cfg.policy_kwargs.get("key_query_arch"),
-        "batch_size": cfg.algo_kwargs.get("batch_size"),
+        "net_arch": cfg.head.policy_kwargs.get("net_arch"),
+        "key_query_arch": cfg.head.policy_kwargs.get("key_query_arch"),
+        "batch_size": cfg.algorithm.algo_kwargs.get("batch_size"),
         "buffer_size": args.buffer_size,
         "knowledge": cfg.knowledge,
-        "inner_sac": cfg.inner_sac,
+        "inner_sac": cfg.extras.inner_sac,
         "learning_starts": starts,
         "train_steps_timed": steps,
         "train_steps_per_second": train_sps,
@@ -110,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
     }
     out = write_json(args.out, {**record, "run": provenance()})
     print(
-        f"{ENV_ID} SAC-KGRL{' + inner_sac' if cfg.inner_sac else ''} {record['net_arch']} "
+        f"{ENV_ID} SAC-KGRL{' + inner_sac' if cfg.extras.inner_sac else ''} {record['net_arch']} "
         f"batch {record['batch_size']}: "
         f"{train_sps:.2f} training steps/s over {steps} steps -> "
         f"{record['projected_hours_1M_steps']:.1f} h for 1M steps (run dir {run_dir}, written {out})"

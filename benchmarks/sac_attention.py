@@ -154,7 +154,7 @@ class Probe(BaseCallback):
 
 def run_one(variant: str, seed: int, steps: int, every: int, episodes: int, env: str = ENV_ID) -> dict[str, Any]:
     cfg = config_for(variant, seed, steps, env)
-    set_threads(cfg.threads)  # one torch thread, as `kgrl train` runs (two spin against each other on 2 cores)
+    set_threads(cfg.compute.threads)  # one torch thread, as `kgrl train` runs (two spin against each other on 2 cores)
     train_env = make_env(env_spec(cfg), n_envs=1, seed=seed)
     model = build_model(cfg, train_env)
     eval_seed = seed + EVAL_SEED_OFFSET

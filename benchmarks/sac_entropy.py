@@ -228,7 +228,7 @@ def cell_path(out: Path, task: str, variant: str, seed: int) -> Path:
 
 def run_cell(task: str, variant: str, seed: int, steps: int, every: int, episodes: int) -> dict[str, Any]:
     cfg = config_for(task, variant, seed, steps)
-    set_threads(cfg.threads)  # one torch thread, as `kgrl train` runs
+    set_threads(cfg.compute.threads)  # one torch thread, as `kgrl train` runs
     train_env = make_env(env_spec(cfg), n_envs=1, seed=seed)
     model = build_model(cfg, train_env)
     if variant == "inner_unweighted":
@@ -258,10 +258,10 @@ def run_cell(task: str, variant: str, seed: int, steps: int, every: int, episode
         "date": time.strftime("%Y-%m-%d"),
         "knowledge_alone_return": knowledge_alone,
         "config": {
-            "entropy_of": cfg.entropy_of,
-            "attention_entropy": cfg.attention_entropy,
-            "inner_sac": cfg.inner_sac,
-            "shared_temperature": cfg.shared_temperature,
+            "entropy_of": cfg.head.entropy_of,
+            "attention_entropy": cfg.head.attention_entropy,
+            "inner_sac": cfg.extras.inner_sac,
+            "shared_temperature": cfg.extras.shared_temperature,
         },
         "curve": probe.points,
     }
@@ -277,7 +277,7 @@ def is_preset(task: str, variant: str) -> bool:
     t = TASKS[task]
     ours = config_for(task, variant, seed=0, steps=t["steps"])
     preset = resolve_config(env=t["env"], algo="sac", overrides={"knowledge": list(t["knowledge"])})
-    return all(getattr(ours, k) == getattr(preset, k) for k in SETTINGS)
+    return all(ours.get(k) == preset.get(k) for k in SETTINGS)
 
 
 def handover_opened(cell: dict[str, Any]) -> str:

@@ -4,7 +4,7 @@ from kgrl.experiments.config import resolve_config
 
 rule = "cartpole_rule:push_towards_pole"
 cfg = resolve_config("CartPole-v1", overrides={"knowledge": [rule]})
-env = make_env(cfg.env, n_envs=cfg.n_envs, seed=0)
+env = make_env(cfg.env, n_envs=cfg.envs.n_envs, seed=0)
 model = build_model(cfg, env)
 model.learn(2_048)  # one rollout, to try it; the plot below is of cfg.timesteps (200k)
 weights = model.policy.knowledge_weights(env.reset())

@@ -4,7 +4,7 @@ from kgrl.experiments.build import build_model
 from kgrl.experiments.config import resolve_config
 
 cfg = resolve_config("MiniGrid-DoorKey-5x5-v0")  # the preset: network, PPO, three rules
-env = make_env(cfg.env, n_envs=cfg.n_envs, seed=0)
+env = make_env(cfg.env, n_envs=cfg.envs.n_envs, seed=0)
 model = build_model(cfg, env)  # kgrl.algos.KGRLPPO with kgrl.KGRLActorCriticPolicy
 model.learn(2_048)  # one rollout, to try it; cfg.timesteps (300k) trains the agent
 model.save("doorkey.zip")

@@ -21,9 +21,15 @@ import contextlib
 import sys
 import warnings
 from collections.abc import Iterator, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from kgrl.errors import ConfigError, KgrlError, TrainingInterrupted
+
+if TYPE_CHECKING:  # the CLI imports the training stack only where a command needs it
+    from pathlib import Path
+
+    from kgrl.experiments.config import RunConfig
+    from kgrl.reproduce.spec import Experiment, Task
 
 
 class _Parser(argparse.ArgumentParser):
@@ -142,15 +148,10 @@ TRAIN_FLAGS = (
 def _add_config_flags(p: argparse.ArgumentParser, names: Sequence[str]) -> None:
     """One flag per :class:`RunConfig` field: type, choices and help from the field; default None (unset:
     the preset's value, or the config file's)."""
-    import dataclasses
-    import typing
+    from kgrl.experiments.config import SETTINGS, flag
 
-    from kgrl.experiments.config import RunConfig, flag
-
-    hints = typing.get_type_hints(RunConfig)
-    fields = {f.name: f for f in dataclasses.fields(RunConfig)}
     for name in names:
-        f, hint = fields[name], hints[name]
+        _, f, hint = SETTINGS[name]
         default = f.metadata.get("default_text", f.default)
         kwargs: dict[str, Any] = {"default": None, "help": f"{f.metadata['help']} (default: {default})"}
         if hint is bool:
@@ -407,35 +408,65 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _resume_from_cli(args: argparse.Namespace) -> int:
+    """``kgrl train --resume RUN_DIR``: the run's own settings, so any other setting given is refused."""
+    from kgrl.experiments.config import flag
+    from kgrl.experiments.runner import resume
+
+    given = [flag(n) for n in TRAIN_FLAGS if getattr(args, n) is not None]
+    given += [
+        flag
+        for flag, value in (("--out", args.out), ("--config", args.config), ("--init", args.init))
+        if value is not None
+    ]
+    given += ["--overwrite"] if args.overwrite else []
+    if given:
+        raise ConfigError(f"--resume continues a run with its own config.yaml; leave out {', '.join(given)}")
+    print(f"resuming {args.resume}")
+    run_dir, result = resume(args.resume, progress_bar=not args.no_progress)
+    _print_finish(run_dir, result)
+    return 0
+
+
+def _say_training(cfg: RunConfig) -> None:
+    """The one line that says what is about to be trained, and how."""
+    from kgrl.envs.factory import VEC_ENVS, resolve_vec_env
+    from kgrl.experiments.build import uses_inner_sac
+    from kgrl.experiments.methods import method_of
+    from kgrl.experiments.runner import planned_frames
+
+    kg = ", ".join(cfg.knowledge) if cfg.knowledge else "none"
+    method = method_of(cfg)
+    if not method.trains:
+        print(f"BC on {cfg.env}: the knowledge combined ({'+'.join(cfg.knowledge)}) acts alone; nothing is trained")
+    else:
+        extra = " + inner_sac (--profile paper for the paper's method)" if uses_inner_sac(cfg) else ""
+        extra += f" (profile {cfg.profile})" if cfg.profile != "kgrl" else ""
+        frames = planned_frames(cfg)
+        rounded = f"{cfg.timesteps:,} rounded up to whole rollouts; " if frames != cfg.timesteps else ""
+        envs = cfg.envs
+        vec = VEC_ENVS[resolve_vec_env(envs.vec_env, envs.n_envs)].__name__
+        print(
+            f"training {method.label(cfg.algo)}{extra} on {cfg.env} for {frames:,} frames ({rounded}"
+            f"seed {cfg.seed}, {envs.n_envs} envs in {vec}, "
+            f"knowledge: {kg})"
+        )
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     from kgrl.envs import check_env_id, make_env
-    from kgrl.envs.factory import VEC_ENVS, resolve_vec_env
-    from kgrl.experiments.build import check_algo_fits, env_spec, uses_inner_sac
-    from kgrl.experiments.config import DEFAULT_ENV, flag, resolve_config
-    from kgrl.experiments.methods import method_of
+    from kgrl.experiments.build import check_algo_fits, env_spec
+    from kgrl.experiments.config import DEFAULT_ENV, resolve_config
     from kgrl.experiments.run_dir import RunDir
-    from kgrl.experiments.runner import capped, check_free, planned_frames, resume, train
+    from kgrl.experiments.runner import capped, check_free, train
     from kgrl.knowledge.resolve import resolve
 
     if args.resume is not None:
-        given = [flag(n) for n in TRAIN_FLAGS if getattr(args, n) is not None]
-        given += [
-            flag
-            for flag, value in (("--out", args.out), ("--config", args.config), ("--init", args.init))
-            if value is not None
-        ]
-        given += ["--overwrite"] if args.overwrite else []
-        if given:
-            raise ConfigError(f"--resume continues a run with its own config.yaml; leave out {', '.join(given)}")
-        print(f"resuming {args.resume}")
-        run_dir, result = resume(args.resume, progress_bar=not args.no_progress)
-        _print_finish(run_dir, result)
-        return 0
-
+        return _resume_from_cli(args)
     overrides: dict[str, Any] = {name: getattr(args, name) for name in TRAIN_FLAGS if name not in ("env", "algo")}
     base = None
     if args.init is not None:
-        base = RunDir(args.init).read_config().to_dict()
+        base = RunDir(args.init).read_config().flat()
         overrides["init_from"] = str(args.init)
     cfg = resolve_config(
         env=args.env or (None if args.config or base else DEFAULT_ENV),
@@ -458,20 +489,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             check_algo_fits(cfg, env.action_space)
         finally:
             env.close()
-    kg = ", ".join(cfg.knowledge) if cfg.knowledge else "none"
-    method = method_of(cfg)
-    if not method.trains:
-        print(f"BC on {cfg.env}: the knowledge combined ({'+'.join(cfg.knowledge)}) acts alone; nothing is trained")
-    else:
-        extra = " + inner_sac (--profile paper for the paper's method)" if uses_inner_sac(cfg) else ""
-        extra += f" (profile {cfg.profile})" if cfg.profile != "kgrl" else ""
-        frames = planned_frames(cfg)
-        rounded = f"{cfg.timesteps:,} rounded up to whole rollouts; " if frames != cfg.timesteps else ""
-        print(
-            f"training {method.label(cfg.algo)}{extra} on {cfg.env} for {frames:,} frames ({rounded}"
-            f"seed {cfg.seed}, {cfg.n_envs} envs in {VEC_ENVS[resolve_vec_env(cfg.vec_env, cfg.n_envs)].__name__}, "
-            f"knowledge: {kg})"
-        )
+    _say_training(cfg)
     run_dir, result = train(cfg, args.out, progress_bar=not args.no_progress, overwrite=args.overwrite, init=args.init)
     _print_finish(run_dir, result)
     return 0
@@ -614,20 +632,13 @@ def cmd_knowledge(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_reproduce(args: argparse.Namespace) -> int:
-    import os
-    from pathlib import Path
-
-    from kgrl.budget import cap_seeds
-    from kgrl.experiments.run_dir import exclusive
+def _reproduce_plan(args: argparse.Namespace, out: Path) -> list[tuple[Experiment, list[Task]]]:
+    """Each experiment ``kgrl reproduce`` was asked for, with its tasks (``--only``'s cells)."""
     from kgrl.reproduce.spec import EXPERIMENTS, expand, load_experiment
-    from kgrl.reproduce.sweep import UNFINISHED, command_line, estimate, record_sweep, run_sweep
 
-    out = Path(args.out)
     names = list(EXPERIMENTS) if args.experiment == "all" else [args.experiment]
-    experiments = [load_experiment(n) for n in names]
     plan = []
-    for exp in experiments:
+    for exp in (load_experiment(n) for n in names):
         try:
             tasks = expand(
                 exp, out, seeds=args.seeds, budget_scale=args.budget_scale, only=args.only, profile=args.profile
@@ -638,6 +649,19 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
                 raise  # with `all`, --only may match the cells of some experiments only
     if not plan:
         raise ConfigError(f"--only '{args.only}' matches no cell of any experiment")
+    return plan
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    import os
+    from pathlib import Path
+
+    from kgrl.budget import cap_seeds
+    from kgrl.experiments.run_dir import exclusive
+    from kgrl.reproduce.sweep import UNFINISHED, command_line, estimate, record_sweep, run_sweep
+
+    out = Path(args.out)
+    plan = _reproduce_plan(args, out)
     if args.list:
         for _exp, tasks in plan:
             for t in tasks:

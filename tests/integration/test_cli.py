@@ -148,8 +148,8 @@ def test_config_file_and_flags_override_the_preset(tmp_path, capsys):
     run = tmp_path / "run"
     assert main(["train", "--config", str(cfg_file), "--seed", "4", "--algo", "a2c", "--out", str(run), *TINY]) == 0
     cfg = yaml.safe_load((run / "config.yaml").read_text())
-    assert cfg["seed"] == 4 and cfg["algo"] == "a2c" and cfg["algo_kwargs"]["n_steps"] == 16
-    assert cfg["algo_kwargs"]["rms_prop_eps"] == 1e-8  # from the a2c preset
+    assert cfg["seed"] == 4 and cfg["algo"] == "a2c" and cfg["algorithm"]["algo_kwargs"]["n_steps"] == 16
+    assert cfg["algorithm"]["algo_kwargs"]["rms_prop_eps"] == 1e-8  # from the a2c preset
     (tmp_path / "bad.yml").write_text(yaml.safe_dump({"learning_rate": 1}))
     assert main(["train", "--config", str(tmp_path / "bad.yml")]) == 2
     assert "unknown key(s) learning_rate" in capsys.readouterr().err
@@ -221,7 +221,7 @@ def test_train_sac_kgrl_on_fetch_says_whether_inner_sac_is_on(tmp_path, capsys, 
     argv = ["train", "--env", "FetchReach-v4", "--algo", "sac", "--timesteps", "80", "--eval-episodes", "1"]
     assert main([*argv, "--no-progress", "--config", str(small), "--out", str(run), *flag]) == 0
     assert ("+ inner_sac" in capsys.readouterr().out) is on
-    assert yaml.safe_load((run / "config.yaml").read_text())["inner_sac"] is on
+    assert yaml.safe_load((run / "config.yaml").read_text())["extras"]["inner_sac"] is on
 
 
 @pytest.mark.expensive  # a fresh interpreter importing torch, SB3 and MuJoCo: several seconds, more on a busy host

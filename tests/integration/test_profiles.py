@@ -29,11 +29,15 @@ def test_kgrl_train_with_a_profile_writes_its_minigrid_method(
     assert main(["train", "--env", "MiniGrid-DoorKey-5x5-v0", "--profile", profile, "--out", str(run), *TINY]) == 0
     cfg = yaml.safe_load((run / "config.yaml").read_text())
     assert cfg["profile"] == profile
-    assert (cfg["policy_kwargs"]["similarity"], cfg["policy_kwargs"]["beta"]) == attention
-    assert (cfg["ppo_semantics"], cfg["view_size"]) == ("torch_ac", 7)
+    assert (cfg["head"]["policy_kwargs"]["similarity"], cfg["head"]["policy_kwargs"]["beta"]) == attention
+    assert (cfg["algorithm"]["ppo_semantics"], cfg["envs"]["view_size"]) == ("torch_ac", 7)
     # The default profile is kgrl's own.
     default = resolve_config(env="MiniGrid-DoorKey-5x5-v0")
-    assert (default.profile, default.ppo_semantics, default.policy_kwargs["beta"]) == ("kgrl", "sb3", "norm")
+    assert (default.profile, default.algorithm.ppo_semantics, default.head.policy_kwargs["beta"]) == (
+        "kgrl",
+        "sb3",
+        "norm",
+    )
 
 
 @pytest.mark.parametrize("profile", ["paper", "authors"])
@@ -45,7 +49,7 @@ def test_every_ppo_method_of_the_paper_and_authors_profiles_updates_as_torch_ac(
         env="MiniGrid-Empty-5x5-v0",
         overrides={"profile": profile, "method": method, "knowledge": ["go_to_goal"], "n_envs": 2},
     )
-    env = make_env(env_spec(cfg), n_envs=cfg.n_envs)
+    env = make_env(env_spec(cfg), n_envs=cfg.envs.n_envs)
     model = build_model(cfg, env)
     env.close()
     assert (model.value_loss, model.init, model.bootstrap_truncated) == ("torch_ac", "rl_starter", False)
@@ -58,19 +62,36 @@ def test_every_ppo_method_of_the_paper_and_authors_profiles_updates_as_torch_ac(
 
 def test_the_authors_profile_gives_a2c_the_codes_attention_and_sb3s_update() -> None:
     a2c = resolve_config(env="MiniGrid-Unlock-v0", algo="a2c", overrides={"profile": "authors"})
-    assert (a2c.ppo_semantics, a2c.policy_kwargs["similarity"], a2c.policy_kwargs["beta"]) == ("sb3", "cosine", "norm")
+    assert (a2c.algorithm.ppo_semantics, a2c.head.policy_kwargs["similarity"], a2c.head.policy_kwargs["beta"]) == (
+        "sb3",
+        "cosine",
+        "norm",
+    )
 
 
 def test_the_authors_profile_trains_sac_kgrl_on_fetch_as_the_authors_configs() -> None:
     reach = resolve_config(env="FetchReach-v4", algo="sac", overrides={"profile": "authors"})
-    assert (reach.inner_sac, reach.handover, reach.attention_entropy, reach.entropy_of) == (False, 0.0, True, "mixture")
-    assert (reach.time_feature, reach.algo_kwargs["learning_starts"], reach.policy_kwargs["similarity"]) == (
+    assert (reach.extras.inner_sac, reach.extras.handover, reach.head.attention_entropy, reach.head.entropy_of) == (
+        False,
+        0.0,
+        True,
+        "mixture",
+    )
+    assert (
+        reach.envs.time_feature,
+        reach.algorithm.algo_kwargs["learning_starts"],
+        reach.head.policy_kwargs["similarity"],
+    ) == (
         True,
         1000,
         "dot",
     )
     pick = resolve_config(env="FetchPickAndPlace-v4", algo="sac", overrides={"profile": "authors"})
-    assert (pick.algo_kwargs["tau"], pick.algo_kwargs["learning_starts"], pick.time_feature) == (0.05, 100, True)
+    assert (
+        pick.algorithm.algo_kwargs["tau"],
+        pick.algorithm.algo_kwargs["learning_starts"],
+        pick.envs.time_feature,
+    ) == (0.05, 100, True)
     # The authors' inner key is one learned vector; the paper profile keeps the text's, a function of the state.
     from kgrl.envs import make_env
 
@@ -79,7 +100,8 @@ def test_the_authors_profile_trains_sac_kgrl_on_fetch_as_the_authors_configs() -
     env.close()
     assert model.policy.actor.kgrl.inner_key == "constant"
     assert (
-        "inner_key" not in resolve_config(env="FetchReach-v4", algo="sac", overrides={"profile": "paper"}).policy_kwargs
+        "inner_key"
+        not in resolve_config(env="FetchReach-v4", algo="sac", overrides={"profile": "paper"}).head.policy_kwargs
     )
 
 
@@ -88,18 +110,23 @@ def test_kgrl_train_profile_paper_writes_the_papers_sac_kgrl_on_fetch(tmp_path: 
     argv = ["train", "--env", "FetchReach-v4", "--algo", "sac", "--profile", "paper", "--out", str(run)]
     assert main([*argv, "--timesteps", "100", "--eval-episodes", "1", "--no-progress"]) == 0
     cfg = yaml.safe_load((run / "config.yaml").read_text())
-    assert (cfg["inner_sac"], cfg["handover"], cfg["attention_entropy"], cfg["entropy_of"]) == (
+    assert (
+        cfg["extras"]["inner_sac"],
+        cfg["extras"]["handover"],
+        cfg["head"]["attention_entropy"],
+        cfg["head"]["entropy_of"],
+    ) == (
         False,
         0.0,
         True,
         "mixture",
     )
-    assert cfg["time_feature"] is True
+    assert cfg["envs"]["time_feature"] is True
     kgrl = resolve_config(env="FetchReach-v4", algo="sac")
-    assert (kgrl.inner_sac, kgrl.entropy_of, kgrl.time_feature) == (True, "mixture", False)
-    assert resolve_config(env="Pendulum-v1", algo="sac").entropy_of == "inner"
+    assert (kgrl.extras.inner_sac, kgrl.head.entropy_of, kgrl.envs.time_feature) == (True, "mixture", False)
+    assert resolve_config(env="Pendulum-v1", algo="sac").head.entropy_of == "inner"
     pick = resolve_config(env="FetchPickAndPlace-v4", algo="sac", overrides={"profile": "paper"})
-    assert (pick.algo_kwargs["tau"], pick.algo_kwargs["learning_starts"]) == (0.05, 100)
+    assert (pick.algorithm.algo_kwargs["tau"], pick.algorithm.algo_kwargs["learning_starts"]) == (0.05, 100)
 
 
 def test_the_time_feature_counts_down_and_the_rules_read_past_it() -> None:
@@ -128,7 +155,7 @@ def test_the_time_feature_counts_down_and_the_rules_read_past_it() -> None:
 def test_a_config_file_chooses_the_profile_and_a_bad_one_is_named(tmp_path: Path) -> None:
     path = tmp_path / "c.yaml"
     path.write_text("profile: paper\n")
-    assert resolve_config(env="MiniGrid-Unlock-v0", config_file=path).ppo_semantics == "torch_ac"
+    assert resolve_config(env="MiniGrid-Unlock-v0", config_file=path).algorithm.ppo_semantics == "torch_ac"
     with pytest.raises(ConfigError, match="profile must be one of kgrl, paper, authors, got 'code'"):
         resolve_config(env="MiniGrid-Unlock-v0", overrides={"profile": "code"})
     with pytest.raises(ConfigError, match="ppo_semantics torch_ac is PPO's update; it needs algo ppo"):

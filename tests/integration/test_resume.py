@@ -92,7 +92,7 @@ def small_cfg(**overrides):
         ENV,
         overrides={"n_envs": 4, "timesteps": 2048, "checkpoint_freq": 512, "eval_episodes": 4, **overrides},
     )
-    cfg.algo_kwargs.update(n_steps=64)
+    cfg.algorithm.algo_kwargs.update(n_steps=64)
     return cfg
 
 
@@ -135,7 +135,7 @@ def test_resume_from_each_checkpoint_gives_the_uninterrupted_curve(tmp_path):
 def test_a_jsrl_run_resumes_to_the_same_curve_stage_and_guide_steps(tmp_path):
     """The curriculum's stage, its episodes' returns and each env's guide (its step count and draws) come back."""
     cfg = small_cfg(method="jsrl", knowledge=["go_to_goal"], keep_checkpoints=10)
-    cfg.algo_kwargs.update(window=4)  # a stage moves on within this short run
+    cfg.algorithm.algo_kwargs.update(window=4)  # a stage moves on within this short run
     a, result_a = train(cfg, tmp_path / "a", progress_bar=False)
     assert pd.read_csv(a / "progress.csv")["jsrl/stage"].iloc[-1] > 0
     for f in (512, 1024):
@@ -171,6 +171,26 @@ def test_a_stop_signal_held_outside_training_stops_the_next_one_at_its_first_che
     assert json.loads((tmp_path / "run" / "train.json").read_text())["resumed_from"] is not None
 
 
+def test_a_first_stop_signal_asks_and_a_second_does_its_default_whatever_handler_was_there():
+    """The one handler that a run and a sweep stop through: inside a worker that holds signals, the second
+    Ctrl-C must still stop now, and the holder comes back on leaving."""
+    asked: list[str] = []
+
+    def holder(signum, frame):  # as a sweep's worker between trainings
+        raise AssertionError("the held signal's handler must not run inside")
+
+    previous = signal.signal(signal.SIGINT, holder)
+    try:
+        with runner.stop_signals_ask(asked.append):
+            signal.raise_signal(signal.SIGINT)
+            assert asked == ["Ctrl-C"]
+            with pytest.raises(KeyboardInterrupt):
+                signal.raise_signal(signal.SIGINT)
+        assert asked == ["Ctrl-C"] and signal.getsignal(signal.SIGINT) is holder
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def test_a_paper_profile_run_resumes_to_the_same_curve_with_torch_acs_update(tmp_path):
     a, _ = train(small_cfg(profile="paper"), tmp_path / "a", progress_bar=False)
     b = tmp_path / "b"
@@ -196,7 +216,7 @@ def test_same_seed_same_curve_for_ppo_kgrl_and_sac_kgrl(tmp_path):
             cfg = resolve_config(
                 "FetchReach-v4", "sac", overrides={"timesteps": 500, "eval_episodes": 2, "checkpoint_freq": 0}
             )
-            cfg.algo_kwargs.update(learning_starts=100, batch_size=32, buffer_size=2_000)
+            cfg.algorithm.algo_kwargs.update(learning_starts=100, batch_size=32, buffer_size=2_000)
         one, _ = train(cfg, tmp_path / f"{algo}1", progress_bar=False)
         two, _ = train(cfg, tmp_path / f"{algo}2", progress_bar=False)
         assert pd.read_csv(one / "progress.csv")["time/total_timesteps"].tolist() == rows[algo]  # not two empty logs
@@ -415,8 +435,8 @@ def test_sac_kgrl_with_inner_sac_resumes_exactly(tmp_path, handover):
             "eval_episodes": 2,
         },
     )
-    cfg.algo_kwargs.update(learning_starts=250, batch_size=32, buffer_size=1_000)
-    cfg.policy_kwargs.update(net_arch=[32, 32], key_query_arch=[16])
+    cfg.algorithm.algo_kwargs.update(learning_starts=250, batch_size=32, buffer_size=1_000)
+    cfg.head.policy_kwargs.update(net_arch=[32, 32], key_query_arch=[16])
     for one, two in sac_resumed_from(cfg, tmp_path, (200, 300)):
         assert type(two).__name__ == "InnerPolicySAC"
         assert th.equal(one.inner_log_ent_coef, two.inner_log_ent_coef)
@@ -441,8 +461,8 @@ def test_residual_sac_resumes_exactly(tmp_path):
             "eval_episodes": 2,
         },
     )
-    cfg.algo_kwargs.update(learning_starts=150, batch_size=32, buffer_size=1_000)
-    cfg.policy_kwargs.update(net_arch=[32, 32])
+    cfg.algorithm.algo_kwargs.update(learning_starts=150, batch_size=32, buffer_size=1_000)
+    cfg.head.policy_kwargs.update(net_arch=[32, 32])
     for _ in sac_resumed_from(cfg, tmp_path, (100, 200)):
         pass  # the weights and the evaluation: sac_resumed_from checks them
 
@@ -465,7 +485,7 @@ def test_an_env_that_cannot_be_pickled_still_checkpoints_and_resumes(tmp_path):
     cfg = resolve_config(
         "KgrlLockedCartPole-v0", overrides={"method": "rl", "n_envs": 2, "timesteps": 1024, "checkpoint_freq": 256}
     )
-    cfg.algo_kwargs.update(n_steps=64, batch_size=128)
+    cfg.algorithm.algo_kwargs.update(n_steps=64, batch_size=128)
     run, _ = train(cfg, tmp_path / "run", progress_bar=False)
     found = list_checkpoints(run)
     assert found and not any(c.manifest["env_state"] for c in found)  # no env.pkl: fresh episodes on resume

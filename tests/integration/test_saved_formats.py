@@ -4,16 +4,21 @@ answer to "which class", and each run-directory file name has one owner.
 ``tests/data/legacy/*.zip`` were saved by kgrl 0.1.0 before the run directory, the algorithm table and
 the knowledge package were reorganised (``python -m benchmarks.fingerprint --keep DIR`` trained them);
 ``expected.json`` holds that kgrl's greedy actions for each on the first observations of two seeded envs.
+``tests/data/legacy/run-flat`` is a run directory of run format 1 (a flat ``config.yaml``, before the settings
+were grouped) of ``kgrl train --timesteps 256 --n-envs 2 --eval-episodes 1``, as it was when killed after
+its first checkpoint.
 """
 
 from __future__ import annotations
 
 import ast
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from stable_baselines3 import PPO, SAC
 
 import kgrl
@@ -56,6 +61,29 @@ def test_every_kgrl_algorithm_is_in_the_table_under_its_own_name():
     assert {c.kgrl_algo for c in kgrl_classes} == set(algos.ALGORITHMS) - set(algos.SB3_ALGORITHMS)
     for key, cls in algos.ALGORITHMS.items():
         assert key == (cls.kgrl_algo if issubclass(cls, algos.KGRLAlgorithm) else cls.__name__.lower())
+
+
+def test_a_run_directory_of_the_flat_format_reads_resumes_and_starts_another(tmp_path):
+    from kgrl.cli import main
+    from kgrl.experiments.run_dir import RUN_FORMAT, RunDir
+    from kgrl.experiments.runner import resume
+
+    old = LEGACY / "run-flat"
+    flat = yaml.safe_load((old / "config.yaml").read_text())
+    assert "n_envs" in flat and "envs" not in flat  # the old form, as it was written
+    assert RunDir(old).read_config().flat() == flat  # every setting read as it was
+    run = tmp_path / "killed"
+    shutil.copytree(old, run)
+    resume(run, progress_bar=False)
+    assert RunDir(run).is_finished() and yaml.safe_load((run / "config.yaml").read_text()) == flat
+    # A run started from it writes the grouped form, with the same settings where none was changed.
+    new = tmp_path / "new"
+    assert main(["train", "--init", str(run), "--timesteps", "256", "--out", str(new), "--no-progress"]) == 0
+    grouped = yaml.safe_load((new / "config.yaml").read_text())
+    assert grouped["envs"]["n_envs"] == flat["n_envs"] and "n_envs" not in grouped
+    assert json.loads((new / "kgrl.json").read_text())["run_format"] == RUN_FORMAT == 2
+    same = {k: v for k, v in RunDir(new).read_config().flat().items() if k != "init_from"}
+    assert same == {k: v for k, v in flat.items() if k != "init_from"}
 
 
 @pytest.mark.parametrize(

@@ -225,7 +225,7 @@ def finished(tmp_path_factory: pytest.TempPathFactory) -> Path:
             "eval_episodes": 2,
         },
     )
-    cfg.algo_kwargs.update(n_steps=64)
+    cfg.algorithm.algo_kwargs.update(n_steps=64)
     run, _ = train(cfg, tmp_path_factory.mktemp("finished") / "run", progress_bar=False)
     return run
 

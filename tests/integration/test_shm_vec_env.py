@@ -166,7 +166,7 @@ def test_ppo_trains_the_same_on_both_vec_envs():
     for vec_env in ("dummy", "shm"):
         overrides = {"n_envs": 4, "vec_env": vec_env, "algo_kwargs": {"n_steps": 32, "batch_size": 64}}
         cfg = resolve_config("MiniGrid-DoorKey-5x5-v0", "ppo", overrides=overrides)
-        env = make_env(env_spec(cfg), n_envs=cfg.n_envs, seed=cfg.seed, vec_env=cfg.vec_env)
+        env = make_env(env_spec(cfg), n_envs=cfg.envs.n_envs, seed=cfg.seed, vec_env=cfg.envs.vec_env)
         model = build_model(cfg, env)
         model.learn(256)
         params[vec_env] = [p.detach().clone() for p in model.policy.parameters()]

@@ -27,7 +27,7 @@ def test_ppo_kgrl_learns_empty_5x5(seed):
     # CPU model's seed 0 was at 0.885 at 30k frames. The budget is 5x what any seed needed here.
     cfg = resolve_config("MiniGrid-Empty-5x5-v0", overrides={"seed": seed})
     assert cfg.knowledge == ["go_to_goal"]
-    env = make_env(cfg.env, n_envs=cfg.n_envs, seed=seed)
+    env = make_env(cfg.env, n_envs=cfg.envs.n_envs, seed=seed)
     eval_env = make_env(cfg.env, n_envs=10, seed=seed + EVAL_SEED_OFFSET)
     model = build_model(cfg, env)
     frames, history = learn_until(

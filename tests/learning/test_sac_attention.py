@@ -46,7 +46,7 @@ def _steps_to_leave_the_valley(seed: int, budget: int, **over) -> tuple[int | No
             **over,
         },
     )
-    set_threads(cfg.threads)
+    set_threads(cfg.compute.threads)
     env = make_env(env_spec(cfg), n_envs=1, seed=seed)
     eval_env = make_env(env_spec(cfg), n_envs=2, seed=seed + EVAL_SEED_OFFSET)
     model = build_model(cfg, env)

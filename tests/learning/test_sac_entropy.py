@@ -37,7 +37,7 @@ def _alpha_after_updates(seed: int, knowledge_alone: bool = True, **over) -> flo
             **over,
         },
     )
-    set_threads(cfg.threads)
+    set_threads(cfg.compute.threads)
     env = make_env(env_spec(cfg), n_envs=1, seed=seed)
     try:
         model = build_model(cfg, env)

@@ -31,7 +31,7 @@ def _minigrid(method: str, algo: str = "ppo", env: str = "MiniGrid-DoorKey-5x5-v
     if algo == "ppo":
         over.setdefault("algo_kwargs", {"n_steps": 16, "batch_size": 16, "n_epochs": 1})
     cfg = resolve_config(env=env, algo=algo, overrides=over)
-    env_ = make_env(env_spec(cfg), n_envs=cfg.n_envs, seed=0)
+    env_ = make_env(env_spec(cfg), n_envs=cfg.envs.n_envs, seed=0)
     return cfg, build_model(cfg, env_)
 
 

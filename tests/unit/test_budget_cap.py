@@ -60,8 +60,8 @@ def test_a_config_under_the_cap(cap, capsys):
     cap("3000")
     cfg = capped(resolve_config("MiniGrid-DoorKey-5x5-v0", "ppo"))
     assert cfg.timesteps == 3000
-    assert cfg.eval_episodes == cfg.eval_curve_episodes == budget.MAX_EVAL_EPISODES
-    assert cfg.demo_steps == 3000
+    assert cfg.evaluation.eval_episodes == cfg.evaluation.eval_curve_episodes == budget.MAX_EVAL_EPISODES
+    assert cfg.extras.demo_steps == 3000
     assert capped(cfg) == cfg  # capping again changes nothing
     assert "KGRL_MAX_FRAMES=3000" in capsys.readouterr().err
 
@@ -118,7 +118,7 @@ def test_the_cap_spaces_the_evaluations_and_steps_the_envs_in_process(cap):
     assert resolve_vec_env("auto", 16) == "dummy"
     assert resolve_vec_env("shm", 16) == "shm"  # asked for by name: as asked
     cfg = capped(resolve_config("MiniGrid-DoorKey-5x5-v0", "ppo", overrides={"eval_every": 64}))
-    assert cfg.eval_every == 500
+    assert cfg.evaluation.eval_every == 500
 
 
 # ------------------------------------------------------------------------------------ default run directories
@@ -200,5 +200,5 @@ def test_a_capped_sac_model_holds_a_replay_buffer_of_the_caps_size(cap, limit):
         model = build_model(cfg, env)
     finally:
         env.close()
-    assert model.replay_buffer.buffer_size == (cfg.algo_kwargs["buffer_size"] if limit is None else 1024)
-    assert cfg.algo_kwargs["buffer_size"] > 1024  # the preset's, and the config keeps it
+    assert model.replay_buffer.buffer_size == (cfg.algorithm.algo_kwargs["buffer_size"] if limit is None else 1024)
+    assert cfg.algorithm.algo_kwargs["buffer_size"] > 1024  # the preset's, and the config keeps it

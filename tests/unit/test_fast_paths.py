@@ -184,7 +184,7 @@ def _ppo_pair(env_id: str, knowledge: list[str] | None = None, n_envs: int = 4):
     fast = build_model(cfg, make_env(env_spec(cfg), n_envs=n_envs, seed=cfg.seed))
     assert isinstance(fast, KGRLPPO)
     env = make_env(env_spec(cfg), n_envs=n_envs, seed=cfg.seed)
-    plain = PPO(type(fast.policy), env, seed=cfg.seed, policy_kwargs=fast.policy_kwargs, **cfg.algo_kwargs)
+    plain = PPO(type(fast.policy), env, seed=cfg.seed, policy_kwargs=fast.policy_kwargs, **cfg.algorithm.algo_kwargs)
     plain.policy.load_state_dict(fast.policy.state_dict())
     return plain, fast
 

@@ -307,7 +307,7 @@ def test_kgrl_sac_runs_with_dict_obs_through_the_runner(tmp_path):
         algo="sac",
         overrides={"timesteps": 120, "eval_episodes": 2, "checkpoint_freq": 100},
     )
-    cfg.algo_kwargs.update(learning_starts=60, batch_size=32, buffer_size=2_000)
+    cfg.algorithm.algo_kwargs.update(learning_starts=60, batch_size=32, buffer_size=2_000)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         run_dir, result = train(cfg, tmp_path / "run", progress_bar=False)
@@ -527,7 +527,7 @@ def test_inner_sac_is_chosen_by_the_config_and_refuses_other_policies():
     from kgrl.experiments.build import algo_class_for
     from kgrl.experiments.config import resolve_config
 
-    assert resolve_config(env=REACH, algo="sac").inner_sac  # the SAC presets turn it on
+    assert resolve_config(env=REACH, algo="sac").extras.inner_sac  # the SAC presets turn it on
     assert algo_class_for(resolve_config(env=REACH, algo="sac")) is InnerPolicySAC
     assert algo_class_for(resolve_config(env=REACH, algo="sac", overrides={"inner_sac": False})) is SAC
     plain = resolve_config(env=REACH, algo="sac", overrides={"method": "rl"})
@@ -537,20 +537,24 @@ def test_inner_sac_is_chosen_by_the_config_and_refuses_other_policies():
     with pytest.raises(ConfigError, match=r"inner_sac.*algo sac"):
         resolve_config(env="MiniGrid-Empty-5x5-v0", algo="ppo", overrides={"inner_sac": True})
     # The handover comes with inner_sac, and goes with it.
-    assert resolve_config(env=REACH, algo="sac").handover == 0.2
-    assert resolve_config(env=REACH, algo="sac", overrides={"inner_sac": False}).handover == 0.0
-    assert resolve_config(env=REACH, algo="sac", overrides={"method": "rl"}).handover == 0.0
+    assert resolve_config(env=REACH, algo="sac").extras.handover == 0.2
+    assert resolve_config(env=REACH, algo="sac", overrides={"inner_sac": False}).extras.handover == 0.0
+    assert resolve_config(env=REACH, algo="sac", overrides={"method": "rl"}).extras.handover == 0.0
     with pytest.raises(ConfigError, match=r"handover 0.3 .*needs inner_sac"):
         resolve_config(env=REACH, algo="sac", overrides={"inner_sac": False, "handover": 0.3})
     with pytest.raises(ConfigError, match=r"handover is a fraction.*0.6"):
         resolve_config(env=REACH, algo="sac", overrides={"handover": 0.6})
     # Every SAC preset attends with both, where it has knowledge: without any, the mixture is the inner policy.
     pendulum = resolve_config(env="Pendulum-v1", algo="sac", overrides={"knowledge": ["pendulum_swing_up"]})
-    assert (pendulum.inner_sac, pendulum.handover, pendulum.shared_temperature) == (True, 0.2, True)
-    assert not resolve_config(env=REACH, algo="sac").shared_temperature  # Fetch tunes the mixture's own
+    assert (pendulum.extras.inner_sac, pendulum.extras.handover, pendulum.extras.shared_temperature) == (
+        True,
+        0.2,
+        True,
+    )
+    assert not resolve_config(env=REACH, algo="sac").extras.shared_temperature  # Fetch tunes the mixture's own
     bare = resolve_config(env="Pendulum-v1", algo="sac")
-    assert (bare.method, bare.knowledge, bare.inner_sac, bare.handover) == ("kgrl", [], False, 0.0)
-    assert not bare.shared_temperature
+    assert (bare.method, bare.knowledge, bare.extras.inner_sac, bare.extras.handover) == ("kgrl", [], False, 0.0)
+    assert not bare.extras.shared_temperature
     with pytest.raises(ConfigError, match=r"shared_temperature .*needs inner_sac"):
         resolve_config(env=REACH, algo="sac", overrides={"inner_sac": False, "shared_temperature": True})
     with pytest.raises(ConfigError, match=r"handover 0.2 .*at least one knowledge"):

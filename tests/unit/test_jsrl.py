@@ -47,7 +47,7 @@ def test_a_guide_that_ends_the_episode_leaves_the_learner_a_fresh_one():
 
 def jsrl_model(switching: str = "curriculum"):
     cfg = resolve_config(DK5, overrides={"method": "jsrl", "n_envs": 2})
-    cfg.algo_kwargs.update(n_steps=32, batch_size=32, switching=switching)
+    cfg.algorithm.algo_kwargs.update(n_steps=32, batch_size=32, switching=switching)
     return cfg, build_model(cfg, make_env(training_env_spec(cfg), n_envs=2, seed=0))
 
 
@@ -83,7 +83,7 @@ def test_jsrl_trains_logs_its_horizon_saves_and_loads(tmp_path):
     from kgrl.experiments.runner import train
 
     cfg = resolve_config(DK5, overrides={"method": "jsrl", "n_envs": 4, "timesteps": 512, "eval_episodes": 2})
-    cfg.algo_kwargs.update(n_steps=64, batch_size=64)
+    cfg.algorithm.algo_kwargs.update(n_steps=64, batch_size=64)
     run, _ = train(cfg, tmp_path / "run", progress_bar=False)
     log = pd.read_csv(run / "progress.csv")
     assert (log["jsrl/horizon"] > 0).all() and log["jsrl/guide_steps"].is_monotonic_increasing

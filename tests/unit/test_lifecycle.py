@@ -33,7 +33,7 @@ def source(tmp_path_factory: pytest.TempPathFactory):
     """A trained DoorKey-5x5 PPO-KGRL run and its exported agent."""
     root = tmp_path_factory.mktemp("source")
     cfg = resolve_config(ENV, overrides={"n_envs": 4, "timesteps": 1024, "eval_episodes": 2})
-    cfg.algo_kwargs.update(n_steps=64)
+    cfg.algorithm.algo_kwargs.update(n_steps=64)
     run, _ = train(cfg, root / "run", progress_bar=False)
     artifact = export_run(run, "doorkey", root / "doorkey.kgrl")
     return run, artifact, load(run / "model.zip")
@@ -131,7 +131,7 @@ def test_init_keeps_the_surviving_keys_and_their_optimizer_state(source, tmp_pat
     cfg = resolve_config(
         ENV, overrides={"knowledge": ["get_key", "go_to_goal", "test_fresh_rule"], "n_envs": 4, "seed": 5}
     )
-    cfg.algo_kwargs.update(n_steps=64)
+    cfg.algorithm.algo_kwargs.update(n_steps=64)
     from kgrl.envs import make_env
 
     with pytest.warns(UserWarning, match="test_fresh_rule had no learned key"):
@@ -217,7 +217,7 @@ def test_evaluation_is_greedy_by_default_except_on_minigrid(tmp_path, source):
     run, result = train(cfg, tmp_path / "cartpole", progress_bar=False)
     assert result.deterministic and json.loads((run / "eval.json").read_text())["deterministic"] is True
     assert json.loads((source[0] / "eval.json").read_text())["deterministic"] is False  # MiniGrid: sampled
-    assert resolve_config(ENV).deterministic_eval is False  # and its preset says so
+    assert resolve_config(ENV).evaluation.deterministic_eval is False  # and its preset says so
 
 
 def test_adding_or_removing_knowledge_changes_only_the_components_named(source):
@@ -251,12 +251,12 @@ def test_init_takes_the_new_runs_training_settings_and_refuses_another_network(s
 
     run, _, _ = source
     cfg = resolve_config(ENV, overrides={"n_envs": 4})
-    cfg.algo_kwargs.update(n_steps=32, learning_rate=1e-5, ent_coef=0.5)
+    cfg.algorithm.algo_kwargs.update(n_steps=32, learning_rate=1e-5, ent_coef=0.5)
     started = init_model(cfg, RunDir(run), make_env(ENV, n_envs=4))
     assert (started.n_steps, started.ent_coef) == (32, 0.5)
     assert started.lr_schedule(1.0) == pytest.approx(1e-5)  # SB3 sets the optimizer's rate from it each update
     other = resolve_config(ENV, overrides={"n_envs": 4})
-    other.policy_kwargs["temperature"] = 2.0
+    other.head.policy_kwargs["temperature"] = 2.0
     with pytest.raises(ConfigError, match=r"policy_kwargs cannot change \(temperature\)"):
         init_model(other, RunDir(run), make_env(ENV, n_envs=4))
 
@@ -279,7 +279,7 @@ def test_artifacts_combine_and_export_needs_no_knowledge_code(source, tmp_path):
     # A run whose knowledge code is gone still exports its inner actor and keys.
     kgrl.register(kgrl.Knowledge("test_gone", kgrl.get_knowledge("go_to_goal").fn, kind="mask", n_actions=7))
     cfg = resolve_config(ENV, overrides={"knowledge": ["test_gone"], "n_envs": 4, "timesteps": 256, "eval_episodes": 2})
-    cfg.algo_kwargs.update(n_steps=64)
+    cfg.algorithm.algo_kwargs.update(n_steps=64)
     run, _ = train(cfg, tmp_path / "run", progress_bar=False)
     from kgrl.knowledge import registry
 

@@ -60,7 +60,7 @@ def test_a_new_method_is_one_spec_and_one_table_entry(toy):
     assert cfg.knowledge  # the preset's knowledge: the toy needs some, and validation let it through
     assert method_label(cfg) == "PPO-TOY"
     assert algo_class_for(cfg) is PPO
-    env = make_env(env_spec(cfg), n_envs=cfg.n_envs, seed=0)
+    env = make_env(env_spec(cfg), n_envs=cfg.envs.n_envs, seed=0)
     try:
         assert policy_class_for(cfg, env.observation_space) is KGRLActorCriticPolicy
         assert policy_kwargs_for(cfg, env.observation_space)["knowledge"] == cfg.knowledge
@@ -139,7 +139,7 @@ def test_each_method_builds_its_own_kwargs():
     env = make_env(env_spec(rlbc), n_envs=1, seed=0)
     try:
         kwargs = algo_kwargs_for(rlbc, env)
-        assert kwargs["bc_knowledge"] == rlbc.knowledge and kwargs["bc_coef"] == rlbc.bc_coef
+        assert kwargs["bc_knowledge"] == rlbc.knowledge and kwargs["bc_coef"] == rlbc.extras.bc_coef
         assert "knowledge" not in policy_kwargs_for(rlbc, env.observation_space)  # the algorithm's, not the policy's
         bc = resolve_config(env=DOORKEY, overrides={"method": "bc"})
         assert bc.timesteps == 0  # the knowledge acts; nothing is trained

@@ -21,7 +21,7 @@ ABC = ["get_key", "open_door", "go_to_goal"]
 
 def tiny_model(knowledge=ABC, algo="ppo", seed=0, env=ENV):
     cfg = resolve_config(env, algo, overrides={"knowledge": knowledge, "seed": seed, "n_envs": 4})
-    cfg.algo_kwargs.update({"n_steps": 32, "batch_size": 64} if algo == "ppo" else {"n_steps": 8})
+    cfg.algorithm.algo_kwargs.update({"n_steps": 32, "batch_size": 64} if algo == "ppo" else {"n_steps": 8})
     return build_model(cfg, make_env(cfg.env, n_envs=4, seed=seed))
 
 

@@ -144,7 +144,7 @@ def test_a_file_may_name_a_wrapper_of_registered_knowledge_and_nothing_to_import
 def test_wrapped_knowledge_saves_and_binds_again_in_a_fresh_process(tmp_path):
     names = ["noisy(get_key,0.5,seed=4)", "adversarial(open_door)", "partial(go_to_goal,0.5)"]
     cfg = resolve_config("MiniGrid-DoorKey-5x5-v0", "ppo", overrides={"knowledge": names, "n_envs": 2})
-    cfg.algo_kwargs.update(n_steps=16, batch_size=32)
+    cfg.algorithm.algo_kwargs.update(n_steps=16, batch_size=32)
     model = build_model(cfg, make_env(cfg.env, n_envs=2, seed=0))
     model.learn(32)
     model.save(tmp_path / "model.zip")

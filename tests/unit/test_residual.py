@@ -24,7 +24,7 @@ def model():
         overwrite=True,
     )
     cfg = resolve_config("Pendulum-v1", "sac", overrides={"method": "residual", "knowledge": [CONTROLLER], "seed": 3})
-    cfg.algo_kwargs.update(learning_starts=64, buffer_size=1000, batch_size=32)
+    cfg.algorithm.algo_kwargs.update(learning_starts=64, buffer_size=1000, batch_size=32)
     env = make_env(env_spec(cfg), n_envs=1, seed=3)
     yield build_model(cfg, env)
     env.close()

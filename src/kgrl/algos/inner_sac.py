@@ -36,11 +36,12 @@ from typing import Any
 import numpy as np
 import torch as th
 from stable_baselines3 import SAC
+from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.distributions import SquashedDiagGaussianDistribution
 
 from kgrl.algos.base import KGRLAlgorithm
 from kgrl.errors import ConfigError
-from kgrl.policies.sac import MEASURE_INNER, MEASURE_KNOWLEDGE, TRAIN, KGRLSACPolicy, target_entropy_value
+from kgrl.policies.sac import MEASURE_INNER, MEASURE_KNOWLEDGE, TRAIN, KGRLActor, KGRLSACPolicy, target_entropy_value
 
 
 class InnerPolicySAC(KGRLAlgorithm, SAC):
@@ -133,6 +134,21 @@ class InnerPolicySAC(KGRLAlgorithm, SAC):
         self._sync_handover()
 
     @property
+    def kgrl_actor(self) -> KGRLActor:
+        """SAC's actor, as the policy this algorithm requires builds it (SB3 types it as its own ``Actor``)."""
+        actor = self.actor
+        if not isinstance(actor, KGRLActor):
+            raise TypeError(f"InnerPolicySAC needs KGRLSACPolicy's actor, got {type(actor).__name__}")
+        return actor
+
+    @property
+    def _buffer(self) -> ReplayBuffer:
+        """The replay buffer, which SB3 types as optional until ``_setup_model`` makes it."""
+        if self.replay_buffer is None:
+            raise RuntimeError("the replay buffer is made by _setup_model, which has not run")
+        return self.replay_buffer
+
+    @property
     def handover_returns(self) -> dict[str, list[float]]:
         """The greedy returns that decide the handover, a copy: the last ``handover_window`` measured episodes
         of each kind (``"inner"``: the inner policy alone, ``"knowledge"``: the mixture), oldest first."""
@@ -140,7 +156,7 @@ class InnerPolicySAC(KGRLAlgorithm, SAC):
 
     def _sync_handover(self) -> None:
         """The actor acts without the inner policy while the handover is closed."""
-        self.actor.leave_out_when_acting(() if self.handover_open else ("inner",))  # type: ignore[attr-defined]
+        self.kgrl_actor.leave_out_when_acting(() if self.handover_open else ("inner",))
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_inner_dist"]
@@ -168,7 +184,7 @@ class InnerPolicySAC(KGRLAlgorithm, SAC):
     def _sample_action(self, learning_starts: int, action_noise: Any = None, n_envs: int = 1) -> Any:
         if self.handover_episodes == 0:
             return super()._sample_action(learning_starts, action_noise, n_envs)
-        with self.actor.acting_rows(*self._episode_acting()):  # type: ignore[attr-defined]
+        with self.kgrl_actor.acting_rows(*self._episode_acting()):
             return super()._sample_action(learning_starts, action_noise, n_envs)
 
     def _episode_acting(self) -> tuple[np.ndarray, np.ndarray]:
@@ -177,7 +193,7 @@ class InnerPolicySAC(KGRLAlgorithm, SAC):
         with the knowledge alone."""
         kinds = self._episode_kinds
         n_knowledge = len(self.policy.knowledge_names)  # type: ignore[union-attr]
-        inner_may_act = "inner" not in self.actor.acting_left_out  # type: ignore[attr-defined]
+        inner_may_act = "inner" not in self.kgrl_actor.acting_left_out
         inner = np.where(kinds == TRAIN, inner_may_act, kinds == MEASURE_INNER)
         knowledge = np.repeat((kinds != MEASURE_INNER)[:, None], n_knowledge, axis=1)
         return np.concatenate([inner[:, None], knowledge], axis=1), kinds != TRAIN
@@ -248,32 +264,32 @@ class InnerPolicySAC(KGRLAlgorithm, SAC):
         if self.inner_batch != "shared":
             yield batches
             return
-        buffer = self.replay_buffer
+        buffer = self._buffer
         own = vars(buffer).get("sample")  # an instance's own sample, if someone set one
-        sample = buffer.sample  # type: ignore[union-attr]
+        sample = buffer.sample
 
         def recorded(*args: Any, **kwargs: Any) -> Any:
             batches.append(sample(*args, **kwargs))
             return batches[-1]
 
-        buffer.sample = recorded  # type: ignore[union-attr,method-assign]
+        buffer.sample = recorded  # type: ignore[method-assign]
         try:
             yield batches
         finally:
             if own is not None:
-                buffer.sample = own  # type: ignore[union-attr,method-assign]
+                buffer.sample = own  # type: ignore[method-assign]
             else:
-                del buffer.sample  # type: ignore[union-attr]
+                del buffer.sample
 
     def inner_step(self, batch_size: int, batch: Any = None) -> tuple[float, float]:
         """One SAC actor step of the inner policy alone on ``batch`` (None: a fresh replay batch).
 
         :return: the inner actor loss and the inner temperature it used.
         """
-        actor, critic = self.actor, self.critic
+        actor, critic = self.kgrl_actor, self.critic
         if batch is None:
-            batch = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
-        mean, log_std = actor.inner_params(batch.observations)  # type: ignore[attr-defined]
+            batch = self._buffer.sample(batch_size, env=self._vec_normalize_env)
+        mean, log_std = actor.inner_params(batch.observations)
         # SB3's own squashed Gaussian, as SB3's SAC actor scores its actions.
         actions, log_prob = self._inner_dist.log_prob_from_params(mean, log_std)
 

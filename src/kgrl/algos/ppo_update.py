@@ -157,7 +157,10 @@ class PPOUpdate(PPO):
 
     def train(self) -> None:
         """SB3's ``PPO.train``, term for term, with :func:`value_loss`'s form, :meth:`evaluate_minibatch`'s forward
-        pass and :meth:`extra_loss`'s term."""
+        pass and :meth:`extra_loss`'s term.
+
+        Long on purpose: it keeps SB3's order of statements, so that it reads line by line against
+        ``stable_baselines3/ppo/ppo.py`` and every difference is one of the three hooks."""
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
         progress = self._current_progress_remaining

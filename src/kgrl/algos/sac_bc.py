@@ -277,7 +277,10 @@ class SACBC(KGRLAlgorithm, KnowledgeCloning, SAC):
         return (errors * keep.to(errors.dtype)).mean(), keep
 
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
-        """SAC's update with the BC term in the actor's loss."""
+        """SAC's update with the BC term in the actor's loss.
+
+        Long on purpose: SB3's ``SAC.train`` computes the actor's loss inside its loop with no hook, so this
+        is that loop in SB3's order (``stable_baselines3/sac/sac.py``), the BC term added where the loss is."""
         if self.demo_buffer is None:
             warnings.warn("SACBC.train before learn(): collecting the demonstrations now", stacklevel=2)
             self.demo_buffer = self.demonstrations()

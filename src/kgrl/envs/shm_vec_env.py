@@ -242,6 +242,27 @@ class _Call:
         raise ValueError(self.kind)
 
 
+def _slice_sizes(n_fns: int, n_workers: int | None, env_states: list[bytes] | None) -> list[int]:
+    """How many envs each worker's slice holds: ``n_fns`` envs over ``n_workers`` (default: the CPUs this
+    process may use), or the slices of a pickled :class:`SharedMemoryVecEnv` as they were."""
+    if env_states is not None:
+        sizes = [len(pickle.loads(s)) for s in env_states]
+        n_envs, n_workers = sum(sizes), len(env_states)
+    else:
+        n_envs = n_fns
+        n_workers = available_cpus() if n_workers is None else n_workers
+    if n_envs < 1:
+        raise ValueError("SharedMemoryVecEnv needs at least one env")
+    if n_workers < 1:
+        raise ValueError(f"n_workers must be >= 1, got {n_workers}")
+    n_workers = min(n_workers, n_envs)
+    if n_workers > 1 and os.name != "posix":
+        raise ValueError("SharedMemoryVecEnv's worker processes need a POSIX system; use vec_env 'dummy'")
+    if env_states is not None:
+        return sizes
+    return [len(part) for part in np.array_split(np.arange(n_envs), n_workers)]
+
+
 class SharedMemoryVecEnv(VecEnv):
     """``DummyVecEnv``'s semantics, stepped by ``n_workers`` processes through shared memory (see the module).
 
@@ -257,22 +278,8 @@ class SharedMemoryVecEnv(VecEnv):
         *,
         _env_states: list[bytes] | None = None,
     ):
-        n_envs = len(env_fns) if _env_states is None else sum(len(pickle.loads(s)) for s in _env_states)
-        if n_envs < 1:
-            raise ValueError("SharedMemoryVecEnv needs at least one env")
-        if n_workers is None:
-            n_workers = available_cpus()
-        if _env_states is not None:
-            n_workers = len(_env_states)
-        if n_workers < 1:
-            raise ValueError(f"n_workers must be >= 1, got {n_workers}")
-        n_workers = min(n_workers, n_envs)
-        if n_workers > 1 and os.name != "posix":
-            raise ValueError("SharedMemoryVecEnv's worker processes need a POSIX system; use vec_env 'dummy'")
-        if _env_states is None:
-            sizes = [len(part) for part in np.array_split(np.arange(n_envs), n_workers)]
-        else:
-            sizes = [len(pickle.loads(s)) for s in _env_states]
+        sizes = _slice_sizes(len(env_fns), n_workers, _env_states)
+        n_envs = sum(sizes)
         self._starts = np.cumsum([0, *sizes[:-1]]).tolist()
         self._sizes = sizes
         self.waiting = False

@@ -107,7 +107,7 @@ def build_model(cfg: RunConfig, env: Any, tensorboard_log: str | None = None) ->
         env,
         policy_kwargs=policy_kwargs_for(cfg, env.observation_space),
         seed=cfg.seed,
-        device=cfg.device,
+        device=cfg.compute.device,
         tensorboard_log=tensorboard_log,
         verbose=0,
         **algo_kwargs,
@@ -150,7 +150,7 @@ def check_knowledge_fits(model: BaseAlgorithm, cfg: RunConfig) -> None:
 def eval_deterministic(cfg: RunConfig) -> bool:
     """Greedy evaluation unless the config says otherwise (SB3's ``evaluate_policy`` default). The MiniGrid
     presets say otherwise: sampled, as rl-starter-files evaluates."""
-    return True if cfg.deterministic_eval is None else cfg.deterministic_eval
+    return True if cfg.evaluation.deterministic_eval is None else cfg.evaluation.deterministic_eval
 
 
 def check_observation_space(trained: gym.Space, env_space: gym.Space, trained_env: str, env_id: str) -> None:

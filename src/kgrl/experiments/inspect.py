@@ -48,15 +48,15 @@ def evaluate_model(
     """Evaluate ``model``, trained with ``cfg``, on envs of its own (seeds apart from training's).
 
     :param env_id: evaluate on another env than ``cfg.env`` (zero-shot); its observations must have
-        the trained layout. The goal scale is ``cfg.goal_scale``.
-    :param episodes: default ``cfg.eval_episodes``.
+        the trained layout. The goal scale is ``cfg.envs.goal_scale``.
+    :param episodes: default ``cfg.evaluation.eval_episodes``.
     :param deterministic: greedy or sampled actions; default as :func:`~kgrl.experiments.build.eval_deterministic`.
     :param seed: the evaluation's seed before its offset; default ``cfg.seed``.
     :param inner: whether ``model`` acts with its inner policy (recorded in the result; see
         :func:`evaluate_run` for leaving it out).
     """
-    set_threads(cfg.threads)
-    n_episodes = episodes or cfg.eval_episodes
+    set_threads(cfg.compute.threads)
+    n_episodes = episodes or cfg.evaluation.eval_episodes
     eval_seed = (cfg.seed if seed is None else seed) + EVAL_SEED_OFFSET
     env = make_env(env_spec(cfg, env_id), n_envs=min(n_episodes, 10), seed=eval_seed)
     try:
@@ -73,7 +73,7 @@ def evaluate_model(
         env=env_id or cfg.env,
         knowledge=[k.name for k in policy_knowledge(model.policy)],
         seed=eval_seed - EVAL_SEED_OFFSET,
-        goal_scale=cfg.goal_scale,
+        goal_scale=cfg.envs.goal_scale,
         inner=inner,
     )
 
@@ -112,10 +112,10 @@ def evaluate_run(
     run = as_run_dir(run_dir)
     cfg = run.read_config()
     if goal_scale is not None:
-        cfg = dataclasses.replace(cfg, goal_scale=goal_scale)
-    set_threads(cfg.threads)
+        cfg = cfg.replace(goal_scale=goal_scale)
+    set_threads(cfg.compute.threads)
     path = model_file if model_file is not None else model_to_read(run, checkpoint)
-    model = load(path, cfg.algo, knowledge=knowledge, device=cfg.device)
+    model = load(path, cfg.algo, knowledge=knowledge, device=cfg.compute.device)
     if not inner:
         if not isinstance(model.policy, KnowledgeSetMixin):
             raise ConfigError(f"this model has no inner policy to leave out (method {cfg.method}; only kgrl's has one)")
@@ -198,6 +198,36 @@ class Explanation:
     note: str = ""  # why there is no animation
 
 
+def _played(
+    model: BaseAlgorithm, cfg: RunConfig, env_id: str | None, seed: int, deterministic: bool, render: bool
+) -> tuple[AttentionTrace, str]:
+    """One episode of ``model`` on the run's env (or ``env_id``) from ``seed``, with its frames where
+    ``render``; and a note where it was asked to render and could not (the episode is played without)."""
+    from kgrl.explain import attention_trace
+
+    name = env_id or cfg.env
+    env = make_env(env_spec(cfg, env_id), n_envs=1, seed=seed, render_mode="rgb_array" if render else None)
+    try:
+        check_observation_space(model.observation_space, env.observation_space, cfg.env, name)
+        try:
+            return attention_trace(model, env, deterministic=deterministic, frames=render), ""
+        except Exception as e:  # no renderer (e.g. MuJoCo without EGL/OSMesa): the plots alone
+            if not render or isinstance(e, KgrlError):
+                raise
+            fix = (
+                " (MuJoCo renders offscreen with MUJOCO_GL=osmesa PYOPENGL_PLATFORM=osmesa after "
+                "`apt-get install libosmesa6`, or MUJOCO_GL=egl on a GPU)"
+                if is_fetch(name)
+                else ""
+            )
+            reason = str(e).splitlines()[0][:160]
+            note = f"no animation: {name} cannot render here ({type(e).__name__}: {reason}){fix}; "
+            note += "wrote the plots alone"
+    finally:
+        env.close()
+    return _played(model, cfg, env_id, seed, deterministic, render=False)[0], note
+
+
 def explain_run(
     run_dir: str | Path | RunDir,
     *,
@@ -229,42 +259,21 @@ def explain_run(
     :param gif_size: the GIF's height in pixels.
     :param progress: show a progress bar while the GIF is written (where it has more than 50 frames).
     """
-    from kgrl.explain import animate_trace, attention_trace, check_gif_options, plot_trace, plot_traces, save_trace
+    from kgrl.explain import animate_trace, check_gif_options, plot_trace, plot_traces, save_trace
 
     if animate:  # before the episodes are played, not after
         check_gif_options(gif_stride, gif_size)
     run = as_run_dir(run_dir)
     cfg = run.read_config()
-    set_threads(cfg.threads)
-    model = load(model_to_read(run, checkpoint), cfg.algo, knowledge=knowledge, device=cfg.device)
+    set_threads(cfg.compute.threads)
+    model = load(model_to_read(run, checkpoint), cfg.algo, knowledge=knowledge, device=cfg.compute.device)
     name = env_id or cfg.env
     traces: list[AttentionTrace] = []
     note = ""
     for i in range(max(episodes, 1)):
-        render = animate and i == 0
-        episode_seed = seed + i + EVAL_SEED_OFFSET
-        env = make_env(env_spec(cfg, env_id), n_envs=1, seed=episode_seed, render_mode="rgb_array" if render else None)
-        try:
-            check_observation_space(model.observation_space, env.observation_space, cfg.env, name)
-            try:
-                traces.append(attention_trace(model, env, deterministic=deterministic, frames=render))
-            except Exception as e:  # no renderer (e.g. MuJoCo without EGL/OSMesa): the plots alone
-                if not render or isinstance(e, KgrlError):
-                    raise
-                fix = (
-                    " (MuJoCo renders offscreen with MUJOCO_GL=osmesa PYOPENGL_PLATFORM=osmesa after "
-                    "`apt-get install libosmesa6`, or MUJOCO_GL=egl on a GPU)"
-                    if is_fetch(name)
-                    else ""
-                )
-                reason = str(e).splitlines()[0][:160]
-                note = f"no animation: {name} cannot render here ({type(e).__name__}: {reason}){fix}; "
-                note += "wrote the plots alone"
-                env.close()
-                env = make_env(env_spec(cfg, env_id), n_envs=1, seed=episode_seed)
-                traces.append(attention_trace(model, env, deterministic=deterministic))
-        finally:
-            env.close()
+        trace, said = _played(model, cfg, env_id, seed + i + EVAL_SEED_OFFSET, deterministic, animate and i == 0)
+        traces.append(trace)
+        note = note or said
     png = run.attention("png")
     if len(traces) == 1:
         json_path = save_trace(traces[0], run.attention("json"))

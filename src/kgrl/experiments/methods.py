@@ -147,7 +147,7 @@ class Method:
         if self.needs_knowledge and not cfg.knowledge:
             raise ConfigError(f"{said('method')} {self.name} needs knowledge; give --knowledge NAME,...")
         for name in ("compile", "train_threads"):
-            if getattr(cfg, name) and self.algorithms[cfg.algo] is not KGRLPPO:
+            if cfg.get(name) and self.algorithms[cfg.algo] is not KGRLPPO:
                 pairs = _runs_with(KGRLPPO)
                 needs = " or ".join(f"algo {a} and method {m.name}" for m, a in pairs)
                 give = " or ".join(f"--algo {a} --method {m.name}" for m, a in pairs)
@@ -169,7 +169,7 @@ class Method:
         """The algorithm class ``cfg`` trains with (one of the classes in :data:`kgrl.algos.ALGORITHMS`)."""
         self.check_algo(cfg.algo)
         cls = self.algorithms[cfg.algo]
-        if cls is PPO and cfg.ppo_semantics != "sb3":
+        if cls is PPO and cfg.algorithm.ppo_semantics != "sb3":
             return KGRLPPO  # torch-ac's semantics are KGRLPPO's options; without knowledge it is plain PPO
         return cls
 
@@ -198,15 +198,17 @@ class Method:
 
     def algo_kwargs(self, cfg: Any, env: Any) -> dict[str, Any]:
         """SB3 algorithm kwargs from ``cfg`` (for SAC, buffer names become SB3's classes), with the method's own."""
-        kwargs = sac_algo_kwargs(cfg.algo_kwargs, env) if cfg.algo == "sac" else dict(cfg.algo_kwargs)
-        if cfg.ppo_semantics == "torch_ac":
+        kwargs = (
+            sac_algo_kwargs(cfg.algorithm.algo_kwargs, env) if cfg.algo == "sac" else dict(cfg.algorithm.algo_kwargs)
+        )
+        if cfg.algorithm.ppo_semantics == "torch_ac":
             for key, value in TORCH_AC_PPO.items():
                 kwargs.setdefault(key, value)
         kwargs.update(self.method_kwargs(cfg))
-        if cfg.compile:
+        if cfg.compute.compile:
             kwargs["compile_rollouts"] = True
-        if cfg.train_threads:
-            kwargs["train_threads"] = cfg.train_threads
+        if cfg.compute.train_threads:
+            kwargs["train_threads"] = cfg.compute.train_threads
         return kwargs
 
     def method_kwargs(self, cfg: Any) -> dict[str, Any]:
@@ -223,12 +225,12 @@ class Method:
 
     def uses_inner_sac(self, cfg: Any) -> bool:
         """Whether ``cfg`` trains an inner policy apart too (``--inner-sac``, SAC only)."""
-        return self.inner_sac and cfg.algo == "sac" and bool(cfg.inner_sac)
+        return self.inner_sac and cfg.algo == "sac" and bool(cfg.extras.inner_sac)
 
 
 def network_kwargs(cfg: Any, observation_space: gym.Space) -> dict[str, Any]:
-    """``cfg.policy_kwargs`` for SB3: activation names to classes, the extractor for the observations."""
-    pk = dict(cfg.policy_kwargs)
+    """``cfg.head.policy_kwargs`` for SB3: activation names to classes, the extractor for the observations."""
+    pk = dict(cfg.head.policy_kwargs)
     act = pk.get("activation_fn")
     if isinstance(act, str):
         if act not in ACTIVATIONS:
@@ -263,18 +265,18 @@ class KGRL(Method):
     def policy_kwargs(self, cfg: Any, observation_space: gym.Space) -> dict[str, Any]:
         pk = self._with_knowledge(cfg, network_kwargs(cfg, observation_space))
         if cfg.algo == "sac":
-            pk.setdefault("attention_entropy", cfg.attention_entropy)
-            pk.setdefault("entropy_of", cfg.entropy_of)
+            pk.setdefault("attention_entropy", cfg.head.attention_entropy)
+            pk.setdefault("entropy_of", cfg.head.entropy_of)
             # The inner entropy counts each knowledge at SAC's target entropy: the policy needs SAC's value.
-            pk.setdefault("target_entropy", cfg.algo_kwargs.get("target_entropy", "auto"))
+            pk.setdefault("target_entropy", cfg.algorithm.algo_kwargs.get("target_entropy", "auto"))
         return pk
 
     def method_kwargs(self, cfg: Any) -> dict[str, Any]:
         kwargs: dict[str, Any] = {}
         if self.uses_inner_sac(cfg):
-            if cfg.handover > 0:
-                kwargs["handover_episodes"] = cfg.handover
-            if cfg.shared_temperature:
+            if cfg.extras.handover > 0:
+                kwargs["handover_episodes"] = cfg.extras.handover
+            if cfg.extras.shared_temperature:
                 kwargs["shared_temperature"] = True
         return kwargs
 
@@ -311,12 +313,12 @@ class BC(Method):
 def demo_cache_path(cfg: Any) -> Path:
     """Where SAC-BC's demonstrations for ``cfg`` are cached: one file per env, knowledge, steps and goal
     scale, shared by every seed."""
-    if cfg.demo_cache:
-        root = Path(cfg.demo_cache)
+    if cfg.extras.demo_cache:
+        root = Path(cfg.extras.demo_cache)
     else:
         root = Path(os.environ.get("KGRL_CACHE", Path.home() / ".cache" / "kgrl")) / "demos"
     kg = "+".join(cfg.knowledge) or "none"
-    name = f"{cfg.env}_{kg}_{cfg.demo_steps}steps_goal{cfg.goal_scale:g}.npz"
+    name = f"{cfg.env}_{kg}_{cfg.extras.demo_steps}steps_goal{cfg.envs.goal_scale:g}.npz"
     return root / name.replace("/", "-").replace(":", "-")
 
 
@@ -330,15 +332,15 @@ class RLBC(Method):
     label_suffix = "-BC"
 
     def method_kwargs(self, cfg: Any) -> dict[str, Any]:
-        return {"bc_knowledge": list(cfg.knowledge), "bc_coef": cfg.bc_coef, **self.resume_kwargs(cfg)}
+        return {"bc_knowledge": list(cfg.knowledge), "bc_coef": cfg.extras.bc_coef, **self.resume_kwargs(cfg)}
 
     def resume_kwargs(self, cfg: Any) -> dict[str, Any]:
         """SAC-BC's demonstration settings, env and cache (the env is not saved with the model)."""
         if cfg.algo != "sac":
             return {}
         return {
-            "demo_steps": cfg.demo_steps,
-            "demo_batch_size": cfg.demo_batch_size,
+            "demo_steps": cfg.extras.demo_steps,
+            "demo_batch_size": cfg.extras.demo_batch_size,
             "demo_cache": str(demo_cache_path(cfg)),
             # An env of its own (one seed for every run), not the training env: its episodes stay untouched.
             "demo_env": lambda: make_env(cfg.env_spec(), n_envs=1, seed=DEMO_SEED),

@@ -57,7 +57,9 @@ CHECKPOINTS = "checkpoints"
 SNAPSHOTS = "snapshots"
 ATTENTION = "attention"  # attention.json, attention.png, attention.gif
 LOCK = "kgrl.lock"
-RUN_FORMAT = 1  # bumped when a run directory written before can no longer be read
+# Bumped when a run directory written now cannot be read by a kgrl before: 2 groups config.yaml's settings.
+RUN_FORMAT = 2
+READ_FORMATS = (1, 2)  # what this kgrl reads: format 1's config.yaml is flat, and its settings are read as such
 
 
 class RunDir:
@@ -180,7 +182,7 @@ class RunDir:
     def check_format(self) -> None:
         """Raise :class:`RunDirError` if another kgrl wrote the run in a format this one cannot read.
 
-        A run directory without ``kgrl.json`` predates it and has this format (1).
+        A run directory without ``kgrl.json`` predates it and has format 1.
         """
         path = self.path / RUN_INFO
         if not path.is_file():
@@ -190,10 +192,11 @@ class RunDir:
             fmt, version = info["run_format"], info.get("kgrl_version", "?")
         except (ValueError, KeyError, TypeError) as e:
             raise RunDirError(f"'{path}' is corrupt ({type(e).__name__}: {e}); restore it, or delete it") from e
-        if fmt != RUN_FORMAT:
+        if fmt not in READ_FORMATS:
             raise RunDirError(
                 f"'{self.path}' was written by kgrl {version} (run format {fmt}), which this kgrl {__version__} "
-                f"(run format {RUN_FORMAT}) cannot read; use kgrl {version} for it (pip install kgrl=={version}), "
+                f"(run formats {', '.join(map(str, READ_FORMATS))}) cannot read; use kgrl {version} for it "
+                f"(pip install kgrl=={version}), "
                 "or train it again"
             )
 

@@ -14,7 +14,7 @@ import sys
 import threading
 import time
 import warnings
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -85,7 +85,9 @@ def planned_frames(cfg: RunConfig) -> int:
     ``train_freq`` steps of every env (SAC), as SB3 trains them."""
     if cfg.timesteps <= 0:
         return 0
-    return frames_to_reach(cfg.timesteps, frames_per_step(algo_class_for(cfg), cfg.n_envs, cfg.algo_kwargs))
+    return frames_to_reach(
+        cfg.timesteps, frames_per_step(algo_class_for(cfg), cfg.envs.n_envs, cfg.algorithm.algo_kwargs)
+    )
 
 
 def capped(cfg: RunConfig) -> RunConfig:
@@ -94,13 +96,13 @@ def capped(cfg: RunConfig) -> RunConfig:
     timesteps = cap_frames(cfg.timesteps)
     changes = {
         "timesteps": timesteps,
-        "eval_every": cap_eval_every(cfg.eval_every, timesteps),
-        "demo_steps": cap_frames(cfg.demo_steps),
-        "eval_episodes": cap_episodes(cfg.eval_episodes),
-        "eval_curve_episodes": cap_episodes(cfg.eval_curve_episodes),
+        "eval_every": cap_eval_every(cfg.evaluation.eval_every, timesteps),
+        "demo_steps": cap_frames(cfg.extras.demo_steps),
+        "eval_episodes": cap_episodes(cfg.evaluation.eval_episodes),
+        "eval_curve_episodes": cap_episodes(cfg.evaluation.eval_curve_episodes),
     }
-    changed = {k: v for k, v in changes.items() if getattr(cfg, k) != v}
-    return dataclasses.replace(cfg, **changed) if changed else cfg
+    changed = {k: v for k, v in changes.items() if cfg.get(k) != v}
+    return cfg.replace(**changed) if changed else cfg
 
 
 def train(
@@ -113,7 +115,7 @@ def train(
 ) -> tuple[Path, EvalResult]:
     """Train, save, evaluate and plot one run. Returns the run directory and the evaluation.
 
-    Checkpoints are written as training goes (``cfg.checkpoint_minutes``, ``cfg.checkpoint_freq``);
+    Checkpoints are written as training goes (``checkpoint_minutes``, ``checkpoint_freq``);
     :func:`resume` continues a run that was killed. Ctrl-C or SIGTERM writes a checkpoint and stops
     (:class:`~kgrl.errors.TrainingInterrupted`); a knowledge function that fails stops the run with
     :class:`~kgrl.errors.TrainingStopped`, its checkpoints intact.
@@ -132,8 +134,8 @@ def train(
     if run.path.is_dir():  # before building anything, for a quick answer; a writer at work is named first
         with run.writing():
             check_free(run, overwrite)
-    set_threads(cfg.threads)
-    env = make_env(training_env_spec(cfg), n_envs=cfg.n_envs, seed=cfg.seed, vec_env=cfg.vec_env)
+    set_threads(cfg.compute.threads)
+    env = make_env(training_env_spec(cfg), n_envs=cfg.envs.n_envs, seed=cfg.seed, vec_env=cfg.envs.vec_env)
     with contextlib.ExitStack() as lock:
         try:
             model = build_model(cfg, env) if init is None else init_model(cfg, RunDir(init), env)
@@ -181,8 +183,8 @@ def init_model(cfg: RunConfig, init: RunDir, env: Any) -> BaseAlgorithm:
             f"--init {init} is a {init_cfg.algo}-{init_cfg.method} run; this run is {cfg.algo}-{cfg.method}: "
             "give the same --algo and --method"
         )
-    mine = {k: v for k, v in cfg.policy_kwargs.items() if k != "knowledge"}
-    theirs = {k: v for k, v in init_cfg.policy_kwargs.items() if k != "knowledge"}
+    mine = {k: v for k, v in cfg.head.policy_kwargs.items() if k != "knowledge"}
+    theirs = {k: v for k, v in init_cfg.head.policy_kwargs.items() if k != "knowledge"}
     if mine != theirs:
         changed = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
         raise ConfigError(
@@ -194,7 +196,7 @@ def init_model(cfg: RunConfig, init: RunDir, env: Any) -> BaseAlgorithm:
     algo_kwargs = algo_kwargs_for(cfg, env)
     try:
         # The new run's training settings (learning rate, rollout length, ...) replace the saved ones.
-        model = load(init.model, init_cfg.algo, knowledge=knowledge, env=env, device=cfg.device, **algo_kwargs)
+        model = load(init.model, init_cfg.algo, knowledge=knowledge, env=env, device=cfg.compute.device, **algo_kwargs)
     except ValueError as e:  # SB3's check of the spaces on load
         if isinstance(e, KgrlError):
             raise
@@ -247,7 +249,7 @@ def _resume_locked(
             f"run '{run}' has no complete checkpoint to resume from{kept}; or start it again with "
             "`kgrl train --overwrite`"
         )
-    set_threads(cfg.threads)
+    set_threads(cfg.compute.threads)
     errors = []
     for ckpt in reversed(found):
         check_format(ckpt, run.path)  # an older format is refused, not set aside: its checkpoints stay as they are
@@ -276,11 +278,13 @@ def _restore(cfg: RunConfig, run: RunDir, ckpt: Checkpoint) -> tuple[BaseAlgorit
     if ckpt.env_state is not None:
         env = load_env_state(ckpt)
     else:
-        env = make_env(training_env_spec(cfg), n_envs=cfg.n_envs, seed=cfg.seed, vec_env=cfg.vec_env)
+        env = make_env(training_env_spec(cfg), n_envs=cfg.envs.n_envs, seed=cfg.seed, vec_env=cfg.envs.vec_env)
     check_model(ckpt)  # SB3 cloudpickles some of the model: the same checks as env.pkl's, before it loads
     try:
         # force_reset=False keeps the observation the run stopped at (SB3 would reset the env on load).
-        model = load(ckpt.model, cfg.algo, env=env, device=cfg.device, force_reset=not env_state, **resume_kwargs(cfg))
+        model = load(
+            ckpt.model, cfg.algo, env=env, device=cfg.compute.device, force_reset=not env_state, **resume_kwargs(cfg)
+        )
     except (ImportError, AttributeError) as e:  # a class its pickle names is not here: other package versions
         _close_quietly(env)
         raise incompatible(ckpt, ckpt.model.name, e) from e
@@ -297,12 +301,12 @@ def _restore(cfg: RunConfig, run: RunDir, ckpt: Checkpoint) -> tuple[BaseAlgorit
 
 
 def eval_curve(cfg: RunConfig, run: RunDir, resumed_at: int | None) -> EvalCurve:
-    """The evaluation during training that ``cfg.eval_every`` asks for (``RUN_DIR/evaluations.jsonl``)."""
-    episodes = cfg.eval_curve_episodes
+    """The evaluation during training that ``cfg.evaluation.eval_every`` asks for (``RUN_DIR/evaluations.jsonl``)."""
+    episodes = cfg.evaluation.eval_curve_episodes
     return EvalCurve(
         lambda: make_env(env_spec(cfg), n_envs=min(episodes, 10), seed=cfg.seed + CURVE_SEED_OFFSET),
         run.evaluations,
-        every=cfg.eval_every,
+        every=cfg.evaluation.eval_every,
         episodes=episodes,
         deterministic=eval_deterministic(cfg),
         resumed_at=resumed_at,
@@ -327,26 +331,17 @@ def _learn_and_finish(
             env,
             run.path,
             log_rows=csv_rows(m.logger),
-            keep=cfg.keep_checkpoints,
+            keep=cfg.checkpoints.keep_checkpoints,
             version=__version__,
             extra={"train_seconds": seconds_before + time.perf_counter() - start},
         )
 
-    checkpoints = RunCheckpoints(write, every_frames=cfg.checkpoint_freq, every_minutes=cfg.checkpoint_minutes)
+    checkpoints = RunCheckpoints(
+        write, every_frames=cfg.checkpoints.checkpoint_freq, every_minutes=cfg.checkpoints.checkpoint_minutes
+    )
     attention = AttentionLogger()  # rollout/weight/<name>; nothing to log for method rl
-    learn_callbacks: list[BaseCallback] = [checkpoints, attention]
-    if resumed_from is not None:
-        learn_callbacks.append(_RunClock(seconds_before))
-    learn_kwargs: dict[str, Any] = {}
-    if isinstance(model, OnPolicyAlgorithm):
-        # SB3 counts log intervals from each learn() call; a resumed run would log at other frames.
-        # Count them from the run's start instead (and log time/iterations for the whole run).
-        learn_callbacks.append(RunLogSchedule(LOG_INTERVALS.get(cfg.algo, 1)))
-        learn_kwargs["log_interval"] = None
-    if cfg.eval_every:
-        learn_callbacks.append(eval_curve(cfg, run, resumed_from.frames if resumed_from else None))
-    if progress_bar and planned_frames(cfg):
-        learn_callbacks.append(FrameProgress(planned_frames(cfg)))
+    learn_callbacks, learn_kwargs = _learn_callbacks(cfg, run, model, progress_bar, resumed_from, seconds_before)
+    learn_callbacks = [checkpoints, attention, *learn_callbacks]
     try:
         with _stop_on_signals(checkpoints):
             model.learn(
@@ -376,6 +371,44 @@ def _learn_and_finish(
         )
     train_seconds = seconds_before + time.perf_counter() - start
     _close_quietly(env)
+    return _finish(cfg, run, model, train_seconds, resumed_from, attention.last)
+
+
+def _learn_callbacks(
+    cfg: RunConfig,
+    run: RunDir,
+    model: BaseAlgorithm,
+    progress_bar: bool,
+    resumed_from: Checkpoint | None,
+    seconds_before: float,
+) -> tuple[list[BaseCallback], dict[str, Any]]:
+    """What ``model.learn`` is called with besides the checkpoints and the attention's log: the run's clock
+    and log schedule where it resumes, the evaluation curve, the progress bar; and its keyword arguments."""
+    callbacks: list[BaseCallback] = []
+    kwargs: dict[str, Any] = {}
+    if resumed_from is not None:
+        callbacks.append(_RunClock(seconds_before))
+    if isinstance(model, OnPolicyAlgorithm):
+        # SB3 counts log intervals from each learn() call; a resumed run would log at other frames.
+        # Count them from the run's start instead (and log time/iterations for the whole run).
+        callbacks.append(RunLogSchedule(LOG_INTERVALS.get(cfg.algo, 1)))
+        kwargs["log_interval"] = None
+    if cfg.evaluation.eval_every:
+        callbacks.append(eval_curve(cfg, run, resumed_from.frames if resumed_from else None))
+    if progress_bar and planned_frames(cfg):
+        callbacks.append(FrameProgress(planned_frames(cfg)))
+    return callbacks, kwargs
+
+
+def _finish(
+    cfg: RunConfig,
+    run: RunDir,
+    model: BaseAlgorithm,
+    train_seconds: float,
+    resumed_from: Checkpoint | None,
+    attention: dict[str, float],
+) -> tuple[Path, EvalResult]:
+    """Save, plot and evaluate the trained model, then mark the run finished."""
     # model.zip is written whole (to a temporary file, renamed); train.json, written last, marks the run
     # finished: a run stopped before it resumes from its checkpoints.
     save_whole(model, run.model)
@@ -390,7 +423,7 @@ def _learn_and_finish(
             "seconds": train_seconds,
             "fps": model.num_timesteps / train_seconds,
             "resumed_from": resumed_from.frames if resumed_from else None,
-            "attention": attention.last,  # mean weights over the last rollout (or replay states)
+            "attention": attention,  # mean weights over the last rollout (or replay states)
         }
     )
     return run.path, result
@@ -449,28 +482,48 @@ def stop_held() -> str | None:
     return _held_stop[0] if _held_stop else None
 
 
+# What a stop signal does by default, where it comes a second time: Ctrl-C raises KeyboardInterrupt, SIGTERM
+# ends the process.
+_DEFAULT_ACTION = {signal.SIGINT: signal.default_int_handler, signal.SIGTERM: signal.SIG_DFL}
+
+
 @contextlib.contextmanager
-def _stop_on_signals(checkpoints: RunCheckpoints) -> Iterator[None]:
-    """The first Ctrl-C or SIGTERM asks for a checkpoint and a stop at the next rollout start; a second
-    one of the same signal stops now."""
+def stop_signals_ask(on_first: Callable[[str], None], signals: Iterable[int] = tuple(STOP_SIGNALS)) -> Iterator[None]:
+    """While inside, the first of ``signals`` asks for a clean stop: ``on_first(name)`` is called (``"Ctrl-C"``,
+    ``"SIGTERM"``), and the same signal a second time does what it does by default, now (a second Ctrl-C raises
+    KeyboardInterrupt, a second SIGTERM ends the process), whatever handler was there before: inside a sweep's
+    worker that handler holds signals (:func:`defer_stop_signals`), and a second one must not be held. A run
+    and a sweep stop the same way through it. On leaving, the handlers found are back. Outside the main thread,
+    where no handler can be set, it does nothing."""
     if threading.current_thread() is not threading.main_thread():
-        yield  # signal handlers can only be set in the main thread
+        yield
         return
 
     def handler(signum: int, frame: Any) -> None:
-        name = STOP_SIGNALS[signal.Signals(signum)]
-        print(
-            f"\n{name}: writing a checkpoint at the next rollout start, then stopping ({name} again: now)",
-            file=sys.stderr,
-        )
-        checkpoints.request_stop()
-        signal.signal(signum, signal.default_int_handler if signum == signal.SIGINT else signal.SIG_DFL)
+        signal.signal(signum, _DEFAULT_ACTION[signum])
+        on_first(STOP_SIGNALS[signal.Signals(signum)])
 
-    previous = {s: signal.signal(s, handler) for s in STOP_SIGNALS}
-    if stop_held():
-        checkpoints.request_stop()
+    previous = {s: signal.signal(s, handler) for s in signals}
     try:
         yield
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
+
+
+@contextlib.contextmanager
+def _stop_on_signals(checkpoints: RunCheckpoints) -> Iterator[None]:
+    """The first Ctrl-C or SIGTERM asks for a checkpoint and a stop at the next rollout start; a second
+    one of the same signal stops now."""
+
+    def ask(name: str) -> None:
+        print(
+            f"\n{name}: writing a checkpoint at the next rollout start, then stopping ({name} again: now)",
+            file=sys.stderr,
+        )
+        checkpoints.request_stop()
+
+    with stop_signals_ask(ask):
+        if stop_held():
+            checkpoints.request_stop()
+        yield

@@ -273,7 +273,7 @@ def matches(cell: Cell, pattern: str) -> bool:
 
 def cell_training(exp: Experiment, cell: Cell, budget_scale: float, profile: str = "kgrl") -> dict[str, Any]:
     """Everything that defines a cell's training (its run directory's hash is over this)."""
-    from kgrl.experiments.config import RunConfig, preset
+    from kgrl.experiments.config import default_setting, preset
 
     algo = cell.algo or default_algo(cell.env)
     overrides: dict[str, Any] = {**cell.config, **(cell.scaled if budget_scale < 1 else {})}
@@ -291,7 +291,7 @@ def cell_training(exp: Experiment, cell: Cell, budget_scale: float, profile: str
         overrides["eval_curve_episodes"] = cap_episodes(exp.eval_curve_episodes)
     if max_frames() is not None:  # the rest of the cap here too, so that a worker has nothing left to cap
         for key, cap in (("eval_episodes", cap_episodes), ("demo_steps", cap_frames)):
-            overrides[key] = cap(int(settings.get(key, getattr(RunConfig, key))))
+            overrides[key] = cap(int(settings.get(key, default_setting(key))))
     return {
         "env": cell.env,
         "algo": algo,

@@ -20,7 +20,6 @@ import os
 import shlex
 import signal
 import sys
-import threading
 import time
 import traceback
 from collections.abc import Callable, Iterable, Iterator
@@ -173,7 +172,7 @@ def config_change(task: Task) -> str | None:
         return None
 
     def normal(cfg: Any) -> dict[str, Any]:
-        return yaml.safe_load(yaml.safe_dump(cfg.to_dict()))
+        return yaml.safe_load(yaml.safe_dump(cfg.flat()))
 
     saved = normal(saved_cfg)
     now = normal(task_config(task))
@@ -629,30 +628,20 @@ class _Sweep:
 def _sigterm_stops(sweep: _Sweep, backend: PoolBackend | RayBackend) -> Iterator[None]:
     """The first SIGTERM (``kill``, a job scheduler's time limit) is passed on to the workers, each of which
     writes its cell's checkpoint and stops (:func:`kgrl.experiments.runner.defer_stop_signals` and the
-    runner's own handler), and the sweep starts no other cell; a second SIGTERM stops the sweep now.
-    Ray's workers are not this process's: there the first SIGTERM stops as Ctrl-C does. Ctrl-C needs no
-    handler here: the terminal sends it to the workers too.
+    runner's own handler), and the sweep starts no other cell; a second SIGTERM stops the sweep now, as a
+    second one stops a run (:func:`~kgrl.experiments.runner.stop_signals_ask`). Ray's workers are not this
+    process's: there the first SIGTERM stops as Ctrl-C does. Ctrl-C needs no handler here: the terminal sends
+    it to the workers too."""
+    from kgrl.experiments.runner import stop_signals_ask
 
-    Beside the runner's handler, not the same one: a runner's second signal must stop its training now
-    even inside a sweep's worker, whose handler before the runner's holds signals; the sweep's second
-    SIGTERM goes back to the handler it found.
-    """
-    if threading.current_thread() is not threading.main_thread():  # where signal handlers can be set
-        yield
-        return
-
-    def on_sigterm(signum: int, frame: Any) -> None:
-        signal.signal(signal.SIGTERM, previous)  # a second SIGTERM stops now
+    def ask(name: str) -> None:
         if not backend.forward(signal.SIGTERM):
             raise KeyboardInterrupt  # as Ctrl-C: the cells in flight keep their last checkpoints
         sweep.stopping = True
-        sweep.say("SIGTERM: each running cell writes a checkpoint at its next rollout start and stops; no other starts")
+        sweep.say(f"{name}: each running cell writes a checkpoint at its next rollout start and stops; no other starts")
 
-    previous = signal.signal(signal.SIGTERM, on_sigterm)
-    try:
+    with stop_signals_ask(ask, (signal.SIGTERM,)):
         yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
 
 
 def command_line() -> str:
