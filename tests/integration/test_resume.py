@@ -467,6 +467,36 @@ def test_residual_sac_resumes_exactly(tmp_path):
         pass  # the weights and the evaluation: sac_resumed_from checks them
 
 
+@pytest.mark.expensive
+@pytest.mark.parametrize("switching", ["curriculum", "random"])
+def test_a_jsrl_sac_run_resumes_exactly_with_each_envs_guide_steps_left(tmp_path, switching):
+    """JSRL on SAC: the guide's steps left in each env's episode, its draws and the curriculum come back
+    (Pendulum's episodes last 200 steps, the guide's horizon too, then 100 from the curriculum's second stage:
+    the cuts at frames 100 and 300 fall inside a prefix)."""
+    cfg = resolve_config(
+        "Pendulum-v1",
+        "sac",
+        overrides={
+            "method": "jsrl",
+            "knowledge": ["pendulum_swing_up"],
+            "n_envs": 2,
+            "timesteps": 600,
+            "checkpoint_freq": 100,
+            "keep_checkpoints": 10,
+            "eval_episodes": 2,
+        },
+    )
+    cfg.algorithm.algo_kwargs.update(
+        learning_starts=100, batch_size=32, buffer_size=1_000, switching=switching, window=1, stages=2
+    )
+    cfg.head.policy_kwargs.update(net_arch=[32, 32])
+    for one, two in sac_resumed_from(cfg, tmp_path, (100, 300)):
+        assert type(two).__name__ == "JSRLSAC" and two.guide_horizon == 200  # Pendulum's whole episode
+        assert (one.jsrl_stage, one.guide_steps) == (two.jsrl_stage, two.guide_steps)
+        assert (one._prefix_left == two._prefix_left).all()
+        assert one.guide_steps > 0 and (switching == "random" or one.jsrl_stage > 0)
+
+
 class _LockedCartPole(CartPoleEnv):
     """An env that cannot be pickled (it holds a lock)."""
 

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
+import torch as th
 
 from kgrl.envs import EnvSpec, make_env, make_single_env
 from kgrl.envs.guide import GuidePrefix
@@ -92,8 +94,49 @@ def test_jsrl_trains_logs_its_horizon_saves_and_loads(tmp_path):
     assert type(loaded).__name__ == "JSRLPPO" and loaded.guide_horizon > 0
 
 
-def test_jsrl_is_refused_without_knowledge_and_on_sac_in_one_line():
+def test_jsrl_is_refused_without_knowledge_and_on_a2c_in_one_line():
     with pytest.raises(ConfigError, match="method jsrl needs knowledge"):
         resolve_config(DK5, overrides={"method": "jsrl", "knowledge": []})
-    with pytest.raises(ConfigError, match=r"--method jsrl is built on PPO .*; use --algo ppo"):
-        resolve_config("Pendulum-v1", "sac", overrides={"method": "jsrl"}, flags=["method"])
+    with pytest.raises(ConfigError, match=r"--method jsrl is built on PPO or SAC; use --algo ppo or sac"):
+        resolve_config(DK5, "a2c", overrides={"method": "jsrl"}, flags=["method"])
+
+
+PENDULUM = "Pendulum-v1"
+
+
+def jsrl_sac(tmp_horizon: int, switching: str = "curriculum", n_envs: int = 2):
+    cfg = resolve_config(PENDULUM, "sac", overrides={"method": "jsrl", "knowledge": ["pendulum_swing_up"]})
+    cfg.algorithm.algo_kwargs.update(learning_starts=0, batch_size=8, buffer_size=200, switching=switching)
+    model = build_model(cfg, make_env(training_env_spec(cfg), n_envs=n_envs, seed=0))
+    model.guide_horizon = tmp_horizon
+    return cfg, model
+
+
+def test_on_sac_the_guide_takes_exactly_the_first_h_steps_and_its_transitions_are_replayed():
+    """Pendulum's episodes last 200 steps: with h = 5 the buffer's first 5 steps of each env are the guide's
+    clipped actions (scaled as SAC stores them), the 6th on the learner's."""
+    from kgrl.knowledge import resolve
+
+    cfg, model = jsrl_sac(5)
+    assert type(model).__name__ == "JSRLSAC" and model.guide == ["pendulum_swing_up"]
+    assert training_env_spec(cfg).guide == ()  # on SAC the algorithm lets the guide act, not the env's reset
+    model.learn(16)  # 8 steps of each of the 2 envs
+    (guide,) = resolve(["pendulum_swing_up"])
+    buffer = model.replay_buffer
+    obs = th.as_tensor(buffer.observations[:8].reshape(16, -1))
+    expected = np.clip(guide(obs, 1).mean.numpy(), -2.0, 2.0) / 2.0  # SB3 scales Pendulum's [-2, 2] to [-1, 1]
+    stored = buffer.actions[:8].reshape(16, -1)
+    np.testing.assert_allclose(stored[:10], expected[:10], rtol=1e-6)  # steps 0-4 of both envs
+    assert not np.allclose(stored[10:], expected[10:])  # from step 5 on, the learner's own
+    assert model.guide_steps == 10 and (model._prefix_left == 0).all()
+    assert model.num_timesteps == 16  # the guide's steps are frames too
+
+
+def test_on_sac_random_switching_draws_each_episodes_guide_steps_from_its_own_generator():
+    _, a = jsrl_sac(50, "random", n_envs=4)
+    _, b = jsrl_sac(50, "random", n_envs=4)
+    a.learn(1)
+    b.learn(1)
+    drawn = a._prefix_left + 1  # one guide step taken where one was drawn
+    assert (a._prefix_left == b._prefix_left).all() and drawn.min() >= 0 and drawn.max() <= 51
+    assert len(set(a._prefix_left.tolist())) > 1

@@ -9,7 +9,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 
 from kgrl.algos.base import DEFAULT_BC_COEF, KGRLAlgorithm, KnowledgeCloning
 from kgrl.algos.inner_sac import InnerPolicySAC
-from kgrl.algos.jsrl import JSRLPPO
+from kgrl.algos.jsrl import JSRLPPO, JSRLSAC
 from kgrl.algos.kgrl_ppo import KGRLPPO, DictKnowledgeRolloutBuffer, KnowledgeRolloutBuffer
 from kgrl.algos.knowledge_only import KnowledgeOnlyAgent
 from kgrl.algos.on_policy_bc import A2CBC, PPOBC
@@ -18,7 +18,10 @@ from kgrl.algos.sac_bc import SACBC
 SB3_ALGORITHMS: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "a2c": A2C, "sac": SAC}
 ALGORITHMS: dict[str, type[BaseAlgorithm]] = {
     **SB3_ALGORITHMS,
-    **{cls.kgrl_algo: cls for cls in (KnowledgeOnlyAgent, KGRLPPO, InnerPolicySAC, PPOBC, A2CBC, SACBC, JSRLPPO)},
+    **{
+        cls.kgrl_algo: cls
+        for cls in (KnowledgeOnlyAgent, KGRLPPO, InnerPolicySAC, PPOBC, A2CBC, SACBC, JSRLPPO, JSRLSAC)
+    },
 }
 
 __all__ = [
@@ -26,6 +29,7 @@ __all__ = [
     "ALGORITHMS",
     "DEFAULT_BC_COEF",
     "JSRLPPO",
+    "JSRLSAC",
     "KGRLPPO",
     "PPOBC",
     "SACBC",

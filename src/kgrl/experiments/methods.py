@@ -32,6 +32,7 @@ from stable_baselines3.common.torch_layers import CombinedExtractor
 from kgrl.algos import (
     A2CBC,
     JSRLPPO,
+    JSRLSAC,
     KGRLPPO,
     PPOBC,
     SACBC,
@@ -390,15 +391,21 @@ class JSRL(Method):
 
     name = "jsrl"
     help = "the knowledge opens each episode as a guide, for fewer steps as the learner improves"
-    algorithms = MappingProxyType({"ppo": JSRLPPO})
+    # PPO: the guide's steps are part of each episode's reset, kept out of the on-policy update. SAC: the guide
+    # acts in the training env and its transitions are replayed with the learner's (kgrl.algos.jsrl).
+    algorithms = MappingProxyType({"ppo": JSRLPPO, "sac": JSRLSAC})
     label_suffix = "-JSRL"
-    algos_why = " (the guide's steps are part of each episode's reset, kept out of the on-policy update)"
     GUIDE_EPISODES = 5  # the guide's episodes that measure its typical length, the curriculum's start
 
     def method_kwargs(self, cfg: Any) -> dict[str, Any]:
-        return {"guide_horizon": guide_horizon(cfg)}
+        kwargs: dict[str, Any] = {"guide_horizon": guide_horizon(cfg)}
+        if cfg.algo == "sac":
+            kwargs["guide"] = list(cfg.knowledge)
+        return kwargs
 
     def training_env(self, cfg: Any, spec: EnvSpec) -> EnvSpec:
+        if cfg.algo == "sac":  # the algorithm itself lets the guide act
+            return spec
         return dataclasses.replace(spec, guide=tuple(cfg.knowledge))
 
 
