@@ -457,6 +457,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     from kgrl.envs import check_env_id, make_env
     from kgrl.experiments.build import check_algo_fits, env_spec
     from kgrl.experiments.config import DEFAULT_ENV, resolve_config
+    from kgrl.experiments.methods import method_of
     from kgrl.experiments.run_dir import RunDir
     from kgrl.experiments.runner import capped, check_free, train
     from kgrl.knowledge.resolve import resolve
@@ -483,7 +484,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     if run.path.is_dir():  # a run there already, or its writer at work: said before the "training" line
         with run.writing():
             check_free(run, args.overwrite)
-    if cfg.algo == "sac":  # SAC's continuous actions: checked before the "training" line, on one env
+    # SAC's continuous actions, and a method's kind of actions: checked before the "training" line, on one env.
+    if cfg.algo == "sac" or len(method_of(cfg).actions) < 2:
         env = make_env(env_spec(cfg), n_envs=1, seed=cfg.seed, vec_env="dummy")
         try:
             check_algo_fits(cfg, env.action_space)

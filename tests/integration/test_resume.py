@@ -497,6 +497,36 @@ def test_a_jsrl_sac_run_resumes_exactly_with_each_envs_guide_steps_left(tmp_path
         assert one.guide_steps > 0 and (switching == "random" or one.jsrl_stage > 0)
 
 
+@pytest.mark.expensive
+def test_residual_ppo_resumes_exactly(tmp_path):
+    """Residual PPO on Pendulum, killed after its checkpoint at frame 256, ends as the run not killed."""
+    cfg = resolve_config(
+        "Pendulum-v1",
+        "ppo",
+        overrides={
+            "method": "residual",
+            "knowledge": ["pendulum_swing_up"],
+            "n_envs": 2,
+            "timesteps": 512,
+            "checkpoint_freq": 128,
+            "keep_checkpoints": 10,
+            "eval_episodes": 2,
+        },
+    )
+    cfg.algorithm.algo_kwargs.update(n_steps=64, batch_size=64, n_epochs=2)
+    a, result_a = train(cfg, tmp_path / "a", progress_bar=False)
+    b = tmp_path / "b"
+    shutil.copytree(a, b)
+    cut_after(b, 256)
+    _, result_b = resume(b, progress_bar=False)
+    pd.testing.assert_frame_equal(curve(b), curve(a), check_exact=True)
+    one, two = kgrl.load(a / "model.zip"), kgrl.load(b / "model.zip")
+    assert type(two.policy).__name__ == "ResidualActorCriticPolicy"
+    for (name, p), q in zip(one.policy.state_dict().items(), two.policy.state_dict().values()):
+        assert th.equal(p, q), name
+    assert result_a.returns == result_b.returns
+
+
 class _LockedCartPole(CartPoleEnv):
     """An env that cannot be pickled (it holds a lock)."""
 

@@ -1,4 +1,4 @@
-"""Residual SAC (kgrl.policies.residual): it starts at the controller, and its log-probability is exact."""
+"""Residual SAC and PPO (kgrl.policies.residual): they start at the controller; their log-probabilities are exact."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from kgrl.experiments.build import build_model, env_spec
 from kgrl.experiments.config import resolve_config
 from kgrl.knowledge import Knowledge, register
 from kgrl.loading import load
-from kgrl.policies import ResidualSACPolicy, policy_knowledge
+from kgrl.policies import ResidualActorCriticPolicy, ResidualSACPolicy, policy_knowledge
 
 CONTROLLER = "residual_test_half_cos"  # Pendulum-v1: torque 0.5 cos(theta), inside its [-2, 2]
 
@@ -72,9 +72,16 @@ def test_it_trains_saves_and_loads_to_the_same_actions(model, tmp_path):
     assert not np.allclose(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
 
 
-def test_discrete_actions_and_a_missing_controller_are_refused_in_one_line():
-    with pytest.raises(ConfigError, match=r"--method residual is built on SAC .*; use --algo sac"):
-        resolve_config("MiniGrid-DoorKey-5x5-v0", "ppo", overrides={"method": "residual"}, flags=["method"])
+def test_discrete_actions_a2c_and_a_missing_controller_are_refused_in_one_line():
+    import gymnasium as gym
+
+    from kgrl.experiments.build import check_algo_fits
+
+    cfg = resolve_config("MiniGrid-DoorKey-5x5-v0", "ppo", overrides={"method": "residual"})
+    with pytest.raises(ConfigError, match=r"method residual acts on continuous actions but .* has Discrete\(7\)"):
+        check_algo_fits(cfg, gym.spaces.Discrete(7))
+    with pytest.raises(ConfigError, match=r"--method residual is built on SAC or PPO .*; use --algo sac or ppo"):
+        resolve_config("Pendulum-v1", "a2c", overrides={"method": "residual"}, flags=["method"])
     with pytest.raises(ConfigError, match=r"method residual needs knowledge; give --knowledge NAME"):
         resolve_config("Pendulum-v1", "sac", overrides={"method": "residual"})
 
@@ -87,3 +94,43 @@ def test_explain_and_export_say_why_a_residual_agent_has_nothing_for_them(model)
         attention_trace(model, model.env)
     with pytest.raises(ConfigError, match="policy is ResidualSACPolicy, which holds no inner actor"):
         inner_actor_of(model)
+
+
+@pytest.fixture
+def ppo_model(model):  # the fixture above registers the controller
+    cfg = resolve_config("Pendulum-v1", "ppo", overrides={"method": "residual", "knowledge": [CONTROLLER], "seed": 3})
+    cfg.algorithm.algo_kwargs.update(n_steps=64, batch_size=32, n_epochs=2)
+    env = make_env(env_spec(cfg), n_envs=2, seed=3)
+    yield build_model(cfg, env)
+    env.close()
+
+
+def test_residual_ppo_starts_at_the_controller_and_its_log_probability_is_the_shifted_gaussians(ppo_model):
+    policy = ppo_model.policy
+    assert isinstance(policy, ResidualActorCriticPolicy) and policy_knowledge(policy)[0].name == CONTROLLER
+    obs = states()
+    actions, _ = ppo_model.predict(obs, deterministic=True)
+    np.testing.assert_allclose(actions[:, 0], 0.5 * obs[:, 0], atol=1e-6)  # SB3 clips to [-2, 2]: inside
+    t = th.as_tensor(obs)
+    taken = th.as_tensor(np.linspace(-3, 3, len(obs), dtype=np.float32)[:, None])  # beyond the bounds too
+    with th.no_grad():
+        _, log_prob, entropy = policy.evaluate_actions(t, taken)
+        _, latent = policy.mlp_extractor(policy.extract_features(t))
+        mu = policy.action_net(latent)
+    assert th.equal(mu, th.zeros_like(mu))  # the residual's head starts at zero
+    by_hand = th.distributions.Normal(0.5 * t[:, :1], policy.log_std.exp())
+    th.testing.assert_close(log_prob, by_hand.log_prob(taken).sum(1))
+    th.testing.assert_close(entropy, by_hand.entropy().sum(1))
+
+
+def test_residual_ppo_trains_saves_and_loads_to_the_same_actions(ppo_model, tmp_path):
+    ppo_model.learn(256)
+    assert not th.equal(ppo_model.policy.action_net.weight, th.zeros_like(ppo_model.policy.action_net.weight))
+    ppo_model.save(tmp_path / "model.zip")
+    loaded = load(tmp_path / "model.zip", "ppo")
+    obs = states()
+    before = ppo_model.predict(obs, deterministic=True)[0]
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], before)
+    assert loaded.policy.knowledge_names == [CONTROLLER]
+    assert loaded.policy.set_knowledge([]) == ([], [CONTROLLER])  # the residual alone
+    assert not np.allclose(loaded.predict(obs, deterministic=True)[0], before)

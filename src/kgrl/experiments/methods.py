@@ -48,7 +48,7 @@ from kgrl.nn.extractors import MiniGridCNN
 from kgrl.policies.actor_critic import KGRLActorCriticPolicy
 from kgrl.policies.fusion import A2TPolicy, KoGuNPolicy
 from kgrl.policies.knowledge_only import KnowledgePolicy
-from kgrl.policies.residual import ResidualSACPolicy
+from kgrl.policies.residual import ResidualActorCriticPolicy, ResidualSACPolicy
 from kgrl.policies.sac import KGRLSACPolicy
 
 DISCRETE, CONTINUOUS = "discrete", "continuous"
@@ -372,13 +372,13 @@ class KoGuN(A2T):
 
 # The one method table: --method name -> spec. Its order is --help's.
 class Residual(Method):
-    """Residual policy learning (Silver et al. 2018; Johannink et al. 2019): SAC learns a correction to the
-    controller's action, starting at the controller (:mod:`kgrl.policies.residual`)."""
+    """Residual policy learning (Silver et al. 2018; Johannink et al. 2019): SAC or PPO learns a correction to
+    the controller's action, starting at the controller (:mod:`kgrl.policies.residual`)."""
 
     name = "residual"
-    help = "SAC learns a correction to the knowledge's action, from the controller's performance"
-    algorithms = MappingProxyType({"sac": SAC})
-    policies = MappingProxyType({"sac": ResidualSACPolicy})
+    help = "SAC or PPO learns a correction to the knowledge's action, from the controller's performance"
+    algorithms = MappingProxyType({"sac": SAC, "ppo": PPO})
+    policies = MappingProxyType({"sac": ResidualSACPolicy, "ppo": ResidualActorCriticPolicy})
     actions = (CONTINUOUS,)
     knowledge_in_policy = True
     label_suffix = "-residual"

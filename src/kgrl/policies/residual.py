@@ -1,4 +1,4 @@
-"""Residual policy learning on SAC: the agent learns a correction to a controller's action.
+"""Residual policy learning on SAC and PPO: the agent learns a correction to a controller's action.
 
 Silver et al. 2018 and Johannink et al. (ICRA 2019) add a learned residual to a controller's action, so that
 the agent starts at the controller's performance and learns only what the controller gets wrong. SAC acts
@@ -11,6 +11,11 @@ so the action's distribution is still SB3's squashed Gaussian, with the mean ``m
 SAC's entropy term uses its exact log-probability (a clipped sum ``clip(c + r)`` would put mass on the
 bounds that no density describes). The residual's mean layer starts at zero: before any update the agent's
 greedy action is the controller's. Where the controller abstains, the residual acts alone (no shift).
+
+PPO's Gaussian is not squashed: SB3 clips its action to the bounds before the env steps. There the controller's
+action itself shifts the mean, ``a = clip(c(s) + u)`` with ``u ~ N(mu(s), sigma)``, the issue's and Johannink
+et al.'s form, and PPO's ratio uses the shifted Gaussian's exact log-probability. The action head starts at zero
+here too.
 """
 
 from __future__ import annotations
@@ -20,11 +25,15 @@ from typing import Any
 
 import gymnasium as gym
 import torch as th
+from stable_baselines3.common.distributions import DiagGaussianDistribution, Distribution
+from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, CombinedExtractor, FlattenExtractor
+from stable_baselines3.common.type_aliases import PyTorchObs
 from stable_baselines3.sac.policies import Actor, SACPolicy
 
 from kgrl.knowledge.base import Knowledge, evaluate_gaussian
 from kgrl.knowledge.resolve import as_one, resolve
+from kgrl.policies.core import actor_critic_latents, actor_latent
 
 # How close to a bound a controller's rescaled action may come before atanh: a controller at a bound
 # (bang-bang) shifts the mean by atanh(1 - EDGE), about 5 standard deviations of the initial policy.
@@ -121,3 +130,76 @@ class ResidualSACPolicy(SACPolicy):
     def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> ResidualActor:
         actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
         return ResidualActor(**actor_kwargs, controller=self._controller).to(self.device)
+
+
+class ResidualActorCriticPolicy(ActorCriticPolicy):
+    """SB3's actor-critic for Box actions whose Gaussian's mean is the controller's action plus a learned
+    residual (see the module docstring); the residual's head starts at zero.
+
+    :param knowledge: continuous knowledge, as :class:`ResidualSACPolicy`'s.
+    """
+
+    def __init__(
+        self,
+        observation_space: gym.Space,
+        action_space: gym.spaces.Box,
+        lr_schedule: Any,
+        *args: Any,
+        knowledge: Sequence[str | Knowledge] = (),
+        **kwargs: Any,
+    ):
+        if kwargs.get("use_sde"):
+            raise ValueError("ResidualActorCriticPolicy does not support gSDE (use_sde=True)")
+        if not isinstance(action_space, gym.spaces.Box):
+            raise ValueError(f"a residual corrects a continuous action; the action space is {action_space}")
+        self.knowledge = resolve(knowledge)
+        self.controller = ResidualSACPolicy._as_controller(self.knowledge, action_space)
+        super().__init__(observation_space, action_space, lr_schedule, *args, **kwargs)
+
+    def _build(self, lr_schedule: Any) -> None:
+        super()._build(lr_schedule)
+        th.nn.init.zeros_(self.action_net.weight)  # the agent starts at the controller
+        th.nn.init.zeros_(self.action_net.bias)
+
+    @property
+    def knowledge_names(self) -> list[str]:
+        return [k.name for k in self.knowledge]
+
+    def set_knowledge(self, knowledge: Sequence[str | Knowledge]) -> tuple[list[str], list[str]]:
+        """Correct another controller's action (none: the residual acts alone); returns ``(added, removed)``."""
+        before, ks = self.knowledge_names, resolve(knowledge)
+        self.controller = ResidualSACPolicy._as_controller(ks, self.action_space)
+        self.knowledge = ks
+        after = self.knowledge_names
+        return [n for n in after if n not in before], [n for n in before if n not in after]
+
+    def controller_action(self, obs: PyTorchObs) -> th.Tensor:
+        """The controller's action, ``(B, D)`` or broadcastable; 0 where it abstains, or where there is none."""
+        dim = int(self.action_space.shape[0])
+        if self.controller is None:
+            return th.zeros(1, dim, device=self.device)
+        with th.no_grad():
+            out = evaluate_gaussian([self.controller], obs, dim)[0]
+            mean = out.mean.to(th.float32)
+            return th.where(out.speaking()[:, None], mean, th.zeros_like(mean))
+
+    def _residual_dist(self, obs: PyTorchObs, latent_pi: th.Tensor) -> Distribution:
+        assert isinstance(self.action_dist, DiagGaussianDistribution)
+        mean = self.action_net(latent_pi) + self.controller_action(obs)
+        return self.action_dist.proba_distribution(mean, self.log_std)
+
+    def forward(self, obs: PyTorchObs, deterministic: bool = False) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        _, latent_pi, latent_vf = actor_critic_latents(self, obs)
+        dist = self._residual_dist(obs, latent_pi)
+        actions = dist.get_actions(deterministic=deterministic)
+        log_prob = dist.log_prob(actions)
+        return actions.reshape((-1, *self.action_space.shape)), self.value_net(latent_vf), log_prob
+
+    def evaluate_actions(self, obs: PyTorchObs, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor | None]:
+        _, latent_pi, latent_vf = actor_critic_latents(self, obs)
+        dist = self._residual_dist(obs, latent_pi)
+        return self.value_net(latent_vf), dist.log_prob(actions), dist.entropy()
+
+    def get_distribution(self, obs: PyTorchObs) -> Distribution:
+        _, latent_pi = actor_latent(self, obs)
+        return self._residual_dist(obs, latent_pi)
