@@ -34,6 +34,7 @@ import numpy as np
 from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.vec_env import VecEnv
 
 from kgrl.algos.base import KGRLAlgorithm
@@ -53,6 +54,8 @@ class JSRLSchedule:
         as a fraction of that mean's size.
     :param window: the training episodes a stage's mean return is taken over.
     """
+
+    logger: Logger  # the algorithm's (SB3's BaseAlgorithm sets it)
 
     def _init_schedule(self, guide_horizon: int, switching: str, stages: int, tolerance: float, window: int) -> None:
         if switching not in SWITCHING:
@@ -77,10 +80,9 @@ class JSRLSchedule:
 
     def _log_schedule(self, guide_steps: int) -> None:
         # Recorded before the rollout: the row a rollout's end writes says what the rollout ran with.
-        logger = self.logger  # type: ignore[attr-defined]
-        logger.record("jsrl/horizon", self.horizon)
-        logger.record("jsrl/stage", self.jsrl_stage)
-        logger.record("jsrl/guide_steps", guide_steps)
+        self.logger.record("jsrl/horizon", self.horizon)
+        self.logger.record("jsrl/stage", self.jsrl_stage)
+        self.logger.record("jsrl/guide_steps", guide_steps)
 
     def _update_info_buffer(self, infos: list[dict[str, Any]], dones: Any = None) -> None:
         super()._update_info_buffer(infos, dones)  # type: ignore[misc]
@@ -209,7 +211,8 @@ class JSRLSAC(JSRLSchedule, KGRLAlgorithm, SAC):
         actions, buffer_actions = super()._sample_action(learning_starts, action_noise, n_envs)
         rows = np.flatnonzero(self._prefix_left > 0)
         if rows.size:
-            obs, _ = self.policy.obs_to_tensor(self._last_obs)  # type: ignore[arg-type]
+            assert self._last_obs is not None  # SB3 resets the env before it samples
+            obs, _ = self.policy.obs_to_tensor(self._last_obs)
             (out,) = evaluate_knowledge([self._guide], obs, actions.shape[1])
             assert isinstance(out, GaussianOutput)
             speaks = out.speaking().cpu().numpy()
