@@ -53,6 +53,7 @@ BENCHMARKS: tuple[str, ...] = (
     "tutorial_cartpole",
     "authors_code",
     "authors_adapter",
+    "knowledge_quality",
 )
 # Names the benchmarks had as ``python -m benchmarks NAME`` before every module was one.
 ALIASES = {"knowledge": "knowledge_cost"}

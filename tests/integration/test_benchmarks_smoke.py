@@ -358,3 +358,51 @@ def test_no_benchmark_writes_into_the_docs_by_default() -> None:
     for path in sorted((ROOT / "benchmarks").glob("*.py")):
         text = path.read_text()
         assert 'default="docs' not in text and "default='docs" not in text, path.name
+
+
+TINY_QUALITY = """
+title: tiny knowledge quality
+seeds: 2
+eval_points: 2
+eval_curve_episodes: 2
+metric: return
+threshold: 0.5
+cells:
+  - {id: ppo, label: PPO, env: MiniGrid-Empty-5x5-v0, method: rl, timesteps: 256, config: CONFIG}
+  - {id: kgrl-perfect, label: PPO-KGRL (perfect), env: MiniGrid-Empty-5x5-v0, method: kgrl,
+     knowledge: [go_to_goal], timesteps: 256, config: CONFIG}
+  - {id: kgrl-adversarial, label: PPO-KGRL (adversarial), env: MiniGrid-Empty-5x5-v0, method: kgrl,
+     knowledge: ["adversarial(go_to_goal)"], timesteps: 256, config: CONFIG}
+  - {id: bc-perfect, label: PPO-BC (perfect), env: MiniGrid-Empty-5x5-v0, method: rl+bc,
+     knowledge: [go_to_goal], timesteps: 256, config: CONFIG}
+""".replace("CONFIG", "{n_envs: 4, eval_episodes: 2, algo_kwargs: {n_steps: 32, batch_size: 64}}")
+
+
+def test_knowledge_quality_report_reads_each_runs_final_return_and_attention(tmp_path):
+    """The report's numbers are the runs' own: each seed's final return from its eval.json, the knowledge's
+    weight from its train.json, and "behind" wherever a peer's mean beats KGRL's at a quality."""
+    from kgrl.experiments.run_dir import RunDir
+
+    out = tmp_path / "sweeps"
+    sweeps = out / "sweeps"
+    spec = tmp_path / "experiments" / "knowledge_quality_doorkey.yml"  # the name the report looks for
+    spec.parent.mkdir()
+    spec.write_text(TINY_QUALITY)
+    bench("kgrl.cli", "reproduce", str(spec), "--out", str(out), "--workers", "2", "--no-progress")
+    bench("benchmarks", "knowledge_quality", "report", "--out", str(out), "--to", str(tmp_path / "docs"))
+    (stem,) = [p.stem for p in sweeps.glob("knowledge_quality_doorkey_*.json")]
+    data = json.loads((tmp_path / "docs" / f"{stem}.json").read_text())
+    record = json.loads((sweeps / f"{stem}.json").read_text())
+    by_label = {r["label"]: r for r in data["rows"]}
+    assert list(by_label) == ["PPO", "PPO-KGRL (perfect)", "PPO-KGRL (adversarial)", "PPO-BC (perfect)"]
+    assert (by_label["PPO"]["quality"], by_label["PPO-BC (perfect)"]["method"]) == (None, "PPO-BC")
+    for label, row in by_label.items():
+        runs = [RunDir(out / t["run_dir"]) for t in record["tasks"] if t["label"] == label]
+        assert row["finals"] == [json.loads(r.eval_file("eval").read_text())["mean_return"] for r in runs]
+        weights = [1 - r.read_train_info()["attention"]["inner"] for r in runs] if "KGRL" in label else []
+        assert row["knowledge_weight"] == pytest.approx(weights)
+    kgrl_mean = statistics.fmean(by_label["PPO-KGRL (perfect)"]["finals"])
+    bc_mean = statistics.fmean(by_label["PPO-BC (perfect)"]["finals"])
+    md = (tmp_path / "docs" / f"{stem}.md").read_text()
+    assert (f"perfect: PPO-KGRL {kgrl_mean:.2f} is behind PPO-BC {bc_mean:.2f}" in md) == (bc_mean > kgrl_mean)
+    assert (tmp_path / "docs" / f"{stem}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
