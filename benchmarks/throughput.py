@@ -12,6 +12,9 @@ hyperparameters, 16 envs; PPO-KGRL attends over get_key, open_door, go_to_goal. 
   mode) on a ``DummyVecEnv``: PPO-KGRL with the env pipeline of ``ppo``.
 - ``kgrl``: PPO-KGRL as ``kgrl train`` runs it by default: ``vec_env: auto``, which is ``shm`` for 16
   envs on 2 cores or more (``dummy`` on one core).
+- ``kgrl_pipelined``: PPO-KGRL on ``vec_env: shm_pipelined``, whose rollouts are double-buffered
+  (:mod:`kgrl.algos.pipelined`: the policy acts on one slice of envs while the other steps).
+- ``kgrl_threads2``: PPO-KGRL with ``--train-threads 2`` alone (PPO's updates on both cores).
 - ``kgrl_fast``: that plus the options that are not the default because they change the rounding:
   ``--compile`` (the rollouts' forward pass through ``torch.compile``, compiled before the timing starts)
   and ``--train-threads 2`` (PPO's updates on 2 threads while the env workers idle).
@@ -19,6 +22,10 @@ hyperparameters, 16 envs; PPO-KGRL attends over get_key, open_door, go_to_goal. 
   ``MaxPool2x2`` (the same outputs and gradients, on channels-last memory) is: what that change saves.
 - ``kgrl_sb3`` (``--variants`` only): the KGRL policy on SB3's own ``PPO``, which calls the knowledge
   again in every epoch.
+
+After the variants, ``phases_ms`` times the default PPO-KGRL's parts: one rollout, one update, and the policy's
+forward pass on every env's observations and on half of them. ``targets`` gives kgrl train's default against the
+issue's targets (paired ratios): at least 1.1x SB3 PPO, 0.6 of the raw env, and 2x the authors' KIAN.
 
 With ``--sac``, also SAC-KGRL with inner_sac (the Fetch preset's, handover included) against plain SAC on
 FetchReach: steps per second of ``learn`` with updates on (after the preset's warm-up without them), and
@@ -54,8 +61,22 @@ import numpy as np
 from benchmarks.common import DOORKEY_8, add_output_arguments, build, median, print_table, set_threads, write_result
 from kgrl.budget import cap_frames
 
-PPO_VARIANTS = ("raw", "raw_shm", "ppo", "ppo_shm", "kgrl_dummy", "kgrl", "kgrl_fast", "ppo_torchpool", "kgrl_sb3")
+PPO_VARIANTS = (
+    "raw",
+    "raw_shm",
+    "ppo",
+    "ppo_shm",
+    "kgrl_dummy",
+    "kgrl",
+    "kgrl_pipelined",
+    "kgrl_threads2",
+    "kgrl_fast",
+    "ppo_torchpool",
+    "kgrl_sb3",
+)
 DEFAULT_VARIANTS = PPO_VARIANTS[:-2]
+# The issue's targets for kgrl train's default, as ratios of this run's medians (paired): at least these.
+TARGETS = {"kgrl_over_ppo": 1.1, "kgrl_over_raw_env": 0.6, "kgrl_over_authors": 2.0}
 AUTHORS_VARIANTS = {"authors_kian": "kian", "authors_ppo": "original"}  # with --authors-code: their train.py's --model
 LABELS = {
     "raw": "raw env, DummyVecEnv (random actions)",
@@ -64,6 +85,8 @@ LABELS = {
     "ppo_shm": "PPO (SB3, SharedMemoryVecEnv)",
     "kgrl_dummy": "PPO-KGRL, --vec-env dummy",
     "kgrl": "PPO-KGRL (kgrl train's default: vec_env auto)",
+    "kgrl_pipelined": "PPO-KGRL, --vec-env shm_pipelined (double-buffered rollouts)",
+    "kgrl_threads2": "PPO-KGRL, --train-threads 2",
     "kgrl_fast": "PPO-KGRL, --compile --train-threads 2",
     "ppo_torchpool": "PPO (SB3, DummyVecEnv), torch's MaxPool2d",
     "kgrl_sb3": "PPO-KGRL on SB3's PPO (knowledge in every epoch)",
@@ -181,6 +204,10 @@ def build_variant(name: str, args: argparse.Namespace) -> Any:
         kgrl["policy_kwargs"] = {"beta": "one"}
     if name in ("kgrl_dummy", "kgrl_sb3"):
         kgrl["vec_env"] = "dummy"
+    if name == "kgrl_pipelined":
+        kgrl["vec_env"] = "shm_pipelined"
+    if name == "kgrl_threads2":
+        kgrl["train_threads"] = 2
     if name == "kgrl_fast":
         kgrl.update(compile=True, train_threads=2)
     if name == "kgrl_sb3":
@@ -212,6 +239,47 @@ def inner_step_seconds(model: Any, steps: int, shared: bool = False) -> float:
     return (time.perf_counter() - start) / steps
 
 
+def phases(model: Any, repeats: int) -> dict[str, list[float]]:
+    """Where a PPO-KGRL model's time goes, in ms: one rollout (``collect_rollouts``, every env stepped and
+    every action drawn), one update (``train``), and one forward pass of the policy on a batch of every env's
+    observations and on half of them (what the double-buffered rollout runs twice a step)."""
+    import torch as th
+    from stable_baselines3.common.callbacks import CallbackList
+    from stable_baselines3.common.utils import obs_as_tensor
+
+    out: dict[str, list[float]] = {"rollout_ms": [], "update_ms": [], "forward_all_ms": [], "forward_half_ms": []}
+    callback = CallbackList([])
+    callback.init_callback(model)
+    n = model.n_envs
+    for _ in range(repeats):
+        start = time.perf_counter()
+        model.collect_rollouts(model.env, callback, model.rollout_buffer, model.n_steps)
+        out["rollout_ms"].append(1000 * (time.perf_counter() - start))
+        start = time.perf_counter()
+        model.train()
+        out["update_ms"].append(1000 * (time.perf_counter() - start))
+        obs = obs_as_tensor(model._last_obs, model.device)
+        for key, rows in (("forward_all_ms", n), ("forward_half_ms", max(1, n // 2))):
+            part = obs[:rows]
+            with th.inference_mode():
+                model.policy(part)  # warm
+                start = time.perf_counter()
+                for _ in range(model.n_steps):
+                    model.policy(part)
+            out[key].append(1000 * (time.perf_counter() - start) / model.n_steps)
+    return out
+
+
+def verdicts(out_ratios: dict[str, float]) -> dict[str, str]:
+    """Each target of :data:`TARGETS` against its paired ratio: met, or missed by how much."""
+    said = {}
+    for name, target in TARGETS.items():
+        value = out_ratios.get(f"{name}_paired")
+        if value is not None:
+            said[name] = f"{value:.2f} against >= {target:g}: {'met' if value >= target else 'missed'}"
+    return said
+
+
 def _interleaved(names: list[str], repeats: int, measure: Any) -> dict[str, list[float]]:
     out: dict[str, list[float]] = {n: [] for n in names}
     for r in range(repeats):
@@ -239,9 +307,11 @@ def ratios(
     # the knowledge's cost: against PPO with the same network and env pipeline (target >= 0.97)
     put("kgrl_dummy_over_ppo", "kgrl_dummy", "ppo")
     put("kgrl_over_ppo_shm", "kgrl", "ppo_shm")
-    for k in ("kgrl", "kgrl_fast"):
+    for k in ("kgrl", "kgrl_pipelined", "kgrl_threads2", "kgrl_fast"):
         put(f"{k}_over_ppo", k, "ppo")  # against plain SB3 PPO as SB3 runs it (DummyVecEnv)
-    for k in ("kgrl_dummy", "kgrl", "kgrl_fast"):
+    put("kgrl_pipelined_over_kgrl", "kgrl_pipelined", "kgrl")  # double-buffered against the sequential pipeline
+    put("kgrl_threads2_over_kgrl", "kgrl_threads2", "kgrl")
+    for k in ("kgrl_dummy", "kgrl", "kgrl_pipelined", "kgrl_fast"):
         put(f"{k}_over_raw_env", k, "raw")  # target >= 0.6
         put(f"{k}_over_authors", k, "authors_kian")  # against the authors' KIAN, in this run
     put("ppo_over_authors_ppo", "ppo", "authors_ppo")
@@ -309,6 +379,7 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> dict[str, Any
         return train_fps(models[name], args.frames)
 
     fps = _interleaved(names, args.repeats, measure)
+    profile = phases(models["kgrl"], args.repeats) if models.get("kgrl") is not None else {}
     inner_ms: dict[str, list[float]] = {}  # the inner step timed alone (with --sac)
     for m in models.values():
         if m is not None:
@@ -345,6 +416,15 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> dict[str, Any
         ["ratio", "value"],
         [[k, v] for k, v in out_ratios.items()],
     )
+    said = verdicts(out_ratios)
+    if said:
+        print_table("Targets (paired ratios)", ["target", "verdict"], [[k, v] for k, v in said.items()])
+    if profile:
+        print_table(
+            "Where PPO-KGRL's time goes (kgrl train's default; ms, medians)",
+            ["phase", "median ms", "per repeat"],
+            [[k, median(v), " ".join(f"{x:.2f}" for x in v)] for k, v in profile.items()],
+        )
     if inner_ms:
         print_table(
             "SAC-KGRL's inner step timed alone (ms; fresh: its own replay sample, shared: SAC's batch)",
@@ -352,7 +432,9 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> dict[str, Any
             [[k, inner_med[k], " ".join(f"{x:.2f}" for x in v)] for k, v in inner_ms.items()],
         )
     settings = {k: v for k, v in vars(args).items() if k not in ("func", "action", "results_dir")}
-    result = {"settings": settings, "fps": fps, "median_fps": med, "ratios": out_ratios}
+    result = {"settings": settings, "fps": fps, "median_fps": med, "ratios": out_ratios, "targets": said}
+    if profile:
+        result["phases_ms"] = profile
     if inner_ms:
         result["inner_step_ms"] = inner_ms
     if authors:

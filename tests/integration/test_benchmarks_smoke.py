@@ -72,12 +72,12 @@ def test_knowledge_cost_tables_and_result_file(tmp_path):
 
 
 def test_throughput_medians_and_ratios_agree_with_the_measurements(tmp_path):
-    variants = ["raw", "ppo", "kgrl_dummy", "ppo_torchpool"]  # in this process: no env workers to start
+    variants = ["raw", "ppo", "kgrl_dummy", "kgrl", "ppo_torchpool"]  # under the cap kgrl's vec env is dummy too
     tiny = ["--env", "MiniGrid-DoorKey-5x5-v0", "--n-envs", "4", "--frames", "512", "--repeats", "2"]
     bench("benchmarks", "throughput", "run", "--results-dir", str(tmp_path), *tiny, "--variants", *variants)
     _, data = only_result(tmp_path, "throughput")
     fps, med, ratios = data["fps"], data["median_fps"], data["ratios"]
-    assert list(fps) == ["raw", "ppo", "kgrl_dummy", "ppo_torchpool"]  # in the benchmark's order
+    assert list(fps) == ["raw", "ppo", "kgrl_dummy", "kgrl", "ppo_torchpool"]  # in the benchmark's order
     assert all(len(v) == 2 for v in fps.values())  # one value per repeat
     assert med == {k: statistics.median(v) for k, v in fps.items()}
     pairs = {  # every target whose two variants ran, and none other
@@ -85,11 +85,21 @@ def test_throughput_medians_and_ratios_agree_with_the_measurements(tmp_path):
         "kgrl_dummy_over_raw_env": ("kgrl_dummy", "raw"),
         "ppo_over_raw_env": ("ppo", "raw"),
         "ppo_over_ppo_torchpool": ("ppo", "ppo_torchpool"),
+        "kgrl_over_ppo": ("kgrl", "ppo"),
+        "kgrl_over_raw_env": ("kgrl", "raw"),
     }
     assert set(ratios) == {*pairs, *(f"{k}_paired" for k in pairs)}  # no authors' rows without --authors-code
     for name, (a, b) in pairs.items():
         assert ratios[name] == med[a] / med[b], name
         assert ratios[f"{name}_paired"] == statistics.median([x / y for x, y in zip(fps[a], fps[b])]), name
+    # The targets' verdicts read the paired ratios; the phases are the default PPO-KGRL's, one value a repeat.
+    for name, target in (("kgrl_over_ppo", 1.1), ("kgrl_over_raw_env", 0.6)):
+        value = ratios[f"{name}_paired"]
+        assert data["targets"][name] == f"{value:.2f} against >= {target:g}: {'met' if value >= target else 'missed'}"
+    assert set(data["targets"]) == {"kgrl_over_ppo", "kgrl_over_raw_env"}  # no authors' without --authors-code
+    phases = data["phases_ms"]
+    assert set(phases) == {"rollout_ms", "update_ms", "forward_all_ms", "forward_half_ms"}
+    assert all(len(v) == 2 and min(v) > 0 for v in phases.values())
 
 
 AUTHORS_CODE = os.environ.get("KGRL_AUTHORS_CODE")  # a checkout of github.com/Pascalson/KGRL

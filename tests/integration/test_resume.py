@@ -132,6 +132,18 @@ def test_resume_from_each_checkpoint_gives_the_uninterrupted_curve(tmp_path):
 
 
 @pytest.mark.expensive
+def test_a_double_buffered_run_resumes_to_its_own_curve(tmp_path):
+    """vec_env shm_pipelined: the checkpoint is written between rollouts, when no slice is stepping, and the
+    copy of the vec env it holds is pipelined too."""
+    a, _ = train(small_cfg(keep_checkpoints=10, vec_env="shm_pipelined"), tmp_path / "a", progress_bar=False)
+    b = tmp_path / "b"
+    shutil.copytree(a, b)
+    cut_after(b, 1024)
+    resume(b, progress_bar=False)
+    pd.testing.assert_frame_equal(curve(b), curve(a), check_exact=True)
+
+
+@pytest.mark.expensive
 def test_a_jsrl_run_resumes_to_the_same_curve_stage_and_guide_steps(tmp_path):
     """The curriculum's stage, its episodes' returns and each env's guide (its step count and draws) come back."""
     cfg = small_cfg(method="jsrl", knowledge=["go_to_goal"], keep_checkpoints=10)

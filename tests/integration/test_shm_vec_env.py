@@ -19,7 +19,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from kgrl.envs import make_env
 from kgrl.envs.factory import make_single_env
-from kgrl.envs.shm_vec_env import SharedMemoryVecEnv, WorkerError
+from kgrl.envs.shm_vec_env import PipelinedSharedMemoryVecEnv, SharedMemoryVecEnv, WorkerError
 from kgrl.experiments.checkpoints import env_state_restorable
 
 
@@ -205,3 +205,115 @@ def test_a_script_without_a_main_guard_runs_once(tmp_path):
     )
     out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120, check=True)
     assert out.stdout.split() == ["started", "done"]
+
+
+@pytest.mark.expensive
+def test_a_pipelined_vec_envs_slices_step_as_dummy_vec_env_and_it_pickles_pipelined():
+    dummy, _ = both("MiniGrid-DoorKey-5x5-v0", 5, 2)
+    shm = make_vec_env(
+        make_single_env,
+        n_envs=5,
+        seed=3,
+        env_kwargs={"spec": "MiniGrid-DoorKey-5x5-v0"},
+        vec_env_cls=PipelinedSharedMemoryVecEnv,
+        vec_env_kwargs={"n_workers": 2},
+    )
+    try:
+        assert shm.pipelined and shm.slices == [(0, 3), (3, 2)] and len(shm._processes) == 2  # no slice here
+        assert same_obs(dummy.reset(), shm.reset())
+        rng = np.random.default_rng(1)
+        for t, a in enumerate(rng.integers(0, 7, (260, 5))):
+            oa, ra, da, ia = dummy.step(a)
+            shm.step_slice_async(1, a[3:])  # the second slice first: the order of the sends is free
+            shm.step_slice_async(0, a[:3])
+            with pytest.raises(RuntimeError, match="slice 0 is stepping already"):
+                shm.step_slice_async(0, a[:3])
+            parts = [shm.step_slice_wait(0), shm.step_slice_wait(1)]
+            assert same_obs(oa, np.concatenate([p[0] for p in parts])), t
+            assert np.array_equal(ra, np.concatenate([p[1] for p in parts])), t
+            assert np.array_equal(da, np.concatenate([p[2] for p in parts])), t
+            assert same_infos(ia, [i for p in parts for i in p[3]]), t
+        assert dummy.reset_infos == shm.reset_infos
+        copy = pickle.loads(pickle.dumps(shm))
+        assert copy.pipelined and type(copy) is PipelinedSharedMemoryVecEnv
+        copy.close()
+    finally:
+        dummy.close()
+        shm.close()
+
+
+def _ppo(vec_env: str, n_envs: int = 4, n_steps: int = 32, **overrides):
+    from kgrl.experiments.build import build_model, env_spec
+    from kgrl.experiments.config import resolve_config
+
+    algo_kwargs = {"n_steps": n_steps, "batch_size": 64}
+    overrides = {"n_envs": n_envs, "vec_env": vec_env, "algo_kwargs": algo_kwargs, **overrides}
+    cfg = resolve_config("MiniGrid-DoorKey-5x5-v0", "ppo", overrides=overrides)
+    env = make_env(env_spec(cfg), n_envs=n_envs, seed=cfg.seed, vec_env=vec_env)
+    return build_model(cfg, env), env
+
+
+@pytest.mark.expensive
+@pytest.mark.parametrize("semantics", ["sb3", "torch_ac"])
+def test_double_buffered_rollouts_collect_the_sequential_transitions_for_the_same_actions(semantics):
+    """Fed the same actions (a function of each observation), the pipelined rollout fills the buffer as SB3's
+    sequential loop does: observations, actions, rewards (time-limit bootstraps included), episode starts,
+    values and log-probabilities, returns and advantages, and where the envs are after it."""
+    from stable_baselines3.common.callbacks import CallbackList
+
+    def same_actions(policy):
+        def forward(obs, deterministic=False):
+            flat = obs.reshape(len(obs), -1).float()
+            actions = (flat.sum(1) * 7 + flat[:, 0]).long() % 7  # any fixed function of the observation
+            return actions, flat.mean(1, keepdim=True) / 10, -flat[:, 1] / 100
+
+        policy.forward = forward
+        policy.predict_values = lambda obs: obs.reshape(len(obs), -1).float().mean(1, keepdim=True) / 10
+
+    buffers = {}
+    for vec_env in ("shm", "shm_pipelined"):
+        # DoorKey-5x5's time limit is 250 steps: 300 steps of 5 envs pass through time-limit ends
+        model, env = _ppo(vec_env, n_envs=5, n_steps=300, ppo_semantics=semantics)
+        try:
+            assert (vec_env == "shm_pipelined") == env.pipelined
+            same_actions(model.policy)
+            model._setup_learn(300 * 5, CallbackList([]))
+            callback = CallbackList([])
+            callback.init_callback(model)
+            assert model.collect_rollouts(env, callback, model.rollout_buffer, n_rollout_steps=300)
+            b = model.rollout_buffer
+            buffers[vec_env] = (
+                [
+                    b.observations,
+                    b.actions,
+                    b.rewards,
+                    b.episode_starts,
+                    b.values,
+                    b.log_probs,
+                    b.returns,
+                    b.advantages,
+                ],
+                model._last_obs.copy(),
+                model._last_episode_starts.copy(),
+                model.num_timesteps,
+                [dict(i) for i in model.ep_info_buffer],
+            )
+        finally:
+            env.close()
+    seq, pipe = buffers["shm"], buffers["shm_pipelined"]
+    for a, b in zip(seq[0], pipe[0], strict=True):
+        assert a.dtype == b.dtype and np.array_equal(a, b)
+    assert np.array_equal(seq[1], pipe[1]) and np.array_equal(seq[2], pipe[2]) and seq[3] == pipe[3] == 1500
+    assert [(e["r"], e["l"]) for e in seq[4]] == [(e["r"], e["l"]) for e in pipe[4]] and len(seq[4]) >= 5
+
+
+@pytest.mark.expensive
+def test_a_double_buffered_run_is_the_same_run_for_its_seed_and_not_the_sequential_one():
+    params = {}
+    for name, vec_env in (("a", "shm_pipelined"), ("b", "shm_pipelined"), ("sequential", "shm")):
+        model, env = _ppo(vec_env)
+        model.learn(256)
+        params[name] = [p.detach().clone() for p in model.policy.parameters()]
+        env.close()
+    assert all(th.equal(a, b) for a, b in zip(params["a"], params["b"], strict=True))
+    assert not all(th.equal(a, b) for a, b in zip(params["a"], params["sequential"], strict=True))

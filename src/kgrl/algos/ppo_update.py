@@ -36,6 +36,8 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from torch import nn
 from torch.nn import functional as F
 
+from kgrl.algos.pipelined import can_double_buffer, collect_double_buffered
+from kgrl.envs.shm_vec_env import SharedMemoryVecEnv
 from kgrl.errors import ConfigError
 
 VALUE_LOSSES = ("sb3", "torch_ac")
@@ -141,6 +143,11 @@ class PPOUpdate(PPO):
     def collect_rollouts(
         self, env: VecEnv, callback: BaseCallback, rollout_buffer: RolloutBuffer, n_rollout_steps: int
     ) -> bool:
+        if can_double_buffer(self, env):  # a pipelined SharedMemoryVecEnv (vec_env shm)
+            assert isinstance(env, SharedMemoryVecEnv)
+            return collect_double_buffered(
+                self, env, callback, rollout_buffer, n_rollout_steps, self.bootstrap_truncated
+            )
         if not self.bootstrap_truncated:
             env = TruncationAsTermination(env)
         return super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)

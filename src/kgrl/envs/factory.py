@@ -10,7 +10,8 @@
 Vectorised envs: ``DummyVecEnv`` (``"dummy"``, every env in this process), SB3's ``SubprocVecEnv``
 (``"subproc"``, a process per env), :class:`~kgrl.envs.shm_vec_env.SharedMemoryVecEnv` (``"shm"``, a
 slice of the envs per CPU core, this process stepping one, worker processes the others, observations in
-shared memory; the same trajectories as ``DummyVecEnv``), or ``"auto"`` (``kgrl train``'s default):
+shared memory; the same trajectories as ``DummyVecEnv``), ``"shm_pipelined"`` (the same with every slice in a
+worker, for double-buffered rollouts: :mod:`kgrl.algos.pipelined`), or ``"auto"`` (``kgrl train``'s default):
 ``shm`` for 8 envs or more where this process may use 2 cores or more, else ``dummy`` (and ``dummy`` under
 ``KGRL_MAX_FRAMES``).
 """
@@ -32,10 +33,15 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 from kgrl.budget import max_frames
 from kgrl.envs.guide import GuidePrefix
-from kgrl.envs.shm_vec_env import SharedMemoryVecEnv, available_cpus
+from kgrl.envs.shm_vec_env import PipelinedSharedMemoryVecEnv, SharedMemoryVecEnv, available_cpus
 from kgrl.errors import EnvNotFoundError
 
-VEC_ENVS = {"dummy": DummyVecEnv, "subproc": SubprocVecEnv, "shm": SharedMemoryVecEnv}
+VEC_ENVS = {
+    "dummy": DummyVecEnv,
+    "subproc": SubprocVecEnv,
+    "shm": SharedMemoryVecEnv,
+    "shm_pipelined": PipelinedSharedMemoryVecEnv,
+}
 AUTO_SHM_MIN_ENVS = 8  # below, a step's slices are small and the messages cost more than they save
 
 

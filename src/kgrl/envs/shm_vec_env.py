@@ -267,8 +267,11 @@ class SharedMemoryVecEnv(VecEnv):
     """``DummyVecEnv``'s semantics, stepped by ``n_workers`` processes through shared memory (see the module).
 
     :param env_fns: functions that each build one env (as for ``DummyVecEnv``; pickled with cloudpickle).
-    :param n_workers: processes stepping envs, this one included (default: the CPU cores this process may
-        use; at most one per env). 1 steps every env here, as ``DummyVecEnv`` does.
+    :param n_workers: slices of envs, each stepped by a process (default: the CPU cores this process may use;
+        at most one per env). 1 steps every env here, as ``DummyVecEnv`` does.
+    :param pipelined: every slice in a worker process, this process stepping none, so that it can compute one
+        slice's actions while the others step (:meth:`step_slice_async`, :class:`kgrl.algos.KGRLPPO`'s
+        double-buffered rollouts). False: the first slice is stepped here, while the workers step theirs.
     """
 
     def __init__(
@@ -276,16 +279,19 @@ class SharedMemoryVecEnv(VecEnv):
         env_fns: Sequence[Callable[[], gym.Env]],
         n_workers: int | None = None,
         *,
+        pipelined: bool = False,
         _env_states: list[bytes] | None = None,
     ):
         sizes = _slice_sizes(len(env_fns), n_workers, _env_states)
         n_envs = sum(sizes)
         self._starts = np.cumsum([0, *sizes[:-1]]).tolist()
         self._sizes = sizes
+        self.pipelined = bool(pipelined) and len(sizes) > 1  # one slice: nothing to overlap
         self.waiting = False
+        self._stepping: set[int] = set()  # the slices sent a step and not yet waited for
         self.closed = False
 
-        self._conns: list[Any] = []  # one per slice; the first is this process's own (_InProcess)
+        self._conns: list[Any] = []  # one per slice; unless pipelined, the first is this process's own
         self._processes: list[Any] = []
         from_states = _env_states is not None
         payloads = (
@@ -307,13 +313,19 @@ class SharedMemoryVecEnv(VecEnv):
             shape, dtype = self._action_layout
             layout["actions"] = ((n_envs, *shape), dtype.str)
         self._bufs = _Buffers.allocate(layout)
-        self._conns.append(_InProcess(_Slice(local, self._bufs.arrays, 0)))
-        self._processes.append(self._conns[0])
+        here = 0 if self.pipelined else 1  # the slices this process steps itself
+        if self.pipelined:
+            for e in local:  # they gave the spaces; a worker steps the first slice's envs
+                e.close()
+            local = []
+        else:
+            self._conns.append(_InProcess(_Slice(local, self._bufs.arrays, 0)))
+            self._processes.append(self._conns[0])
         self.num_envs = n_envs  # VecEnv.__init__ asks the envs for their render modes
         try:
-            for payload, start in zip(payloads[1:], self._starts[1:]):
+            for payload, start in zip(payloads[here:], self._starts[here:]):
                 self._start_worker(payload, from_states, start)
-            self._gather("starting its envs", range(1, len(payloads)))
+            self._gather("starting its envs", range(here, len(payloads)))
             self._bufs.remove()  # every worker has mapped it: nothing is left behind, even after a kill
         except BaseException:
             self._terminate()
@@ -399,6 +411,43 @@ class SharedMemoryVecEnv(VecEnv):
         answers = self._gather(f"calling {fn.kind} {fn.name!r}", [w for w, _ in groups])
         return [x for answer in answers for x in answer]
 
+    # -- one slice at a time (double-buffered rollouts) ---------------------------------------------
+    @property
+    def slices(self) -> list[tuple[int, int]]:
+        """``(first env, number of envs)`` of each slice, in env order."""
+        return list(zip(self._starts, self._sizes))
+
+    def step_slice_async(self, w: int, actions: np.ndarray) -> None:
+        """Send slice ``w`` its envs' actions (``(size, ...)``) and return at once; :meth:`step_slice_wait`
+        takes the result. In a pipelined vec env a worker steps it while this process goes on."""
+        if self.waiting or w in self._stepping:
+            raise RuntimeError(f"slice {w} is stepping already: wait for it first")
+        s, n = self._starts[w], self._sizes[w]
+        actions = np.asarray(actions)
+        shared = self._action_layout is not None and actions.dtype == self._action_layout[1]
+        if shared:
+            self._bufs.arrays["actions"][s : s + n] = actions
+        self._conns[w].send(("step", None if shared else actions))
+        self._stepping.add(w)
+
+    def step_slice_wait(self, w: int) -> tuple[VecEnvObs, np.ndarray, np.ndarray, list[dict[str, Any]]]:
+        """Slice ``w``'s step, as ``step_wait`` gives all envs': its observations, rewards, dones and infos."""
+        if w not in self._stepping:
+            raise RuntimeError(f"slice {w} was not sent a step")
+        self._stepping.discard(w)
+        infos, reset_infos = self._receive(w, "stepping")
+        s, n = self._starts[w], self._sizes[w]
+        for i, info in reset_infos.items():
+            self.reset_infos[s + i] = info
+        arrays = self._bufs.arrays
+        obs = {k: arrays["obs" if k is None else f"obs:{k}"][s : s + n].copy() for k in self.keys}
+        return (
+            dict_to_obs(self.observation_space, obs),
+            arrays["rewards"][s : s + n].copy(),
+            arrays["dones"][s : s + n].copy(),
+            infos,
+        )
+
     # -- VecEnv ----------------------------------------------------------------------------------
     def step_async(self, actions: np.ndarray) -> None:
         actions = np.asarray(actions)
@@ -443,6 +492,8 @@ class SharedMemoryVecEnv(VecEnv):
         try:
             if self.waiting:
                 self._gather("stepping")
+            for w in sorted(self._stepping):
+                self._receive(w, "stepping")
         except WorkerError:
             pass
         try:
@@ -482,8 +533,8 @@ class SharedMemoryVecEnv(VecEnv):
 
     # -- pickling (checkpoints) ------------------------------------------------------------------
     def __getstate__(self) -> dict[str, Any]:
-        if self.waiting:
-            raise RuntimeError("cannot pickle a SharedMemoryVecEnv between step_async and step_wait")
+        if self.waiting or self._stepping:
+            raise RuntimeError("cannot pickle a SharedMemoryVecEnv between a step's send and its wait")
         for conn in self._conns:
             conn.send(("pickle", None))
         try:
@@ -496,11 +547,22 @@ class SharedMemoryVecEnv(VecEnv):
             "options": self._options,
             "reset_infos": self.reset_infos,
             "buffers": {k: v.copy() for k, v in self._bufs.arrays.items()},
+            "pipelined": self.pipelined,
         }
 
     def __setstate__(self, state: dict[str, Any]) -> None:
-        self.__init__([], _env_states=state["env_states"])  # type: ignore[misc]
+        pipelined = state.get("pipelined", False)  # checkpoints written before the pipeline: sequential
+        self.__init__([], pipelined=pipelined, _env_states=state["env_states"])  # type: ignore[misc]
         self._seeds, self._options = state["seeds"], state["options"]
         self.reset_infos = state["reset_infos"]
         for k, v in state["buffers"].items():
             self._bufs.arrays[k][...] = v
+
+
+class PipelinedSharedMemoryVecEnv(SharedMemoryVecEnv):
+    """:class:`SharedMemoryVecEnv` with every slice in a worker process (``vec_env: shm_pipelined``), for
+    double-buffered rollouts (:mod:`kgrl.algos.pipelined`)."""
+
+    def __init__(self, env_fns: Sequence[Callable[[], gym.Env]], n_workers: int | None = None, **kwargs: Any):
+        kwargs.setdefault("pipelined", True)
+        super().__init__(env_fns, n_workers, **kwargs)

@@ -40,8 +40,9 @@ class EnvSettings:
         default="auto",
         metadata={
             "help": "how the envs step: dummy (one process), subproc (a process per env), shm (shared memory, a "
-            "slice per core) or auto",
-            "choices": ("auto", "dummy", "subproc", "shm"),
+            "slice per core), shm_pipelined (shm with every slice in a worker; PPO-KGRL and PPO-BC act on one slice "
+            "while the others step, which pays where the policy's forward pass grows with its batch) or auto",
+            "choices": ("auto", "dummy", "subproc", "shm", "shm_pipelined"),
         },
     )
     view_size: int = dataclasses.field(default=7, metadata={"help": "MiniGrid agent view size (odd, >= 3)"})

@@ -146,7 +146,6 @@ NOT_TRAINING = frozenset(
         "eval_episodes",
         "deterministic_eval",
         "demo_cache",
-        "vec_env",  # every vec env kgrl offers steps the same trajectories
     }
 )
 
