@@ -40,6 +40,37 @@ from kgrl.policies.core import actor_critic_latents, actor_latent
 EDGE = 1e-4
 
 
+def as_controller(ks: list[Knowledge], action_space: gym.spaces.Box) -> Knowledge | None:
+    """The knowledge ``ks`` as one controller for ``action_space`` (summed where several); None for none."""
+    if not ks:
+        return None
+    controller = as_one(ks)
+    controller.check_action_space(action_dim=int(action_space.shape[0]))
+    return controller
+
+
+class _ResidualKnowledge:
+    """What the residual policies share: the knowledge by name, and changing it after training."""
+
+    knowledge: list[Knowledge]
+    action_space: gym.spaces.Box
+
+    @property
+    def knowledge_names(self) -> list[str]:
+        return [k.name for k in self.knowledge]
+
+    def _bind(self, controller: Knowledge | None) -> None:
+        raise NotImplementedError
+
+    def set_knowledge(self, knowledge: Sequence[str | Knowledge]) -> tuple[list[str], list[str]]:
+        """Correct another controller's action (none: the residual acts alone); returns ``(added, removed)``."""
+        before, ks = self.knowledge_names, resolve(knowledge)
+        self._bind(as_controller(ks, self.action_space))
+        self.knowledge = ks
+        after = self.knowledge_names
+        return [n for n in after if n not in before], [n for n in before if n not in after]
+
+
 class ResidualActor(Actor):
     """SB3's SAC actor with its Gaussian's mean shifted by the controller's action (see the module docstring).
 
@@ -72,7 +103,7 @@ class ResidualActor(Actor):
         return mean + self.controller_shift(obs), log_std, kwargs
 
 
-class ResidualSACPolicy(SACPolicy):
+class ResidualSACPolicy(_ResidualKnowledge, SACPolicy):
     """SB3's SAC policy whose actor learns a residual on ``knowledge`` (its controllers, summed where several).
 
     :param knowledge: continuous knowledge: names, ``module:function`` or :class:`~kgrl.knowledge.Knowledge`;
@@ -94,7 +125,7 @@ class ResidualSACPolicy(SACPolicy):
         if kwargs.get("use_sde"):
             raise ValueError("ResidualSACPolicy does not support gSDE (use_sde=True)")
         self.knowledge = resolve(knowledge)
-        self._controller = self._as_controller(self.knowledge, action_space)  # make_actor reads it, in _build
+        self._controller = as_controller(self.knowledge, action_space)  # make_actor reads it, in _build
         if features_extractor_class is None:
             dict_obs = isinstance(observation_space, gym.spaces.Dict)
             features_extractor_class = CombinedExtractor if dict_obs else FlattenExtractor
@@ -107,32 +138,15 @@ class ResidualSACPolicy(SACPolicy):
             **kwargs,
         )
 
-    @property
-    def knowledge_names(self) -> list[str]:
-        return [k.name for k in self.knowledge]
-
-    @staticmethod
-    def _as_controller(ks: list[Knowledge], action_space: gym.spaces.Box) -> Knowledge | None:
-        if not ks:
-            return None
-        controller = as_one(ks)
-        controller.check_action_space(action_dim=int(action_space.shape[0]))
-        return controller
-
-    def set_knowledge(self, knowledge: Sequence[str | Knowledge]) -> tuple[list[str], list[str]]:
-        """Correct another controller's action (none: the residual acts alone); returns ``(added, removed)``."""
-        before, ks = self.knowledge_names, resolve(knowledge)
-        self.actor.controller = self._as_controller(ks, self.action_space)
-        self.knowledge = ks
-        after = self.knowledge_names
-        return [n for n in after if n not in before], [n for n in before if n not in after]
+    def _bind(self, controller: Knowledge | None) -> None:
+        self.actor.controller = controller
 
     def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> ResidualActor:
         actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
         return ResidualActor(**actor_kwargs, controller=self._controller).to(self.device)
 
 
-class ResidualActorCriticPolicy(ActorCriticPolicy):
+class ResidualActorCriticPolicy(_ResidualKnowledge, ActorCriticPolicy):
     """SB3's actor-critic for Box actions whose Gaussian's mean is the controller's action plus a learned
     residual (see the module docstring); the residual's head starts at zero.
 
@@ -153,7 +167,7 @@ class ResidualActorCriticPolicy(ActorCriticPolicy):
         if not isinstance(action_space, gym.spaces.Box):
             raise ValueError(f"a residual corrects a continuous action; the action space is {action_space}")
         self.knowledge = resolve(knowledge)
-        self.controller = ResidualSACPolicy._as_controller(self.knowledge, action_space)
+        self.controller = as_controller(self.knowledge, action_space)
         super().__init__(observation_space, action_space, lr_schedule, *args, **kwargs)
 
     def _build(self, lr_schedule: Any) -> None:
@@ -161,17 +175,8 @@ class ResidualActorCriticPolicy(ActorCriticPolicy):
         th.nn.init.zeros_(self.action_net.weight)  # the agent starts at the controller
         th.nn.init.zeros_(self.action_net.bias)
 
-    @property
-    def knowledge_names(self) -> list[str]:
-        return [k.name for k in self.knowledge]
-
-    def set_knowledge(self, knowledge: Sequence[str | Knowledge]) -> tuple[list[str], list[str]]:
-        """Correct another controller's action (none: the residual acts alone); returns ``(added, removed)``."""
-        before, ks = self.knowledge_names, resolve(knowledge)
-        self.controller = ResidualSACPolicy._as_controller(ks, self.action_space)
-        self.knowledge = ks
-        after = self.knowledge_names
-        return [n for n in after if n not in before], [n for n in before if n not in after]
+    def _bind(self, controller: Knowledge | None) -> None:
+        self.controller = controller
 
     def controller_action(self, obs: PyTorchObs) -> th.Tensor:
         """The controller's action, ``(B, D)`` or broadcastable; 0 where it abstains, or where there is none."""
