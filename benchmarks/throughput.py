@@ -11,13 +11,13 @@ hyperparameters, 16 envs; PPO-KGRL attends over get_key, open_door, go_to_goal. 
 - ``kgrl_dummy``: PPO-KGRL (``KGRLPPO``: the knowledge once per collected state, rollouts in inference
   mode) on a ``DummyVecEnv``: PPO-KGRL with the env pipeline of ``ppo``.
 - ``kgrl``: PPO-KGRL as ``kgrl train`` runs it by default: ``vec_env: auto``, which is ``shm`` for 16
-  envs on 2 cores or more (``dummy`` on one core).
+  envs on 2 cores or more (``dummy`` on one core), and there PPO's update on 2 threads (the env workers idle
+  during it).
 - ``kgrl_pipelined``: PPO-KGRL on ``vec_env: shm_pipelined``, whose rollouts are double-buffered
   (:mod:`kgrl.algos.pipelined`: the policy acts on one slice of envs while the other steps).
-- ``kgrl_threads2``: PPO-KGRL with ``--train-threads 2`` alone (PPO's updates on both cores).
-- ``kgrl_fast``: that plus the options that are not the default because they change the rounding:
-  ``--compile`` (the rollouts' forward pass through ``torch.compile``, compiled before the timing starts)
-  and ``--train-threads 2`` (PPO's updates on 2 threads while the env workers idle).
+- ``kgrl_threads1``: the default with ``--train-threads 1``: PPO's update on one core, as before it took two.
+- ``kgrl_fast``: the default plus ``--compile`` (the rollouts' forward pass through ``torch.compile``,
+  compiled before the timing starts), not the default because it rounds differently, and ``--train-threads 2``.
 - ``ppo_torchpool`` (``--variants`` only): ``ppo`` with ``torch.nn.MaxPool2d(2)`` in the CNN where kgrl's
   ``MaxPool2x2`` (the same outputs and gradients, on channels-last memory) is: what that change saves.
 - ``kgrl_sb3`` (``--variants`` only): the KGRL policy on SB3's own ``PPO``, which calls the knowledge
@@ -69,7 +69,7 @@ PPO_VARIANTS = (
     "kgrl_dummy",
     "kgrl",
     "kgrl_pipelined",
-    "kgrl_threads2",
+    "kgrl_threads1",
     "kgrl_fast",
     "ppo_torchpool",
     "kgrl_sb3",
@@ -86,7 +86,7 @@ LABELS = {
     "kgrl_dummy": "PPO-KGRL, --vec-env dummy",
     "kgrl": "PPO-KGRL (kgrl train's default: vec_env auto)",
     "kgrl_pipelined": "PPO-KGRL, --vec-env shm_pipelined (double-buffered rollouts)",
-    "kgrl_threads2": "PPO-KGRL, --train-threads 2",
+    "kgrl_threads1": "PPO-KGRL, --train-threads 1 (the update on one core)",
     "kgrl_fast": "PPO-KGRL, --compile --train-threads 2",
     "ppo_torchpool": "PPO (SB3, DummyVecEnv), torch's MaxPool2d",
     "kgrl_sb3": "PPO-KGRL on SB3's PPO (knowledge in every epoch)",
@@ -206,8 +206,8 @@ def build_variant(name: str, args: argparse.Namespace) -> Any:
         kgrl["vec_env"] = "dummy"
     if name == "kgrl_pipelined":
         kgrl["vec_env"] = "shm_pipelined"
-    if name == "kgrl_threads2":
-        kgrl["train_threads"] = 2
+    if name == "kgrl_threads1":
+        kgrl["train_threads"] = 1
     if name == "kgrl_fast":
         kgrl.update(compile=True, train_threads=2)
     if name == "kgrl_sb3":
@@ -307,10 +307,10 @@ def ratios(
     # the knowledge's cost: against PPO with the same network and env pipeline (target >= 0.97)
     put("kgrl_dummy_over_ppo", "kgrl_dummy", "ppo")
     put("kgrl_over_ppo_shm", "kgrl", "ppo_shm")
-    for k in ("kgrl", "kgrl_pipelined", "kgrl_threads2", "kgrl_fast"):
+    for k in ("kgrl", "kgrl_pipelined", "kgrl_threads1", "kgrl_fast"):
         put(f"{k}_over_ppo", k, "ppo")  # against plain SB3 PPO as SB3 runs it (DummyVecEnv)
     put("kgrl_pipelined_over_kgrl", "kgrl_pipelined", "kgrl")  # double-buffered against the sequential pipeline
-    put("kgrl_threads2_over_kgrl", "kgrl_threads2", "kgrl")
+    put("kgrl_over_kgrl_threads1", "kgrl", "kgrl_threads1")  # the update on both cores against one
     for k in ("kgrl_dummy", "kgrl", "kgrl_pipelined", "kgrl_fast"):
         put(f"{k}_over_raw_env", k, "raw")  # target >= 0.6
         put(f"{k}_over_authors", k, "authors_kian")  # against the authors' KIAN, in this run

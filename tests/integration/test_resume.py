@@ -109,8 +109,10 @@ def cut_after(run: Path, frames: int) -> None:
 def test_resume_from_each_checkpoint_gives_the_uninterrupted_curve(tmp_path):
     a, _ = train(small_cfg(keep_checkpoints=10), tmp_path / "a", progress_bar=False)
     frames = [c.frames for c in list_checkpoints(a)]
-    # the shared-memory vec env trains the same run, and its checkpoints keep the envs' states too
-    shm, _ = train(small_cfg(keep_checkpoints=10, vec_env="shm"), tmp_path / "shm", progress_bar=False)
+    # the shared-memory vec env trains the same run (on one thread: by default its update takes two), and its
+    # checkpoints keep the envs' states too
+    shm_cfg = small_cfg(keep_checkpoints=10, vec_env="shm", train_threads=1)
+    shm, _ = train(shm_cfg, tmp_path / "shm", progress_bar=False)
     pd.testing.assert_frame_equal(curve(shm), curve(a), check_exact=True, obj="vec_env shm")
     shutil.copytree(shm, tmp_path / "shm-resumed")
     cut_after(tmp_path / "shm-resumed", 1024)

@@ -158,20 +158,25 @@ def test_an_env_that_cannot_be_built_in_a_worker_is_named():
 
 
 @pytest.mark.expensive
-def test_ppo_trains_the_same_on_both_vec_envs():
+def test_ppo_trains_the_same_on_both_vec_envs_on_one_thread_and_shm_updates_on_two():
     from kgrl.experiments.build import build_model, env_spec
     from kgrl.experiments.config import resolve_config
 
+    from kgrl.envs.shm_vec_env import available_cpus
+
     params = {}
-    for vec_env in ("dummy", "shm"):
+    for vec_env, train_threads in (("dummy", 0), ("shm", 1), ("shm", 0)):
         overrides = {"n_envs": 4, "vec_env": vec_env, "algo_kwargs": {"n_steps": 32, "batch_size": 64}}
-        cfg = resolve_config("MiniGrid-DoorKey-5x5-v0", "ppo", overrides=overrides)
+        cfg = resolve_config("MiniGrid-DoorKey-5x5-v0", "ppo", overrides={**overrides, "train_threads": train_threads})
         env = make_env(env_spec(cfg), n_envs=cfg.envs.n_envs, seed=cfg.seed, vec_env=cfg.envs.vec_env)
         model = build_model(cfg, env)
+        # The update takes the second core where the env workers idle during it, unless told otherwise.
+        auto = 2 if vec_env == "shm" and available_cpus() >= 2 else None
+        assert model.update_threads() == (train_threads or auto)
         model.learn(256)
-        params[vec_env] = [p.detach().clone() for p in model.policy.parameters()]
+        params[vec_env, train_threads] = [p.detach().clone() for p in model.policy.parameters()]
         env.close()
-    assert all(th.equal(a, b) for a, b in zip(params["dummy"], params["shm"], strict=True))
+    assert all(th.equal(a, b) for a, b in zip(params["dummy", 0], params["shm", 1], strict=True))
 
 
 def test_auto_is_shm_for_many_envs_on_several_cores_and_dummy_otherwise(monkeypatch):

@@ -31,6 +31,7 @@ from stable_baselines3.common.type_aliases import TensorDict
 
 from kgrl.algos.base import KGRLAlgorithm
 from kgrl.algos.ppo_update import PPOUpdate
+from kgrl.envs.shm_vec_env import SharedMemoryVecEnv, available_cpus
 from kgrl.policies.actor_critic import KGRLActorCriticPolicy
 from kgrl.policies.core import GaussianComponents, HeadOutputs, KGRLHead
 
@@ -142,10 +143,11 @@ class KGRLPPO(KGRLAlgorithm, PPOUpdate):
         (compiled at the first rollout, which takes a while; not saved with the model). The compiled kernels
         may round differently from the eager ones, so a run is not the same as without it; without a
         C++ compiler, or where compiling fails, it warns once and acts eagerly.
-    :param train_threads: torch's intra-op threads during PPO's updates (None: as set for the process).
-        With envs stepped in worker processes (``vec_env: shm``) the other cores idle while PPO updates,
-        so 2 uses the second core there. Threads split some sums differently, so the run differs in the
-        last bits from a one-thread run, and then in its trajectory.
+    :param train_threads: torch's intra-op threads during PPO's updates. None (the default): 2 where the envs
+        step in worker processes (a :class:`~kgrl.envs.shm_vec_env.SharedMemoryVecEnv` of several slices, whose
+        workers idle while PPO updates) and this process may use 2 cores, else as set for the process. Two
+        threads split some sums differently, so such a run differs in the last bits from a one-thread run, and
+        then in its trajectory; it is the same run again for its seed on the same machine.
     """
 
     kgrl_algo = "ppo_kgrl"
@@ -176,8 +178,15 @@ class KGRLPPO(KGRLAlgorithm, PPOUpdate):
             return values, log_prob, entropy, None
         return super().evaluate_minibatch(batch, actions)
 
+    def update_threads(self) -> int | None:
+        """The threads PPO's update runs on (see ``train_threads``); None: as set for the process."""
+        if self.train_threads is not None:
+            return self.train_threads
+        idle_workers = isinstance(self.env, SharedMemoryVecEnv) and len(self.env.slices) > 1
+        return 2 if idle_workers and available_cpus() >= 2 else None
+
     def train(self) -> None:
-        threads, previous = self.train_threads, th.get_num_threads()
+        threads, previous = self.update_threads(), th.get_num_threads()
         if not threads or threads == previous:
             return super().train()
         th.set_num_threads(threads)

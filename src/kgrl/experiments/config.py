@@ -115,7 +115,8 @@ class ComputeSettings:
     train_threads: int = dataclasses.field(
         default=0,
         metadata={
-            "help": "PPO-KGRL: torch threads during PPO's updates (0: as --threads; not bit for bit the run with 1)",
+            "help": "PPO-KGRL: torch threads during PPO's updates (0: 2 where the envs step in worker processes, "
+            "vec_env shm, and 2 cores are free, else as --threads; 2 threads round differently from 1)",
         },
     )
 
