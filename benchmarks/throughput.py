@@ -276,7 +276,7 @@ def verdicts(out_ratios: dict[str, float]) -> dict[str, str]:
     for name, target in TARGETS.items():
         value = out_ratios.get(f"{name}_paired")
         if value is not None:
-            said[name] = f"{value:.2f} against >= {target:g}: {'met' if value >= target else 'missed'}"
+            said[name] = f"{value:.3f} against >= {target:g}: {'met' if value >= target else 'missed'}"
     return said
 
 

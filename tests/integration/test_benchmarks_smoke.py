@@ -95,7 +95,7 @@ def test_throughput_medians_and_ratios_agree_with_the_measurements(tmp_path):
     # The targets' verdicts read the paired ratios; the phases are the default PPO-KGRL's, one value a repeat.
     for name, target in (("kgrl_over_ppo", 1.1), ("kgrl_over_raw_env", 0.6)):
         value = ratios[f"{name}_paired"]
-        assert data["targets"][name] == f"{value:.2f} against >= {target:g}: {'met' if value >= target else 'missed'}"
+        assert data["targets"][name] == f"{value:.3f} against >= {target:g}: {'met' if value >= target else 'missed'}"
     assert set(data["targets"]) == {"kgrl_over_ppo", "kgrl_over_raw_env"}  # no authors' without --authors-code
     phases = data["phases_ms"]
     assert set(phases) == {"rollout_ms", "update_ms", "forward_all_ms", "forward_half_ms"}
