@@ -159,10 +159,9 @@ def test_an_env_that_cannot_be_built_in_a_worker_is_named():
 
 @pytest.mark.expensive
 def test_ppo_trains_the_same_on_both_vec_envs_on_one_thread_and_shm_updates_on_two():
+    from kgrl.envs.shm_vec_env import available_cpus
     from kgrl.experiments.build import build_model, env_spec
     from kgrl.experiments.config import resolve_config
-
-    from kgrl.envs.shm_vec_env import available_cpus
 
     params = {}
     for vec_env, train_threads in (("dummy", 0), ("shm", 1), ("shm", 0)):
