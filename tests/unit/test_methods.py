@@ -87,7 +87,7 @@ def test_the_cli_takes_a_method_added_to_the_table(toy, tmp_path, capsys):
 
 
 def test_a_method_out_of_the_table_is_refused():
-    listed = r"kgrl, rl, bc, rl\+bc, a2t, kogun, residual, jsrl"
+    listed = r"kgrl, rl, bc, rl\+bc, a2t, kogun, multipolar, residual, jsrl"
     with pytest.raises(ConfigError, match=rf"--method must be one of {listed}, got 'toy'"):
         resolve_config(env=DOORKEY, overrides={"method": "toy"}, flags=["method"])
     with pytest.raises(SystemExit):

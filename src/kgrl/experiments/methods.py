@@ -48,6 +48,7 @@ from kgrl.nn.extractors import MiniGridCNN
 from kgrl.policies.actor_critic import KGRLActorCriticPolicy
 from kgrl.policies.fusion import A2TPolicy, KoGuNPolicy
 from kgrl.policies.knowledge_only import KnowledgePolicy
+from kgrl.policies.multipolar import MultipolarPolicy
 from kgrl.policies.residual import ResidualActorCriticPolicy, ResidualSACPolicy
 from kgrl.policies.sac import KGRLSACPolicy
 
@@ -370,6 +371,19 @@ class KoGuN(A2T):
     label_suffix = "-KoGuN"
 
 
+class Multipolar(Method):
+    """MULTIPOLAR (Barekatain et al., IJCAI 2020): the knowledge as source policies, aggregated with learned
+    per-source weights shared over states, plus a learned residual (:mod:`kgrl.policies.multipolar`)."""
+
+    name = "multipolar"
+    help = "aggregate the knowledge with learned weights, one per source and action, plus a learned residual"
+    algorithms = MappingProxyType({"ppo": PPO, "a2c": A2C})
+    policies = MappingProxyType({"ppo": MultipolarPolicy, "a2c": MultipolarPolicy})
+    knowledge_in_policy = True
+    label_suffix = "-MULTIPOLAR"
+    algos_why = " (an actor-critic whose head adds the aggregation)"
+
+
 # The one method table: --method name -> spec. Its order is --help's.
 class Residual(Method):
     """Residual policy learning (Silver et al. 2018; Johannink et al. 2019): SAC or PPO learns a correction to
@@ -420,7 +434,9 @@ def guide_horizon(cfg: Any) -> int:
     return int(statistics.median(lengths))
 
 
-METHODS: dict[str, Method] = {m.name: m for m in (KGRL(), RL(), BC(), RLBC(), A2T(), KoGuN(), Residual(), JSRL())}
+METHODS: dict[str, Method] = {
+    m.name: m for m in (KGRL(), RL(), BC(), RLBC(), A2T(), KoGuN(), Multipolar(), Residual(), JSRL())
+}
 
 
 def find_method(name: Any) -> Method | None:

@@ -15,16 +15,19 @@ from kgrl.policies.core import (
 )
 from kgrl.policies.fusion import A2TPolicy, KoGuNPolicy
 from kgrl.policies.knowledge_only import KnowledgePolicy
+from kgrl.policies.multipolar import MultipolarPolicy
 from kgrl.policies.residual import ResidualActorCriticPolicy, ResidualSACPolicy
 
 
 def policy_knowledge(policy: Any) -> list[Knowledge]:
     """The knowledge a policy holds: a KGRL policy's head's, or a baseline's or peer's policy's own (BC's
-    :class:`KnowledgePolicy`, :class:`A2TPolicy`, :class:`KoGuNPolicy`, the residual policies); none for any
+    :class:`KnowledgePolicy`, :class:`A2TPolicy`, :class:`KoGuNPolicy`, :class:`MultipolarPolicy`, the residual
+    policies); none for any
     other policy."""
     if isinstance(policy, KnowledgeSetMixin):
         return list(policy.kgrl.knowledge)
-    if isinstance(policy, (KnowledgePolicy, A2TPolicy, KoGuNPolicy, ResidualSACPolicy, ResidualActorCriticPolicy)):
+    peers = (KnowledgePolicy, A2TPolicy, KoGuNPolicy, MultipolarPolicy, ResidualSACPolicy, ResidualActorCriticPolicy)
+    if isinstance(policy, peers):
         return list(policy.knowledge)
     return []
 
@@ -45,6 +48,7 @@ __all__ = [
     "KnowledgePolicy",
     "KnowledgeSetMixin",
     "KoGuNPolicy",
+    "MultipolarPolicy",
     "ResidualActorCriticPolicy",
     "ResidualSACPolicy",
     "make_head",
