@@ -1,6 +1,6 @@
 """Knowledge of every quality: how each method's return falls as its knowledge gets worse, one line a method.
 
-``python -m benchmarks knowledge_quality run [--env doorkey|pendulum ...] [--out DIR] [--seeds N] [--workers N]``
+``python -m benchmarks knowledge_quality run [--env doorkey|pendulum|lunar ...] [--out DIR] [--seeds N] [--workers N]``
 runs the experiments ``benchmarks/experiments/knowledge_quality_<env>.yml`` with ``kgrl reproduce`` (resumable:
 finished cells are skipped, interrupted ones resume). Each cell is a method with the knowledge at one quality
 (``kgrl.knowledge.quality``: perfect, ``noisy(K,P)``, random, ``adversarial(K)``); the plain-RL cell is the
@@ -27,7 +27,7 @@ from benchmarks.harness import HERE, command, write_json, write_text
 
 OUT = Path("bench-results/knowledge_quality")
 TO = Path("docs/results")
-ENVS = ("doorkey", "pendulum")
+ENVS = ("doorkey", "pendulum", "lunar")
 # The order of the qualities on the plot's axis: the knowledge as written, then worse.
 QUALITIES = ("perfect", "noisy25", "noisy50", "random", "adversarial")
 _LABEL = re.compile(r"^(?P<method>.+?) \((?P<quality>[^()]+)\)$")
@@ -208,7 +208,7 @@ def plot(summary: dict[str, Any], path: Path) -> Path:
 
 
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--env", nargs="+", choices=ENVS, default=list(ENVS), help="which experiments (default: both)")
+    p.add_argument("--env", nargs="+", choices=ENVS, default=list(ENVS), help="which experiments (default: all)")
     p.add_argument("--out", type=Path, default=OUT, help=f"the sweeps' folder (default {OUT})")
     p.add_argument("--seeds", type=int, default=None, help="seeds per cell (default: the experiment's, 3)")
     p.add_argument("--workers", type=int, default=None, help="processes at a time (default: CPU count)")

@@ -1,6 +1,6 @@
 # How each method copes as the knowledge gets worse (kgrl.knowledge.quality: the rules made noisy, random
 # or adversarial), on DoorKey-5x5: DoorKey-8x8 at 3 seeds does not fit a 2-core machine's day.
-# PPO takes no knowledge: one cell. About 24M frames: a day on 2 cores.
+# PPO takes no knowledge: one cell. MULTIPOLAR's cells come last. About 28M frames: a day on 2 cores.
 # Resumable; the report puts every cell's curve and final return side by side:
 #   kgrl reproduce benchmarks/experiments/knowledge_quality_doorkey.yml --out runs/reproduce
 #   kgrl report runs/reproduce --experiment knowledge_quality_doorkey
@@ -62,3 +62,13 @@ cells:
      method: a2t, knowledge: ["adversarial(get_key)", "adversarial(open_door)", "adversarial(go_to_goal)"], timesteps: 300000}
   - {id: dk5-jsrl-adversarial, label: PPO-JSRL (adversarial), group: DoorKey-5x5, env: MiniGrid-DoorKey-5x5-v0,
      method: jsrl, knowledge: ["adversarial(get_key)", "adversarial(open_door)", "adversarial(go_to_goal)"], timesteps: 300000}
+  - {id: dk5-multipolar-perfect, label: PPO-MULTIPOLAR (perfect), group: DoorKey-5x5, env: MiniGrid-DoorKey-5x5-v0,
+     method: multipolar, knowledge: ["get_key", "open_door", "go_to_goal"], timesteps: 300000}
+  - {id: dk5-multipolar-noisy25, label: PPO-MULTIPOLAR (noisy25), group: DoorKey-5x5, env: MiniGrid-DoorKey-5x5-v0,
+     method: multipolar, knowledge: ["noisy(get_key,0.25)", "noisy(open_door,0.25)", "noisy(go_to_goal,0.25)"], timesteps: 300000}
+  - {id: dk5-multipolar-noisy50, label: PPO-MULTIPOLAR (noisy50), group: DoorKey-5x5, env: MiniGrid-DoorKey-5x5-v0,
+     method: multipolar, knowledge: ["noisy(get_key,0.5)", "noisy(open_door,0.5)", "noisy(go_to_goal,0.5)"], timesteps: 300000}
+  - {id: dk5-multipolar-random, label: PPO-MULTIPOLAR (random), group: DoorKey-5x5, env: MiniGrid-DoorKey-5x5-v0,
+     method: multipolar, knowledge: ["noisy(get_key,1)", "noisy(open_door,1)", "noisy(go_to_goal,1)"], timesteps: 300000}
+  - {id: dk5-multipolar-adversarial, label: PPO-MULTIPOLAR (adversarial), group: DoorKey-5x5, env: MiniGrid-DoorKey-5x5-v0,
+     method: multipolar, knowledge: ["adversarial(get_key)", "adversarial(open_door)", "adversarial(go_to_goal)"], timesteps: 300000}
