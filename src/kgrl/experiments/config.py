@@ -40,8 +40,8 @@ class EnvSettings:
         default="auto",
         metadata={
             "help": "how the envs step: dummy (one process), subproc (a process per env), shm (shared memory, a "
-            "slice per core), shm_pipelined (shm with every slice in a worker; PPO-KGRL and PPO-BC act on one slice "
-            "while the others step, which pays where the policy's forward pass grows with its batch) or auto",
+            "slice per core), shm_pipelined (shm with every slice in a worker; kgrl's PPO acts on one slice while "
+            "the others step) or auto",
             "choices": ("auto", "dummy", "subproc", "shm", "shm_pipelined"),
         },
     )
@@ -116,7 +116,7 @@ class ComputeSettings:
         default=0,
         metadata={
             "help": "PPO-KGRL: torch threads during PPO's updates (0: 2 where the envs step in worker processes, "
-            "vec_env shm, and 2 cores are free, else as --threads; 2 threads round differently from 1)",
+            "vec_env shm, on 2 cores or more, else as --threads; 2 threads round differently from 1)",
         },
     )
 
