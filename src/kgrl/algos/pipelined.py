@@ -12,7 +12,7 @@ PPO's semantics are unchanged: the parameters do not move within a rollout, so e
 policy as in SB3's loop; the rollout buffer receives each step's transitions of every env in env order, with
 SB3's time-limit bootstrap; the callbacks see each step once every env has made it. What differs is the order
 in which the policy draws its random actions (slice by slice, not all envs at once), so a run is deterministic
-for its seed but not the same run as the sequential one (``vec_env: shm_sync``).
+for its seed but not the same run as the sequential one (``vec_env: shm``).
 """
 
 from __future__ import annotations
