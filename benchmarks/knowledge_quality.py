@@ -174,10 +174,12 @@ def plot(summary: dict[str, Any], path: Path) -> Path:
     order = [q for q in QUALITIES if any(r["quality"] == q for r in rows)]
     order += sorted({r["quality"] for r in rows if r["quality"] and r["quality"] not in order})
     fig, (ax, aw) = plt.subplots(1, 2, figsize=(11, 4), gridspec_kw={"width_ratios": [3, 2]})
-    for method in dict.fromkeys(r["method"] for r in rows if r["quality"]):
+    methods = list(dict.fromkeys(r["method"] for r in rows if r["quality"]))
+    for i, method in enumerate(methods):
         pts = [(order.index(r["quality"]), r["finals"]) for r in rows if r["method"] == method and r["quality"]]
         pts.sort()
-        xs = [x for x, _ in pts]
+        dodge = 0.3 * (i - (len(methods) - 1) / 2) / max(len(methods), 1)  # side by side, so the bars stay apart
+        xs = [x + dodge for x, _ in pts]
         means = [statistics.fmean(f) for _, f in pts]
         low = [m - min(f) for m, (_, f) in zip(means, pts)]
         high = [max(f) - m for m, (_, f) in zip(means, pts)]
