@@ -20,11 +20,33 @@ class KGRLAlgorithm:
     """
 
     kgrl_algo: ClassVar[str]
+    _last_obs: Any  # SB3's BaseAlgorithm's
 
     def __init__(self, *args: Any, **kwargs: Any):
         super().__init__(*args, **kwargs)
         # An instance attribute: SB3's save stores the instance's __dict__, where kgrl.load finds it.
         self.__dict__["kgrl_algo"] = type(self).kgrl_algo
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: Any = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> Any:
+        # SB3 resets the envs where a run starts anew, or where it has no last observation (a resumed run whose
+        # envs could not be saved): then every episode starts again, and a subclass that tracks episodes hears it.
+        restart = reset_num_timesteps or self._last_obs is None
+        out = super()._setup_learn(  # type: ignore[misc]
+            total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
+        )
+        if restart:
+            self._episodes_restarted()
+        return out
+
+    def _episodes_restarted(self) -> None:
+        """Every env has just started a new episode (SB3 reset them); nothing by default."""
 
 
 class KnowledgeCloning:

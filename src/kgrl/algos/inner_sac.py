@@ -166,20 +166,10 @@ class InnerPolicySAC(KGRLAlgorithm, SAC):
         return [*state_dicts, "inner_ent_coef_optimizer"], [*variables, "inner_log_ent_coef"]
 
     # -- handover: the knowledge acts until the inner policy alone scores as well -----------------------
-    def _setup_learn(
-        self,
-        total_timesteps: int,
-        callback: Any = None,
-        reset_num_timesteps: bool = True,
-        tb_log_name: str = "run",
-        progress_bar: bool = False,
-    ) -> Any:
-        restart = reset_num_timesteps or self._last_obs is None  # SB3 resets the env: every episode starts again
-        out = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
-        if restart:  # e.g. a resumed run whose env state could not be saved: no partial return carries over
-            self._episode_return[:] = 0.0
-            self._episode_counted[:] = self.num_timesteps >= self.learning_starts
-        return out
+    def _episodes_restarted(self) -> None:
+        # e.g. a resumed run whose env state could not be saved: no partial return carries over
+        self._episode_return[:] = 0.0
+        self._episode_counted[:] = self.num_timesteps >= self.learning_starts
 
     def _sample_action(self, learning_starts: int, action_noise: Any = None, n_envs: int = 1) -> Any:
         if self.handover_episodes == 0:

@@ -193,19 +193,8 @@ class JSRLSAC(JSRLSchedule, KGRLAlgorithm, SAC):
             random = self.switching == "random"
             self._prefix_left[i] = int(self._jsrl_rng.integers(0, self.horizon + 1)) if random else self.horizon
 
-    def _setup_learn(
-        self,
-        total_timesteps: int,
-        callback: Any = None,
-        reset_num_timesteps: bool = True,
-        tb_log_name: str = "run",
-        progress_bar: bool = False,
-    ) -> Any:
-        restart = reset_num_timesteps or self._last_obs is None  # SB3 resets the env: every episode starts again
-        out = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
-        if restart:
-            self._start_episodes(np.arange(self.n_envs))
-        return out
+    def _episodes_restarted(self) -> None:
+        self._start_episodes(np.arange(self.n_envs))
 
     def _sample_action(self, learning_starts: int, action_noise: Any = None, n_envs: int = 1) -> Any:
         actions, buffer_actions = super()._sample_action(learning_starts, action_noise, n_envs)
