@@ -87,7 +87,7 @@ def test_the_weights_learn_save_and_load_and_the_set_is_fixed(tmp_path):
         assert th.equal(loaded.policy.source_weights, model.policy.source_weights)
         obs = env.reset()
         assert np.array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
-        with pytest.raises(ConfigError, match=r"one row per source .* cannot change after training"):
+        with pytest.raises(ConfigError, match=r"built for its knowledge set .* cannot change after training"):
             loaded.policy.set_knowledge(RULES[:2])
         assert loaded.policy.set_knowledge(RULES) == ([], [])
     finally:

@@ -92,11 +92,12 @@ def collect_double_buffered(
                 _drain(env, range(w) if t < n_rollout_steps else ())  # slices sent step t already
                 return False
             if t < n_rollout_steps:
-                acted[w] = _Acted(algo, obs[w])
-                env.step_slice_async(w, acted[w].clipped)
+                act = acted[w] = _Acted(algo, obs[w])
+                env.step_slice_async(w, act.clipped)
     new_obs, dones = algo._last_obs, algo._last_episode_starts
     with th.no_grad():
-        values = algo.policy.predict_values(obs_as_tensor(new_obs, algo.device))  # type: ignore[arg-type]
+        values = algo.policy.predict_values(obs_as_tensor(new_obs, algo.device))
+    assert dones is not None  # the rollout's last step set it
     rollout_buffer.compute_returns_and_advantage(last_values=values, dones=dones)
     callback.update_locals({"values": values, "dones": dones, "new_obs": new_obs})
     callback.on_rollout_end()
@@ -144,7 +145,7 @@ def _record(
         if done and info.get("terminal_observation") is not None and info.get("TimeLimit.truncated", False):
             terminal_obs = algo.policy.obs_to_tensor(info["terminal_observation"])[0]
             with th.no_grad():
-                terminal_value = algo.policy.predict_values(terminal_obs)[0]  # type: ignore[arg-type]
+                terminal_value = algo.policy.predict_values(terminal_obs)[0]
             rewards[idx] += algo.gamma * terminal_value
     rollout_buffer.add(algo._last_obs, actions, rewards, algo._last_episode_starts, values, log_probs)  # type: ignore[arg-type]
     algo._last_obs = new_obs

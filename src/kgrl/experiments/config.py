@@ -398,7 +398,7 @@ GROUPS, SETTINGS = _settings()
 def default_setting(name: str) -> Any:
     """The default of setting ``name`` when neither preset nor user sets it."""
     f = SETTINGS[name].field
-    return f.default_factory() if f.default is dataclasses.MISSING else f.default  # type: ignore[misc]
+    return f.default_factory() if f.default is dataclasses.MISSING else f.default  # type: ignore[operator]
 
 
 def flat_settings(data: Mapping[str, Any], where: str = "config") -> dict[str, Any]:

@@ -178,6 +178,31 @@ def actor_latent(policy: ActorCriticPolicy, obs: PyTorchObs) -> tuple[th.Tensor,
     return features, policy.mlp_extractor.forward_actor(features)
 
 
+class ObsDistributionPolicy(ActorCriticPolicy):
+    """SB3's actor-critic whose action distribution reads the observation beside the actor's latent code (the
+    knowledge's outputs are a function of it): ``forward``, ``evaluate_actions`` and ``get_distribution`` all go
+    through :meth:`obs_distribution`, which a subclass defines; the critic is SB3's."""
+
+    def obs_distribution(self, obs: PyTorchObs, features: th.Tensor, latent_pi: th.Tensor) -> Any:
+        """The action distribution on ``obs``, given the actor's features and latent code on it."""
+        raise NotImplementedError
+
+    def forward(self, obs: PyTorchObs, deterministic: bool = False) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        features, latent_pi, latent_vf = actor_critic_latents(self, obs)
+        dist = self.obs_distribution(obs, features, latent_pi)
+        actions = dist.get_actions(deterministic=deterministic)
+        return actions.reshape((-1, *self.action_space.shape)), self.value_net(latent_vf), dist.log_prob(actions)
+
+    def evaluate_actions(self, obs: PyTorchObs, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor | None]:
+        features, latent_pi, latent_vf = actor_critic_latents(self, obs)
+        dist = self.obs_distribution(obs, features, latent_pi)
+        return self.value_net(latent_vf), dist.log_prob(actions), dist.entropy()
+
+    def get_distribution(self, obs: PyTorchObs) -> Any:
+        features, latent_pi = actor_latent(self, obs)
+        return self.obs_distribution(obs, features, latent_pi)
+
+
 def policy_obs(policy: BasePolicy, obs: np.ndarray | dict | PyTorchObs) -> PyTorchObs:
     """Observations as the policy's forward pass takes them: numpy (as a vec env returns them) is turned
     into tensors; tensors (or a dict of tensors) are used as they are."""

@@ -37,15 +37,39 @@ from torch.nn import functional as F
 from kgrl.errors import ConfigError
 from kgrl.knowledge.base import Knowledge, evaluate_stacked
 from kgrl.knowledge.resolve import resolve, spec_names
-from kgrl.policies.core import actor_critic_latents, actor_latent, policy_obs
+from kgrl.policies.core import ObsDistributionPolicy, actor_latent, policy_obs
 
 A2T_HIDDEN = 64  # the authors' A2T attention: one hidden layer of 64 units
 
 
-class _SuggestionsMixin:
-    """A fixed knowledge set whose suggestions a policy reads as ``(B, n, A)`` floats."""
+class FixedKnowledgeSet:
+    """A policy whose network is built for its knowledge set (one input, output or weight per knowledge): the set
+    is saved with the model by name, and cannot change after training.
+
+    :cvar method: the ``--method`` that trains such a policy, for the messages.
+    """
 
     method = ""
+    knowledge: list[Knowledge]
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        return {**super()._get_constructor_parameters(), "knowledge": self.knowledge_names}  # type: ignore[misc]
+
+    @property
+    def knowledge_names(self) -> list[str]:
+        return [k.name for k in self.knowledge]
+
+    def set_knowledge(self, knowledge: Sequence[str | Knowledge]) -> tuple[list[str], list[str]]:
+        if spec_names(knowledge) == self.knowledge_names:
+            return [], []
+        raise ConfigError(
+            f"the {self.method} policy's network is built for its knowledge set ({', '.join(self.knowledge_names)}), "
+            "which cannot change after training; use method kgrl to add or remove knowledge"
+        )
+
+
+class _SuggestionsMixin(FixedKnowledgeSet):
+    """A fixed knowledge set whose suggestions a policy reads as ``(B, n, A)`` floats."""
 
     def __init__(
         self,
@@ -58,9 +82,6 @@ class _SuggestionsMixin:
     ):
         self._init_knowledge(knowledge, action_space)
         super().__init__(observation_space, action_space, lr_schedule, *args, **kwargs)  # type: ignore[call-arg]
-
-    def _get_constructor_parameters(self) -> dict[str, Any]:
-        return {**super()._get_constructor_parameters(), "knowledge": self.knowledge_names}  # type: ignore[misc]
 
     def _init_knowledge(self, knowledge: Sequence[str | Knowledge], action_space: gym.Space) -> None:
         if not isinstance(action_space, gym.spaces.Discrete):
@@ -75,23 +96,11 @@ class _SuggestionsMixin:
         for k in self.knowledge:
             k.check_action_space(self.n_actions, None)
 
-    @property
-    def knowledge_names(self) -> list[str]:
-        return [k.name for k in self.knowledge]
-
-    def set_knowledge(self, knowledge: Sequence[str | Knowledge]) -> tuple[list[str], list[str]]:
-        if spec_names(knowledge) == self.knowledge_names:
-            return [], []
-        raise ConfigError(
-            f"the {self.method} policy's network is built for its knowledge set ({', '.join(self.knowledge_names)}), "
-            "which cannot change after training; use method kgrl to add or remove knowledge"
-        )
-
     def suggestions(self, obs: PyTorchObs, dtype: th.dtype) -> th.Tensor:
         return evaluate_stacked(self.knowledge, obs, self.n_actions, dtype)
 
 
-class A2TPolicy(_SuggestionsMixin, ActorCriticPolicy):
+class A2TPolicy(_SuggestionsMixin, ObsDistributionPolicy):
     """SB3's actor-critic whose action logits are an attention-weighted sum of the inner policy's logits
     and the knowledge's suggestions (the authors' A2T baseline).
 
@@ -109,26 +118,11 @@ class A2TPolicy(_SuggestionsMixin, ActorCriticPolicy):
         # SB3 built the optimizer before the attention existed.
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
 
-    def _fused(self, obs: PyTorchObs, features: th.Tensor, latent_pi: th.Tensor):
+    def obs_distribution(self, obs: PyTorchObs, features: th.Tensor, latent_pi: th.Tensor) -> Any:
         weights = F.softmax(self.attention_net(features), dim=-1)  # (B, 1 + n)
         inner = self.action_net(latent_pi)
         logits = weights[:, :1] * inner + (weights[:, 1:, None] * self.suggestions(obs, inner.dtype)).sum(dim=1)
         return self.action_dist.proba_distribution(action_logits=logits)
-
-    def forward(self, obs: PyTorchObs, deterministic: bool = False) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
-        features, latent_pi, latent_vf = actor_critic_latents(self, obs)
-        dist = self._fused(obs, features, latent_pi)
-        actions = dist.get_actions(deterministic=deterministic)
-        return actions.reshape((-1, *self.action_space.shape)), self.value_net(latent_vf), dist.log_prob(actions)
-
-    def evaluate_actions(self, obs: PyTorchObs, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
-        features, latent_pi, latent_vf = actor_critic_latents(self, obs)
-        dist = self._fused(obs, features, latent_pi)
-        return self.value_net(latent_vf), dist.log_prob(actions), dist.entropy()
-
-    def get_distribution(self, obs: PyTorchObs):  # type: ignore[override]
-        features, latent_pi = actor_latent(self, obs)
-        return self._fused(obs, features, latent_pi)
 
     def knowledge_weights(self, obs: np.ndarray | dict | th.Tensor) -> dict[str, np.ndarray]:
         """The attention weight of the inner policy (``"inner"``) and of each knowledge, by name."""

@@ -23,22 +23,24 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 from stable_baselines3.common.distributions import Distribution
-from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 from kgrl.errors import ConfigError
 from kgrl.knowledge.base import Knowledge, evaluate_gaussian, evaluate_stacked
-from kgrl.knowledge.resolve import resolve, spec_names
-from kgrl.policies.core import actor_critic_latents, actor_latent
+from kgrl.knowledge.resolve import resolve
+from kgrl.policies.core import ObsDistributionPolicy
+from kgrl.policies.fusion import FixedKnowledgeSet
 
 
-class MultipolarPolicy(ActorCriticPolicy):
+class MultipolarPolicy(FixedKnowledgeSet, ObsDistributionPolicy):
     """SB3's actor-critic whose action logits (discrete) or Gaussian mean (continuous) are MULTIPOLAR's
     aggregation of the knowledge plus SB3's actor head (see the module).
 
     :param knowledge: the sources: names, ``module:function`` or :class:`~kgrl.knowledge.Knowledge`.
     """
+
+    method = "multipolar"
 
     def __init__(
         self,
@@ -70,21 +72,6 @@ class MultipolarPolicy(ActorCriticPolicy):
         # SB3 built the optimizer before the weights existed.
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
 
-    def _get_constructor_parameters(self) -> dict[str, Any]:
-        return {**super()._get_constructor_parameters(), "knowledge": self.knowledge_names}
-
-    @property
-    def knowledge_names(self) -> list[str]:
-        return [k.name for k in self.knowledge]
-
-    def set_knowledge(self, knowledge: Sequence[str | Knowledge]) -> tuple[list[str], list[str]]:
-        if spec_names(knowledge) == self.knowledge_names:
-            return [], []
-        raise ConfigError(
-            f"the multipolar policy's weights are one row per source ({', '.join(self.knowledge_names)}), so its "
-            "knowledge set cannot change after training; use method kgrl to add or remove knowledge"
-        )
-
     def sources(self, obs: PyTorchObs, dtype: th.dtype) -> th.Tensor:
         """Each source's output, ``(B, K, A)``: the suggestions (discrete) or the actions, 0 where abstaining."""
         with th.no_grad():
@@ -94,24 +81,9 @@ class MultipolarPolicy(ActorCriticPolicy):
             means = [th.where(o.speaking()[:, None], o.mean.to(dtype), th.zeros((), dtype=dtype)) for o in outs]
             return th.stack(means, dim=1)
 
-    def _dist(self, obs: PyTorchObs, latent_pi: th.Tensor) -> Distribution:
+    def obs_distribution(self, obs: PyTorchObs, features: th.Tensor, latent_pi: th.Tensor) -> Distribution:
         aux = self.action_net(latent_pi)
         out = (self.source_weights * self.sources(obs, aux.dtype)).mean(dim=1) + aux
         if self.discrete:
             return self.action_dist.proba_distribution(action_logits=out)
-        return self.action_dist.proba_distribution(out, self.log_std)  # type: ignore[call-arg]
-
-    def forward(self, obs: PyTorchObs, deterministic: bool = False) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
-        _, latent_pi, latent_vf = actor_critic_latents(self, obs)
-        dist = self._dist(obs, latent_pi)
-        actions = dist.get_actions(deterministic=deterministic)
-        return actions.reshape((-1, *self.action_space.shape)), self.value_net(latent_vf), dist.log_prob(actions)
-
-    def evaluate_actions(self, obs: PyTorchObs, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor | None]:
-        _, latent_pi, latent_vf = actor_critic_latents(self, obs)
-        dist = self._dist(obs, latent_pi)
-        return self.value_net(latent_vf), dist.log_prob(actions), dist.entropy()
-
-    def get_distribution(self, obs: PyTorchObs) -> Distribution:
-        _, latent_pi = actor_latent(self, obs)
-        return self._dist(obs, latent_pi)
+        return self.action_dist.proba_distribution(out, self.log_std)

@@ -26,14 +26,13 @@ from typing import Any
 import gymnasium as gym
 import torch as th
 from stable_baselines3.common.distributions import DiagGaussianDistribution, Distribution
-from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, CombinedExtractor, FlattenExtractor
 from stable_baselines3.common.type_aliases import PyTorchObs
 from stable_baselines3.sac.policies import Actor, SACPolicy
 
 from kgrl.knowledge.base import Knowledge, evaluate_gaussian
 from kgrl.knowledge.resolve import as_one, resolve
-from kgrl.policies.core import actor_critic_latents, actor_latent
+from kgrl.policies.core import ObsDistributionPolicy
 
 # How close to a bound a controller's rescaled action may come before atanh: a controller at a bound
 # (bang-bang) shifts the mean by atanh(1 - EDGE), about 5 standard deviations of the initial policy.
@@ -146,7 +145,7 @@ class ResidualSACPolicy(_ResidualKnowledge, SACPolicy):
         return ResidualActor(**actor_kwargs, controller=self._controller).to(self.device)
 
 
-class ResidualActorCriticPolicy(_ResidualKnowledge, ActorCriticPolicy):
+class ResidualActorCriticPolicy(_ResidualKnowledge, ObsDistributionPolicy):
     """SB3's actor-critic for Box actions whose Gaussian's mean is the controller's action plus a learned
     residual (see the module docstring); the residual's head starts at zero.
 
@@ -188,23 +187,7 @@ class ResidualActorCriticPolicy(_ResidualKnowledge, ActorCriticPolicy):
             mean = out.mean.to(th.float32)
             return th.where(out.speaking()[:, None], mean, th.zeros_like(mean))
 
-    def _residual_dist(self, obs: PyTorchObs, latent_pi: th.Tensor) -> Distribution:
+    def obs_distribution(self, obs: PyTorchObs, features: th.Tensor, latent_pi: th.Tensor) -> Distribution:
         assert isinstance(self.action_dist, DiagGaussianDistribution)
         mean = self.action_net(latent_pi) + self.controller_action(obs)
         return self.action_dist.proba_distribution(mean, self.log_std)
-
-    def forward(self, obs: PyTorchObs, deterministic: bool = False) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
-        _, latent_pi, latent_vf = actor_critic_latents(self, obs)
-        dist = self._residual_dist(obs, latent_pi)
-        actions = dist.get_actions(deterministic=deterministic)
-        log_prob = dist.log_prob(actions)
-        return actions.reshape((-1, *self.action_space.shape)), self.value_net(latent_vf), log_prob
-
-    def evaluate_actions(self, obs: PyTorchObs, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor | None]:
-        _, latent_pi, latent_vf = actor_critic_latents(self, obs)
-        dist = self._residual_dist(obs, latent_pi)
-        return self.value_net(latent_vf), dist.log_prob(actions), dist.entropy()
-
-    def get_distribution(self, obs: PyTorchObs) -> Distribution:
-        _, latent_pi = actor_latent(self, obs)
-        return self._residual_dist(obs, latent_pi)
