@@ -195,6 +195,12 @@ class GaussianOutput:
             return self.speaks
         return th.ones(self.mean.shape[0], dtype=th.bool, device=self.mean.device)
 
+    def spoken_mean(self) -> th.Tensor:
+        """The mean where it speaks and 0 where it abstains, ``(B, D)``: its action as a term added to another."""
+        if self.speaks is None:
+            return self.mean
+        return th.where(self.speaks[:, None], self.mean, th.zeros_like(self.mean))
+
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class AllowedOutput:

@@ -78,8 +78,7 @@ class MultipolarPolicy(FixedKnowledgeSet, ObsDistributionPolicy):
             if self.discrete:
                 return evaluate_stacked(self.knowledge, obs, self.action_size, dtype)
             outs = evaluate_gaussian(self.knowledge, obs, self.action_size)
-            means = [th.where(o.speaking()[:, None], o.mean.to(dtype), th.zeros((), dtype=dtype)) for o in outs]
-            return th.stack(means, dim=1)
+            return th.stack([o.spoken_mean().to(dtype) for o in outs], dim=1)
 
     def obs_distribution(self, obs: PyTorchObs, features: th.Tensor, latent_pi: th.Tensor) -> Distribution:
         aux = self.action_net(latent_pi)

@@ -183,9 +183,7 @@ class ResidualActorCriticPolicy(_ResidualKnowledge, ObsDistributionPolicy):
         if self.controller is None:
             return th.zeros(1, dim, device=self.device)
         with th.no_grad():
-            out = evaluate_gaussian([self.controller], obs, dim)[0]
-            mean = out.mean.to(th.float32)
-            return th.where(out.speaking()[:, None], mean, th.zeros_like(mean))
+            return evaluate_gaussian([self.controller], obs, dim)[0].spoken_mean().to(th.float32)
 
     def obs_distribution(self, obs: PyTorchObs, features: th.Tensor, latent_pi: th.Tensor) -> Distribution:
         assert isinstance(self.action_dist, DiagGaussianDistribution)
