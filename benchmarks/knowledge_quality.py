@@ -66,7 +66,7 @@ def summarise(root: Path, sweep_path: Path) -> dict[str, Any]:
                 if final is None:
                     continue  # not finished: left out, and counted in "seeds"
                 finals.append(metric_of(final, sweep.metric))
-                frames.append(next((f for f, v in sweep.curve(t) if v >= sweep.threshold), None))
+                frames.append(sweep.first_reached(t))
                 weight = _knowledge_weight(sweep.run_dir(t))
                 if weight is not None:
                     weights.append(weight)

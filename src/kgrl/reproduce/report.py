@@ -128,6 +128,10 @@ class Sweep:
             self._curves[run_dir] = sorted({int(p["frames"]): metric_of(p, self.metric) for p in points}.items())
         return self._curves[run_dir]
 
+    def first_reached(self, task: TaskRecord) -> int | None:
+        """The first evaluated frame count at which a run's curve reached the threshold; None if it has not."""
+        return next((f for f, v in self.curve(task) if v >= self.threshold), None)
+
     def finals(self, tasks: list[TaskRecord]) -> list[float]:
         """The metric of the evaluation after training, for each of ``tasks`` that has one."""
         return [metric_of(r, self.metric) for t in tasks if (r := read_eval(self.run_dir(t), "final"))]
@@ -232,7 +236,7 @@ def frames_to_threshold_md(sweep: Sweep) -> list[str]:
             undecided = False
             for t in tasks:
                 curve = sweep.curve(t)
-                hit = next((f for f, v in curve if v >= sweep.threshold), None)
+                hit = sweep.first_reached(t)
                 final = read_eval(sweep.run_dir(t), "final")
                 if final is not None:
                     finals.append(metric_of(final, sweep.metric))
