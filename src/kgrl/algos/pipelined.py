@@ -33,7 +33,7 @@ from kgrl.envs.shm_vec_env import SharedMemoryVecEnv
 def can_double_buffer(algo: OnPolicyAlgorithm, env: Any) -> bool:
     """Whether ``env`` is a pipelined shared-memory vec env of several slices (gSDE's noise is drawn for all
     envs at once, so it keeps SB3's loop)."""
-    return isinstance(env, SharedMemoryVecEnv) and env.pipelined and len(env.slices) > 1 and not algo.use_sde
+    return isinstance(env, SharedMemoryVecEnv) and env.pipelined and not algo.use_sde  # pipelined: 2 slices or more
 
 
 def _rows(obs: Any, start: int, size: int) -> Any:

@@ -384,7 +384,6 @@ class Multipolar(Method):
     algos_why = " (an actor-critic whose head adds the aggregation)"
 
 
-# The one method table: --method name -> spec. Its order is --help's.
 class Residual(Method):
     """Residual policy learning (Silver et al. 2018; Johannink et al. 2019): SAC or PPO learns a correction to
     the controller's action, starting at the controller (:mod:`kgrl.policies.residual`)."""
@@ -434,6 +433,7 @@ def guide_horizon(cfg: Any) -> int:
     return int(statistics.median(lengths))
 
 
+# The one method table: --method name -> spec. Its order is --help's.
 METHODS: dict[str, Method] = {
     m.name: m for m in (KGRL(), RL(), BC(), RLBC(), A2T(), KoGuN(), Multipolar(), Residual(), JSRL())
 }
