@@ -5,7 +5,7 @@ kgrl or rl, then ``build_model``): MiniGridCNN, net_arch pi [64] / vf [64], tanh
 hyperparameters, 16 envs; PPO-KGRL attends over get_key, open_door, go_to_goal. The variants:
 
 - ``raw``, ``raw_shm``: the vec env alone, random actions, no model: ``DummyVecEnv`` (every env in this
-  process; the issue's ceiling) and kgrl's ``SharedMemoryVecEnv`` (``vec_env: shm``).
+  process; the ceiling) and kgrl's ``SharedMemoryVecEnv`` (``vec_env: shm``).
 - ``ppo``: SB3's ``PPO`` on a ``DummyVecEnv``, as SB3 runs by default ("plain SB3 PPO").
 - ``ppo_shm``: the same on the shared-memory vec env: PPO with the env pipeline of ``kgrl``.
 - ``kgrl_dummy``: PPO-KGRL (``KGRLPPO``: the knowledge once per collected state, rollouts in inference
@@ -24,8 +24,8 @@ hyperparameters, 16 envs; PPO-KGRL attends over get_key, open_door, go_to_goal. 
   again in every epoch.
 
 After the variants, ``phases_ms`` times the default PPO-KGRL's parts: one rollout, one update, and the policy's
-forward pass on every env's observations and on half of them. ``targets`` gives kgrl train's default against the
-issue's targets (paired ratios): at least 1.1x SB3 PPO, 0.6 of the raw env, and 2x the authors' KIAN.
+forward pass on every env's observations and on half of them. ``targets`` gives kgrl train's default against
+:data:`TARGETS` (paired ratios): at least 1.1x SB3 PPO, 0.6 of the raw env, and 2x the authors' KIAN.
 
 With ``--sac``, also SAC-KGRL with inner_sac (the Fetch preset's, handover included) against plain SAC on
 FetchReach: steps per second of ``learn`` with updates on (after the preset's warm-up without them), and
@@ -75,7 +75,7 @@ PPO_VARIANTS = (
     "kgrl_sb3",
 )
 DEFAULT_VARIANTS = PPO_VARIANTS[:-2]
-# The issue's targets for kgrl train's default, as ratios of this run's medians (paired): at least these.
+# The throughput targets for kgrl train's default, as ratios of this run's medians (paired): at least these.
 TARGETS = {"kgrl_over_ppo": 1.1, "kgrl_over_raw_env": 0.6, "kgrl_over_authors": 2.0}
 AUTHORS_VARIANTS = {"authors_kian": "kian", "authors_ppo": "original"}  # with --authors-code: their train.py's --model
 LABELS = {
@@ -293,7 +293,7 @@ def _interleaved(names: list[str], repeats: int, measure: Any) -> dict[str, list
 def ratios(
     med: dict[str, float], fps: dict[str, list[float]], inner_ms: dict[str, float] | None = None
 ) -> dict[str, float]:
-    """The issue's targets, for every variant present (``paired``: the median of same-repeat ratios).
+    """The targets' ratios, for every variant present (``paired``: the median of same-repeat ratios).
 
     :param inner_ms: ``inner_step_{fresh,shared}_ms``, the inner step timed alone (medians), for the bound.
     """

@@ -13,8 +13,8 @@ bounds that no density describes). The residual's mean layer starts at zero: bef
 greedy action is the controller's. Where the controller abstains, the residual acts alone (no shift).
 
 PPO's Gaussian is not squashed: SB3 clips its action to the bounds before the env steps. There the controller's
-action itself shifts the mean, ``a = clip(c(s) + u)`` with ``u ~ N(mu(s), sigma)``, the issue's and Johannink
-et al.'s form, and PPO's ratio uses the shifted Gaussian's exact log-probability. The action head starts at zero
+action itself shifts the mean, ``a = clip(c(s) + u)`` with ``u ~ N(mu(s), sigma)``, Johannink et al.'s
+form, and PPO's ratio uses the shifted Gaussian's exact log-probability. The action head starts at zero
 here too.
 """
 
